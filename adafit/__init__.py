@@ -1,0 +1,10 @@
+"""AdaFit: robust point-cloud normals by adaptive weighted 3-jet fitting.
+
+The public entry point is :func:`estimate_normals`; methods ``pca``, ``jet``, ``open3d``,
+``cgal-jet``, ``cgal-pca``, ``cgal-vcm`` and the trained AdaFit models share it.
+"""
+
+from adafit.normals import available_methods, estimate_normals
+
+__all__ = ["estimate_normals", "available_methods"]
+__version__ = "0.1.0"

@@ -1,0 +1,35 @@
+"""Tolerances and fixed numbers of the project, in one place (as trimesh's ``constants``)."""
+
+#: Relative eigenvalue ratio below which a neighbourhood is degenerate:
+#: ``lambda_mid / lambda_max`` under this means collinear or coincident points.
+DEGENERATE_EIG_RATIO = 1e-10
+
+#: Reciprocal condition number of the (weighted, column-scaled) jet design matrix
+#: below which the least-squares solve is reported as failed.
+JET_RCOND = 1e-9
+
+#: Distance (relative to the bounding-box diagonal) under which two points count as duplicates.
+DUPLICATE_REL_TOL = 0.0
+
+#: Number of test points per shape in the PCPNet protocol.
+PCPNET_TEST_POINTS = 5000
+
+#: Number of points sampled per benchmark shape.
+PCPNET_POINTS = 100_000
+
+#: Noise levels of the PCPNet files: full width of the uniform per-coordinate noise range
+#: as a fraction of the longest bounding-box side (file suffixes 1.00e-02, 5.00e-02, 1.00e-01).
+NOISE_LEVELS = {"none": 0.0, "low": 0.01, "med": 0.05, "high": 0.1}
+
+#: The six columns of the paper's Table 1, in order.
+TABLE_COLUMNS = ("none", "low", "med", "high", "stripes", "gradient")
+
+#: Paper's names of the six columns.
+TABLE_COLUMN_TITLES = {
+    "none": "No noise",
+    "low": "Low noise (σ=0.125%)",
+    "med": "Med noise (σ=0.6%)",
+    "high": "High noise (σ=1.2%)",
+    "stripes": "Stripes",
+    "gradient": "Gradient",
+}

@@ -1,0 +1,273 @@
+"""The PCPNet-protocol mesh benchmark: clouds with exact ground truth sampled from the meshes
+under ``<data root>/meshes/{train,test}``.
+
+For every mesh, deterministically from ``seed`` and the mesh's name:
+
+1. **Normalise**: translate the bounding-box centre to the origin, scale to a unit diagonal.
+2. **Subdivide** (only the meshes listed in ``subdivide``): Loop subdivision until the mesh has at
+   least ``subdivide_min_faces`` faces. These are coarse organic/smooth meshes whose face normals
+   jump by several degrees between faces; their GT surface becomes the smooth Loop surface. CAD
+   meshes are never subdivided (their flat faces and sharp edges are the truth).
+3. **Sample** ``n_points`` points uniformly by area; each point's GT normal is its face's exact normal.
+4. **Test indices**: ``n_test`` distinct indices drawn uniformly.
+5. **Variants** (the six columns of PCPNet's table):
+
+   - ``none``: the clean cloud;
+   - ``low``/``med``/``high``: every coordinate moved by independent uniform noise on
+     ``[-w L / 2, +w L / 2]``, ``L`` the longest side of the clean cloud's bounding box,
+     ``w`` = 0.01 / 0.05 / 0.1 (PCPNet's file suffixes; the authentic high-noise armadillo matches
+     this model, see ``results/benchmark.md``). Same point order and test indices as ``none``.
+   - ``stripes``: the clean cloud, split into ``stripes`` slabs of equal width along the longest
+     bounding-box axis; points in every second slab are kept with probability ``density_min_keep``,
+     the others always.
+   - ``gradient``: the clean cloud, each point kept with probability falling linearly from 1 at
+     the minimum to ``density_min_keep`` at the maximum of the longest bounding-box axis.
+
+   Density variants get their own ``n_test`` test indices, drawn uniformly from the kept points.
+
+Generated once into ``<cache>/benchmark/<hash of the config>/`` and reused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import sys
+import time
+import zlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from adafit.constants import TABLE_COLUMNS
+from adafit.data.io import atomic_path, read_mesh
+from adafit.data.root import PROJECT_ROOT, cache_root, data_root
+from adafit.data.shape import Shape
+
+log = logging.getLogger(__name__)
+
+SPLITS = ("train", "test")
+VARIANTS = TABLE_COLUMNS
+NOISE_VARIANTS = ("none", "low", "med", "high")
+
+
+@dataclass(frozen=True)
+class BenchmarkConfig:
+    """How the benchmark is generated."""
+
+    n_points: int = 100_000
+    """Points sampled per mesh."""
+    n_test: int = 5000
+    """Evaluation points per cloud."""
+    seed: int = 20211011
+    """Base seed; each mesh and variant derives its own from it and its name."""
+    noise: dict = field(default_factory=lambda: {"low": 0.01, "med": 0.05, "high": 0.1})
+    """Full width of the uniform noise range per coordinate, as a fraction of the longest bbox side."""
+    density_min_keep: float = 0.1
+    """Lowest keep probability of the density variants."""
+    stripes: int = 8
+    """Number of slabs of the ``stripes`` variant."""
+    subdivide_min_faces: int = 30000
+    """Loop-subdivide the listed meshes until they have at least this many faces."""
+    subdivide: tuple = ()
+    """Names of the meshes to subdivide."""
+
+    @classmethod
+    def from_yaml(cls, path: str | Path = PROJECT_ROOT / "configs" / "benchmark.yaml") -> "BenchmarkConfig":
+        raw = yaml.safe_load(Path(path).read_text()) or {}
+        known = set(cls.__dataclass_fields__)
+        extra = set(raw) - known
+        if extra:
+            raise ValueError(f"{path}: unknown benchmark setting(s) {sorted(extra)}; expected some of {sorted(known)}")
+        raw["subdivide"] = tuple(raw.get("subdivide", ()))
+        return cls(**raw)
+
+    def digest(self) -> str:
+        return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:10]
+
+
+def mesh_files(split: str, root: Path | None = None) -> dict[str, Path]:
+    """Mesh files of a split by shape name (file stem)."""
+    if split not in SPLITS:
+        raise ValueError(f"benchmark split: expected one of {SPLITS}, got {split!r}")
+    d = (root or data_root()) / "meshes" / split
+    if not d.is_dir():
+        raise ValueError(f"benchmark: expected a directory of meshes at {d}, got none")
+    return {p.stem: p for p in sorted(d.iterdir()) if p.is_file() and not p.name.startswith(".")}
+
+
+def shape_names(split: str) -> list[str]:
+    """Names of the benchmark shapes of a split."""
+    return list(mesh_files(split))
+
+
+def _rng(seed: int, *keys: str) -> np.random.Generator:
+    return np.random.default_rng([seed, *(zlib.crc32(k.encode()) for k in keys)])
+
+
+def normalise_mesh(mesh):
+    """Copy of ``mesh`` with its bounding-box centre at the origin and a unit diagonal."""
+    m = mesh.copy()
+    lo, hi = m.bounds
+    m.apply_translation(-(lo + hi) / 2)
+    m.apply_scale(1.0 / float(np.linalg.norm(hi - lo)))
+    return m
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator):
+    """Area-uniform samples of a triangle mesh with their exact face normals.
+
+    vertices : (v, 3); faces : (f, 3) int. Returns points (n, 3), normals (n, 3), face index (n,).
+    """
+    tri = vertices[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.linalg.norm(cross, axis=1)
+    ok = area2 > 0
+    if not ok.any():
+        raise ValueError("sample_surface: expected triangles with positive area, got none")
+    p = np.where(ok, area2, 0) / area2[ok].sum()
+    face = rng.choice(len(faces), size=n, p=p)
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[face]
+    pts = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+    nrm = cross[face] / area2[face, None]
+    return pts, nrm, face
+
+
+def uniform_noise(points: np.ndarray, width: float, rng: np.random.Generator) -> np.ndarray:
+    """Points moved per coordinate by U(-w L/2, w L/2), L the longest bounding-box side."""
+    longest = float((points.max(0) - points.min(0)).max())
+    return points + rng.uniform(-0.5, 0.5, size=points.shape) * (width * longest)
+
+
+def density_keep_mask(points: np.ndarray, kind: str, rng: np.random.Generator, *, min_keep: float, stripes: int) -> np.ndarray:
+    """Boolean (n,) mask of the points kept by the ``stripes`` or ``gradient`` density variant."""
+    lo, hi = points.min(0), points.max(0)
+    axis = int(np.argmax(hi - lo))
+    t = (points[:, axis] - lo[axis]) / (hi[axis] - lo[axis])
+    if kind == "gradient":
+        keep_p = 1.0 - (1.0 - min_keep) * t
+    elif kind == "stripes":
+        band = np.minimum((t * stripes).astype(int), stripes - 1)
+        keep_p = np.where(band % 2 == 1, min_keep, 1.0)
+    else:
+        raise ValueError(f"density variant: expected 'stripes' or 'gradient', got {kind!r}")
+    return rng.random(len(points)) < keep_p
+
+
+class Benchmark:
+    """The generated benchmark under one config, with lazy generation and a cache."""
+
+    def __init__(self, config: BenchmarkConfig | None = None, *, root: Path | None = None, cache: Path | None = None):
+        self.config = config or BenchmarkConfig.from_yaml()
+        self.root = root or data_root()
+        self.dir = (cache or cache_root()) / "benchmark" / self.config.digest()
+
+    def names(self, split: str) -> list[str]:
+        return list(mesh_files(split, self.root))
+
+    def split_of(self, name: str) -> str:
+        for split in SPLITS:
+            if name in mesh_files(split, self.root):
+                return split
+        raise ValueError(
+            f"benchmark shape: expected one of {', '.join(self.names('train') + self.names('test'))}, got {name!r}"
+        )
+
+    def _shape_dir(self, name: str) -> Path:
+        return self.dir / self.split_of(name) / name
+
+    def is_generated(self, name: str) -> bool:
+        return (self._shape_dir(name) / "done.json").is_file()
+
+    def generate(self, name: str) -> float:
+        """Generate (or find cached) all variants of one shape; returns the seconds spent."""
+        if self.is_generated(name):
+            return 0.0
+        t0 = time.perf_counter()
+        cfg = self.config
+        split = self.split_of(name)
+        mesh = normalise_mesh(read_mesh(mesh_files(split, self.root)[name]))
+        subdivided = 0
+        if name in cfg.subdivide:
+            import trimesh
+
+            v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+            while len(f) < cfg.subdivide_min_faces:
+                v, f = trimesh.remesh.subdivide_loop(v, f, iterations=1)
+                subdivided += 1
+            mesh = normalise_mesh(trimesh.Trimesh(v, f, process=False))
+        rng = _rng(cfg.seed, name, "sample")
+        pts, nrm, _ = sample_surface(np.asarray(mesh.vertices), np.asarray(mesh.faces), cfg.n_points, rng)
+        test_idx = np.sort(_rng(cfg.seed, name, "test").choice(cfg.n_points, size=cfg.n_test, replace=False))
+        out = self._shape_dir(name)
+        out.mkdir(parents=True, exist_ok=True)
+        with atomic_path(out / "mesh.ply") as tmp:
+            mesh.export(tmp)
+        for variant in VARIANTS:
+            vrng = _rng(cfg.seed, name, variant)
+            if variant == "none":
+                v_pts, v_nrm, v_idx = pts, nrm, test_idx
+            elif variant in cfg.noise:
+                v_pts, v_nrm, v_idx = uniform_noise(pts, cfg.noise[variant], vrng), nrm, test_idx
+            else:
+                keep = density_keep_mask(pts, variant, vrng, min_keep=cfg.density_min_keep, stripes=cfg.stripes)
+                v_pts, v_nrm = pts[keep], nrm[keep]
+                v_idx = np.sort(vrng.choice(len(v_pts), size=min(cfg.n_test, len(v_pts)), replace=False))
+            with atomic_path(out / f"{variant}.npz") as tmp:
+                with open(tmp, "wb") as fh:
+                    np.savez(fh, points=v_pts.astype(np.float32), normals=v_nrm.astype(np.float32), test_idx=v_idx)
+        info = {"name": name, "split": split, "faces": int(len(mesh.faces)), "loop_subdivisions": subdivided,
+                "seconds": round(time.perf_counter() - t0, 2)}
+        with atomic_path(out / "done.json") as tmp:
+            tmp.write_text(json.dumps(info, indent=1))
+        return info["seconds"]
+
+    def load(self, name: str, variant: str = "none", *, with_mesh: bool = False) -> Shape:
+        """One benchmark cloud as a :class:`Shape` (generated on first use)."""
+        if variant not in VARIANTS:
+            raise ValueError(f"benchmark variant: expected one of {VARIANTS}, got {variant!r}")
+        self.generate(name)
+        d = self._shape_dir(name)
+        with np.load(d / f"{variant}.npz") as z:
+            pts, nrm, idx = z["points"].astype(np.float64), z["normals"].astype(np.float64), z["test_idx"]
+        mesh = read_mesh(d / "mesh.ply") if with_mesh else None
+        return Shape(f"{name}/{variant}", pts, nrm, idx, mesh=mesh,
+                     meta={"benchmark": self.config.digest(), "shape": name, "variant": variant})
+
+    def mesh(self, name: str):
+        """The normalised (and, where configured, subdivided) GT mesh of a shape."""
+        self.generate(name)
+        return read_mesh(self._shape_dir(name) / "mesh.ply")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from tqdm import tqdm
+
+    ap = argparse.ArgumentParser(prog="python -m adafit.data.benchmark", description="Generate the mesh benchmark (cached).")
+    ap.add_argument("--split", choices=("train", "test", "all"), default="all")
+    args = ap.parse_args(argv)
+    try:
+        bench = Benchmark()
+        splits = SPLITS if args.split == "all" else (args.split,)
+        names = [n for s in splits for n in bench.names(s)]
+        t0 = time.perf_counter()
+        spent = 0.0
+        for n in tqdm(names, desc="benchmark", unit="shape"):
+            spent += bench.generate(n)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"benchmark {bench.config.digest()} at {bench.dir}: {len(names)} shapes, "
+          f"generated in {spent:.1f} s (this call {time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,176 @@
+"""Reading and writing point clouds and meshes: PCPNet's text formats (``.xyz``, ``.normals``,
+``.curv``, ``.pidx``) and common files (PLY, PCD, OBJ, OFF, STL) through Open3D and trimesh.
+Writes are atomic: a temporary file in the same directory, then a rename."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+MESH_SUFFIXES = (".obj", ".off", ".stl", ".ply", ".glb", ".gltf")
+CLOUD_SUFFIXES = (".xyz", ".ply", ".pcd", ".pts", ".npy")
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike):
+    """Yield a temporary path beside ``path``; on success it is renamed onto ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _read_table(path: str | os.PathLike, ncols: int, dtype=np.float64, what: str = "values") -> np.ndarray:
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: expected a readable file, got none")
+    try:
+        arr = np.loadtxt(path, dtype=dtype, ndmin=2, comments="#")
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: expected {ncols} {what} per line, could not parse it ({exc})") from None
+    if arr.size == 0:
+        raise ValueError(f"{path}: expected at least one line of {what}, got an empty file")
+    if arr.shape[1] != ncols:
+        raise ValueError(f"{path}: expected {ncols} {what} per line, got {arr.shape[1]}")
+    if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr).all():
+        raise ValueError(f"{path}: expected finite numbers, got {int((~np.isfinite(arr)).any(axis=1).sum())} bad lines")
+    return arr
+
+
+def read_xyz(path) -> np.ndarray:
+    """PCPNet ``.xyz``: (n, 3) float64 points."""
+    return _read_table(path, 3, what="coordinates")
+
+
+def read_normals(path) -> np.ndarray:
+    """PCPNet ``.normals``: (n, 3) float64, one normal per point."""
+    return _read_table(path, 3, what="normal components")
+
+
+def read_curv(path) -> np.ndarray:
+    """PCPNet ``.curv``: (n, 2) float64 principal curvatures."""
+    return _read_table(path, 2, what="curvatures")
+
+
+def read_pidx(path) -> np.ndarray:
+    """PCPNet ``.pidx``: (m,) int64 indices of the test points."""
+    arr = _read_table(path, 1, dtype=np.float64, what="index")[:, 0]
+    if (arr != np.round(arr)).any() or (arr < 0).any():
+        raise ValueError(f"{path}: expected non-negative integer indices, got other values")
+    return arr.astype(np.int64)
+
+
+def _write_table(path, arr: np.ndarray, fmt: str) -> None:
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, arr, fmt=fmt)
+
+
+def write_xyz(path, points: np.ndarray) -> None:
+    """Write (n, 3) points as PCPNet ``.xyz``."""
+    _write_table(path, np.asarray(points).reshape(-1, 3), "%.6f")
+
+
+def write_normals(path, normals: np.ndarray) -> None:
+    """Write (n, 3) normals as PCPNet ``.normals``."""
+    _write_table(path, np.asarray(normals).reshape(-1, 3), "%.6f")
+
+
+def write_curv(path, curv: np.ndarray) -> None:
+    """Write (n, 2) curvatures as PCPNet ``.curv``."""
+    _write_table(path, np.asarray(curv).reshape(-1, 2), "%.6f")
+
+
+def write_pidx(path, idx: np.ndarray) -> None:
+    """Write (m,) indices as PCPNet ``.pidx``."""
+    _write_table(path, np.asarray(idx, dtype=np.int64).reshape(-1, 1), "%d")
+
+
+def read_cloud(path) -> tuple[np.ndarray, np.ndarray | None]:
+    """Points and, where the file carries them, normals, from ``.xyz`` (with a sibling
+    ``.normals``), ``.ply``/``.pcd``/``.pts`` (Open3D), ``.npy`` or a mesh file (its vertices).
+
+    Returns (n, 3) float64 points and (n, 3) normals or None.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: expected an existing point-cloud file, got no such file")
+    suffix = path.suffix.lower()
+    if suffix == ".xyz":
+        pts = read_xyz(path)
+        nfile = path.with_suffix(".normals")
+        nrm = read_normals(nfile) if nfile.is_file() else None
+        if nrm is not None and len(nrm) != len(pts):
+            raise ValueError(f"{nfile}: expected {len(pts)} normals (one per point of {path.name}), got {len(nrm)}")
+        return pts, nrm
+    if suffix == ".npy":
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except ValueError as exc:
+            raise ValueError(f"{path}: expected a numeric .npy array, could not read it ({exc})") from None
+        if arr.ndim != 2 or arr.shape[1] not in (3, 6):
+            raise ValueError(f"{path}: expected an (N, 3) or (N, 6) array, got shape {arr.shape}")
+        return arr[:, :3].astype(np.float64), (arr[:, 3:].astype(np.float64) if arr.shape[1] == 6 else None)
+    if suffix in (".ply", ".pcd", ".pts"):
+        import open3d as o3d
+
+        pcd = o3d.io.read_point_cloud(str(path))
+        if len(pcd.points) == 0:
+            if suffix == ".ply":
+                mesh = read_mesh(path)
+                return np.asarray(mesh.vertices, dtype=np.float64), None
+            raise ValueError(f"{path}: expected points, got none (empty or malformed file)")
+        nrm = np.asarray(pcd.normals, dtype=np.float64) if pcd.has_normals() else None
+        return np.asarray(pcd.points, dtype=np.float64), nrm
+    if suffix in MESH_SUFFIXES:
+        mesh = read_mesh(path)
+        return np.asarray(mesh.vertices, dtype=np.float64), None
+    raise ValueError(f"{path}: expected a cloud file ({', '.join(CLOUD_SUFFIXES)}) or a mesh, got suffix {suffix!r}")
+
+
+def read_mesh(path):
+    """A triangle mesh (``trimesh.Trimesh``) from OBJ/OFF/STL/PLY/...; ``ValueError`` if it has no faces."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: expected an existing mesh file, got no such file")
+    try:
+        mesh = trimesh.load(path, force="mesh", process=True)
+    except Exception as exc:  # trimesh raises many types for malformed files
+        raise ValueError(f"{path}: expected a readable mesh, trimesh could not load it ({type(exc).__name__}: {exc})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"{path}: expected a triangle mesh with faces, got none")
+    if not np.isfinite(mesh.vertices).all():
+        raise ValueError(f"{path}: expected finite vertex coordinates, got non-finite ones")
+    return mesh
+
+
+def write_cloud(path, points: np.ndarray, normals: np.ndarray | None = None) -> None:
+    """Write points (and normals) as PLY/PCD (Open3D) or PCPNet ``.xyz`` (+ ``.normals``), atomically."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".xyz":
+        write_xyz(path, points)
+        if normals is not None:
+            write_normals(path.with_suffix(".normals"), normals)
+        return
+    if suffix not in (".ply", ".pcd"):
+        raise ValueError(f"{path}: expected a .ply, .pcd or .xyz output path, got suffix {suffix!r}")
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    if normals is not None:
+        pcd.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
+    with atomic_path(path) as tmp:
+        if not o3d.io.write_point_cloud(str(tmp), pcd):
+            raise ValueError(f"{path}: Open3D could not write the cloud")

@@ -1,0 +1,40 @@
+"""k-nearest-neighbour search over a cloud (exact, KD-tree)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+class KNN(NamedTuple):
+    """Result of :func:`knn_points`.
+
+    dists : (m, k) float64, ascending along each row
+    idx : (m, k) int64 indices into the cloud
+    """
+
+    dists: np.ndarray
+    idx: np.ndarray
+
+
+def knn_points(points: np.ndarray, queries: np.ndarray, k: int, *, tree: cKDTree | None = None, workers: int = -1) -> KNN:
+    """The ``k`` nearest cloud points of each query, nearest first (a query in the cloud finds itself).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    queries : (m, 3) float
+    k : number of neighbours, 1 <= k <= n
+    tree : a KD-tree already built on ``points``
+    workers : threads for the query (-1: all)
+    """
+    n = len(points)
+    if not 1 <= k <= n:
+        raise ValueError(f"knn_points: expected 1 <= k <= number of points ({n}), got k={k}")
+    tree = cKDTree(points) if tree is None else tree
+    dists, idx = tree.query(queries, k=k, workers=workers)
+    if k == 1:
+        dists, idx = dists[:, None], idx[:, None]
+    return KNN(np.asarray(dists, dtype=np.float64), np.asarray(idx, dtype=np.int64))

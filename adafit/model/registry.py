@@ -1,0 +1,29 @@
+"""Trained models shipped with the package, by name."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
+
+
+def available_models() -> list[str]:
+    """Names of the shipped checkpoints (``<name>.pt`` under ``adafit/checkpoints``)."""
+    if not CHECKPOINT_DIR.is_dir():
+        return []
+    return sorted(p.stem for p in CHECKPOINT_DIR.glob("*.pt"))
+
+
+def resolve_checkpoint(model: str) -> Path:
+    """Path of a shipped model name or an existing checkpoint file; ``ValueError`` otherwise."""
+    p = Path(model)
+    if p.suffix == ".pt" and p.is_file():
+        return p
+    cand = CHECKPOINT_DIR / f"{model}.pt"
+    if cand.is_file():
+        return cand
+    known = ", ".join(available_models()) or "none shipped yet"
+    raise ValueError(
+        f"unknown normal estimator {model!r}: expected one of pca, jet, open3d, cgal-jet, cgal-pca, cgal-vcm, "
+        f"a trained model ({known}) or a path to a .pt checkpoint"
+    )

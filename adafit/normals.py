@@ -1,0 +1,108 @@
+"""One interface for every normal estimator: ``estimate_normals(points, method, k=...)``."""
+
+from __future__ import annotations
+
+import logging
+from typing import Callable
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from adafit.baselines import cgal_available, cgal_normals, jet_patch_normals, open3d_normals, pca_patch_normals
+from adafit.geometry.patches import extract_patches
+from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
+
+log = logging.getLogger(__name__)
+
+#: Neighbourhood sizes used when ``k`` is not given (chosen on the train split, see results/baselines.md).
+DEFAULT_K = {"pca": 128, "jet": 256, "open3d": 128, "cgal-jet": 128, "cgal-pca": 128, "cgal-vcm": 128}
+
+CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
+
+Progress = Callable[[int], None]
+
+
+def available_methods() -> list[str]:
+    """Names accepted by :func:`estimate_normals` on this machine (CGAL ones only where it is installed)."""
+    from adafit.model.registry import available_models
+
+    names = [m for m in CLASSICAL if not m.startswith("cgal") or cgal_available()]
+    return names + available_models()
+
+
+def estimate_normals(
+    points,
+    method: str = "pca",
+    *,
+    k: int | None = None,
+    query=None,
+    order: int = 3,
+    batch_size: int = 2048,
+    device: str = "auto",
+    progress: Progress | None = None,
+) -> np.ndarray:
+    """Unoriented unit normals of a point cloud.
+
+    Parameters
+    ----------
+    points : (n, 3) float, finite, without duplicates
+    method : ``pca``, ``jet``, ``open3d``, ``cgal-jet``, ``cgal-pca``, ``cgal-vcm``, a trained
+        AdaFit model name (``adafit-lite``, ``adafit``) or a checkpoint path
+    k : neighbourhood size (classical methods; AdaFit models use their trained size)
+    query : (m,) int indices of the points whose normals are wanted; all points when None
+    order : jet order for ``jet``
+    batch_size : patches per batch
+    device : torch device for AdaFit models (``auto``: CUDA when present)
+    progress : called with the number of normals finished since the last call
+
+    Returns
+    -------
+    (m, 3) float64 unit normals (m = n without ``query``)
+    """
+    if not isinstance(method, str):
+        raise ValueError(f"estimate_normals: expected a method name, got {type(method).__name__}")
+    if method not in CLASSICAL:
+        from adafit.model.inference import estimate_normals_adafit
+
+        return estimate_normals_adafit(points, method, query=query, batch_size=batch_size, device=device, progress=progress)
+    k = DEFAULT_K[method] if k is None else k
+    if not isinstance(k, (int, np.integer)) or k < 3:
+        raise ValueError(f"estimate_normals: expected an integer neighbourhood size k >= 3, got {k!r}")
+    pts = as_points(points, min_points=k)
+    check_no_duplicates(pts)
+    idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
+    if method in ("open3d", "cgal-jet", "cgal-pca", "cgal-vcm"):
+        if method == "open3d":
+            out = open3d_normals(pts, int(k))
+        else:
+            out = cgal_normals(pts, int(k), variant=method.split("-", 1)[1])
+        out = out[idx]
+        _check_result(out, method)
+        if progress is not None:
+            progress(len(idx))
+        return out
+    tree = cKDTree(pts)
+    out = np.empty((len(idx), 3))
+    for start in range(0, len(idx), batch_size):
+        sl = slice(start, start + batch_size)
+        patches = extract_patches(pts, idx[sl], int(k), tree=tree)
+        if method == "pca":
+            nrm = pca_patch_normals(patches.points)
+        else:
+            nrm = jet_patch_normals(patches.points, order=order)
+        out[sl] = nrm.numpy()
+        if progress is not None:
+            progress(len(idx[sl]))
+    _check_result(out, method)
+    return out
+
+
+def _check_result(normals: np.ndarray, method: str) -> None:
+    norm = np.linalg.norm(normals, axis=1)
+    bad = ~np.isfinite(norm) | (np.abs(norm - 1) > 1e-6)
+    if bad.any():
+        raise ValueError(
+            f"estimate_normals: {method} failed on {int(bad.sum())} point(s) (non-finite or zero normal), "
+            f"first at query position {int(np.flatnonzero(bad)[0])}; the neighbourhood there is degenerate"
+        )

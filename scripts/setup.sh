@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Installs what this project needs and is missing: the system library Open3D links
+# against (libusb-1.0-0) and the Python package with its dependencies.
+# Idempotent: a second run only checks.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+have_libusb() { ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; }
+
+if ! have_libusb; then
+  echo "setup: Open3D needs the system library libusb-1.0-0; installing it with apt-get" >&2
+  if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+    apt-get update -qq >/dev/null
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 libgomp1 >/dev/null
+  elif command -v sudo >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+    sudo apt-get update -qq >/dev/null
+    sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 libgomp1 >/dev/null
+  else
+    echo "setup: cannot install libusb-1.0-0 here (no apt-get or no root); install it with your" >&2
+    echo "       system's package manager, then run this again." >&2
+    exit 1
+  fi
+  have_libusb || { echo "setup: libusb-1.0-0 is still missing after apt-get" >&2; exit 1; }
+fi
+
+stamp=.setup-stamp
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+  echo "setup: installing the Python package and its dependencies (pip)" >&2
+  python -m pip install -q -e ".[test]"
+  # The CGAL baselines are optional: a machine where the wheel does not install still works.
+  python -m pip install -q "cgal>=6.0" >/dev/null 2>&1 \
+    || echo "setup: the optional 'cgal' package did not install; CGAL baselines will be skipped" >&2
+  touch "$stamp"
+fi
+python -c "import open3d, torch, trimesh" \
+  || { echo "setup: the Python dependencies do not import; see the error above" >&2; exit 1; }
