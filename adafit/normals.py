@@ -63,7 +63,7 @@ def estimate_normals(
     if not isinstance(method, str):
         raise ValueError(f"estimate_normals: expected a method name, got {type(method).__name__}")
     if method not in CLASSICAL:
-        from adafit.model.inference import estimate_normals_adafit
+        from adafit.inference import estimate_normals_adafit
 
         return estimate_normals_adafit(points, method, query=query, batch_size=batch_size, device=device, progress=progress)
     k = DEFAULT_K[method] if k is None else k
@@ -72,21 +72,27 @@ def estimate_normals(
     pts = as_points(points, min_points=k)
     check_no_duplicates(pts)
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
-    if method in ("open3d", "cgal-jet", "cgal-pca", "cgal-vcm"):
+    tree = cKDTree(pts)
+    if method in ("pca", "jet"):
+        out = _over_patches(pts, idx, int(k), tree, batch_size, progress, method=method, order=order)
+    else:
+        # Whole-cloud libraries return arbitrary vectors on degenerate neighbourhoods: check ours first.
+        _over_patches(pts, idx, int(k), tree, batch_size, None, method="pca", order=order)
         if method == "open3d":
-            out = open3d_normals(pts, int(k))
+            out = open3d_normals(pts, int(k))[idx]
         else:
-            out = cgal_normals(pts, int(k), variant=method.split("-", 1)[1])
-        out = out[idx]
-        _check_result(out, method)
+            out = cgal_normals(pts, int(k), variant=method.split("-", 1)[1])[idx]
         if progress is not None:
             progress(len(idx))
-        return out
-    tree = cKDTree(pts)
+    _check_result(out, method)
+    return out
+
+
+def _over_patches(pts, idx, k, tree, batch_size, progress, *, method: str, order: int) -> np.ndarray:
     out = np.empty((len(idx), 3))
     for start in range(0, len(idx), batch_size):
         sl = slice(start, start + batch_size)
-        patches = extract_patches(pts, idx[sl], int(k), tree=tree)
+        patches = extract_patches(pts, idx[sl], k, tree=tree)
         if method == "pca":
             nrm = pca_patch_normals(patches.points)
         else:
@@ -94,7 +100,6 @@ def estimate_normals(
         out[sl] = nrm.numpy()
         if progress is not None:
             progress(len(idx[sl]))
-    _check_result(out, method)
     return out
 
 

@@ -34,6 +34,9 @@ def _read_table(path: str | os.PathLike, ncols: int, dtype=np.float64, what: str
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: expected a readable file, got none")
+    with open(path, "rb") as fh:
+        if not any(line.strip() and not line.lstrip().startswith(b"#") for line in fh):
+            raise ValueError(f"{path}: expected at least one line of {what}, got an empty file")
     try:
         arr = np.loadtxt(path, dtype=dtype, ndmin=2, comments="#")
     except (ValueError, UnicodeDecodeError) as exc:

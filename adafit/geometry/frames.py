@@ -74,3 +74,17 @@ def height_field_rotation(axes: torch.Tensor) -> torch.Tensor:
     """(B, 3, 3) rotation ``F`` with ``world = F @ local`` for the frame of :func:`to_height_field_frame`."""
     frame = torch.stack([axes[..., 2], axes[..., 1], axes[..., 0]], dim=-1)  # columns: t_big, t_mid, normal
     return frame * torch.det(frame)[:, None, None].sign()  # a rotation, not a reflection
+
+
+def orient_axes_by_first_moment(points: torch.Tensor, axes: torch.Tensor) -> torch.Tensor:
+    """Fix the sign ambiguity of PCA axes so that frames rotate with the cloud.
+
+    points : (B, N, 3) patches centred on their query point; axes : (B, 3, 3) columns from
+    :func:`pca_frames`. Each of the two principal axes (columns 1, 2) is flipped so that the
+    patch's mean lies on its positive side; column 0 becomes their cross product. Returns (B, 3, 3).
+    """
+    mean = points.mean(dim=1)  # (B, 3)
+    a1 = axes[..., 1] * torch.where((mean * axes[..., 1]).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(axes)
+    a2 = axes[..., 2] * torch.where((mean * axes[..., 2]).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(axes)
+    a0 = torch.linalg.cross(a1, a2, dim=-1)
+    return torch.stack([a0, a1, a2], dim=-1)

@@ -1,0 +1,64 @@
+"""AdaFit inference: normals of a whole cloud or of query points from a trained checkpoint."""
+
+from __future__ import annotations
+
+import logging
+from functools import lru_cache
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from adafit.geometry.patches import extract_patches
+from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
+from adafit.model.checkpoint import load_model
+from adafit.model.fit import adafit_forward
+from adafit.model.registry import resolve_checkpoint
+
+log = logging.getLogger(__name__)
+
+
+def resolve_device(device: str) -> torch.device:
+    """``auto`` -> CUDA when available, else CPU; other names are checked."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device: expected an available device, got {device!r} (no CUDA here)")
+    try:
+        return torch.device(device)
+    except RuntimeError:
+        raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda[:n]', got {device!r}") from None
+
+
+@lru_cache(maxsize=4)
+def _cached_model(path: str, mtime: float, device: str):
+    return load_model(path, device=device)
+
+
+def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, batch_size: int = 1024,
+                            device: str = "auto", progress=None) -> np.ndarray:
+    """AdaFit normals: (n, 3) points -> (m, 3) unit normals at ``query`` (all points if None).
+
+    The cloud needs at least as many points as the model's input patch (``scales[0]``).
+    """
+    path = resolve_checkpoint(model)
+    dev = resolve_device(device)
+    net, cfg, _ = _cached_model(str(path), path.stat().st_mtime, str(dev))
+    k = cfg.model.scales[0]
+    pts = as_points(points, min_points=k)
+    check_no_duplicates(pts)
+    idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
+    tree = cKDTree(pts)
+    out = np.empty((len(idx), 3))
+    with torch.inference_mode():
+        for s in range(0, len(idx), batch_size):
+            sl = slice(s, s + batch_size)
+            p = extract_patches(pts, idx[sl], k, tree=tree, dtype=torch.float32).points.to(dev)
+            res = adafit_forward(net, p, check=True)
+            out[sl] = res.normals.double().cpu().numpy()
+            if progress is not None:
+                progress(len(idx[sl]))
+    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    if not np.isfinite(out).all():
+        raise ValueError(f"estimate_normals: {model} produced non-finite normals")
+    return out

@@ -1,0 +1,150 @@
+"""Typed configuration of the AdaFit model and its training, with YAML presets in ``configs/``."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from adafit.data.root import PROJECT_ROOT
+
+
+@dataclass
+class ModelConfig:
+    """The network and the fit it drives."""
+
+    scales: tuple = (512, 192, 64)
+    """Neighbourhood sizes of the cascade, largest first: the first is the input patch, the last
+    the points the jet is fitted to. With ``use_csa`` off only the last is used."""
+    point_dims: tuple = (64, 64, 128)
+    """Widths of the per-point MLP applied to every input point."""
+    csa_dim: int = 128
+    """Width of the Cascaded Scale Aggregation layers (pooled vectors and per-point features)."""
+    head_dims: tuple = (128, 64)
+    """Hidden widths of the per-point head predicting weight and offset."""
+    jet_order: int = 3
+    """Order of the weighted least-squares jet."""
+    use_offsets: bool = True
+    """Predict per-point offsets (AdaFit); off reduces the model to weights only (DeepFit-like)."""
+    use_csa: bool = True
+    """Cascaded Scale Aggregation; off: a single-scale network on the last scale."""
+    use_point_stn: bool = False
+    """Quaternion spatial transformer on the input points."""
+    use_feature_stn: bool = False
+    """Feature transformer after the first per-point layers."""
+    weight_eps: float = 1e-3
+    """Added to the sigmoid weights so that no weight is exactly zero."""
+
+
+@dataclass
+class LossConfig:
+    """Weights of the loss terms (DeepFit's loss, which AdaFit follows)."""
+
+    consistency: float = 0.25
+    """Weighted sine error of the jet's normals at the fitted points against their GT normals."""
+    weight_reg: float = 0.05
+    """Regulariser -log(w) averaged over the fitted points."""
+    offset_reg: float = 0.1
+    """Mean squared offset length (in units of the patch radius)."""
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation and data of a training run."""
+
+    epochs: int = 60
+    """Passes over the training clouds."""
+    patches_per_cloud: int = 500
+    """Random patches drawn from each training cloud per epoch."""
+    batch_size: int = 128
+    lr: float = 5e-4
+    """Adam learning rate (cosine-annealed to ``lr_min``)."""
+    lr_min: float = 2e-5
+    weight_decay: float = 0.0
+    seed: int = 0
+    variants: tuple = ("none", "low", "med", "high")
+    """Benchmark variants of every train mesh used for training."""
+    val_per_cloud: int = 40
+    """Held-out validation patches per training cloud, centred on its benchmark test indices
+    (never drawn for training)."""
+    max_minutes: float = 0.0
+    """Stop after this wall time (minutes) at an epoch boundary; 0 for no limit."""
+    threads: int = 2
+    """torch CPU threads."""
+
+
+@dataclass
+class AdaFitConfig:
+    """A full preset: model, loss and training."""
+
+    name: str = "adafit-lite"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, raw: dict, *, where: str = "config") -> "AdaFitConfig":
+        return _build(cls, raw or {}, where)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> "AdaFitConfig":
+        path = resolve_config(path)
+        return cls.from_dict(yaml.safe_load(path.read_text()) or {}, where=str(path))
+
+    def override(self, assignments: list[str]) -> "AdaFitConfig":
+        """A copy with dotted ``key=value`` overrides applied, e.g. ``train.epochs=5``."""
+        raw = self.to_dict()
+        for a in assignments:
+            if "=" not in a:
+                raise ValueError(f"override: expected key=value, got {a!r}")
+            key, val = a.split("=", 1)
+            node = raw
+            parts = key.split(".")
+            for p in parts[:-1]:
+                if not isinstance(node.get(p), dict):
+                    raise ValueError(f"override: unknown setting {key!r}")
+                node = node[p]
+            if parts[-1] not in node:
+                raise ValueError(f"override: unknown setting {key!r}")
+            node[parts[-1]] = yaml.safe_load(val)
+        return AdaFitConfig.from_dict(raw, where="overrides")
+
+
+def resolve_config(path: str | Path) -> Path:
+    """A preset name (``adafit-lite``) or a YAML path -> an existing file."""
+    p = Path(path)
+    for cand in (p, PROJECT_ROOT / "configs" / f"{path}.yaml", PROJECT_ROOT / "configs" / p.name):
+        if cand.is_file():
+            return cand
+    raise ValueError(f"config: expected a preset name under configs/ or a YAML file, got {str(path)!r} (not found)")
+
+
+def _build(cls, raw: Any, where: str):
+    if not isinstance(raw, dict):
+        raise ValueError(f"{where}: expected a mapping for {cls.__name__}, got {type(raw).__name__}")
+    known = {f.name: f for f in fields(cls)}
+    extra = set(raw) - set(known)
+    if extra:
+        raise ValueError(f"{where}: unknown setting(s) {sorted(extra)} in {cls.__name__}; expected some of {sorted(known)}")
+    kwargs = {}
+    defaults = cls()
+    for name, val in raw.items():
+        default = getattr(defaults, name)
+        if is_dataclass(default):
+            kwargs[name] = _build(type(default), val, f"{where}.{name}")
+        elif isinstance(default, tuple):
+            kwargs[name] = tuple(val)
+        elif isinstance(default, bool):
+            if not isinstance(val, bool):
+                raise ValueError(f"{where}: {name}: expected true/false, got {val!r}")
+            kwargs[name] = val
+        elif isinstance(default, (int, float)) and not isinstance(val, (int, float)):
+            raise ValueError(f"{where}: {name}: expected a number, got {val!r}")
+        else:
+            kwargs[name] = type(default)(val) if isinstance(default, (int, float, str)) else val
+    return cls(**kwargs)

@@ -1,0 +1,168 @@
+"""The AdaFit network: per-neighbour weights and offsets from a multi-scale patch.
+
+The module only predicts; frames, the jet fit and normals are the pure functions of
+:mod:`adafit.geometry`, composed in :mod:`adafit.model.fit`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from adafit.model.config import ModelConfig
+
+
+class SharedMLP(nn.Module):
+    """Linear + BatchNorm + ReLU layers applied to the last dimension of (B, N, C) features.
+
+    With ``context_dim`` the first layer also takes a per-patch vector (B, context_dim), exactly as
+    if it were concatenated to every point's features, but without materialising the concatenation.
+    """
+
+    def __init__(self, dims: tuple, *, last_activation: bool = True, context_dim: int = 0):
+        super().__init__()
+        self.context = nn.Linear(context_dim, dims[1], bias=False) if context_dim else None
+        layers = []
+        for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+            last = i == len(dims) - 2
+            layers.append(nn.Linear(a, b))
+            if not last or last_activation:
+                layers += [nn.BatchNorm1d(b), nn.ReLU(inplace=True)]
+        self.layers = nn.ModuleList(layers)
+
+    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        shape = x.shape
+        x = self.layers[0](x)
+        if self.context is not None:
+            x = x + self.context(context).unsqueeze(-2)
+        x = x.reshape(-1, x.shape[-1])
+        for layer in self.layers[1:]:
+            x = layer(x)
+        return x.reshape(*shape[:-1], x.shape[-1])
+
+
+class QuaternionSTN(nn.Module):
+    """PointNet predicting a rotation (as a unit quaternion, identity-initialised) for its input."""
+
+    def __init__(self, dim_in: int = 3, width: int = 64):
+        super().__init__()
+        self.feat = SharedMLP((dim_in, width, 2 * width))
+        self.fc = nn.Sequential(nn.Linear(2 * width, width), nn.ReLU(inplace=True), nn.Linear(width, 4))
+        nn.init.zeros_(self.fc[-1].weight)
+        nn.init.zeros_(self.fc[-1].bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x : (B, N, 3) -> (B, 3, 3) rotation matrices."""
+        q = self.fc(self.feat(x).amax(dim=1)) + x.new_tensor([1.0, 0.0, 0.0, 0.0])
+        return quaternion_to_matrix(q / q.norm(dim=-1, keepdim=True))
+
+
+class FeatureSTN(nn.Module):
+    """PointNet predicting a (C, C) feature transform, identity-initialised."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.dim = dim
+        self.feat = SharedMLP((dim, dim, 2 * dim))
+        self.fc = nn.Linear(2 * dim, dim * dim)
+        nn.init.zeros_(self.fc.weight)
+        nn.init.zeros_(self.fc.bias)
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        """f : (B, N, C) -> (B, C, C)."""
+        m = self.fc(self.feat(f).amax(dim=1)).view(-1, self.dim, self.dim)
+        return m + torch.eye(self.dim, dtype=f.dtype, device=f.device)
+
+
+def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """Unit quaternions (B, 4) as (w, x, y, z) -> rotation matrices (B, 3, 3)."""
+    w, x, y, z = q.unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).view(-1, 3, 3)
+
+
+class Prediction(NamedTuple):
+    """What the network predicts for a batch of patches.
+
+    weights : (B, S) positive weights of the S = ``scales[-1]`` nearest points
+    offsets : (B, S, 3) offsets of those points (row 0, the query point, is zero)
+    rotation : (B, 3, 3) the input transformer's rotation (identity when it is off)
+    feature_transform : (B, C, C) or None
+    """
+
+    weights: torch.Tensor
+    offsets: torch.Tensor
+    rotation: torch.Tensor
+    feature_transform: torch.Tensor | None
+
+
+class AdaFitNet(nn.Module):
+    """Per-point MLP, two Cascaded Scale Aggregation layers, a global feature and a weight/offset head."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        if len(cfg.scales) < 1 or list(cfg.scales) != sorted(cfg.scales, reverse=True):
+            raise ValueError(f"model scales: expected decreasing neighbourhood sizes, got {cfg.scales}")
+        self.cfg = cfg
+        d = cfg.csa_dim
+        self.point_stn = QuaternionSTN() if cfg.use_point_stn else None
+        self.mlp1 = SharedMLP((3,) + tuple(cfg.point_dims[:1]))
+        self.feature_stn = FeatureSTN(cfg.point_dims[0]) if cfg.use_feature_stn else None
+        self.mlp2 = SharedMLP(tuple(cfg.point_dims))
+        c = cfg.point_dims[-1]
+        n_csa = len(cfg.scales) - 1 if cfg.use_csa else 0
+        self.csa_pool = nn.ModuleList()
+        self.csa_point = nn.ModuleList()
+        for i in range(n_csa):
+            self.csa_pool.append(SharedMLP((c, d)))
+            self.csa_point.append(SharedMLP((c, d), context_dim=d * (i + 1)))
+            c = d
+        self.global_mlp = SharedMLP((c, d))
+        self.head = SharedMLP(
+            (c,) + tuple(cfg.head_dims) + (4 if cfg.use_offsets else 1,), last_activation=False, context_dim=d * (1 + n_csa)
+        )
+        nn.init.zeros_(self.head.layers[-1].weight)
+        nn.init.zeros_(self.head.layers[-1].bias)
+
+    def forward(self, x: torch.Tensor) -> Prediction:
+        """x : (B, K, 3) patches in their PCA frame, nearest first, K = ``scales[0]``."""
+        cfg = self.cfg
+        b, k, _ = x.shape
+        if k != cfg.scales[0]:
+            raise ValueError(f"AdaFitNet: expected patches of {cfg.scales[0]} points, got {k}")
+        if not cfg.use_csa:
+            x = x[:, : cfg.scales[-1]]
+        rot = torch.eye(3, dtype=x.dtype, device=x.device).expand(b, 3, 3)
+        if self.point_stn is not None:
+            rot = self.point_stn(x)
+            x = x @ rot
+        f = self.mlp1(x)
+        ft = None
+        if self.feature_stn is not None:
+            ft = self.feature_stn(f)
+            f = f @ ft
+        f = self.mlp2(f)
+        pooled = []
+        for i, (pool, point) in enumerate(zip(self.csa_pool, self.csa_point)):
+            g = pool(f.amax(dim=1))  # (B, d): the current scale, pooled
+            pooled.append(g)
+            s_next = cfg.scales[i + 1]
+            f = point(f[:, :s_next], torch.cat(pooled, dim=-1))
+        s = f.shape[1]
+        g = self.global_mlp(f.amax(dim=1))
+        out = self.head(f, torch.cat([g] + pooled, dim=-1))
+        weights = torch.sigmoid(out[..., 0]) + cfg.weight_eps
+        if cfg.use_offsets:
+            offsets = out[..., 1:4].clone()
+            offsets[:, 0] = 0.0
+        else:
+            offsets = torch.zeros(b, s, 3, dtype=x.dtype, device=x.device)
+        return Prediction(weights, offsets, rot, ft)

@@ -1,0 +1,1 @@
+"""Training AdaFit: patch sampling from the benchmark, the loss, the resumable loop."""

@@ -1,0 +1,86 @@
+"""Random training patches from the benchmark's training clouds."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from adafit.data.shape import Shape
+
+
+class PatchBatch(NamedTuple):
+    """A batch of training patches.
+
+    patches : (B, K, 3) float32, centred on the query, divided by the patch radius, nearest first
+    normals : (B, 3) GT normal of each query
+    neighbour_normals : (B, K, 3) GT normals of the patch points
+    cloud : (B,) int index of the source cloud
+    """
+
+    patches: torch.Tensor
+    normals: torch.Tensor
+    neighbour_normals: torch.Tensor
+    cloud: np.ndarray
+
+
+class PatchSampler:
+    """Draws kNN patches of ``k`` points from a list of shapes with GT normals.
+
+    Each shape's ``test_idx`` is held out: training centres never come from it, validation
+    patches (:meth:`validation`) only from it.
+    """
+
+    def __init__(self, shapes: list[Shape], k: int, *, seed: int = 0):
+        if not shapes:
+            raise ValueError("PatchSampler: expected at least one training shape, got none")
+        for s in shapes:
+            if s.normals is None:
+                raise ValueError(f"PatchSampler: shape {s.name} has no GT normals")
+            if len(s.points) < k:
+                raise ValueError(f"PatchSampler: shape {s.name} has {len(s.points)} points, fewer than k={k}")
+        self.shapes = shapes
+        self.k = k
+        self.trees = [cKDTree(s.points) for s in shapes]
+        self.train_idx = []
+        for s in shapes:
+            allowed = np.ones(len(s.points), dtype=bool)
+            if s.test_idx is not None:
+                allowed[s.test_idx] = False
+            self.train_idx.append(np.flatnonzero(allowed))
+        self.rng = np.random.default_rng(seed)
+
+    def _gather(self, cloud: np.ndarray, centre: np.ndarray) -> PatchBatch:
+        b = len(cloud)
+        pts = np.empty((b, self.k, 3), dtype=np.float32)
+        nrm = np.empty((b, self.k, 3), dtype=np.float32)
+        qn = np.empty((b, 3), dtype=np.float32)
+        for c in np.unique(cloud):
+            sel = np.flatnonzero(cloud == c)
+            s = self.shapes[c]
+            q = s.points[centre[sel]]
+            d, idx = self.trees[c].query(q, k=self.k, workers=1)
+            local = s.points[idx] - q[:, None]
+            pts[sel] = local / np.maximum(d[:, -1], 1e-12)[:, None, None]
+            nrm[sel] = s.normals[idx]
+            qn[sel] = s.normals[centre[sel]]
+        return PatchBatch(torch.from_numpy(pts), torch.from_numpy(qn), torch.from_numpy(nrm), cloud)
+
+    def batch(self, size: int) -> PatchBatch:
+        """``size`` random patches, clouds drawn uniformly, centres uniformly among training points."""
+        cloud = self.rng.integers(len(self.shapes), size=size)
+        centre = np.array([self.train_idx[c][self.rng.integers(len(self.train_idx[c]))] for c in cloud])
+        return self._gather(cloud, centre)
+
+    def validation(self, per_cloud: int, *, seed: int = 12345) -> PatchBatch:
+        """A fixed set of ``per_cloud`` held-out patches per cloud (from its ``test_idx``)."""
+        rng = np.random.default_rng(seed)
+        clouds, centres = [], []
+        for c, s in enumerate(self.shapes):
+            pool = s.test_idx if s.test_idx is not None else np.arange(len(s.points))
+            pick = rng.choice(pool, size=min(per_cloud, len(pool)), replace=False)
+            clouds.append(np.full(len(pick), c))
+            centres.append(pick)
+        return self._gather(np.concatenate(clouds), np.concatenate(centres))

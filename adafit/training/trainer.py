@@ -1,0 +1,176 @@
+"""The resumable training loop. Library code: it logs and returns; the CLI shows progress."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from adafit.constants import JET_RCOND
+from adafit.data.benchmark import Benchmark
+from adafit.data.io import atomic_path
+from adafit.model.checkpoint import read_checkpoint, save_checkpoint
+from adafit.model.config import AdaFitConfig
+from adafit.model.fit import adafit_forward
+from adafit.model.network import AdaFitNet
+from adafit.training.loss import adafit_loss
+from adafit.training.sampler import PatchBatch, PatchSampler
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class EpochResult:
+    epoch: int
+    seconds: float
+    loss: float
+    normal_loss: float
+    val_rms_deg: dict
+    failed_solves: int
+
+
+def seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+
+
+def training_shapes(cfg: AdaFitConfig, bench: Benchmark | None = None):
+    """The benchmark's train clouds at the configured variants."""
+    bench = bench or Benchmark()
+    return [bench.load(n, v) for n in bench.names("train") for v in cfg.train.variants]
+
+
+def validate(net: AdaFitNet, val: PatchBatch, variants: list[str], batch_size: int = 512) -> dict:
+    """RMS unoriented angle error (degrees) on the validation patches, per variant and overall."""
+    net.eval()
+    errs = []
+    with torch.no_grad():
+        for s in range(0, len(val.patches), batch_size):
+            out = adafit_forward(net, val.patches[s : s + batch_size], check=False)
+            cos = (out.normals * val.normals[s : s + batch_size]).sum(-1).abs().clamp(max=1.0)
+            errs.append(torch.rad2deg(torch.acos(cos)))
+    net.train()
+    err = torch.cat(errs).numpy()
+    res = {"all": float(np.sqrt(np.mean(err**2)))}
+    var = np.asarray(variants)[val.cloud]
+    for v in dict.fromkeys(variants):
+        res[v] = float(np.sqrt(np.mean(err[var == v] ** 2)))
+    return res
+
+
+def train(
+    cfg: AdaFitConfig,
+    out_dir: str | Path,
+    *,
+    resume: bool = False,
+    on_batch: Callable[[int, int, float], None] | None = None,
+    on_epoch: Callable[[EpochResult], None] | None = None,
+) -> Path:
+    """Train ``cfg`` into ``out_dir`` (``last.pt``, ``best.pt``, ``log.jsonl``, ``val.png``).
+
+    With ``resume`` training continues from ``out_dir/last.pt`` (its config must equal ``cfg``'s
+    model config). ``on_batch(batch, n_batches, loss)`` and ``on_epoch(result)`` report progress.
+    Returns the path of the best checkpoint.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tc = cfg.train
+    torch.set_num_threads(tc.threads)
+    seed_everything(tc.seed)
+    net = AdaFitNet(cfg.model)
+    opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    start_epoch, best, history, wall = 0, math.inf, [], 0.0
+    if resume:
+        last = out / "last.pt"
+        ck = read_checkpoint(last)
+        if ck["config"]["model"] != cfg.to_dict()["model"]:
+            raise ValueError(f"--resume: {last} was trained with another model config; use a new output directory")
+        net.load_state_dict(ck["state_dict"])
+        opt.load_state_dict(ck["optimizer"])
+        start_epoch, best, history, wall = ck["epoch"], ck["best"], ck["history"], ck.get("wall_seconds", 0.0)
+        torch.set_rng_state(ck["torch_rng"])
+        log.info("resumed %s at epoch %d", last, start_epoch)
+    shapes = training_shapes(cfg)
+    variants = [s.meta["variant"] for s in shapes]
+    sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed + 1000 * start_epoch)
+    val = sampler.validation(tc.val_per_cloud)
+    n_batches = max(1, (tc.patches_per_cloud * len(shapes)) // tc.batch_size)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=tc.epochs * n_batches, eta_min=tc.lr_min)
+    for _ in range(start_epoch * n_batches):
+        sched.step()
+    t_run = time.perf_counter()
+    net.train()
+    for epoch in range(start_epoch, tc.epochs):
+        t0 = time.perf_counter()
+        tot = nl = 0.0
+        failed = 0
+        for bi in range(n_batches):
+            batch = sampler.batch(tc.batch_size)
+            o = adafit_forward(net, batch.patches, check=False)
+            ok = o.rcond > JET_RCOND
+            failed += int((~ok).sum())
+            s = o.weights.shape[1]
+            terms = adafit_loss(o.normals, batch.normals, o.neighbour_normals, batch.neighbour_normals[:, :s],
+                                o.weights, o.offsets, cfg.loss, mask=ok)
+            if not torch.isfinite(terms.total):
+                raise FloatingPointError(f"training diverged at epoch {epoch + 1}, batch {bi + 1} (loss {terms.total.item()})")
+            opt.zero_grad(set_to_none=True)
+            terms.total.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+            opt.step()
+            sched.step()
+            tot += terms.total.item()
+            nl += terms.normal.item()
+            if on_batch is not None:
+                on_batch(bi + 1, n_batches, terms.total.item())
+        if failed:
+            log.warning("epoch %d: %d patches had an ill-conditioned jet solve and were left out of the loss", epoch + 1, failed)
+        vres = validate(net, val, variants)
+        dt = time.perf_counter() - t0
+        wall += dt
+        res = EpochResult(epoch + 1, dt, tot / n_batches, nl / n_batches, vres, failed)
+        history.append(res.__dict__)
+        extra = {"epoch": epoch + 1, "best": min(best, vres["all"]), "history": history, "wall_seconds": wall,
+                 "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state()}
+        if vres["all"] < best:
+            best = vres["all"]
+            save_checkpoint(out / "best.pt", net, cfg, extra={k: extra[k] for k in ("epoch", "history", "wall_seconds")})
+        save_checkpoint(out / "last.pt", net, cfg, extra=extra)
+        with open(out / "log.jsonl", "a") as fh:
+            fh.write(json.dumps(res.__dict__) + "\n")
+        plot_validation(history, out / "val.png", title=cfg.name)
+        if on_epoch is not None:
+            on_epoch(res)
+        if tc.max_minutes and (time.perf_counter() - t_run) / 60 > tc.max_minutes:
+            log.info("stopping after %.1f min (train.max_minutes)", (time.perf_counter() - t_run) / 60)
+            break
+    return out / "best.pt"
+
+
+def plot_validation(history: list[dict], path: Path, *, title: str = "") -> None:
+    """Validation RMS angle error per epoch and variant, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    epochs = [h["epoch"] for h in history]
+    for key in history[0]["val_rms_deg"]:
+        ax.plot(epochs, [h["val_rms_deg"][key] for h in history], label=key, lw=2 if key == "all" else 1)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("validation RMS angle error (°)")
+    ax.set_title(f"{title}: held-out patches of the train meshes")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

@@ -1,0 +1,1 @@
+"""Metrics and reports: normal-angle errors in the PCPNet convention, surface distances, tables."""

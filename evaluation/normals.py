@@ -1,0 +1,160 @@
+"""Normal-estimation benchmark: ``python -m evaluation.normals --method jet --k 256 --split test``.
+
+Prints the six-column table (PCPNet convention) and writes Markdown, JSON, PGP curves and
+per-point error maps (PNG). Estimated normals are cached per method, k and benchmark cloud.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import logging
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from adafit.constants import TABLE_COLUMNS
+from adafit.data.benchmark import Benchmark
+from adafit.data.io import atomic_path
+from adafit.data.root import PROJECT_ROOT, cache_root
+from adafit.normals import CLASSICAL, estimate_normals
+from evaluation.metrics import angle_errors, rms
+from evaluation.report import NormalTable, plot_error_map
+
+log = logging.getLogger(__name__)
+
+
+def method_label(method: str, k: int | None) -> str:
+    return method if k is None else f"{method} (k={k})"
+
+
+def _method_key(method: str, k: int | None) -> str:
+    if method in CLASSICAL:
+        return f"{method}-k{k}"
+    from adafit.model.registry import resolve_checkpoint
+
+    path = resolve_checkpoint(method)
+    return f"{path.stem}-{hashlib.sha1(path.read_bytes()).hexdigest()[:10]}"
+
+
+def cached_normals(bench: Benchmark, shape: str, variant: str, method: str, k: int | None, *, progress=None) -> np.ndarray:
+    """Normals at the test indices of one benchmark cloud, computed once and cached."""
+    path = cache_root() / "normals" / bench.config.digest() / _method_key(method, k) / shape / f"{variant}.npy"
+    if path.is_file():
+        return np.load(path)
+    s = bench.load(shape, variant)
+    n = estimate_normals(s.points, method, k=k, query=s.test_idx, progress=progress)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, n.astype(np.float32))
+    return n
+
+
+def evaluate(
+    methods: list[tuple[str, int | None]],
+    split: str,
+    *,
+    variants: tuple = TABLE_COLUMNS,
+    shapes: list[str] | None = None,
+    bench: Benchmark | None = None,
+    on_job=None,
+    error_map_dir: Path | None = None,
+) -> NormalTable:
+    """The table of every (method, k) over the split's shapes and ``variants``.
+
+    ``on_job(label, shape, variant, seconds)`` is called after each cloud.
+    """
+    bench = bench or Benchmark()
+    shapes = shapes or bench.names(split)
+    table = NormalTable(columns=tuple(variants))
+    for method, k in methods:
+        label = method_label(method, k)
+        for shape in shapes:
+            for v in variants:
+                t0 = time.perf_counter()
+                n = cached_normals(bench, shape, v, method, k)
+                s = bench.load(shape, v)
+                err = angle_errors(n, s.normals[s.test_idx])
+                table.add(label, v, shape, rms(err), err)
+                if error_map_dir is not None:
+                    safe = label.replace(" ", "").replace("(", "_").replace(")", "").replace("=", "")
+                    plot_error_map(s.points[s.test_idx], err, error_map_dir / safe / f"{shape}_{v}.png",
+                                   title=f"{label}: {shape} / {v}, RMS {rms(err):.1f}°")
+                if on_job is not None:
+                    on_job(label, shape, v, time.perf_counter() - t0)
+    return table
+
+
+def machine_line() -> str:
+    import os
+
+    import torch
+
+    return (f"{platform.node() or 'machine'}: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+            f"Python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} threads)")
+
+
+def parse_methods(methods: list[str], ks: list[int] | None) -> list[tuple[str, int | None]]:
+    out = []
+    for m in methods:
+        if m in CLASSICAL:
+            from adafit.normals import DEFAULT_K
+
+            out += [(m, k) for k in (ks or [DEFAULT_K[m]])]
+        else:
+            out.append((m, None))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from tqdm import tqdm
+
+    ap = argparse.ArgumentParser(prog="python -m evaluation.normals", description=__doc__.splitlines()[0])
+    ap.add_argument("--method", nargs="+", default=["pca"], help="pca jet open3d cgal-jet ... or a trained model")
+    ap.add_argument("--k", nargs="+", type=int, default=None, help="neighbourhood size(s) of the classical methods")
+    ap.add_argument("--split", choices=("train", "test"), default="test")
+    ap.add_argument("--variants", nargs="+", choices=TABLE_COLUMNS, default=list(TABLE_COLUMNS))
+    ap.add_argument("--shapes", nargs="+", default=None, help="restrict to these benchmark shapes")
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "outputs" / "normals")
+    ap.add_argument("--name", default=None, help="file stem of the report (default from the methods)")
+    ap.add_argument("--error-maps", action="store_true", help="write a per-point error PNG per cloud")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    try:
+        bench = Benchmark()
+        methods = parse_methods(args.method, args.k)
+        shapes = args.shapes or bench.names(args.split)
+        for s in shapes:
+            if bench.split_of(s) != args.split:
+                raise ValueError(f"--shapes: {s!r} is in the {bench.split_of(s)} split, not {args.split}")
+        total = len(methods) * len(shapes) * len(args.variants)
+        bar = tqdm(total=total, unit="cloud", disable=args.quiet)
+
+        def on_job(label, shape, v, dt):
+            bar.set_postfix_str(f"{label} {shape}/{v}", refresh=False)
+            bar.update(1)
+
+        t0 = time.perf_counter()
+        table = evaluate(methods, args.split, variants=tuple(args.variants), shapes=shapes, bench=bench, on_job=on_job,
+                         error_map_dir=(args.out / "error_maps") if args.error_maps else None)
+        bar.close()
+        name = args.name or "_".join(m for m, _ in methods) + f"_{args.split}"
+        pre = (f"Command: `python -m evaluation.normals {' '.join(argv if argv is not None else sys.argv[1:])}`  \n"
+               f"Machine: {machine_line()}  \nBenchmark: {bench.config.digest()}, split {args.split}, "
+               f"{len(shapes)} shapes; RMS unoriented angle error (°) over 5,000 test points per shape, averaged over shapes. "
+               f"Wall time {time.perf_counter() - t0:.0f} s (cached normals are reused).\n\n")
+        files = table.write(args.out, name, title=f"Normal estimation, {args.split} split", preamble=pre)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(table.to_markdown())
+    print("wrote " + ", ".join(str(f) for f in files))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,147 @@
+"""PCA frames and the estimate_normals interface on spheres with known normals (as pytorch3d's
+test_points_normals: randomly scaled and moved), plus every bad input."""
+
+import numpy as np
+import pytest
+import torch
+
+from adafit import estimate_normals
+from adafit.baselines import cgal_available
+from adafit.geometry.frames import orient_axes_by_first_moment, pca_frames, to_height_field_frame
+from adafit.geometry.knn import knn_points
+from evaluation.metrics import angle_errors
+from tests.conftest import fibonacci_sphere, random_rotation
+
+
+def naive_knn(points, queries, k):
+    d = np.linalg.norm(queries[:, None] - points[None], axis=-1)
+    idx = np.argsort(d, axis=1, kind="stable")[:, :k]
+    return np.take_along_axis(d, idx, 1), idx
+
+
+def test_knn_matches_brute_force(rng):
+    pts = rng.normal(size=(300, 3))
+    q = rng.normal(size=(20, 3))
+    d, idx = knn_points(pts, q, 7)
+    d_ref, idx_ref = naive_knn(pts, q, 7)
+    np.testing.assert_allclose(d, d_ref, atol=1e-12)
+    np.testing.assert_array_equal(idx, idx_ref)
+    with pytest.raises(ValueError, match="k <= number of points"):
+        knn_points(pts, q, 301)
+
+
+def test_pca_frame_of_plane_and_naive_eigh(rng):
+    pts = rng.normal(size=(4, 50, 3)) * np.array([3.0, 1.0, 0.0])
+    rot = random_rotation(rng)
+    t = torch.from_numpy(pts @ rot.T)
+    frame = pca_frames(t)
+    n = frame.axes[..., 0].numpy()
+    assert angle_errors(n, np.repeat(rot[:, 2][None], 4, 0)).max() < 1e-6
+    # against numpy on the covariance
+    for b in range(4):
+        w, v = np.linalg.eigh(np.cov(t[b].numpy().T, bias=True))
+        np.testing.assert_allclose(frame.eigenvalues[b].numpy(), w, atol=1e-10)
+    assert np.allclose(torch.det(frame.axes).numpy(), 1.0)
+
+
+def test_degenerate_neighbourhoods_raise():
+    t = torch.linspace(0, 1, 20, dtype=torch.float64)
+    collinear = torch.stack([t, 2 * t, -t], -1)[None]
+    with pytest.raises(ValueError, match="degenerate"):
+        pca_frames(collinear)
+    with pytest.raises(ValueError, match="degenerate"):
+        pca_frames(torch.ones(1, 10, 3, dtype=torch.float64))
+
+
+def test_frames_rotate_with_the_patch(rng):
+    # sign-fixed frames are equivariant: a rotated patch has rotated axes, identical local coordinates
+    p = torch.from_numpy(rng.normal(size=(5, 64, 3)) * np.array([2.0, 1.0, 0.1]) + np.array([0.3, 0.2, 0.05]))
+    rot = torch.from_numpy(random_rotation(rng))
+    a1 = orient_axes_by_first_moment(p, pca_frames(p).axes)
+    a2 = orient_axes_by_first_moment(p @ rot.T, pca_frames(p @ rot.T).axes)
+    assert torch.allclose(rot @ a1, a2, atol=1e-8)
+    assert torch.allclose(to_height_field_frame(p, a1), to_height_field_frame(p @ rot.T, a2), atol=1e-8)
+
+
+METHODS = ["pca", "jet", "open3d"] + (["cgal-jet", "cgal-pca"] if cgal_available() else [])
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_sphere_normals_scaled_and_moved(method, rng):
+    radius = rng.uniform(0.1, 10.0)
+    centre = rng.normal(size=3) * 5
+    pts, nrm = fibonacci_sphere(4000, radius=radius, centre=centre, rng=rng)
+    est = estimate_normals(pts, method, k=20)
+    assert est.shape == pts.shape
+    np.testing.assert_allclose(np.linalg.norm(est, axis=1), 1.0, atol=1e-9)
+    err = angle_errors(est, nrm)
+    # PCA on a sphere with ~20 neighbours: a curvature bias of a few degrees at most; jets far less
+    limit = {"pca": 3.0, "open3d": 3.0, "cgal-pca": 3.0, "jet": 0.3, "cgal-jet": 0.5}[method]
+    assert err.max() < limit, (method, err.max())
+    if method == "jet":
+        assert err.mean() < 0.05
+
+
+def test_query_subset_equals_full_result(rng):
+    pts, _ = fibonacci_sphere(2000, rng=rng)
+    q = rng.choice(2000, size=50, replace=False)
+    for method in ("pca", "jet", "open3d"):
+        full = estimate_normals(pts, method, k=16)
+        sub = estimate_normals(pts, method, k=16, query=q)
+        np.testing.assert_allclose(sub, full[q], atol=1e-10)
+
+
+def test_progress_counts_every_point(rng):
+    pts, _ = fibonacci_sphere(1000, rng=rng)
+    seen = []
+    estimate_normals(pts, "pca", k=10, batch_size=128, progress=seen.append)
+    assert sum(seen) == 1000
+
+
+@pytest.mark.parametrize(
+    "points, match",
+    [
+        (np.zeros((0, 3)), "non-empty"),
+        (np.zeros((10, 2)), r"shape \(N, 3\)"),
+        (np.zeros(30), r"shape \(N, 3\)"),
+        ("not points", "array of numbers"),
+    ],
+)
+def test_bad_clouds_raise(points, match):
+    with pytest.raises(ValueError, match=match):
+        estimate_normals(points, "pca", k=5)
+
+
+def test_bad_values_raise(rng):
+    pts, _ = fibonacci_sphere(200, rng=rng)
+    bad = pts.copy()
+    bad[17, 1] = np.nan
+    with pytest.raises(ValueError, match="finite.*first at index 17"):
+        estimate_normals(bad, "pca", k=8)
+    bad[17, 1] = np.inf
+    with pytest.raises(ValueError, match="finite"):
+        estimate_normals(bad, "jet", k=12)
+    with pytest.raises(ValueError, match="at least 300 points, got 200"):
+        estimate_normals(pts, "pca", k=300)
+    dup = np.vstack([pts, pts[:3]])
+    with pytest.raises(ValueError, match="3 duplicate"):
+        estimate_normals(dup, "pca", k=8)
+    with pytest.raises(ValueError, match="k >= 3"):
+        estimate_normals(pts, "pca", k=2)
+    with pytest.raises(ValueError, match=r"indices in \[0, 200\)"):
+        estimate_normals(pts, "pca", k=8, query=np.array([0, 200]))
+    with pytest.raises(ValueError, match="integer indices"):
+        estimate_normals(pts, "pca", k=8, query=np.array([0.5]))
+    with pytest.raises(ValueError, match="unknown normal estimator 'nope'"):
+        estimate_normals(pts, "nope")
+
+
+def test_degenerate_cloud_raises_not_nan():
+    # points on a line: every neighbourhood is degenerate
+    t = np.linspace(0, 1, 100)
+    line = np.stack([t, 2 * t, 3 * t], 1)
+    for method in ("pca", "jet"):
+        with pytest.raises(ValueError, match="degenerate"):
+            estimate_normals(line, method, k=10)
+    with pytest.raises(ValueError, match="degenerate"):
+        estimate_normals(line, "open3d", k=10)

@@ -1,0 +1,41 @@
+"""Angle errors, RMS, PGP curves and the table layout against hand-computed values."""
+
+import numpy as np
+import pytest
+
+from evaluation.metrics import angle_errors, pgp_auc, pgp_curve, rms
+from evaluation.report import NormalTable
+
+
+def test_angle_errors_unoriented_and_oriented():
+    gt = np.array([[0, 0, 1.0], [0, 0, 1.0], [1, 0, 0.0]])
+    pred = np.array([[0, 0, -2.0], [0, 1, 1.0], [1, 1, 0.0]])
+    np.testing.assert_allclose(angle_errors(pred, gt), [0, 45, 45], atol=1e-9)
+    np.testing.assert_allclose(angle_errors(pred, gt, oriented=True), [180, 45, 45], atol=1e-9)
+    assert angle_errors(pred, gt).max() <= 90
+    with pytest.raises(ValueError, match="equal shape"):
+        angle_errors(pred[:2], gt)
+    with pytest.raises(ValueError, match="non-zero"):
+        angle_errors(np.zeros((3, 3)), gt)
+
+
+def test_rms_pgp_auc():
+    e = np.array([0.0, 3.0, 4.0, 90.0])
+    assert rms(e) == pytest.approx(np.sqrt((9 + 16 + 8100) / 4))
+    t = np.array([0.0, 3.0, 10.0, 90.0])
+    np.testing.assert_allclose(pgp_curve(e, t), [0.25, 0.5, 0.75, 1.0])
+    assert pgp_auc(pgp_curve(np.zeros(10))) == pytest.approx(1.0)
+    assert pgp_auc(pgp_curve(np.full(10, 90.0))) == pytest.approx(0.5 / 90)  # only the last threshold counts them
+    with pytest.raises(ValueError):
+        rms(np.array([]))
+
+
+def test_table_averages_shapes_then_columns():
+    t = NormalTable(columns=("none", "high"))
+    t.add("m", "none", "a", 2.0, np.array([2.0]))
+    t.add("m", "none", "b", 4.0, np.array([4.0]))
+    t.add("m", "high", "a", 10.0, np.array([10.0]))
+    assert t.value("m", "none") == 3.0 and t.average("m") == 6.5
+    md = t.to_markdown()
+    assert "| m | **3.00** | **10.00** | **6.50** |" in md
+    assert t.to_json()["methods"]["m"]["per_shape"]["none"] == {"a": 2.0, "b": 4.0}
