@@ -32,7 +32,8 @@ def resolve_device(device: str) -> torch.device:
 
 @lru_cache(maxsize=4)
 def _cached_model(path: str, mtime: float, device: str):
-    return load_model(path, device=device)
+    net, cfg, extra = load_model(path, device=device)
+    return net.fuse_batchnorm_(), cfg, extra
 
 
 def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, batch_size: int = 1024,
@@ -54,7 +55,7 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
         for s in range(0, len(idx), batch_size):
             sl = slice(s, s + batch_size)
             p = extract_patches(pts, idx[sl], k, tree=tree, dtype=torch.float32).points.to(dev)
-            res = adafit_forward(net, p, check=True)
+            res = adafit_forward(net, p, check=True, neighbour_normals=False)
             out[sl] = res.normals.double().cpu().numpy()
             if progress is not None:
                 progress(len(idx[sl]))

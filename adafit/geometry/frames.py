@@ -27,7 +27,8 @@ def weighted_covariance(points: torch.Tensor, weights: torch.Tensor | None = Non
     points : (B, N, 3); weights : (B, N) non-negative or None. Returns (B, 3, 3).
     """
     if weights is None:
-        weights = points.new_ones(points.shape[:2])
+        d = points - points.mean(dim=1, keepdim=True)
+        return d.transpose(1, 2) @ d / points.shape[1]
     w = weights / weights.sum(dim=1, keepdim=True)
     centroid = (w[..., None] * points).sum(dim=1, keepdim=True)
     d = points - centroid

@@ -21,7 +21,7 @@ class AdaFitOutput(NamedTuple):
     weights : (B, S) fit weights of the S nearest points
     offsets : (B, S, 3) their offsets, in the PCA frame (units of the patch radius)
     fitted : (B, S, 3) the moved points the jet was fitted to, in the PCA frame
-    neighbour_normals : (B, S, 3) the jet's analytic normals at the fitted points, world frame
+    neighbour_normals : (B, S, 3) the jet's analytic normals at the fitted points, world frame, or None
     rcond : (B,) reciprocal condition numbers of the solves
     """
 
@@ -40,13 +40,14 @@ def patch_frame(patches: torch.Tensor) -> torch.Tensor:
     return orient_axes_by_first_moment(patches, frame)
 
 
-def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True) -> AdaFitOutput:
+def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True,
+                   neighbour_normals: bool = True) -> AdaFitOutput:
     """Normals of (B, K, 3) patches (centred on the query, unit radius, nearest first).
 
     The patch is rotated into its PCA frame with z the PCA normal; the network predicts weights
     and offsets of the ``scales[-1]`` nearest points; a weighted ``jet_order``-jet is fitted to the
     moved points and its normal at the origin rotated back. With ``check`` an ill-conditioned
-    solve raises ``ValueError``.
+    solve raises ``ValueError``. Without ``neighbour_normals`` (inference) that output is None.
     """
     frame = patch_frame(patches)
     # height-field order (major, mid, normal) as x, y, z
@@ -60,6 +61,8 @@ def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True)
     fit = fit_jet(fitted, pred.weights, order=net.cfg.jet_order, check=check)
     to_world = hf @ rot  # world = to_world @ jet-frame vector
     normals = torch.einsum("bij,bj->bi", to_world, fit.normals)
-    nn_local = jet_normals_at(fit.coeffs, fitted[..., :2], net.cfg.jet_order)
-    neighbour_normals = torch.einsum("bij,bsj->bsi", to_world, nn_local)
-    return AdaFitOutput(normals, pred.weights, pred.offsets, fitted, neighbour_normals, fit.rcond)
+    nn_world = None
+    if neighbour_normals:
+        nn_local = jet_normals_at(fit.coeffs, fitted[..., :2], net.cfg.jet_order)
+        nn_world = torch.einsum("bij,bsj->bsi", to_world, nn_local)
+    return AdaFitOutput(normals, pred.weights, pred.offsets, fitted, nn_world, fit.rcond)

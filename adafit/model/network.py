@@ -32,6 +32,22 @@ class SharedMLP(nn.Module):
                 layers += [nn.BatchNorm1d(b), nn.ReLU(inplace=True)]
         self.layers = nn.ModuleList(layers)
 
+    @torch.no_grad()
+    def fuse_batchnorm_(self) -> "SharedMLP":
+        """Fold every (eval-mode) BatchNorm into the Linear before it, in place; same outputs, faster."""
+        layers = list(self.layers)
+        for i, layer in enumerate(layers):
+            if isinstance(layer, nn.BatchNorm1d):
+                lin = layers[i - 1]
+                scale = layer.weight / torch.sqrt(layer.running_var + layer.eps)
+                lin.weight.mul_(scale[:, None])
+                lin.bias.copy_((lin.bias - layer.running_mean) * scale + layer.bias)
+                if i == 1 and self.context is not None:
+                    self.context.weight.mul_(scale[:, None])
+                layers[i] = nn.Identity()
+        self.layers = nn.ModuleList(layers)
+        return self
+
     def forward(self, x: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
         shape = x.shape
         x = self.layers[0](x)
@@ -131,6 +147,15 @@ class AdaFitNet(nn.Module):
         )
         nn.init.zeros_(self.head.layers[-1].weight)
         nn.init.zeros_(self.head.layers[-1].bias)
+
+    def fuse_batchnorm_(self) -> "AdaFitNet":
+        """Fold all BatchNorms into their Linear layers for inference (eval mode only), in place."""
+        if self.training:
+            raise ValueError("fuse_batchnorm_: expected a model in eval mode, got training mode")
+        for m in self.modules():
+            if isinstance(m, SharedMLP):
+                m.fuse_batchnorm_()
+        return self
 
     def forward(self, x: torch.Tensor) -> Prediction:
         """x : (B, K, 3) patches in their PCA frame, nearest first, K = ``scales[0]``."""

@@ -53,7 +53,7 @@ def validate(net: AdaFitNet, val: PatchBatch, variants: list[str], batch_size: i
     errs = []
     with torch.no_grad():
         for s in range(0, len(val.patches), batch_size):
-            out = adafit_forward(net, val.patches[s : s + batch_size], check=False)
+            out = adafit_forward(net, val.patches[s : s + batch_size], check=False, neighbour_normals=False)
             cos = (out.normals * val.normals[s : s + batch_size]).sum(-1).abs().clamp(max=1.0)
             errs.append(torch.rad2deg(torch.acos(cos)))
     net.train()

@@ -1,0 +1,43 @@
+"""Estimate normals of a point-cloud file: ``python -m adafit.estimate cloud.ply --method adafit-lite --out out.ply``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    from tqdm import tqdm
+
+    from adafit.data.io import read_cloud, write_cloud
+    from adafit.normals import estimate_normals
+
+    ap = argparse.ArgumentParser(prog="python -m adafit.estimate", description=__doc__.splitlines()[0])
+    ap.add_argument("input", type=Path, help=".xyz, .ply, .pcd, .pts, .npy or a mesh file (its vertices)")
+    ap.add_argument("--method", default="adafit-lite", help="adafit-lite, adafit, pca, jet, open3d, cgal-jet, ...")
+    ap.add_argument("--k", type=int, default=None, help="neighbourhood size of the classical methods")
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--batch-size", type=int, default=1024)
+    ap.add_argument("--out", type=Path, default=None, help="output .ply/.pcd/.xyz (default: <input>_normals.ply)")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    out = args.out or args.input.with_name(f"{args.input.stem}_normals.ply")
+    try:
+        if out.resolve() == args.input.resolve():
+            raise ValueError(f"--out: expected a path other than the input, got {out}")
+        points, _ = read_cloud(args.input)
+        with tqdm(total=len(points), unit="pt", unit_scale=True, disable=args.quiet, desc=args.method) as bar:
+            normals = estimate_normals(points, args.method, k=args.k, device=args.device,
+                                       batch_size=args.batch_size, progress=bar.update)
+        write_cloud(out, points, normals)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        print(f"wrote {len(points)} points with {args.method} normals to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""Normals per second and peak memory on a 100,000-point cloud, one fresh process per method.
+
+``python benchmarks/speed.py [--threads 2] [--out results/speed.md]``. AdaFit presets without a
+shipped checkpoint are timed with untrained weights (same cost). Not a test: timings vary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+CHILD = r"""
+import json, resource, sys, time
+import torch
+torch.set_num_threads(int(sys.argv[3]))
+from adafit.data.benchmark import Benchmark
+from adafit.normals import estimate_normals
+method, ckpt = sys.argv[1], sys.argv[2]
+pts = Benchmark().load("cow", "none").points
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+t = time.perf_counter()
+estimate_normals(pts, ckpt if ckpt != "-" else method, k=None if method.startswith("adafit") else int(sys.argv[4]))
+dt = time.perf_counter() - t
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({"seconds": dt, "normals_per_s": len(pts) / dt, "peak_rss_mb": peak / 1024, "rss_before_mb": base / 1024}))
+"""
+
+
+def untrained_checkpoint(preset: str, path: Path) -> Path:
+    from adafit.model.checkpoint import save_checkpoint
+    from adafit.model.config import AdaFitConfig
+    from adafit.model.network import AdaFitNet
+
+    cfg = AdaFitConfig.from_yaml(preset)
+    save_checkpoint(path, AdaFitNet(cfg.model).eval(), cfg)
+    return path
+
+
+def main() -> int:
+    from adafit.model.registry import available_models
+    from evaluation.normals import machine_line
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--k", type=int, default=128, help="k of the classical methods")
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "speed.md")
+    args = ap.parse_args()
+    env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for method in ("adafit-lite", "adafit", "pca", "jet", "open3d"):
+            ckpt, note = "-", ""
+            if method.startswith("adafit") and method not in available_models():
+                ckpt, note = str(untrained_checkpoint(method, Path(tmp) / f"{method}.pt")), "untrained weights"
+            res = subprocess.run([sys.executable, "-c", CHILD, method, ckpt, str(args.threads), str(args.k)],
+                                 capture_output=True, text=True, env=env, cwd=ROOT)
+            if res.returncode != 0:
+                print(res.stderr, file=sys.stderr)
+                return 1
+            r = json.loads(res.stdout.strip().splitlines()[-1])
+            r.update(method=method if method.startswith("adafit") else f"{method} (k={args.k})", note=note)
+            rows.append(r)
+            print(f"{r['method']}: {r['seconds']:.1f} s, {r['normals_per_s']:.0f} normals/s, peak {r['peak_rss_mb']:.0f} MB", flush=True)
+    md = ["# Speed: all normals of a 100,000-point cloud (benchmark shape cow, clean)", "",
+          f"Command: `python benchmarks/speed.py --threads {args.threads}`  ", f"Machine: {machine_line()}, "
+          f"{args.threads} threads", "", "| method | seconds | normals / s | peak RSS (MB) | note |", "|---|---|---|---|---|"]
+    md += [f"| {r['method']} | {r['seconds']:.1f} | {r['normals_per_s']:.0f} | {r['peak_rss_mb']:.0f} | {r['note']} |" for r in rows]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,192 @@
+"""The AdaFit model: its jet equals the baseline jet, it can overfit, it rotates with the cloud,
+it is deterministic, and its checkpoints round-trip or fail clearly."""
+
+import numpy as np
+import pytest
+import torch
+
+from adafit.baselines import jet_patch_normals
+from adafit.inference import estimate_normals_adafit
+from adafit.model.checkpoint import load_model, save_checkpoint
+from adafit.model.config import AdaFitConfig, ModelConfig
+from adafit.model.fit import adafit_forward
+from adafit.model.network import AdaFitNet
+from adafit.training.loss import adafit_loss, sine_error
+from evaluation.metrics import angle_errors
+from tests.conftest import fibonacci_sphere, random_rotation
+
+TINY = ModelConfig(scales=(48, 32, 16), point_dims=(16, 16), csa_dim=16, head_dims=(16,))
+
+
+def randomise_head(net, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        last = net.head.layers[-1]
+        last.weight.copy_(torch.randn(last.weight.shape, generator=g) * 0.3)
+        last.bias.copy_(torch.randn(last.bias.shape, generator=g) * 0.1)
+    return net
+
+
+def paraboloid_patches(b, k, noise, seed):
+    g = torch.Generator().manual_seed(seed)
+    xy = torch.rand(b, k, 2, generator=g) * 2 - 1
+    a = torch.rand(b, 3, generator=g) - 0.5
+    z = a[:, :1] * xy[..., 0] ** 2 + a[:, 1:2] * xy[..., 0] * xy[..., 1] + a[:, 2:] * xy[..., 1] ** 2
+    p = torch.cat([xy, z[..., None]], -1)
+    p = p + noise * torch.randn(p.shape, generator=g)
+    p = p - p[:, :1]
+    order = p.norm(dim=-1).argsort(dim=1)
+    p = torch.gather(p, 1, order[..., None].expand(-1, -1, 3))
+    return p / p.norm(dim=-1).amax(1)[:, None, None]
+
+
+def test_model_jet_with_unit_weights_equals_baseline_jet():
+    # single scale, fresh head (zero-initialised: equal weights, zero offsets) == plain jet on the same points
+    cfg = ModelConfig(scales=(40,), point_dims=(8, 8), csa_dim=8, head_dims=(8,))
+    net = AdaFitNet(cfg).double().eval()
+    p = paraboloid_patches(6, 40, 0.02, seed=1).double()
+    with torch.no_grad():
+        ours = adafit_forward(net, p)
+    assert torch.allclose(ours.weights, ours.weights[:, :1].expand_as(ours.weights))
+    assert ours.offsets.abs().max() == 0
+    ref = jet_patch_normals(p, order=3)
+    assert angle_errors(ours.normals.numpy(), ref.numpy()).max() < 1e-6
+
+
+def test_tiny_model_overfits_a_few_patches():
+    torch.manual_seed(0)
+    net = AdaFitNet(TINY)
+    p = paraboloid_patches(8, 48, 0.08, seed=2)
+    gt = torch.tensor([0.0, 0.0, 1.0]).expand(8, 3)  # noise-free surface normal at the query is ~ +z
+    # the exact normal of z = f(x, y) at the (shifted) query point
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    losses = []
+    gt_nn = gt[:, None].expand(8, 16, 3)
+    for _ in range(300):
+        out = adafit_forward(net, p, check=False)
+        terms = adafit_loss(out.normals, gt, out.neighbour_normals, gt_nn, out.weights, out.offsets,
+                            AdaFitConfig().loss)
+        opt.zero_grad()
+        terms.normal.backward()
+        opt.step()
+        losses.append(terms.normal.item())
+    assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
+
+
+def _checkpoint(tmp_path, cfg=TINY, seed=0):
+    torch.manual_seed(seed)
+    net = randomise_head(AdaFitNet(cfg)).eval()
+    path = tmp_path / "m.pt"
+    save_checkpoint(path, net, AdaFitConfig(name="tiny", model=cfg))
+    return path
+
+
+def test_rotation_equivariance_and_determinism(tmp_path, rng):
+    path = _checkpoint(tmp_path)
+    pts, _ = fibonacci_sphere(600, rng=rng)
+    pts = pts * np.array([1.0, 0.7, 0.4])  # an ellipsoid: no symmetry to hide mistakes
+    rot = random_rotation(rng)
+    q = rng.choice(600, 60, replace=False)
+    a = estimate_normals_adafit(pts, str(path), query=q, device="cpu")
+    b = estimate_normals_adafit(pts @ rot.T, str(path), query=q, device="cpu")
+    again = estimate_normals_adafit(pts, str(path), query=q, device="cpu")
+    np.testing.assert_array_equal(a, again)
+    # float32 inference: rotated inputs round differently, so allow 0.01 degrees
+    assert angle_errors(a @ rot.T, b).max() < 1e-2
+    # each normal depends on its own patch only: the query order does not matter
+    assert angle_errors(a, estimate_normals_adafit(pts, str(path), query=q[::-1].copy(), device="cpu")[::-1]).max() < 1e-9
+
+
+def test_checkpoint_round_trip(tmp_path):
+    path = _checkpoint(tmp_path)
+    net, cfg, extra = load_model(path)
+    p = paraboloid_patches(4, 48, 0.05, seed=3)
+    torch.manual_seed(0)
+    ref = randomise_head(AdaFitNet(TINY)).eval()
+    with torch.no_grad():
+        assert torch.equal(adafit_forward(net, p).normals, adafit_forward(ref, p).normals)
+    assert cfg.model == TINY and cfg.name == "tiny"
+
+
+def test_bad_checkpoints(tmp_path):
+    with pytest.raises(ValueError, match="expected an existing file"):
+        load_model(tmp_path / "none.pt")
+    path = _checkpoint(tmp_path)
+    data = path.read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="could not read it"):
+        load_model(tmp_path / "trunc.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(ValueError, match="could not read it"):
+        load_model(tmp_path / "junk.pt")
+    torch.save({"something": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(ValueError, match="expected format"):
+        load_model(tmp_path / "foreign.pt")
+    payload = torch.load(path, weights_only=True)
+    payload["config"]["model"]["csa_dim"] = 24
+    torch.save(payload, tmp_path / "mismatch.pt")
+    with pytest.raises(ValueError, match="do not match its config"):
+        load_model(tmp_path / "mismatch.pt")
+
+
+def test_bad_inputs(tmp_path, rng):
+    path = _checkpoint(tmp_path)
+    pts, _ = fibonacci_sphere(40, rng=rng)
+    with pytest.raises(ValueError, match="at least 48 points, got 40"):
+        estimate_normals_adafit(pts, str(path))
+    with pytest.raises(ValueError, match="device"):
+        estimate_normals_adafit(fibonacci_sphere(100)[0], str(path), device="tpu")
+    with pytest.raises(ValueError, match="unknown normal estimator"):
+        estimate_normals_adafit(pts, "adafit-huge")
+
+
+def test_config_presets_and_overrides(tmp_path):
+    lite = AdaFitConfig.from_yaml("adafit-lite")
+    assert lite.model.scales[0] >= lite.model.scales[-1]
+    cfg = lite.override(["train.epochs=3", "model.use_offsets=false"])
+    assert cfg.train.epochs == 3 and cfg.model.use_offsets is False
+    with pytest.raises(ValueError, match="unknown setting"):
+        lite.override(["train.epoch=3"])
+    (tmp_path / "bad.yaml").write_text("model:\n  use_offsets: maybe\n")
+    with pytest.raises(ValueError, match="true/false"):
+        AdaFitConfig.from_yaml(tmp_path / "bad.yaml")
+    with pytest.raises(ValueError, match="decreasing"):
+        AdaFitNet(ModelConfig(scales=(16, 32)))
+
+
+def test_ablation_switches_change_the_network():
+    p = paraboloid_patches(3, 48, 0.05, seed=4)
+    for cfg in (ModelConfig(**{**TINY.__dict__, "use_offsets": False}), ModelConfig(**{**TINY.__dict__, "use_csa": False}),
+                ModelConfig(**{**TINY.__dict__, "use_point_stn": True, "use_feature_stn": True})):
+        net = randomise_head(AdaFitNet(cfg)).eval()
+        with torch.no_grad():
+            out = adafit_forward(net, p, check=False)
+        assert out.normals.shape == (3, 3) and torch.isfinite(out.normals).all()
+        if not cfg.use_offsets:
+            assert out.offsets.abs().max() == 0
+        assert out.weights.shape == (3, 16)
+
+
+def test_sine_error():
+    a = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    b = torch.tensor([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+    assert torch.allclose(sine_error(a, b), torch.tensor([0.0, 1.0]))
+
+
+def test_fused_batchnorm_gives_the_same_outputs():
+    torch.manual_seed(0)
+    cfg = ModelConfig(**{**TINY.__dict__, "use_point_stn": True, "use_feature_stn": True})
+    net = randomise_head(AdaFitNet(cfg))
+    # give the BatchNorms non-trivial statistics
+    net.train()
+    with torch.no_grad():
+        for _ in range(3):
+            net(paraboloid_patches(16, 48, 0.1, seed=5) @ torch.from_numpy(random_rotation(np.random.default_rng(1))).float())
+    net.eval()
+    p = paraboloid_patches(5, 48, 0.05, seed=6)
+    with torch.no_grad():
+        ref = net(p)
+        fused = net.fuse_batchnorm_()(p)
+    assert torch.allclose(ref.weights, fused.weights, atol=1e-5)
+    assert torch.allclose(ref.offsets, fused.offsets, atol=1e-5)
+    assert not any(isinstance(m, torch.nn.BatchNorm1d) for m in net.modules())

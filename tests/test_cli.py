@@ -1,0 +1,36 @@
+"""The command-line tools: one clear error line and a non-zero exit for bad input, outputs written."""
+
+import numpy as np
+
+from adafit.data.io import read_cloud, write_cloud
+from adafit.estimate import main as estimate_main
+from evaluation.normals import main as evaluate_main
+from tests.conftest import fibonacci_sphere
+
+
+def test_estimate_cli_writes_normals(tmp_path, capsys):
+    pts, nrm = fibonacci_sphere(500)
+    write_cloud(tmp_path / "s.ply", pts)
+    rc = estimate_main([str(tmp_path / "s.ply"), "--method", "jet", "--k", "20", "--quiet"])
+    assert rc == 0
+    p2, n2 = read_cloud(tmp_path / "s_normals.ply")
+    assert np.abs((n2 * nrm).sum(1)).min() > 0.999
+
+
+def test_estimate_cli_bad_input(tmp_path, capsys):
+    for args, msg in (
+        ([str(tmp_path / "missing.xyz")], "no such file"),
+        ([str(tmp_path / "s.ply"), "--method", "pca", "--k", "900"], "at least 900 points"),
+        ([str(tmp_path / "s.ply"), "--method", "what"], "unknown normal estimator"),
+        ([str(tmp_path / "s.ply"), "--out", str(tmp_path / "s.ply")], "other than the input"),
+    ):
+        write_cloud(tmp_path / "s.ply", fibonacci_sphere(500)[0])
+        rc = estimate_main(args + ["--quiet"])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and err.startswith("error:") and msg in err and len(err.splitlines()) == 1, err
+
+
+def test_evaluate_cli_bad_shape(capsys, shared_root):
+    rc = evaluate_main(["--method", "pca", "--shapes", "armadillo", "--split", "test", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "in the train split" in err
