@@ -1,0 +1,40 @@
+"""Normal-based point position update of Lu et al. 2020 ("Low rank matrix approximation for 3D
+geometry filtering", TVCG), as their reference implementation applies it.
+
+With normals fixed, each of T iterations moves every point by
+
+    p_i <- p_i + 1 / (3 |N_i|) * sum_{j in N_i} (n_j n_j^T + n_i n_i^T) (p_j - p_i)
+
+over its K nearest neighbours N_i (itself included, contributing nothing); neighbourhoods are
+found once per call on the input positions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def normal_guided_update(points: np.ndarray, normals: np.ndarray, *, k: int = 15, iterations: int = 15,
+                         neighbours: np.ndarray | None = None) -> np.ndarray:
+    """T iterations of the update above.
+
+    points : (n, 3); normals : (n, 3) unit (sign does not matter); k : neighbours including the
+    point; iterations : T; neighbours : (n, k) indices to use instead of a kNN search.
+    Returns the moved (n, 3) points.
+    """
+    p = np.array(points, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    if p.shape != n.shape or p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"normal_guided_update: expected points and normals of equal shape (N, 3), got {p.shape} and {n.shape}")
+    if not 1 <= k <= len(p):
+        raise ValueError(f"normal_guided_update: expected 1 <= k <= {len(p)}, got {k}")
+    idx = cKDTree(p).query(p, k=k, workers=-1)[1] if neighbours is None else neighbours
+    if idx.ndim == 1:
+        idx = idx[:, None]
+    nj = n[idx]  # (n, k, 3)
+    for _ in range(iterations):
+        d = p[idx] - p[:, None, :]  # (n, k, 3)
+        move = (nj * (nj * d).sum(-1, keepdims=True)).sum(1) + n * (n[:, None, :] * d).sum(-1).sum(1, keepdims=True)
+        p = p + move / (3.0 * idx.shape[1])
+    return p

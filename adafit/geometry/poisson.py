@@ -1,0 +1,42 @@
+"""Screened Poisson surface reconstruction (Open3D, Kazhdan & Hoppe 2013) with density trimming."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class PoissonMesh(NamedTuple):
+    """vertices : (v, 3); faces : (f, 3) int; densities : (v,) Poisson sample densities (after trimming)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    densities: np.ndarray
+
+
+def poisson_reconstruct(points: np.ndarray, normals: np.ndarray, *, depth: int = 9, scale: float = 1.1,
+                        point_weight: float = 4.0, trim_quantile: float = 0.02, threads: int = -1) -> PoissonMesh:
+    """Mesh of an oriented cloud: points, normals (n, 3) -> vertices, faces.
+
+    Vertices whose density is below the ``trim_quantile`` quantile are removed (with their faces):
+    they are where the solver extrapolated far from the samples.
+    """
+    if not 1 <= depth <= 14:
+        raise ValueError(f"poisson depth: expected an integer in [1, 14], got {depth}")
+    if not 0 <= trim_quantile < 1:
+        raise ValueError(f"poisson trim quantile: expected a value in [0, 1), got {trim_quantile}")
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    pcd.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
+    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
+        pcd, depth=int(depth), scale=float(scale), point_weight=float(point_weight), n_threads=int(threads))
+    dens = np.asarray(dens)
+    if len(dens) == 0 or len(mesh.triangles) == 0:
+        raise ValueError("poisson reconstruction: Open3D returned an empty mesh (too few or inconsistent normals?)")
+    if trim_quantile > 0:
+        mesh.remove_vertices_by_mask(dens < np.quantile(dens, trim_quantile))
+        dens = dens[dens >= np.quantile(dens, trim_quantile)]
+    mesh.remove_unreferenced_vertices()
+    return PoissonMesh(np.asarray(mesh.vertices), np.asarray(mesh.triangles, dtype=np.int64), dens)

@@ -1,0 +1,85 @@
+"""Surface distances between a reconstruction and the truth, in units of the GT bounding-box diagonal.
+
+``mesh_distance``: exact point-to-triangle distances both ways between area samples of the two
+meshes (Open3D's RaycastingScene). ``points_distance``: where the truth is only a reference
+cloud, the reference points -> reconstruction distance is exact, the reconstruction ->
+reference distance is to the nearest reference point (an over-estimate by up to half the
+sampling spacing).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+class DistanceStats(NamedTuple):
+    """Distances of one direction, divided by the GT diagonal."""
+
+    rmse: float
+    mean: float
+    p95: float
+    max: float
+
+    @classmethod
+    def of(cls, d: np.ndarray, diag: float) -> "DistanceStats":
+        d = np.asarray(d) / diag
+        return cls(float(np.sqrt(np.mean(d**2))), float(d.mean()), float(np.quantile(d, 0.95)), float(d.max()))
+
+
+class SurfaceDistance(NamedTuple):
+    """gt_to_rec, rec_to_gt : per direction; rmse : symmetric RMSE over both; hausdorff : max of both;
+    coverage : share of GT samples within ``coverage_tol`` (x diagonal) of the reconstruction; mode : how computed."""
+
+    gt_to_rec: DistanceStats
+    rec_to_gt: DistanceStats
+    rmse: float
+    hausdorff: float
+    coverage: float
+    mode: str
+
+
+def sample_mesh(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """``n`` area-uniform points on a triangle mesh (v, 3), (f, 3) -> (n, 3)."""
+    from adafit.data.benchmark import sample_surface
+
+    return sample_surface(np.asarray(vertices, dtype=np.float64), np.asarray(faces), n, np.random.default_rng(seed))[0]
+
+
+def point_to_mesh(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Exact unsigned distance of each of (n, 3) points to a triangle mesh: (n,)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, dtype=np.float32)), o3d.core.Tensor(np.asarray(faces, dtype=np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, dtype=np.float32))).numpy().astype(np.float64)
+
+
+def _combine(d_gt, d_rec, diag, coverage_tol, mode):
+    both = np.concatenate([d_gt, d_rec]) / diag
+    return SurfaceDistance(DistanceStats.of(d_gt, diag), DistanceStats.of(d_rec, diag), float(np.sqrt(np.mean(both**2))),
+                           float(both.max()), float(np.mean(d_gt / diag <= coverage_tol)), mode)
+
+
+def mesh_distance(rec_vertices, rec_faces, gt_vertices, gt_faces, *, n_samples: int = 200_000, coverage_tol: float = 0.005,
+                  seed: int = 0) -> SurfaceDistance:
+    """Distances between a reconstruction and a GT mesh, both ways, from ``n_samples`` samples each."""
+    gt_v = np.asarray(gt_vertices, dtype=np.float64)
+    diag = float(np.linalg.norm(gt_v.max(0) - gt_v.min(0)))
+    gt_s = sample_mesh(gt_v, gt_faces, n_samples, seed)
+    rec_s = sample_mesh(rec_vertices, rec_faces, n_samples, seed + 1)
+    return _combine(point_to_mesh(gt_s, rec_vertices, rec_faces), point_to_mesh(rec_s, gt_v, gt_faces), diag, coverage_tol,
+                    "mesh: exact point-to-triangle distances both ways")
+
+
+def points_distance(rec_vertices, rec_faces, reference: np.ndarray, *, n_samples: int = 200_000, coverage_tol: float = 0.005,
+                    seed: int = 0) -> SurfaceDistance:
+    """Distances between a reconstruction and a reference cloud (the truth known only by samples)."""
+    ref = np.asarray(reference, dtype=np.float64)
+    diag = float(np.linalg.norm(ref.max(0) - ref.min(0)))
+    rec_s = sample_mesh(rec_vertices, rec_faces, n_samples, seed + 1)
+    d_rec = cKDTree(ref).query(rec_s, workers=-1)[0]
+    return _combine(point_to_mesh(ref, rec_vertices, rec_faces), d_rec, diag, coverage_tol,
+                    "points: reference points -> mesh exact; mesh samples -> nearest reference point")

@@ -1,0 +1,94 @@
+"""Poisson on analytic surfaces, normal-guided denoising, orientation and surface distances."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from adafit.geometry.denoise import normal_guided_update
+from adafit.geometry.orientation import orient_normals
+from adafit.geometry.poisson import poisson_reconstruct
+from evaluation.surface import mesh_distance, points_distance, point_to_mesh
+from tests.conftest import fibonacci_sphere
+
+
+def torus_samples(n, rng, big=1.0, small=0.35):
+    u, v = rng.uniform(0, 2 * np.pi, (2, n))
+    # area-uniform: accept v with probability proportional to (big + small cos v)
+    keep = rng.uniform(0, big + small, n) < big + small * np.cos(v)
+    u, v = u[keep], v[keep]
+    c = np.stack([np.cos(u), np.sin(u), np.zeros_like(u)], 1)
+    nrm = np.stack([np.cos(v) * np.cos(u), np.cos(v) * np.sin(u), np.sin(v)], 1)
+    return big * c + small * nrm, nrm, (big, small)
+
+
+def test_poisson_sphere_close_to_analytic(rng):
+    pts, nrm = fibonacci_sphere(20000, radius=2.0, rng=rng)
+    mesh = poisson_reconstruct(pts, nrm, depth=7, trim_quantile=0.0)
+    r = np.linalg.norm(mesh.vertices, axis=1)
+    assert np.abs(r - 2.0).max() < 0.02 * 4  # within 2% of the diagonal (4)
+    assert np.abs(r - 2.0).mean() < 0.005 * 4
+
+
+def test_poisson_torus_close_to_analytic(rng):
+    pts, nrm, (big, small) = torus_samples(40000, rng)
+    mesh = poisson_reconstruct(pts, nrm, depth=7, trim_quantile=0.0)
+    v = mesh.vertices
+    ring = np.linalg.norm(v[:, :2], axis=1)
+    dist = np.sqrt((ring - big) ** 2 + v[:, 2] ** 2) - small
+    diag = np.linalg.norm([2 * (big + small)] * 2 + [2 * small])
+    assert np.abs(dist).mean() < 0.003 * diag and np.abs(dist).max() < 0.02 * diag
+    with pytest.raises(ValueError, match="depth"):
+        poisson_reconstruct(pts, nrm, depth=20)
+
+
+def test_denoising_reduces_radial_error(rng):
+    pts, nrm = fibonacci_sphere(5000, rng=rng)
+    noisy = pts + rng.normal(scale=0.01, size=pts.shape)
+    before = np.abs(np.linalg.norm(noisy, axis=1) - 1)
+    after = np.abs(np.linalg.norm(normal_guided_update(noisy, nrm, k=15, iterations=15), axis=1) - 1)
+    assert after.mean() < 0.5 * before.mean()
+    # flipping normal signs changes nothing (the update uses n n^T)
+    flipped = nrm * rng.choice([-1, 1], size=(5000, 1))
+    np.testing.assert_allclose(normal_guided_update(noisy, flipped), normal_guided_update(noisy, nrm))
+
+
+def test_denoise_update_matches_the_formula(rng):
+    p = rng.normal(size=(30, 3))
+    n = rng.normal(size=(30, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    idx = np.argsort(((p[:, None] - p[None]) ** 2).sum(-1), axis=1)[:, :5]
+    out = normal_guided_update(p, n, neighbours=idx, iterations=1)
+    ref = p.copy()
+    for i in range(30):
+        acc = sum((np.outer(n[j], n[j]) + np.outer(n[i], n[i])) @ (p[j] - p[i]) for j in idx[i])
+        ref[i] = p[i] + acc / (3 * 5)
+    np.testing.assert_allclose(out, ref, atol=1e-12)
+
+
+def test_orientation_closed_shapes(rng):
+    for pts, nrm in (fibonacci_sphere(8000, rng=rng), torus_samples(20000, rng)[:2]):
+        unoriented = nrm * rng.choice([-1, 1], size=(len(nrm), 1))
+        o = orient_normals(pts, unoriented, method="exterior")
+        assert ((o.normals * nrm).sum(1) > 0).mean() > 0.999
+        m = orient_normals(pts, unoriented, method="mst").normals
+        agree = ((m * nrm).sum(1) > 0).mean()
+        assert agree > 0.999 or agree < 0.001  # consistent, possibly globally flipped
+    ref = orient_normals(pts, unoriented, method="reference", reference=nrm)
+    assert ((ref.normals * nrm).sum(1) > 0).all()
+    with pytest.raises(ValueError, match="reference normals"):
+        orient_normals(pts, unoriented, method="reference")
+
+
+def test_points_distance_agrees_with_mesh_distance():
+    gt = trimesh.creation.icosphere(subdivisions=4)
+    rec = trimesh.creation.icosphere(subdivisions=3, radius=1.01)
+    exact = mesh_distance(rec.vertices, rec.faces, gt.vertices, gt.faces, n_samples=50000)
+    ref_pts = trimesh.sample.sample_surface(gt, 100000, seed=0)[0]
+    approx = points_distance(rec.vertices, rec.faces, ref_pts, n_samples=50000)
+    assert abs(approx.gt_to_rec.rmse - exact.gt_to_rec.rmse) < 0.05 * exact.gt_to_rec.rmse
+    assert approx.rec_to_gt.rmse >= exact.rec_to_gt.rmse * 0.95
+    assert approx.rmse < 1.5 * exact.rmse
+    # the distances themselves are right: a sphere of radius 1.01 against 1 (diagonal 2 sqrt 3)
+    d = point_to_mesh(np.array([[0, 0, 2.0]]), gt.vertices, gt.faces)
+    assert abs(d[0] - 1.0) < 0.01
+    assert exact.coverage > 0.99
