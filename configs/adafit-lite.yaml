@@ -15,7 +15,7 @@ loss:
   weight_reg: 0.05
   offset_reg: 0.1
 train:
-  epochs: 120
+  epochs: 80
   patches_per_cloud: 500
   batch_size: 128
   lr: 5.0e-4

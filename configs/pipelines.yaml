@@ -1,0 +1,20 @@
+# Defaults of pipelines.reconstruct and pipelines.denoise (pipelines/config.py documents each field).
+normals:
+  method: adafit-lite
+  k: 128
+denoise:
+  enabled: true
+  rounds: 2
+  k: 15
+  iterations: 15
+orient:
+  method: exterior
+  k: 10
+poisson:
+  depth: 9
+  scale: 1.1
+  point_weight: 4.0
+  trim_quantile: 0.02
+eval:
+  samples: 200000
+  coverage_tol: 0.005

@@ -1,0 +1,1 @@
+"""The jobs users run: ``python -m pipelines.reconstruct`` and ``python -m pipelines.denoise``."""

@@ -1,0 +1,74 @@
+"""Typed settings of the pipelines, with the YAML preset ``configs/pipelines.yaml`` and CLI overrides."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import yaml
+
+from adafit.data.root import PROJECT_ROOT
+from adafit.model.config import _build
+
+
+@dataclass
+class NormalsConfig:
+    method: str = "adafit-lite"
+    """Normal source: adafit-lite, adafit, pca, jet, open3d, cgal-jet, ... or gt."""
+    k: int = 128
+    """Neighbourhood size of the classical methods."""
+
+
+@dataclass
+class DenoiseConfig:
+    enabled: bool = True
+    """Run the normal-guided position update before reconstruction."""
+    rounds: int = 2
+    """Rounds of (estimate normals, move points); normals re-estimated at each round."""
+    k: int = 15
+    """Neighbours of the update (Lu et al.'s default)."""
+    iterations: int = 15
+    """Position-update iterations per round (Lu et al.'s default)."""
+
+
+@dataclass
+class OrientConfig:
+    method: str = "exterior"
+    """exterior (voxel exterior votes + propagation), mst, or gt (the papers' protocol)."""
+    k: int = 10
+
+
+@dataclass
+class PoissonConfig:
+    depth: int = 9
+    scale: float = 1.1
+    point_weight: float = 4.0
+    trim_quantile: float = 0.02
+    """Remove vertices whose Poisson density is under this quantile."""
+
+
+@dataclass
+class EvalConfig:
+    samples: int = 200_000
+    """Samples per surface for the distances."""
+    coverage_tol: float = 0.005
+    """A GT sample is covered when the reconstruction is within this fraction of the diagonal."""
+
+
+@dataclass
+class PipelineConfig:
+    normals: NormalsConfig = field(default_factory=NormalsConfig)
+    denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
+    orient: OrientConfig = field(default_factory=OrientConfig)
+    poisson: PoissonConfig = field(default_factory=PoissonConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path = PROJECT_ROOT / "configs" / "pipelines.yaml") -> "PipelineConfig":
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"--config: expected a YAML file, got {str(path)!r} (not found)")
+        return _build(cls, yaml.safe_load(path.read_text()) or {}, str(path))
+
+    def to_dict(self) -> dict:
+        return asdict(self)

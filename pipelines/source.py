@@ -1,0 +1,108 @@
+"""What ``--shape`` names: a benchmark mesh, an authentic PCPNet cloud, or a user's file."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from adafit.constants import NOISE_LEVELS
+from adafit.data.benchmark import Benchmark, sample_surface, uniform_noise
+from adafit.data.io import MESH_SUFFIXES, read_cloud, read_mesh
+from adafit.data.pcpnet import load_pcpnet, pcpnet_names
+from adafit.data.download import PCPNET_URL
+
+#: PCPNet shapes the paper reconstructs; named without their ``100k`` suffix on the command line.
+PCPNET_ALIASES = {"netsuke": "netsuke100k", "liberty": "Liberty100k", "column": "column100k"}
+
+
+@dataclass
+class Source:
+    """A cloud to process and the truth to score it against.
+
+    points : (n, 3) the clean input cloud (before ``--noise``)
+    normals : (n, 3) GT normals or None
+    mesh : GT surface as (vertices, faces) or None
+    reference : (r, 3) reference points of the true surface when there is no mesh, or None
+    """
+
+    name: str
+    kind: str
+    points: np.ndarray
+    normals: np.ndarray | None = None
+    mesh: tuple | None = None
+    reference: np.ndarray | None = None
+
+    @property
+    def diagonal(self) -> float:
+        return float(np.linalg.norm(self.points.max(0) - self.points.min(0)))
+
+
+def available_shapes() -> list[str]:
+    bench = Benchmark()
+    names = bench.names("train") + bench.names("test")
+    return names + sorted({n.replace("100k", "").lower() if n.lower().replace("100k", "") in PCPNET_ALIASES else n
+                           for n in pcpnet_names()} - set(names))
+
+
+def resolve_shape(spec: str, *, n_points: int = 100_000, seed: int = 0) -> Source:
+    """A :class:`Source` for a benchmark name, a PCPNet name (``netsuke``, ``Liberty100k``) or a file path."""
+    path = Path(spec)
+    if path.suffix and (path.exists() or "/" in spec):
+        if not path.is_file():
+            raise ValueError(f"--shape: expected an existing file, got {spec!r} (no such file)")
+        if path.suffix.lower() in MESH_SUFFIXES and path.suffix.lower() != ".ply" or _ply_has_faces(path):
+            mesh = read_mesh(path)
+            v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+            pts, nrm, _ = sample_surface(v, f, n_points, np.random.default_rng(seed))
+            return Source(path.stem, "mesh file", pts, nrm, mesh=(v, f))
+        pts, nrm = read_cloud(path)
+        return Source(path.stem, "point file", pts, nrm, reference=pts)
+    bench = Benchmark()
+    if spec in bench.names("train") + bench.names("test"):
+        s = bench.load(spec, "none")
+        m = bench.mesh(spec)
+        return Source(spec, "benchmark mesh", s.points, s.normals, mesh=(np.asarray(m.vertices), np.asarray(m.faces)))
+    pcp = PCPNET_ALIASES.get(spec.lower(), spec)
+    if pcp in pcpnet_names():
+        s = load_pcpnet(pcp)
+        return Source(spec, "PCPNet cloud", s.points, s.normals, reference=s.points)
+    if spec.lower() in PCPNET_ALIASES:
+        raise ValueError(f"--shape {spec}: the PCPNet cloud {pcp}.xyz is not under the data root; fetch the archive "
+                         f"({PCPNET_URL}) with `python -m adafit.data.download`")
+    raise ValueError(f"--shape: unknown shape {spec!r}; expected a file path or one of: {', '.join(available_shapes())}")
+
+
+def _ply_has_faces(path: Path) -> bool:
+    if path.suffix.lower() != ".ply":
+        return False
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    for line in head.split(b"\n"):
+        if line.startswith(b"element face"):
+            return int(line.split()[-1]) > 0
+        if line.strip() == b"end_header":
+            break
+    return False
+
+
+def noise_width(noise: str | float | None) -> float:
+    """``low``/``med``/``high`` or a number -> the width of the uniform range (fraction of the longest side)."""
+    if noise in (None, "none", 0, 0.0):
+        return 0.0
+    if isinstance(noise, str) and noise in NOISE_LEVELS:
+        return NOISE_LEVELS[noise]
+    try:
+        w = float(noise)
+    except (TypeError, ValueError):
+        raise ValueError(f"--noise: expected low, med, high or a number in [0, 1], got {noise!r}") from None
+    if not 0 <= w <= 1:
+        raise ValueError(f"--noise: expected a width in [0, 1] of the longest bounding-box side, got {w}")
+    return w
+
+
+def noisy_points(points: np.ndarray, noise, seed: int) -> np.ndarray:
+    """The benchmark's noise on a cloud (uniform per coordinate, ``noise`` x the longest side wide)."""
+    w = noise_width(noise)
+    return points if w == 0 else uniform_noise(points, w, np.random.default_rng(seed))

@@ -1,0 +1,104 @@
+"""The pipeline stages: functions with typed inputs and outputs, cached by their inputs."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from adafit.geometry.denoise import normal_guided_update
+from adafit.geometry.orientation import orient_normals
+from adafit.geometry.poisson import PoissonMesh, poisson_reconstruct
+from adafit.geometry.validate import as_normals, as_points
+from adafit.normals import estimate_normals
+from evaluation.surface import SurfaceDistance, mesh_distance, point_to_mesh, points_distance
+from pipelines.cache import StageCache, fingerprint
+from pipelines.config import DenoiseConfig, EvalConfig, NormalsConfig, OrientConfig, PoissonConfig
+from pipelines.source import Source
+
+Progress = Callable[[int], None] | None
+
+
+def _model_id(method: str) -> str:
+    """The method name, or for a trained model the hash of its checkpoint file."""
+    import hashlib
+
+    from adafit.normals import CLASSICAL
+
+    if method in CLASSICAL or method == "gt":
+        return method
+    from adafit.model.registry import resolve_checkpoint
+
+    return hashlib.sha1(resolve_checkpoint(method).read_bytes()).hexdigest()[:16]
+
+
+def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, gt: np.ndarray | None = None,
+                  progress: Progress = None) -> np.ndarray:
+    """Unoriented normals (n, 3) of ``points`` by ``cfg.method`` (``gt``: the given GT normals)."""
+    if cfg.method == "gt":
+        if gt is None:
+            raise ValueError("--normals gt: this shape has no ground-truth normals")
+        return as_normals(gt, len(points), name="GT normals")
+    key = fingerprint(points, cfg.method, cfg.k, _model_id(cfg.method))
+    k = None if cfg.method.startswith("adafit") else cfg.k
+    return cache.get("normals", key, lambda: {"n": estimate_normals(points, cfg.method, k=k, progress=progress)})["n"]
+
+
+def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray, ncfg: NormalsConfig, cfg: DenoiseConfig,
+                  *, progress: Progress = None) -> tuple[np.ndarray, np.ndarray]:
+    """``cfg.rounds`` rounds of the normal-guided update; returns the moved points and their last normals."""
+    p, n = points, normals
+    for r in range(cfg.rounds):
+        key = fingerprint(p, n, cfg.k, cfg.iterations)
+        p = cache.get("denoise", key, lambda: {"p": normal_guided_update(p, n, k=cfg.k, iterations=cfg.iterations)})["p"]
+        if ncfg.method != "gt":
+            n = stage_normals(cache, p, ncfg, progress=progress)
+    return p, n
+
+
+def stage_orient(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg: OrientConfig, *,
+                 gt: np.ndarray | None = None) -> np.ndarray:
+    """Consistently oriented normals (``gt``: flipped to agree with the GT normals of the same points)."""
+    if cfg.method == "gt":
+        if gt is None:
+            raise ValueError("--orient gt: this shape has no ground-truth normals")
+        return orient_normals(points, normals, method="reference", reference=gt).normals
+    key = fingerprint(points, normals, cfg.method, cfg.k)
+    return cache.get("orient", key, lambda: {"n": orient_normals(points, normals, method=cfg.method, k=cfg.k).normals})["n"]
+
+
+def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg: PoissonConfig) -> PoissonMesh:
+    key = fingerprint(points, normals, cfg.depth, cfg.scale, cfg.point_weight, cfg.trim_quantile)
+
+    def run():
+        m = poisson_reconstruct(points, normals, depth=cfg.depth, scale=cfg.scale, point_weight=cfg.point_weight,
+                                trim_quantile=cfg.trim_quantile)
+        return {"v": m.vertices, "f": m.faces, "d": m.densities}
+
+    out = cache.get("poisson", key, run)
+    return PoissonMesh(out["v"], out["f"], out["d"])
+
+
+def stage_evaluate(mesh: PoissonMesh, source: Source, cfg: EvalConfig) -> tuple[SurfaceDistance, np.ndarray]:
+    """Surface distances to the truth and the per-vertex distance (for the picture), / GT diagonal."""
+    if source.mesh is not None:
+        gv, gf = source.mesh
+        dist = mesh_distance(mesh.vertices, mesh.faces, gv, gf, n_samples=cfg.samples, coverage_tol=cfg.coverage_tol)
+        per_vertex = point_to_mesh(mesh.vertices, gv, gf)
+        diag = float(np.linalg.norm(gv.max(0) - gv.min(0)))
+    else:
+        from scipy.spatial import cKDTree
+
+        dist = points_distance(mesh.vertices, mesh.faces, source.reference, n_samples=cfg.samples, coverage_tol=cfg.coverage_tol)
+        per_vertex = cKDTree(source.reference).query(mesh.vertices, workers=-1)[0]
+        diag = source.diagonal
+    return dist, per_vertex / diag
+
+
+def orientation_agreement(normals: np.ndarray, gt: np.ndarray | None) -> float | None:
+    """Share of points whose normal has a positive dot product with the GT normal (None without GT)."""
+    return None if gt is None else float(((normals * gt).sum(1) > 0).mean())
+
+
+def check_cloud(points: np.ndarray, name: str = "input cloud") -> np.ndarray:
+    return as_points(points, name=name, min_points=16)
