@@ -38,3 +38,36 @@ def normal_guided_update(points: np.ndarray, normals: np.ndarray, *, k: int = 15
         move = (nj * (nj * d).sum(-1, keepdims=True)).sum(1) + n * (n[:, None, :] * d).sum(-1).sum(1, keepdims=True)
         p = p + move / (3.0 * idx.shape[1])
     return p
+
+
+def cgal_jet_smooth(points: np.ndarray, *, k: int = 30) -> np.ndarray:
+    """CGAL's ``jet_smooth_point_set`` (project each point onto its local 2-jet): (n, 3) -> (n, 3)."""
+    from adafit.baselines import cgal_point_set, cgal_vectors, cgal_available
+
+    if not cgal_available():
+        raise ValueError("cgal jet smoothing: the optional 'cgal' package is not installed (pip install cgal)")
+    from CGAL import CGAL_Point_set_processing_3 as psp
+
+    ps = cgal_point_set(points)
+    psp.jet_smooth_point_set(ps, k)
+    return cgal_vectors(ps.points())
+
+
+def cgal_bilateral_smooth(points: np.ndarray, normals: np.ndarray, *, k: int = 15, iterations: int = 3,
+                          sharpness_angle: float = 25.0) -> np.ndarray:
+    """CGAL's ``bilateral_smooth_point_set`` (Huang et al. 2013), ``iterations`` passes: (n, 3) -> (n, 3)."""
+    from adafit.baselines import cgal_available, cgal_vectors
+
+    if not cgal_available():
+        raise ValueError("cgal bilateral smoothing: the optional 'cgal' package is not installed (pip install cgal)")
+    from CGAL import CGAL_Point_set_processing_3 as psp
+    from CGAL.CGAL_Kernel import Point_3, Vector_3
+    from CGAL.CGAL_Point_set_3 import Point_set_3
+
+    ps = Point_set_3()
+    ps.add_normal_map()
+    for p, n in zip(np.asarray(points, dtype=float), np.asarray(normals, dtype=float)):
+        ps.insert(Point_3(*p), Vector_3(*n))
+    for _ in range(iterations):
+        psp.bilateral_smooth_point_set(ps, k, sharpness_angle=sharpness_angle)
+    return cgal_vectors(ps.points())
