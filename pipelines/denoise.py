@@ -78,7 +78,7 @@ def run_denoise(args) -> dict:
     normals = args.normals or cfg.normals.method
     methods = args.methods or default_methods(normals)
     cache = StageCache(enabled=not args.no_cache)
-    src = resolve_shape(args.shape)
+    src = resolve_shape(args.shape, n_points=args.points)
     width = noise_width(args.noise if args.noise is not None else "med")
     noisy = check_cloud(noisy_points(src.points, width, args.seed))
     diag = src.diagonal
@@ -143,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shape", default="netsuke")
     ap.add_argument("--noise", default=None, help="low, med (default), high or a width")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--points", type=int, default=100_000, help="points sampled from a mesh given by path")
     ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
     ap.add_argument("--normals", default=None, help="normal estimator driving the update (default from the config)")
     ap.add_argument("--methods", nargs="+", default=None, help="lu:<normals>, cgal-jet-smooth, cgal-bilateral")

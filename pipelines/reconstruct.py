@@ -31,6 +31,8 @@ def add_common_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--shape", default="netsuke", help="benchmark mesh, PCPNet name (netsuke, liberty) or a file path")
     ap.add_argument("--noise", default=None, help="low, med, high or a width (fraction of the longest bbox side)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    ap.add_argument("--points", type=int, default=100_000, help="points sampled from a mesh given by path")
+    ap.add_argument("--samples", type=int, default=None, help="surface samples of the distance evaluation")
     ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
     ap.add_argument("--normals", default=None, help="adafit-lite, adafit, pca, jet, open3d, cgal-jet, gt")
     ap.add_argument("--k", type=int, default=None, help="k of the classical normal estimators")
@@ -58,6 +60,8 @@ def apply_overrides(cfg: PipelineConfig, args) -> PipelineConfig:
             cfg.poisson.trim_quantile = val
         elif name == "rounds":
             cfg.denoise.rounds = val
+    if getattr(args, "samples", None) is not None:
+        cfg.eval.samples = args.samples
     if not 1 <= cfg.poisson.depth <= 14:
         raise ValueError(f"--depth: expected a Poisson depth in [1, 14], got {cfg.poisson.depth}")
     if not 0 <= cfg.poisson.trim_quantile < 1:
@@ -96,7 +100,7 @@ def run_reconstruct(args) -> dict:
     st = Stages(args.quiet)
     t_start = time.perf_counter()
     with st.stage("load"):
-        src = resolve_shape(args.shape)
+        src = resolve_shape(args.shape, n_points=args.points)
         width = noise_width(args.noise)
         points = check_cloud(noisy_points(src.points, width, args.seed))
     gt = src.normals

@@ -1,0 +1,86 @@
+"""The pipelines end to end on small inputs, and every bad input: one clear line, exit 2, nothing half-written."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from adafit.data.io import write_cloud
+from pipelines.denoise import main as denoise_main
+from pipelines.reconstruct import main as reconstruct_main
+from tests.conftest import fibonacci_sphere
+
+FAST = ["--normals", "pca", "--k", "16", "--depth", "6", "--samples", "20000", "--quiet"]
+
+
+@pytest.fixture
+def sphere_mesh(tmp_path):
+    path = tmp_path / "ball.obj"
+    trimesh.creation.icosphere(subdivisions=4, radius=3.0).export(path)
+    return path
+
+
+def test_reconstruct_mesh_file(tmp_path, sphere_mesh, capsys):
+    out = tmp_path / "run"
+    rc = reconstruct_main(["--shape", str(sphere_mesh), "--points", "20000", "--out", str(out), "--no-denoise", *FAST])
+    assert rc == 0, capsys.readouterr().err
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["distance"]["rmse"] < 0.005 and rep["distance"]["coverage"] > 0.95
+    assert rep["orientation_agreement_with_gt"] > 0.99
+    assert sorted(p.name for p in out.iterdir()) == ["mesh.ply", "points_with_normals.ply", "render.png", "report.json", "report.md"]
+    v = trimesh.load(out / "mesh.ply").vertices
+    assert abs(np.linalg.norm(v, axis=1).mean() - 3.0) < 0.03  # the input's own units
+    # a second run with another depth reuses the normals and the orientation
+    rc = reconstruct_main(["--shape", str(sphere_mesh), "--points", "20000", "--out", str(out), "--no-denoise", *FAST[:-5],
+                           "--depth", "5", "--samples", "20000", "--quiet"])
+    assert rc == 0
+    assert {"normals", "orient"} <= set(json.loads((out / "report.json").read_text())["cached_stages"])
+
+
+def test_denoise_noisy_sphere_file(tmp_path, sphere_mesh, capsys):
+    out = tmp_path / "dn"
+    rc = denoise_main(["--shape", str(sphere_mesh), "--points", "20000", "--noise", "0.05", "--methods", "lu:pca",
+                       "--k", "64", "--out", str(out), "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    res = json.loads((out / "report.json").read_text())["results"]
+    assert res["lu:pca"]["mean"] < 0.6 * res["noisy input"]["mean"]
+
+
+@pytest.mark.parametrize(
+    "make, extra, msg",
+    [
+        (None, ["--shape", "no_such_shape"], "unknown shape 'no_such_shape'"),
+        ("missing", [], "no such file"),
+        ("garbage", [], "could not parse"),
+        ("nan", [], "finite"),
+        ("empty", [], "empty file"),
+        ("normals", [], "expected 2000 normals"),
+        ("ok", ["--depth", "20"], "Poisson depth in [1, 14]"),
+        ("ok", ["--orient", "sideways"], "--orient"),
+        ("ok", ["--normals", "magic"], "unknown normal estimator"),
+        ("ok", ["--noise", "loud"], "--noise"),
+        (None, ["--shape", "column"], "python -m adafit.data.download"),
+    ],
+)
+def test_reconstruct_bad_input(tmp_path, capsys, make, extra, msg):
+    path = tmp_path / "cloud.xyz"
+    pts, _ = fibonacci_sphere(2000)
+    if make == "garbage":
+        path.write_text("1 2 3\nfoo bar baz\n")
+    elif make == "nan":
+        pts[5, 0] = np.nan
+        np.savetxt(path, pts)
+    elif make == "empty":
+        path.write_text("")
+    elif make == "normals":
+        np.savetxt(path, pts)
+        np.savetxt(tmp_path / "cloud.normals", pts[:-1])
+    elif make == "ok":
+        write_cloud(path, pts)
+    args = (["--shape", str(path)] if make is not None else []) + extra
+    out = tmp_path / "out"
+    rc = reconstruct_main(args + ["--out", str(out), "--quiet", "--k", "16"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("error:") and msg in err and len(err.splitlines()) == 1, err
+    assert not out.exists() or not any(out.iterdir())  # nothing half-written
