@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import os
 import json
 import logging
 import sys
@@ -252,6 +253,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m adafit.data.benchmark", description="Generate the mesh benchmark (cached).")
     ap.add_argument("--split", choices=("train", "test", "all"), default="all")
+    ap.add_argument("--report", type=Path, default=None, help="write a Markdown summary (per-shape facts and timing)")
     args = ap.parse_args(argv)
     try:
         bench = Benchmark()
@@ -266,7 +268,39 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(f"benchmark {bench.config.digest()} at {bench.dir}: {len(names)} shapes, "
           f"generated in {spent:.1f} s (this call {time.perf_counter() - t0:.1f} s)")
+    if args.report is not None:
+        write_report(bench, names, spent, args.report)
     return 0
+
+
+def write_report(bench: Benchmark, names: list[str], spent: float, path: Path) -> None:
+    """Markdown table of the generated shapes: faces after subdivision, points per variant, seconds."""
+    import platform
+
+    rows = []
+    for n in names:
+        info = json.loads((bench._shape_dir(n) / "done.json").read_text())
+        counts = []
+        for v in ("stripes", "gradient"):
+            with np.load(bench._shape_dir(n) / f"{v}.npz") as z:
+                counts.append(len(z["points"]))
+        rows.append(f"| {info['split']} | {n} | {info['faces']} | {info['loop_subdivisions']} | {counts[0]} | {counts[1]} | {info['seconds']} |")
+    md = ["# The mesh benchmark", "",
+          f"Command: `python -m adafit.data.benchmark --split all --report {path}` with an empty cache "
+          f"(`ADAFIT_CACHE` pointing to a new directory)  ",
+          f"Machine: {platform.node()}, {os.cpu_count()} cores, Python {platform.python_version()}  ",
+          f"Config digest {bench.config.digest()} (configs/benchmark.yaml); the protocol is documented in adafit/data/benchmark.py.",
+          "", f"Whole generation: **{spent:.1f} s** for {len(names)} meshes (each: 100,000 points, 6 variants).", "",
+          "Coarse organic and smooth meshes (listed under `subdivide` in the config) are Loop-subdivided until they "
+          f"have at least {bench.config.subdivide_min_faces} faces: their face normals jump by several degrees from "
+          "face to face, so exact face normals of the raw mesh would make the ground truth itself faceted and charge a "
+          "smooth estimate for the facets. The subdivided mesh is the ground-truth surface for every method (normals and "
+          "reconstruction alike). CAD meshes are never subdivided: their flat faces and sharp edges are the truth.", "",
+          "| split | shape | faces (after Loop) | Loop steps | stripes points | gradient points | seconds |",
+          "|---|---|---|---|---|---|---|"] + rows
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(md) + "\n")
 
 
 if __name__ == "__main__":
