@@ -74,11 +74,13 @@ def exterior_votes(points: np.ndarray, normals: np.ndarray, *, voxel: float | No
         c = np.clip(c, 0, np.array(shape) - 1)
         return state[tuple(c.T)].astype(np.float64)
 
+    # the nearest probe pair that tells the two sides apart decides; farther probes may cross other parts
     votes = np.zeros(len(points))
     steps = (1.5, 2.5, 4.0)
     for t in steps:
-        votes += (look(points + t * voxel * normals) - look(points - t * voxel * normals)) / 2
-    return votes / len(steps)
+        v = (look(points + t * voxel * normals) - look(points - t * voxel * normals)) / 2
+        votes = np.where(votes == 0, v, votes)
+    return votes
 
 
 def _propagate(points, normals, signs, votes, k, iterations, vote_weight):
