@@ -6,7 +6,6 @@ import logging
 from typing import Callable
 
 import numpy as np
-import torch
 from scipy.spatial import cKDTree
 
 from adafit.baselines import cgal_available, cgal_normals, jet_patch_normals, open3d_normals, pca_patch_normals

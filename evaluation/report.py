@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from adafit.constants import TABLE_COLUMN_TITLES, TABLE_COLUMNS
-from adafit.data.io import atomic_path
+from adafit.data.io import atomic_path, save_figure
 from evaluation.metrics import PGP_THRESHOLDS, pgp_auc, pgp_curve
 
 
@@ -100,9 +100,7 @@ def plot_pgp(table: NormalTable, path: Path) -> None:
     np.atleast_1d(axes)[0].set_ylabel("share of test points")
     np.atleast_1d(axes)[-1].legend(fontsize=7)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_error_map(points: np.ndarray, errors: np.ndarray, path: Path, *, title: str = "", vmax: float = 60.0) -> None:
@@ -124,6 +122,4 @@ def plot_error_map(points: np.ndarray, errors: np.ndarray, path: Path, *, title:
         ax.axis("off")
     fig.colorbar(sc, ax=axes, shrink=0.8, label="angle error (°)")
     fig.suptitle(title, fontsize=10)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, path)

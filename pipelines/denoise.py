@@ -19,12 +19,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from adafit.baselines import cgal_available
-from adafit.data.io import atomic_path, write_cloud
+from adafit.data.io import atomic_path, save_figure, write_cloud
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.denoise import cgal_bilateral_smooth, cgal_jet_smooth
 from evaluation.surface import point_to_mesh
 from pipelines.cache import StageCache, fingerprint
-from pipelines.config import DenoiseConfig, NormalsConfig, PipelineConfig
+from pipelines.config import NormalsConfig, PipelineConfig
 from pipelines.source import Source, noise_width, noisy_points, resolve_shape
 from pipelines.stages import check_cloud, stage_denoise, stage_normals
 
@@ -133,9 +133,7 @@ def plot_denoise(noisy, before, clouds: dict, path: Path, *, title: str) -> None
         ax.axis("off")
     fig.colorbar(sc, ax=axes, shrink=0.7, label="distance / diagonal")
     fig.suptitle(title, fontsize=10)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:

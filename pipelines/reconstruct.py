@@ -12,10 +12,8 @@ import json
 import sys
 import time
 from contextlib import contextmanager
-from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 
 from adafit.data.io import atomic_path, write_cloud
 from adafit.data.root import PROJECT_ROOT

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from adafit.data.io import atomic_path
+from adafit.data.io import save_figure
 
 
 def render_mesh(vertices: np.ndarray, faces: np.ndarray, values: np.ndarray, path: Path, *, title: str = "",
@@ -54,6 +54,4 @@ def render_mesh(vertices: np.ndarray, faces: np.ndarray, values: np.ndarray, pat
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, vmax))
     fig.colorbar(sm, ax=axes, shrink=0.8, label=label)
     fig.suptitle(title, fontsize=10)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, path)

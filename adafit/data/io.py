@@ -177,3 +177,12 @@ def write_cloud(path, points: np.ndarray, normals: np.ndarray | None = None) -> 
     with atomic_path(path) as tmp:
         if not o3d.io.write_point_cloud(str(tmp), pcd):
             raise ValueError(f"{path}: Open3D could not write the cloud")
+
+
+def save_figure(fig, path: str | os.PathLike) -> None:
+    """Write a matplotlib figure as PNG atomically and close it."""
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

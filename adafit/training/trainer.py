@@ -15,7 +15,7 @@ import torch
 
 from adafit.constants import JET_RCOND
 from adafit.data.benchmark import Benchmark
-from adafit.data.io import atomic_path
+from adafit.data.io import save_figure
 from adafit.model.checkpoint import read_checkpoint, save_checkpoint
 from adafit.model.config import AdaFitConfig
 from adafit.model.fit import adafit_forward
@@ -171,6 +171,4 @@ def plot_validation(history: list[dict], path: Path, *, title: str = "") -> None
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
