@@ -15,7 +15,7 @@ from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
 log = logging.getLogger(__name__)
 
 #: Neighbourhood sizes used when ``k`` is not given (chosen on the train split, see results/baselines.md).
-DEFAULT_K = {"pca": 128, "jet": 256, "open3d": 128, "cgal-jet": 128, "cgal-pca": 128, "cgal-vcm": 128}
+DEFAULT_K = {"pca": 450, "jet": 450, "open3d": 450, "cgal-jet": 450, "cgal-pca": 450, "cgal-vcm": 112}
 
 CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 

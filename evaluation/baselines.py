@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         test = evaluate(test_methods, "test", bench=bench, on_job=on_job)
         bar.close()
         noise = noise_model_check()
-        arm = armadillo_normals({"pca": chosen["pca"], "jet": chosen["jet"]})
+        arm = armadillo_normals([(m, k) for m in ("pca", "jet") for k in KS])
     except ValueError as exc:
         bar.close()
         print(f"error: {exc}", file=sys.stderr)

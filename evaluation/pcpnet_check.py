@@ -41,11 +41,11 @@ def noise_model_check(seed: int = 0) -> dict:
     return rows
 
 
-def armadillo_normals(ks: dict) -> dict:
-    """RMS angle error on clean armadillo100k's 5,000 test points for each ``method -> k``."""
+def armadillo_normals(methods: list[tuple[str, int]]) -> dict:
+    """RMS angle error on clean armadillo100k's 5,000 test points for each (method, k)."""
     shape = load_pcpnet("armadillo100k")
     out = {}
-    for method, k in ks.items():
+    for method, k in methods:
         n = estimate_normals(shape.points, method, k=k, query=shape.test_idx)
         out[f"{method} (k={k})"] = rms(angle_errors(n, shape.normals[shape.test_idx]))
     return out
