@@ -6,6 +6,7 @@ import json
 import logging
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -70,13 +71,15 @@ def train(
     out_dir: str | Path,
     *,
     resume: bool = False,
+    bench: Benchmark | None = None,
     on_batch: Callable[[int, int, float], None] | None = None,
     on_epoch: Callable[[EpochResult], None] | None = None,
 ) -> Path:
     """Train ``cfg`` into ``out_dir`` (``last.pt``, ``best.pt``, ``log.jsonl``, ``val.png``).
 
     With ``resume`` training continues from ``out_dir/last.pt`` (its config must equal ``cfg``'s
-    model config). ``on_batch(batch, n_batches, loss)`` and ``on_epoch(result)`` report progress.
+    model config); patches are drawn from a generator seeded per epoch, so a resumed run repeats
+    an uninterrupted one. ``on_batch(batch, n_batches, loss)`` and ``on_epoch(result)`` report progress.
     Returns the path of the best checkpoint.
     """
     out = Path(out_dir)
@@ -97,18 +100,24 @@ def train(
         start_epoch, best, history, wall = ck["epoch"], ck["best"], ck["history"], ck.get("wall_seconds", 0.0)
         torch.set_rng_state(ck["torch_rng"])
         log.info("resumed %s at epoch %d", last, start_epoch)
-    shapes = training_shapes(cfg)
+    shapes = training_shapes(cfg, bench)
     variants = [s.meta["variant"] for s in shapes]
-    sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed + 1000 * start_epoch)
+    sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed)
     val = sampler.validation(tc.val_per_cloud)
     n_batches = max(1, (tc.patches_per_cloud * len(shapes)) // tc.batch_size)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=tc.epochs * n_batches, eta_min=tc.lr_min)
-    for _ in range(start_epoch * n_batches):
-        sched.step()
+    if resume and "scheduler" in ck:
+        sched.load_state_dict(ck["scheduler"])
+    elif resume:  # checkpoints from before the scheduler state was saved: replay its steps
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            for _ in range(start_epoch * n_batches):
+                sched.step()
     t_run = time.perf_counter()
     net.train()
     for epoch in range(start_epoch, tc.epochs):
         t0 = time.perf_counter()
+        sampler.rng = np.random.default_rng([tc.seed, epoch])
         tot = nl = 0.0
         failed = 0
         for bi in range(n_batches):
@@ -138,7 +147,7 @@ def train(
         res = EpochResult(epoch + 1, dt, tot / n_batches, nl / n_batches, vres, failed)
         history.append(res.__dict__)
         extra = {"epoch": epoch + 1, "best": min(best, vres["all"]), "history": history, "wall_seconds": wall,
-                 "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state()}
+                 "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state()}
         if vres["all"] < best:
             best = vres["all"]
             save_checkpoint(out / "best.pt", net, cfg, extra={k: extra[k] for k in ("epoch", "history", "wall_seconds")})
