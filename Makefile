@@ -6,7 +6,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	$(PY) -m evaluation.normals --method pca --k 128 --split test
+	$(PY) -m pipelines.reconstruct --shape netsuke
 
 test: setup
 	$(PY) -m pytest -q

@@ -47,7 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not args.baselines.is_file():
             raise ValueError(f"{args.baselines}: expected the baseline result, run `python -m evaluation.baselines` first")
-        chosen = json.loads(args.baselines.read_text())["chosen_k"]
+        base = json.loads(args.baselines.read_text())
+        chosen = base["chosen_k"]
         classical = [("pca", chosen["pca"]), ("jet", chosen["jet"]), ("open3d", chosen["pca"])]
         if cgal_available():
             classical += [("cgal-pca", chosen["pca"]), ("cgal-jet", chosen["jet"])]
@@ -63,13 +64,17 @@ def main(argv: list[str] | None = None) -> int:
     labels = list(table.cells)
     classical_labels = labels[len(args.models):]
     best_label = min(classical_labels, key=table.average)
+    all_k = base["test"]["methods"]  # every classical row of baselines.md, at every k
     lines = []
     for lab in labels[: len(args.models)]:
+        beat_all = [c for c in table.columns if table.value(lab, c) < min(r["columns"][c] for r in all_k.values())]
         ratio = table.average(lab) / table.average(best_label)
         cols = [c for c in table.columns if table.value(lab, c) < min(table.value(b, c) for b in classical_labels)]
         lines.append(f"- **{lab}**: average {table.average(lab):.2f}° = {ratio:.2f} x the best classical average "
                      f"({best_label}, {table.average(best_label):.2f}°; target <= 0.75); lower than every classical "
-                     f"row in {len(cols)} of {len(table.columns)} columns ({', '.join(cols) or 'none'}).")
+                     f"row in {len(cols)} of {len(table.columns)} columns ({', '.join(cols) or 'none'}); lower than "
+                     f"every row of baselines.md, at every k (18/112/450), in {len(beat_all)} columns "
+                     f"({', '.join(beat_all) or 'none'}).")
     md = ["# AdaFit on the mesh benchmark (test split)", "",
           f"Command: `python -m evaluation.adafit_table {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
           f"Machine: {machine_line()}  ",
