@@ -19,18 +19,21 @@ sys.path.insert(0, str(ROOT))
 
 CHILD = r"""
 import json, resource, sys, time
+import numpy as np
 import torch
 torch.set_num_threads(int(sys.argv[3]))
 from adafit.data.benchmark import Benchmark
 from adafit.normals import estimate_normals
-method, ckpt = sys.argv[1], sys.argv[2]
+method, ckpt, nq = sys.argv[1], sys.argv[2], int(sys.argv[5])
 pts = Benchmark().load("cow", "none").points
+query = None if nq <= 0 else np.linspace(0, len(pts) - 1, nq).astype(int)
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t = time.perf_counter()
-estimate_normals(pts, ckpt if ckpt != "-" else method, k=None if method.startswith("adafit") else int(sys.argv[4]))
+estimate_normals(pts, ckpt if ckpt != "-" else method, k=None if method.startswith("adafit") else int(sys.argv[4]), query=query)
 dt = time.perf_counter() - t
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({"seconds": dt, "normals_per_s": len(pts) / dt, "peak_rss_mb": peak / 1024, "rss_before_mb": base / 1024}))
+n = len(pts) if query is None else len(query)
+print(json.dumps({"seconds": dt, "normals": n, "normals_per_s": n / dt, "peak_rss_mb": peak / 1024}))
 """
 
 
@@ -52,6 +55,8 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--k", type=int, default=128, help="k of the classical methods")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "speed.md")
+    ap.add_argument("--adafit-queries", type=int, default=5000,
+                    help="normals timed for the paper-size 'adafit' preset (all 100,000 take long on a CPU)")
     args = ap.parse_args()
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     rows = []
@@ -60,7 +65,8 @@ def main() -> int:
             ckpt, note = "-", ""
             if method.startswith("adafit") and method not in available_models():
                 ckpt, note = str(untrained_checkpoint(method, Path(tmp) / f"{method}.pt")), "untrained weights"
-            res = subprocess.run([sys.executable, "-c", CHILD, method, ckpt, str(args.threads), str(args.k)],
+            nq = args.adafit_queries if method == "adafit" else 0
+            res = subprocess.run([sys.executable, "-c", CHILD, method, ckpt, str(args.threads), str(args.k), str(nq)],
                                  capture_output=True, text=True, env=env, cwd=ROOT)
             if res.returncode != 0:
                 print(res.stderr, file=sys.stderr)
@@ -69,10 +75,14 @@ def main() -> int:
             r.update(method=method if method.startswith("adafit") else f"{method} (k={args.k})", note=note)
             rows.append(r)
             print(f"{r['method']}: {r['seconds']:.1f} s, {r['normals_per_s']:.0f} normals/s, peak {r['peak_rss_mb']:.0f} MB", flush=True)
-    md = ["# Speed: all normals of a 100,000-point cloud (benchmark shape cow, clean)", "",
+    md = ["# Speed: normals of a 100,000-point cloud (benchmark shape cow, clean)", "",
           f"Command: `python benchmarks/speed.py --threads {args.threads}`  ", f"Machine: {machine_line()}, "
-          f"{args.threads} threads", "", "| method | seconds | normals / s | peak RSS (MB) | note |", "|---|---|---|---|---|"]
-    md += [f"| {r['method']} | {r['seconds']:.1f} | {r['normals_per_s']:.0f} | {r['peak_rss_mb']:.0f} | {r['note']} |" for r in rows]
+          f"{args.threads} threads", "",
+          "Each method in a fresh process; the time includes the kNN search and input checks. The classical "
+          "methods and adafit-lite estimate all 100,000 normals; the paper-size preset a spread subset.", "",
+          "| method | normals | seconds | normals / s | peak RSS (MB) | note |", "|---|---|---|---|---|---|"]
+    md += [f"| {r['method']} | {r['normals']} | {r['seconds']:.1f} | {r['normals_per_s']:.0f} | {r['peak_rss_mb']:.0f} | {r['note']} |"
+           for r in rows]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(md) + "\n")
     print("\n".join(md))
