@@ -40,10 +40,12 @@ class Source:
 
 
 def available_shapes() -> list[str]:
+    """Names ``--shape`` accepts besides file paths: benchmark meshes, then PCPNet clouds present."""
     bench = Benchmark()
-    names = bench.names("train") + bench.names("test")
-    return names + sorted({n.replace("100k", "").lower() if n.lower().replace("100k", "") in PCPNET_ALIASES else n
-                           for n in pcpnet_names()} - set(names))
+    present = pcpnet_names()
+    aliases = [a for a, target in PCPNET_ALIASES.items() if target in present]
+    others = [n for n in present if n not in PCPNET_ALIASES.values()]
+    return bench.names("train") + bench.names("test") + aliases + others
 
 
 def resolve_shape(spec: str, *, n_points: int = 100_000, seed: int = 0) -> Source:
