@@ -20,6 +20,7 @@ from adafit.constants import TABLE_COLUMNS
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT, cache_root
+from adafit.data.shape import Shape
 from adafit.normals import CLASSICAL, estimate_normals
 from evaluation.metrics import angle_errors, rms
 from evaluation.report import NormalTable, plot_error_map
@@ -40,12 +41,12 @@ def _method_key(method: str, k: int | None) -> str:
     return f"{path.stem}-{hashlib.sha1(path.read_bytes()).hexdigest()[:10]}"
 
 
-def cached_normals(bench: Benchmark, shape: str, variant: str, method: str, k: int | None, *, progress=None) -> np.ndarray:
-    """Normals at the test indices of one benchmark cloud, computed once and cached."""
+def cached_normals(bench: Benchmark, s: Shape, method: str, k: int | None, *, progress=None) -> np.ndarray:
+    """Normals at the test indices of one benchmark cloud ``s`` (from ``bench.load``), computed once and cached."""
+    shape, variant = s.meta["shape"], s.meta["variant"]
     path = cache_root() / "normals" / bench.config.digest() / _method_key(method, k) / shape / f"{variant}.npy"
     if path.is_file():
         return np.load(path)
-    s = bench.load(shape, variant)
     n = estimate_normals(s.points, method, k=k, query=s.test_idx, progress=progress)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
@@ -75,8 +76,8 @@ def evaluate(
         for shape in shapes:
             for v in variants:
                 t0 = time.perf_counter()
-                n = cached_normals(bench, shape, v, method, k)
                 s = bench.load(shape, v)
+                n = cached_normals(bench, s, method, k)
                 err = angle_errors(n, s.normals[s.test_idx])
                 table.add(label, v, shape, rms(err), err)
                 if error_map_dir is not None:
