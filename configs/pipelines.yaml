@@ -3,7 +3,8 @@ normals:
   method: adafit-lite
   k: 128
 denoise:
-  enabled: true
+  mode: auto            # always / never / auto (denoise when relative thickness > auto_threshold)
+  auto_threshold: 0.1
   rounds: 2
   k: 15
   iterations: 15

@@ -8,7 +8,7 @@ from pathlib import Path
 import yaml
 
 from adafit.data.root import PROJECT_ROOT
-from adafit.model.config import _build
+from adafit.model.config import _build, apply_assignments
 
 
 @dataclass
@@ -21,8 +21,12 @@ class NormalsConfig:
 
 @dataclass
 class DenoiseConfig:
-    enabled: bool = True
-    """Run the normal-guided position update before reconstruction."""
+    mode: str = "auto"
+    """always, never, or auto: denoise when the cloud's relative neighbourhood thickness
+    (:func:`adafit.geometry.noise.estimate_noise`) is above ``auto_threshold``."""
+    auto_threshold: float = 0.1
+    """Relative thickness (k = 8) above which ``auto`` denoises; on the benchmark's shapes clean clouds
+    give 0.00-0.03 and the lowest noise level 0.17-0.24 (``python -m evaluation.pipeline_tuning``)."""
     rounds: int = 2
     """Rounds of (estimate normals, move points); normals re-estimated at each round."""
     k: int = 15
@@ -72,3 +76,7 @@ class PipelineConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def override(self, assignments: list[str]) -> "PipelineConfig":
+        """A copy with dotted ``key=value`` overrides applied, e.g. ``poisson.depth=10``."""
+        return _build(PipelineConfig, apply_assignments(self.to_dict(), assignments), "overrides")

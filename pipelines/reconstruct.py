@@ -13,16 +13,21 @@ import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
+from typing import NamedTuple
 
+import numpy as np
 
 from adafit.data.io import atomic_path, write_cloud
 from adafit.data.root import PROJECT_ROOT
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
 from pipelines.render import render_mesh
-from pipelines.source import noise_width, noisy_points, resolve_shape
+from adafit.geometry.noise import NoiseEstimate
+from adafit.geometry.poisson import PoissonMesh
+from evaluation.surface import SurfaceDistance
+from pipelines.source import Source, noise_width, noisy_points, resolve_shape
 from pipelines.stages import (check_cloud, orientation_agreement, stage_denoise, stage_evaluate, stage_normals,
-                              stage_orient, stage_poisson)
+                              should_denoise, stage_orient, stage_poisson)
 
 
 def add_common_args(ap: argparse.ArgumentParser) -> None:
@@ -49,7 +54,7 @@ def apply_overrides(cfg: PipelineConfig, args) -> PipelineConfig:
         if val is None:
             continue
         if name == "denoise":
-            cfg.denoise.enabled = val
+            cfg.denoise.mode = "always" if val else "never"
         elif name == "orient":
             cfg.orient.method = val
         elif name == "depth":
@@ -92,6 +97,48 @@ class Stages:
                 print(f"{name:>10}: {self.times[name]:.1f} s", file=sys.stderr)
 
 
+class Reconstruction(NamedTuple):
+    """What :func:`reconstruct` produces for one cloud.
+
+    points : (n, 3) the cloud Poisson saw (denoised when ``denoised``)
+    normals : (n, 3) its oriented unit normals
+    mesh : the trimmed Poisson mesh
+    distance : surface distances to the truth, / GT diagonal
+    per_vertex : (v,) each mesh vertex's distance to the truth, / GT diagonal
+    denoised : whether the denoising stage ran
+    noise : the noise estimate that decided it
+    orientation_agreement : share of points whose normal agrees with GT (None without GT)
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    mesh: PoissonMesh
+    distance: SurfaceDistance
+    per_vertex: np.ndarray
+    denoised: bool
+    noise: NoiseEstimate
+    orientation_agreement: float | None
+
+
+def reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: StageCache, st: "Stages") -> Reconstruction:
+    """The chain on ``points`` (the source's cloud, possibly noisy): normals -> (denoise) -> orient -> Poisson -> evaluate."""
+    gt = src.normals
+    with st.stage("normals", len(points)) as prog:
+        normals = stage_normals(cache, points, cfg.normals, gt=gt, progress=prog)
+    denoise, noise = should_denoise(points, cfg.denoise)
+    if denoise:
+        with st.stage("denoise", len(points) * cfg.denoise.rounds) as prog:
+            points, normals = stage_denoise(cache, points, normals, cfg.normals, cfg.denoise, progress=prog)
+    with st.stage("orient"):
+        oriented = stage_orient(cache, points, normals, cfg.orient, gt=gt)
+    with st.stage("poisson"):
+        mesh = stage_poisson(cache, points, oriented, cfg.poisson)
+    with st.stage("evaluate"):
+        dist, per_vertex = stage_evaluate(mesh, src, cfg.eval)
+    return Reconstruction(points, oriented, mesh, dist, per_vertex, bool(denoise), noise,
+                          orientation_agreement(oriented, gt))
+
+
 def run_reconstruct(args) -> dict:
     cfg = apply_overrides(PipelineConfig.from_yaml(args.config), args)
     cache = StageCache(enabled=not args.no_cache)
@@ -101,31 +148,21 @@ def run_reconstruct(args) -> dict:
         src = resolve_shape(args.shape, n_points=args.points)
         width = noise_width(args.noise)
         points = check_cloud(noisy_points(src.points, width, args.seed))
-    gt = src.normals
-    with st.stage("normals", len(points)) as prog:
-        normals = stage_normals(cache, points, cfg.normals, gt=gt, progress=prog)
-    if cfg.denoise.enabled:
-        with st.stage("denoise", len(points) * cfg.denoise.rounds) as prog:
-            points, normals = stage_denoise(cache, points, normals, cfg.normals, cfg.denoise, progress=prog)
-    with st.stage("orient"):
-        oriented = stage_orient(cache, points, normals, cfg.orient, gt=gt)
-    with st.stage("poisson"):
-        mesh = stage_poisson(cache, points, oriented, cfg.poisson)
-    with st.stage("evaluate"):
-        dist, per_vertex = stage_evaluate(mesh, src, cfg.eval)
+    rec = reconstruct(src, points, cfg, cache, st)
+    dist = rec.distance
     run = args.out or PROJECT_ROOT / "outputs" / "reconstruct" / (
-        f"{src.name}-{args.noise or 'clean'}-{cfg.normals.method}{'-denoised' if cfg.denoise.enabled else ''}-{cfg.orient.method}")
+        f"{src.name}-{args.noise or 'clean'}-{cfg.normals.method}{'-denoised' if rec.denoised else ''}-{cfg.orient.method}")
     report = {
         "shape": src.name, "kind": src.kind, "points": int(len(points)), "noise_width": width, "seed": args.seed,
-        "config": cfg.to_dict(),
-        "orientation_agreement_with_gt": orientation_agreement(oriented, gt),
+        "config": cfg.to_dict(), "noise_estimate": rec.noise._asdict(), "denoised": rec.denoised,
+        "orientation_agreement_with_gt": rec.orientation_agreement,
         "distance": {"mode": dist.mode, "rmse": dist.rmse, "hausdorff": dist.hausdorff, "coverage": dist.coverage,
                      "gt_to_rec": dist.gt_to_rec._asdict(), "rec_to_gt": dist.rec_to_gt._asdict()},
-        "mesh": {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))},
+        "mesh": {"vertices": int(len(rec.mesh.vertices)), "faces": int(len(rec.mesh.faces))},
         "stage_seconds": st.times, "cached_stages": sorted(set(cache.hits)),
         "wall_seconds": round(time.perf_counter() - t_start, 2), "output_dir": str(run),
     }
-    write_outputs(run, src, points, oriented, mesh, per_vertex, report, args)
+    write_outputs(run, src, rec.points, rec.normals, rec.mesh, rec.per_vertex, report, args)
     return report
 
 
@@ -145,7 +182,8 @@ def write_outputs(run: Path, src, points, normals, mesh, per_vertex, report: dic
     d = report["distance"]
     md = [f"# Reconstruction of {report['shape']} ({report['kind']})", "",
           f"Noise width {report['noise_width']} of the longest side (seed {report['seed']}); normals "
-          f"{report['config']['normals']['method']}; denoise {'on' if report['config']['denoise']['enabled'] else 'off'}; "
+          f"{report['config']['normals']['method']}; denoise {'on' if report['denoised'] else 'off'} "
+          f"({report['config']['denoise']['mode']}; relative thickness {report['noise_estimate']['relative']:.3f}); "
           f"orientation {report['config']['orient']['method']}; Poisson depth {report['config']['poisson']['depth']}.", "",
           f"Distances in units of the GT bounding-box diagonal ({d['mode']}).", "",
           "| direction | RMSE | mean | p95 | max |", "|---|---|---|---|---|"]

@@ -7,6 +7,7 @@ from typing import Callable
 import numpy as np
 
 from adafit.geometry.denoise import normal_guided_update
+from adafit.geometry.noise import NoiseEstimate, estimate_noise
 from adafit.geometry.orientation import orient_normals
 from adafit.geometry.poisson import PoissonMesh, poisson_reconstruct
 from adafit.geometry.validate import as_normals, as_points
@@ -42,6 +43,14 @@ def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, 
     key = fingerprint(points, cfg.method, cfg.k, _model_id(cfg.method))
     k = None if cfg.method.startswith("adafit") else cfg.k
     return cache.get("normals", key, lambda: {"n": estimate_normals(points, cfg.method, k=k, progress=progress)})["n"]
+
+
+def should_denoise(points: np.ndarray, cfg: DenoiseConfig) -> tuple[bool, NoiseEstimate]:
+    """Whether to denoise under ``cfg.mode`` (always / never / auto), and the cloud's noise estimate."""
+    if cfg.mode not in ("auto", "always", "never"):
+        raise ValueError(f"denoise.mode: expected auto, always or never, got {cfg.mode!r}")
+    est = estimate_noise(points)
+    return (est.relative > cfg.auto_threshold if cfg.mode == "auto" else cfg.mode == "always"), est
 
 
 def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray, ncfg: NormalsConfig, cfg: DenoiseConfig,

@@ -84,3 +84,52 @@ def test_reconstruct_bad_input(tmp_path, capsys, make, extra, msg):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.startswith("error:") and msg in err and len(err.splitlines()) == 1, err
     assert not out.exists() or not any(out.iterdir())  # nothing half-written
+
+
+def test_auto_denoise_runs_only_on_noisy_clouds(tmp_path, sphere_mesh, capsys):
+    for noise, expected in ((None, False), ("0.05", True)):
+        out = tmp_path / f"run-{noise}"
+        extra = [] if noise is None else ["--noise", noise]
+        rc = reconstruct_main(["--shape", str(sphere_mesh), "--points", "20000", "--out", str(out), *extra, *FAST])
+        assert rc == 0, capsys.readouterr().err
+        rep = json.loads((out / "report.json").read_text())
+        assert rep["config"]["denoise"]["mode"] == "auto"
+        assert rep["denoised"] is expected, rep["noise_estimate"]
+
+
+def test_reconstruction_table_on_a_mesh_file(tmp_path, sphere_mesh, capsys):
+    import yaml
+
+    from evaluation.reconstruction import main as table_main
+    from pipelines.config import PipelineConfig
+
+    cfg = tmp_path / "fast.yaml"
+    cfg.write_text(yaml.safe_dump(PipelineConfig().override(
+        ["normals.k=16", "poisson.depth=6", "eval.samples=20000", "denoise.rounds=1"]).to_dict()))
+    out = tmp_path / "res"
+    rc = table_main(["--shapes", str(sphere_mesh), "--points", "20000", "--sources", "pca", "gt", "--noise", "none", "med",
+                     "--denoisers", "lu:pca", "--config", str(cfg), "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["reconstruction.json", "reconstruction.md", "reconstruction.png"]
+    res = json.loads((out / "reconstruction.json").read_text())
+    cells = res["reconstruction"]
+    assert cells["none"]["gt"]["ball"]["rmse"] < 0.005
+    assert cells["med"]["pca"]["ball"]["denoised"] and not cells["none"]["pca"]["ball"]["denoised"]
+    assert cells["none"]["reference"]["ball"]["rmse"] < 0.005
+    den = res["denoising"]["ball"]
+    assert den["lu:pca"]["mean"] < den["noisy input"]["mean"]
+    v = res["points_vs_mesh"]["ball"]  # 20k clean points standing in for the sphere
+    assert v["points_gt_to_rec"] == pytest.approx(v["mesh_gt_to_rec"], rel=0.1)  # exact both: other samples only
+    assert v["points_rmse"] > v["mesh_rmse"]  # nearest-reference-point distances over-estimate
+
+
+def test_pipeline_config_override_and_bad_mode():
+    from pipelines.config import PipelineConfig
+    from pipelines.stages import should_denoise
+
+    cfg = PipelineConfig().override(["poisson.depth=10", "denoise.mode=never"])
+    assert cfg.poisson.depth == 10 and cfg.denoise.mode == "never"
+    with pytest.raises(ValueError, match="unknown setting"):
+        PipelineConfig().override(["poisson.depht=10"])
+    with pytest.raises(ValueError, match="expected auto, always or never"):
+        should_denoise(np.random.default_rng(0).normal(size=(100, 3)), PipelineConfig().override(["denoise.mode=sometimes"]).denoise)

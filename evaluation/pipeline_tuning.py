@@ -1,0 +1,123 @@
+"""How the pipeline defaults were chosen, on the benchmark's train split:
+``python -m evaluation.pipeline_tuning [--normals pca] [--shapes ...]``.
+
+Each variant is ``configs/pipelines.yaml`` with a few overrides; every variant reconstructs every
+chosen train shape at each noise level with the same normal source, and the table gives the
+symmetric surface-distance RMSE / diagonal averaged over the shapes (and the share of shapes
+on which the variant is the best). Also lists the noise estimate that drives ``denoise.mode: auto``.
+Writes ``results/pipeline_tuning.{md,json}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from adafit.data.benchmark import Benchmark
+from adafit.data.io import atomic_path
+from adafit.data.root import PROJECT_ROOT
+from adafit.geometry.noise import estimate_noise
+from evaluation.normals import machine_line
+from evaluation.reconstruction import markdown_table, run_cell
+from pipelines.cache import StageCache
+from pipelines.config import PipelineConfig
+from pipelines.source import noisy_points, resolve_shape
+
+#: label -> (overrides of configs/pipelines.yaml, noise levels it runs at); the normal source is --normals
+VARIANTS = {
+    "no denoise": (["denoise.mode=never"], ("none", "low", "med")),
+    "denoise 2 rounds": (["denoise.mode=always", "denoise.rounds=2"], ("none", "low", "med")),
+    "denoise 1 round": (["denoise.mode=always", "denoise.rounds=1"], ("med",)),
+    "denoise 3 rounds": (["denoise.mode=always", "denoise.rounds=3"], ("med",)),
+    "no denoise, depth 10": (["denoise.mode=never", "poisson.depth=10"], ("none",)),
+    "no denoise, no trim": (["denoise.mode=never", "poisson.trim_quantile=0.0"], ("none",)),
+    "2 rounds, depth 8": (["denoise.mode=always", "poisson.depth=8"], ("med",)),
+    "2 rounds, depth 10": (["denoise.mode=always", "poisson.depth=10"], ("med",)),
+    "2 rounds, no trim": (["denoise.mode=always", "poisson.trim_quantile=0.0"], ("med",)),
+    "2 rounds, trim 0.05": (["denoise.mode=always", "poisson.trim_quantile=0.05"], ("med",)),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from tqdm import tqdm
+
+    ap = argparse.ArgumentParser(prog="python -m evaluation.pipeline_tuning", description=__doc__.splitlines()[0])
+    ap.add_argument("--normals", default="pca", help="normal source of every variant")
+    ap.add_argument("--shapes", nargs="+", default=None, help="train shapes (default: the whole train split)")
+    ap.add_argument("--noise", nargs="+", default=["none", "low", "med"], choices=["none", "low", "med", "high"])
+    ap.add_argument("--samples", type=int, default=100_000, help="surface samples of each distance evaluation")
+    ap.add_argument("--variants", nargs="+", default=None, help=f"some of: {', '.join(VARIANTS)}")
+    ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
+    ap.add_argument("--name", default="pipeline_tuning")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    try:
+        base = PipelineConfig.from_yaml(args.config).override([f"normals.method={args.normals}", f"eval.samples={args.samples}"])
+        train = Benchmark().names("train")
+        shapes = args.shapes or train
+        bad = [s for s in shapes if s not in train]
+        if bad:
+            raise ValueError(f"--shapes: expected train shapes ({', '.join(train)}), got {', '.join(bad)}")
+        labels = args.variants or list(VARIANTS)
+        unknown = [v for v in labels if v not in VARIANTS]
+        if unknown:
+            raise ValueError(f"--variants: unknown {unknown}; expected some of {list(VARIANTS)}")
+        cfgs = {v: base.override(VARIANTS[v][0]) for v in labels}
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    cache = StageCache()
+    cells: dict = {n: {v: {} for v in labels if n in VARIANTS[v][1]} for n in args.noise}
+    thickness: dict = {n: {} for n in args.noise}
+    bar = tqdm(total=len(shapes) * sum(len(c) for c in cells.values()), unit="run")
+    for shape in shapes:
+        src = resolve_shape(shape)
+        for noise in args.noise:
+            thickness[noise][shape] = estimate_noise(noisy_points(src.points, None if noise == "none" else noise, 0)).relative
+            for v in cells[noise]:
+                bar.set_postfix_str(f"{shape} {noise} {v}")
+                cells[noise][v][shape] = run_cell(src, noise, cfgs[v], cache)[0]
+                bar.update(1)
+    bar.close()
+    minutes = (time.perf_counter() - t0) / 60
+    md = ["# Pipeline defaults, tuned on the train split", "",
+          f"Command: `python -m evaluation.pipeline_tuning {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Machine: {machine_line()}  ",
+          f"One run, {minutes:.0f} min. Normals: {args.normals} (k = {base.normals.k} where classical), re-estimated after "
+          f"each denoising round; orientation {base.orient.method}. Shapes ({len(shapes)}): {', '.join(shapes)}.", "",
+          "Values: symmetric surface-distance RMSE / diagonal (exact, mesh to mesh), mean over the shapes; in brackets "
+          "the number of shapes on which the variant is the best of the table.", ""]
+    body = []
+    for v in labels:
+        row = [v]
+        for n in args.noise:
+            if v not in cells[n]:
+                row.append("")
+                continue
+            vals = [cells[n][v][s]["rmse"] for s in shapes]
+            wins = sum(cells[n][v][s]["rmse"] == min(cells[n][u][s]["rmse"] for u in cells[n]) for s in shapes)
+            row.append(f"{np.mean(vals):.5f} ({wins})")
+        body.append(row)
+    md += markdown_table(["variant"] + [f"{n} noise" for n in args.noise], body)
+    md += ["", "Relative neighbourhood thickness (k = 8; `denoise.mode: auto` denoises above "
+           f"{base.denoise.auto_threshold}):", ""]
+    md += markdown_table(["noise", "min", "median", "max"], [
+        [n, f"{min(t.values()):.3f}", f"{np.median(list(t.values())):.3f}", f"{max(t.values()):.3f}"] for n, t in thickness.items()])
+    args.out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(args.out / f"{args.name}.md") as tmp:
+        tmp.write_text("\n".join(md + [""]))
+    with atomic_path(args.out / f"{args.name}.json") as tmp:
+        tmp.write_text(json.dumps({"machine": machine_line(), "normals": args.normals, "variants": {v: VARIANTS[v][0] for v in labels},
+                                   "cells": cells, "relative_thickness": thickness, "minutes": round(minutes, 1)}, indent=1))
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,235 @@
+"""The paper-style reconstruction and denoising tables: ``python -m evaluation.reconstruction``.
+
+Rows: the normal source (AdaFit models, pca, jet, open3d, GT normals as the upper bound), each
+driving the same chain (``configs/pipelines.yaml``: auto denoise, exterior orientation, screened
+Poisson, trim); columns: netsuke, Liberty and every test mesh of the benchmark, at no noise and at
+medium noise; values: symmetric surface-distance RMSE / GT diagonal. Then the denoising table
+(point-to-surface distance before and after each denoiser, medium noise), the issue's targets
+checked, and the points-only distance validated against the exact mesh distance on the test meshes.
+Writes ``results/reconstruction.{md,json,png}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from adafit.baselines import cgal_available
+from adafit.data.benchmark import Benchmark
+from adafit.data.io import atomic_path, save_figure
+from adafit.data.root import PROJECT_ROOT
+from evaluation.normals import machine_line
+from evaluation.surface import points_distance
+from pipelines.cache import StageCache
+from pipelines.config import PipelineConfig
+from pipelines.denoise import denoise_with, surface_distance
+from pipelines.reconstruct import Reconstruction, Stages, reconstruct
+from pipelines.source import Source, noisy_points, resolve_shape
+
+NOISE_LABEL = {"none": "no noise", "med": "med noise"}
+
+
+def run_cell(src: Source, noise: str, cfg: PipelineConfig, cache: StageCache, *, seed: int = 0) -> tuple[dict, Reconstruction]:
+    """One reconstruction of ``src`` at ``noise`` with ``cfg``; its scores as a dict and the result."""
+    t0 = time.perf_counter()
+    points = noisy_points(src.points, None if noise == "none" else noise, seed)
+    rec = reconstruct(src, points, cfg, cache, Stages(quiet=True))
+    d = rec.distance
+    return {"rmse": d.rmse, "gt_to_rec_rmse": d.gt_to_rec.rmse, "rec_to_gt_rmse": d.rec_to_gt.rmse,
+            "coverage": d.coverage, "hausdorff": d.hausdorff, "mode": d.mode, "denoised": rec.denoised,
+            "relative_thickness": rec.noise.relative, "orientation_agreement": rec.orientation_agreement,
+            "seconds": round(time.perf_counter() - t0, 1)}, rec
+
+
+def with_normals(cfg: PipelineConfig, method: str) -> PipelineConfig:
+    out = copy.deepcopy(cfg)
+    out.normals.method = method
+    return out
+
+
+def reference_chain(cfg: PipelineConfig) -> PipelineConfig:
+    """The issue's reference: PCA (k = 128) + MST orientation + Poisson depth 9, no denoising."""
+    out = with_normals(cfg, "pca")
+    out.normals.k, out.orient.method, out.poisson.depth, out.denoise.mode = 128, "mst", 9, "never"
+    return out
+
+
+def fmt(v) -> str:
+    return "n/a" if v is None else f"{v:.5f}"
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def plot_table(results: dict, sources: list[str], shapes: list[str], noises: list[str], path: Path) -> None:
+    """One panel per noise level: RMSE of each source on each shape, relative to the best source there."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(noises), 1, figsize=(max(8, 0.7 * len(shapes)), 3.2 * len(noises)), dpi=90, squeeze=False)
+    width = 0.8 / len(sources)
+    for ax, noise in zip(axes[:, 0], noises):
+        for i, s in enumerate(sources):
+            vals = [results[noise][s].get(sh, {}).get("rmse", np.nan) for sh in shapes]
+            ax.bar(np.arange(len(shapes)) + i * width, vals, width, label=s)
+        ax.set_xticks(np.arange(len(shapes)) + 0.4 - width / 2, shapes, rotation=45, ha="right", fontsize=8)
+        ax.set_ylabel("RMSE / diagonal")
+        ax.set_yscale("log")
+        ax.set_title(NOISE_LABEL.get(noise, noise), fontsize=10)
+    axes[0, 0].legend(fontsize=7, ncol=len(sources))
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from tqdm import tqdm
+
+    ap = argparse.ArgumentParser(prog="python -m evaluation.reconstruction", description=__doc__.splitlines()[0])
+    ap.add_argument("--sources", nargs="+", default=["adafit-lite", "pca", "jet", "open3d", "gt"], help="normal sources (rows)")
+    ap.add_argument("--shapes", nargs="+", default=None, help="default: netsuke, liberty and the test meshes")
+    ap.add_argument("--noise", nargs="+", default=["none", "med"], choices=["none", "low", "med", "high"])
+    ap.add_argument("--points", type=int, default=100_000, help="points sampled from a mesh given by path")
+    ap.add_argument("--denoisers", nargs="+", default=None, help="default: lu:<first source>, lu:pca, CGAL's two if present")
+    ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
+    ap.add_argument("--name", default="reconstruction")
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    try:
+        cfg = PipelineConfig.from_yaml(args.config)
+        loaded = [resolve_shape(s, n_points=args.points) for s in args.shapes or ["netsuke", "liberty"] + Benchmark().names("test")]
+        sources = {src.name: src for src in loaded}
+        shapes = list(sources)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    denoisers = args.denoisers or [f"lu:{args.sources[0]}"] + (["lu:pca"] if args.sources[0] != "pca" else []) + (
+        ["cgal-jet-smooth", "cgal-bilateral"] if cgal_available() else [])
+    cache = StageCache()
+    results = {n: {s: {} for s in args.sources + ["reference"]} for n in args.noise}
+    validation, denoising = {}, {}
+    bar = tqdm(total=len(shapes) * (len(args.noise) * (len(args.sources) + 1) + 1), unit="run")
+    for shape in shapes:
+        src = sources[shape]
+        for noise in args.noise:
+            for s in args.sources + ["reference"]:
+                bar.set_postfix_str(f"{shape} {noise} {s}")
+                if s == "gt" and src.normals is None:
+                    bar.update(1)
+                    continue
+                c = reference_chain(cfg) if s == "reference" else with_normals(cfg, s)
+                try:
+                    cell, rec = run_cell(src, noise, c, cache)
+                except ValueError as exc:  # a failed solve is reported in its cell, never hidden
+                    cell, rec = {"error": str(exc)}, None
+                results[noise][s][shape] = cell
+                if rec is not None and src.mesh is not None and s == args.sources[0] and noise == args.noise[0]:
+                    pd = points_distance(rec.mesh.vertices, rec.mesh.faces, src.points, n_samples=cfg.eval.samples)
+                    validation[shape] = {"mesh_rmse": rec.distance.rmse, "points_rmse": pd.rmse,
+                                         "mesh_gt_to_rec": rec.distance.gt_to_rec.rmse, "points_gt_to_rec": pd.gt_to_rec.rmse}
+                bar.update(1)
+        noisy = noisy_points(src.points, "med", 0)
+        before = surface_distance(noisy, src)
+        row = {"noisy input": {"mean": float(before.mean()), "rmse": float(np.sqrt(np.mean(before**2)))}}
+        for m in denoisers:
+            bar.set_postfix_str(f"{shape} denoise {m}")
+            d = surface_distance(denoise_with(m, noisy, cfg, cache), src)
+            row[m] = {"mean": float(d.mean()), "rmse": float(np.sqrt(np.mean(d**2)))}
+        denoising[shape] = row
+        bar.update(1)
+    bar.close()
+    minutes = (time.perf_counter() - t_start) / 60
+    md = render_markdown(args, argv, cfg, results, denoising, validation, shapes, denoisers, minutes)
+    args.out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(args.out / f"{args.name}.md") as tmp:
+        tmp.write_text("\n".join(md))
+    with atomic_path(args.out / f"{args.name}.json") as tmp:
+        tmp.write_text(json.dumps({"machine": machine_line(), "config": cfg.to_dict(), "minutes": round(minutes, 1),
+                                   "reconstruction": results, "denoising": denoising, "points_vs_mesh": validation},
+                                  indent=1))
+    plot_table(results, args.sources + ["reference"], shapes, args.noise, args.out / f"{args.name}.png")
+    print("\n".join(md))
+    return 0
+
+
+def render_markdown(args, argv, cfg, results, denoising, validation, shapes, denoisers, minutes) -> list[str]:
+    first = args.sources[0]
+    rows_all = args.sources + ["reference"]
+    md = ["# Surface reconstruction and denoising against the truth", "",
+          f"Command: `python -m evaluation.reconstruction {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Machine: {machine_line()}  ",
+          f"All cells from the same run ({minutes:.0f} min; cached stages reused). Chain: configs/pipelines.yaml "
+          f"(denoise {cfg.denoise.mode}, threshold {cfg.denoise.auto_threshold}, {cfg.denoise.rounds} rounds; orientation "
+          f"{cfg.orient.method}; Poisson depth {cfg.poisson.depth}, trim {cfg.poisson.trim_quantile}); classical k = "
+          f"{cfg.normals.k}. `reference` = PCA k=128 + MST + Poisson depth 9, no denoising (the issue's baseline).", "",
+          "Values: symmetric surface-distance RMSE / GT diagonal. Benchmark meshes: exact point-to-triangle distances "
+          "both ways; netsuke and Liberty (no mesh here): reference points -> mesh exact, mesh samples -> nearest "
+          "reference point. GT normals do not exist for netsuke and Liberty (n/a).", ""]
+    for noise in args.noise:
+        md += [f"## Reconstruction, {NOISE_LABEL.get(noise, noise)}", ""]
+        body = []
+        for s in rows_all:
+            cells = results[noise][s]
+            vals = [cells.get(sh, {}).get("rmse") for sh in shapes]
+            best = [min((results[noise][r].get(sh, {}).get("rmse", np.inf) for r in rows_all if r != "gt"), default=None)
+                    for sh in shapes]
+            body.append([s] + [("**" + fmt(v) + "**") if v is not None and v == b else fmt(v) for v, b in zip(vals, best)])
+        md += markdown_table(["normals"] + shapes, body) + [""]
+        wins = {o: [sh for sh in shapes if _lt(results[noise], first, o, sh)] for o in ("pca", "jet", "open3d") if o in args.sources}
+        for o, w in wins.items():
+            md.append(f"- {first} below {o} on {len(w)} of {len(shapes)} shapes ({', '.join(w) or 'none'})")
+        agree = [(sh, results[noise][first][sh].get("orientation_agreement")) for sh in shapes if sh in results[noise][first]]
+        agree = [(sh, a) for sh, a in agree if a is not None]
+        if agree:
+            md.append(f"- orientation without GT ({cfg.orient.method}, {first} normals) agrees with GT on: "
+                      + ", ".join(f"{sh} {100 * a:.2f}%" for sh, a in agree))
+        md.append("")
+    if "med" in args.noise and "netsuke" in shapes:
+        a = results["med"][first].get("netsuke", {}).get("gt_to_rec_rmse")
+        r = results["med"]["reference"].get("netsuke", {}).get("gt_to_rec_rmse")
+        if a is not None and r is not None:
+            md += [f"**netsuke, med noise, points -> mesh RMSE**: {first} chain {a:.5f} against the reference {r:.5f}: "
+                   f"{100 * (1 - a / r):.0f}% closer (target >= 20%, aim 30%).", ""]
+    md += ["## Denoising, med noise", "", "Mean point-to-surface distance / diagonal (exact to the GT mesh; netsuke and "
+           f"Liberty: to the nearest clean point). Lu et al. update: {cfg.denoise.rounds} rounds x "
+           f"{cfg.denoise.iterations} iterations, K = {cfg.denoise.k}.", ""]
+    cols = ["noisy input"] + denoisers
+    body = [[sh] + [f"{denoising[sh][c]['mean']:.5f}" for c in cols] for sh in shapes]
+    md += markdown_table(["shape"] + cols, body) + [""]
+    for m in denoisers:
+        cut = [1 - denoising[sh][m]["mean"] / denoising[sh]["noisy input"]["mean"] for sh in shapes]
+        md.append(f"- {m}: mean distance cut by {100 * np.mean(cut):.0f}% on average (min {100 * min(cut):.0f}%)")
+    if len(denoisers) > 1:
+        a, b = denoisers[0], "lu:pca"
+        if b in denoisers and a != b:
+            w = [sh for sh in shapes if denoising[sh][a]["mean"] < denoising[sh][b]["mean"]]
+            md.append(f"- {a} below {b} on {len(w)} of {len(shapes)} shapes")
+    if validation:
+        rel = {sh: v["points_rmse"] / v["mesh_rmse"] - 1 for sh, v in validation.items()}
+        md += ["", "## Points-only distance against the exact mesh distance", "",
+               f"The same meshes ({first}, {NOISE_LABEL.get(args.noise[0], args.noise[0])}) scored both ways, with the "
+               "100k clean benchmark points standing in for the mesh:", ""]
+        md += markdown_table(["shape", "mesh RMSE", "points-only RMSE", "difference"],
+                             [[sh, f"{v['mesh_rmse']:.5f}", f"{v['points_rmse']:.5f}", f"{100 * rel[sh]:+.1f}%"]
+                              for sh, v in validation.items()])
+        md += ["", f"Points-only over mesh RMSE: mean {100 * np.mean(list(rel.values())):+.1f}%, range "
+               f"{100 * min(rel.values()):+.1f}% to {100 * max(rel.values()):+.1f}%."]
+    return md + ["", f"![RMSE per shape]({args.name}.png)", ""]
+
+
+def _lt(table: dict, a: str, b: str, shape: str) -> bool:
+    x, y = table[a].get(shape, {}).get("rmse"), table[b].get(shape, {}).get("rmse")
+    return x is not None and y is not None and x < y
+
+
+if __name__ == "__main__":
+    sys.exit(main())
