@@ -6,7 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from adafit.cli import cli_main
 
+
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
@@ -23,17 +26,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     out = args.out or args.input.with_name(f"{args.input.stem}_normals.ply")
-    try:
-        if out.resolve() == args.input.resolve():
-            raise ValueError(f"--out: expected a path other than the input, got {out}")
-        points, _ = read_cloud(args.input)
-        with tqdm(total=len(points), unit="pt", unit_scale=True, disable=args.quiet, desc=args.method) as bar:
-            normals = estimate_normals(points, args.method, k=args.k, device=args.device,
-                                       batch_size=args.batch_size, progress=bar.update)
-        write_cloud(out, points, normals)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    if out.resolve() == args.input.resolve():
+        raise ValueError(f"--out: expected a path other than the input, got {out}")
+    points, _ = read_cloud(args.input)
+    with tqdm(total=len(points), unit="pt", unit_scale=True, disable=args.quiet, desc=args.method) as bar:
+        normals = estimate_normals(points, args.method, k=args.k, device=args.device,
+                                   batch_size=args.batch_size, progress=bar.update)
+    write_cloud(out, points, normals)
     if not args.quiet:
         print(f"wrote {len(points)} points with {args.method} normals to {out}")
     return 0

@@ -7,9 +7,11 @@ import logging
 import sys
 from pathlib import Path
 
+from adafit.cli import cli_main
 from adafit.data.root import PROJECT_ROOT
 
 
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
@@ -24,32 +26,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
-    try:
-        cfg = AdaFitConfig.from_yaml(args.config).override(args.set)
-        out = args.out or PROJECT_ROOT / "runs" / cfg.name
-        bar = None
+    cfg = AdaFitConfig.from_yaml(args.config).override(args.set)
+    out = args.out or PROJECT_ROOT / "runs" / cfg.name
+    bar = None
 
-        def on_batch(i, n, loss):
-            nonlocal bar
-            if args.quiet:
-                return
-            if bar is None:
-                bar = tqdm(total=n, unit="batch", leave=False, mininterval=5)
-            bar.update(1)
-            bar.set_postfix(loss=f"{loss:.3f}", refresh=False)
-            if i == n:
-                bar.close()
-                bar = None
+    def on_batch(i, n, loss):
+        nonlocal bar
+        if args.quiet:
+            return
+        if bar is None:
+            bar = tqdm(total=n, unit="batch", leave=False, mininterval=5)
+        bar.update(1)
+        bar.set_postfix(loss=f"{loss:.3f}", refresh=False)
+        if i == n:
+            bar.close()
+            bar = None
 
-        def on_epoch(r):
-            v = " ".join(f"{k}={x:.2f}" for k, x in r.val_rms_deg.items())
-            print(f"epoch {r.epoch}/{cfg.train.epochs} {r.seconds:.0f}s loss={r.loss:.4f} sin={r.normal_loss:.4f} "
-                  f"val RMS° {v}", flush=True)
+    def on_epoch(r):
+        v = " ".join(f"{k}={x:.2f}" for k, x in r.val_rms_deg.items())
+        print(f"epoch {r.epoch}/{cfg.train.epochs} {r.seconds:.0f}s loss={r.loss:.4f} sin={r.normal_loss:.4f} "
+              f"val RMS° {v}", flush=True)
 
-        best = train(cfg, out, resume=args.resume, on_batch=on_batch, on_epoch=on_epoch)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    best = train(cfg, out, resume=args.resume, on_batch=on_batch, on_epoch=on_epoch)
     print(f"best checkpoint: {best}")
     return 0
 

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from adafit.baselines import cgal_available
+from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
@@ -34,6 +35,7 @@ def model_card(model: str) -> str:
             f"{ck.get('wall_seconds', 0) / 60:.0f} min of training, validation RMS {hist[-1].get('val_rms_deg', {}).get('all', float('nan')):.2f}°")
 
 
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
@@ -44,23 +46,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--name", default="adafit")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    try:
-        if not args.baselines.is_file():
-            raise ValueError(f"{args.baselines}: expected the baseline result, run `python -m evaluation.baselines` first")
-        base = json.loads(args.baselines.read_text())
-        chosen = base["chosen_k"]
-        classical = [("pca", chosen["pca"]), ("jet", chosen["jet"]), ("open3d", chosen["pca"])]
-        if cgal_available():
-            classical += [("cgal-pca", chosen["pca"]), ("cgal-jet", chosen["jet"])]
-        methods = [(m, None) for m in args.models] + classical
-        cards = [model_card(m) for m in args.models]
-        bench = Benchmark()
-        bar = tqdm(total=len(methods) * len(bench.names("test")) * 6, unit="cloud")
-        table = evaluate(methods, "test", bench=bench, on_job=lambda *a: bar.update(1))
-        bar.close()
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    if not args.baselines.is_file():
+        raise ValueError(f"{args.baselines}: expected the baseline result, run `python -m evaluation.baselines` first")
+    base = json.loads(args.baselines.read_text())
+    chosen = base["chosen_k"]
+    classical = [("pca", chosen["pca"]), ("jet", chosen["jet"]), ("open3d", chosen["pca"])]
+    if cgal_available():
+        classical += [("cgal-pca", chosen["pca"]), ("cgal-jet", chosen["jet"])]
+    methods = [(m, None) for m in args.models] + classical
+    cards = [model_card(m) for m in args.models]
+    bench = Benchmark()
+    bar = tqdm(total=len(methods) * len(bench.names("test")) * 6, unit="cloud")
+    table = evaluate(methods, "test", bench=bench, on_job=lambda *a: bar.update(1))
+    bar.close()
     labels = list(table.cells)
     classical_labels = labels[len(args.models):]
     best_label = min(classical_labels, key=table.average)

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from adafit.baselines import cgal_available
+from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
@@ -29,6 +30,7 @@ from evaluation.report import plot_pgp
 KS = (18, 112, 450)
 
 
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
@@ -44,23 +46,18 @@ def main(argv: list[str] | None = None) -> int:
         bar.set_postfix_str(f"{label} {shape}/{v}", refresh=False)
         bar.update(1)
 
-    try:
-        sel_methods = [(m, k) for m in ("pca", "jet") for k in KS]
-        train = evaluate(sel_methods, "train", bench=bench, on_job=on_job)
-        chosen = {}
-        for m in ("pca", "jet"):
-            chosen[m] = min(KS, key=lambda k: train.average(f"{m} (k={k})"))
-        test_methods = list(sel_methods) + [("open3d", chosen["pca"])]
-        if cgal_available() and not args.no_cgal:
-            test_methods += [("cgal-pca", chosen["pca"]), ("cgal-jet", chosen["jet"])]
-        test = evaluate(test_methods, "test", bench=bench, on_job=on_job)
-        bar.close()
-        noise = noise_model_check()
-        arm = armadillo_normals([(m, k) for m in ("pca", "jet") for k in KS])
-    except ValueError as exc:
-        bar.close()
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    sel_methods = [(m, k) for m in ("pca", "jet") for k in KS]
+    train = evaluate(sel_methods, "train", bench=bench, on_job=on_job)
+    chosen = {}
+    for m in ("pca", "jet"):
+        chosen[m] = min(KS, key=lambda k: train.average(f"{m} (k={k})"))
+    test_methods = list(sel_methods) + [("open3d", chosen["pca"])]
+    if cgal_available() and not args.no_cgal:
+        test_methods += [("cgal-pca", chosen["pca"]), ("cgal-jet", chosen["jet"])]
+    test = evaluate(test_methods, "test", bench=bench, on_job=on_job)
+    bar.close()
+    noise = noise_model_check()
+    arm = armadillo_normals([(m, k) for m in ("pca", "jet") for k in KS])
     wall = time.perf_counter() - t_start
     md = [
         "# Classical baselines on the mesh benchmark",

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from adafit.cli import cli_main
 from adafit.constants import TABLE_COLUMNS
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
@@ -110,6 +111,7 @@ def parse_methods(methods: list[str], ks: list[int] | None) -> list[tuple[str, i
     return out
 
 
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
@@ -125,33 +127,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    try:
-        bench = Benchmark()
-        methods = parse_methods(args.method, args.k)
-        shapes = args.shapes or bench.names(args.split)
-        for s in shapes:
-            if bench.split_of(s) != args.split:
-                raise ValueError(f"--shapes: {s!r} is in the {bench.split_of(s)} split, not {args.split}")
-        total = len(methods) * len(shapes) * len(args.variants)
-        bar = tqdm(total=total, unit="cloud", disable=args.quiet)
+    bench = Benchmark()
+    methods = parse_methods(args.method, args.k)
+    shapes = args.shapes or bench.names(args.split)
+    for s in shapes:
+        if bench.split_of(s) != args.split:
+            raise ValueError(f"--shapes: {s!r} is in the {bench.split_of(s)} split, not {args.split}")
+    total = len(methods) * len(shapes) * len(args.variants)
+    bar = tqdm(total=total, unit="cloud", disable=args.quiet)
 
-        def on_job(label, shape, v, dt):
-            bar.set_postfix_str(f"{label} {shape}/{v}", refresh=False)
-            bar.update(1)
+    def on_job(label, shape, v, dt):
+        bar.set_postfix_str(f"{label} {shape}/{v}", refresh=False)
+        bar.update(1)
 
-        t0 = time.perf_counter()
-        table = evaluate(methods, args.split, variants=tuple(args.variants), shapes=shapes, bench=bench, on_job=on_job,
-                         error_map_dir=(args.out / "error_maps") if args.error_maps else None)
-        bar.close()
-        name = args.name or "_".join(m for m, _ in methods) + f"_{args.split}"
-        pre = (f"Command: `python -m evaluation.normals {' '.join(argv if argv is not None else sys.argv[1:])}`  \n"
-               f"Machine: {machine_line()}  \nBenchmark: {bench.config.digest()}, split {args.split}, "
-               f"{len(shapes)} shapes; RMS unoriented angle error (°) over 5,000 test points per shape, averaged over shapes. "
-               f"Wall time {time.perf_counter() - t0:.0f} s (cached normals are reused).\n\n")
-        files = table.write(args.out, name, title=f"Normal estimation, {args.split} split", preamble=pre)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    t0 = time.perf_counter()
+    table = evaluate(methods, args.split, variants=tuple(args.variants), shapes=shapes, bench=bench, on_job=on_job,
+                     error_map_dir=(args.out / "error_maps") if args.error_maps else None)
+    bar.close()
+    name = args.name or "_".join(m for m, _ in methods) + f"_{args.split}"
+    pre = (f"Command: `python -m evaluation.normals {' '.join(argv if argv is not None else sys.argv[1:])}`  \n"
+           f"Machine: {machine_line()}  \nBenchmark: {bench.config.digest()}, split {args.split}, "
+           f"{len(shapes)} shapes; RMS unoriented angle error (°) over 5,000 test points per shape, averaged over shapes. "
+           f"Wall time {time.perf_counter() - t0:.0f} s (cached normals are reused).\n\n")
+    files = table.write(args.out, name, title=f"Normal estimation, {args.split} split", preamble=pre)
     print(table.to_markdown())
     print("wrote " + ", ".join(str(f) for f in files))
     return 0

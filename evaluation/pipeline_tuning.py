@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
@@ -43,6 +44,7 @@ VARIANTS = {
 }
 
 
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
@@ -57,21 +59,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--name", default="pipeline_tuning")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    try:
-        base = PipelineConfig.from_yaml(args.config).override([f"normals.method={args.normals}", f"eval.samples={args.samples}"])
-        train = Benchmark().names("train")
-        shapes = args.shapes or train
-        bad = [s for s in shapes if s not in train]
-        if bad:
-            raise ValueError(f"--shapes: expected train shapes ({', '.join(train)}), got {', '.join(bad)}")
-        labels = args.variants or list(VARIANTS)
-        unknown = [v for v in labels if v not in VARIANTS]
-        if unknown:
-            raise ValueError(f"--variants: unknown {unknown}; expected some of {list(VARIANTS)}")
-        cfgs = {v: base.override(VARIANTS[v][0]) for v in labels}
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    base = PipelineConfig.from_yaml(args.config).override([f"normals.method={args.normals}", f"eval.samples={args.samples}"])
+    train = Benchmark().names("train")
+    shapes = args.shapes or train
+    bad = [s for s in shapes if s not in train]
+    if bad:
+        raise ValueError(f"--shapes: expected train shapes ({', '.join(train)}), got {', '.join(bad)}")
+    labels = args.variants or list(VARIANTS)
+    unknown = [v for v in labels if v not in VARIANTS]
+    if unknown:
+        raise ValueError(f"--variants: unknown {unknown}; expected some of {list(VARIANTS)}")
+    cfgs = {v: base.override(VARIANTS[v][0]) for v in labels}
     cache = StageCache()
     cells: dict = {n: {v: {} for v in labels if n in VARIANTS[v][1]} for n in args.noise}
     thickness: dict = {n: {} for n in args.noise}

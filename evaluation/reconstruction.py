@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from adafit.baselines import cgal_available
+from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path, save_figure
 from adafit.data.root import PROJECT_ROOT
@@ -90,6 +91,7 @@ def plot_table(results: dict, sources: list[str], shapes: list[str], noises: lis
     save_figure(fig, path)
 
 
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
@@ -104,14 +106,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--name", default="reconstruction")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
-    try:
-        cfg = PipelineConfig.from_yaml(args.config)
-        loaded = [resolve_shape(s, n_points=args.points) for s in args.shapes or ["netsuke", "liberty"] + Benchmark().names("test")]
-        sources = {src.name: src for src in loaded}
-        shapes = list(sources)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    cfg = PipelineConfig.from_yaml(args.config)
+    loaded = [resolve_shape(s, n_points=args.points) for s in args.shapes or ["netsuke", "liberty"] + Benchmark().names("test")]
+    sources = {src.name: src for src in loaded}
+    shapes = list(sources)
     denoisers = args.denoisers or [f"lu:{args.sources[0]}"] + (["lu:pca"] if args.sources[0] != "pca" else []) + (
         ["cgal-jet-smooth", "cgal-bilateral"] if cgal_available() else [])
     cache = StageCache()

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from adafit.baselines import cgal_available
+from adafit.cli import cli_main
 from adafit.data.io import atomic_path, save_figure, write_cloud
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.denoise import cgal_bilateral_smooth, cgal_jet_smooth
@@ -136,6 +137,7 @@ def plot_denoise(noisy, before, clouds: dict, path: Path, *, title: str) -> None
     save_figure(fig, path)
 
 
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.denoise", description=__doc__.splitlines()[0])
     ap.add_argument("--shape", default="netsuke")
@@ -152,11 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    try:
-        report = run_denoise(args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    report = run_denoise(args)
     if not args.quiet:
         print(f"{report['shape']}: point-to-surface distance ({report['distance_mode']}), / diagonal")
         for m, r in report["results"].items():

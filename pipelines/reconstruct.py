@@ -17,17 +17,26 @@ from typing import NamedTuple
 
 import numpy as np
 
+from adafit.cli import cli_main
 from adafit.data.io import atomic_path, write_cloud
 from adafit.data.root import PROJECT_ROOT
-from pipelines.cache import StageCache
-from pipelines.config import PipelineConfig
-from pipelines.render import render_mesh
 from adafit.geometry.noise import NoiseEstimate
 from adafit.geometry.poisson import PoissonMesh
 from evaluation.surface import SurfaceDistance
+from pipelines.cache import StageCache
+from pipelines.config import PipelineConfig
+from pipelines.render import render_mesh
 from pipelines.source import Source, noise_width, noisy_points, resolve_shape
-from pipelines.stages import (check_cloud, orientation_agreement, stage_denoise, stage_evaluate, stage_normals,
-                              should_denoise, stage_orient, stage_poisson)
+from pipelines.stages import (
+    check_cloud,
+    orientation_agreement,
+    should_denoise,
+    stage_denoise,
+    stage_evaluate,
+    stage_normals,
+    stage_orient,
+    stage_poisson,
+)
 
 
 def add_common_args(ap: argparse.ArgumentParser) -> None:
@@ -200,6 +209,7 @@ def write_outputs(run: Path, src, points, normals, mesh, per_vertex, report: dic
                 title=f"{report['shape']}: distance to the truth (RMSE {d['rmse']:.4f} of the diagonal)")
 
 
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.reconstruct", description=__doc__.splitlines()[0])
     add_common_args(ap)
@@ -210,11 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--depth", type=int, default=None, help="Poisson octree depth (1-14)")
     ap.add_argument("--trim", type=float, default=None, help="density quantile of trimmed vertices")
     args = ap.parse_args(argv)
-    try:
-        report = run_reconstruct(args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    report = run_reconstruct(args)
     d = report["distance"]
     agree = report["orientation_agreement_with_gt"]
     print(f"{report['shape']}: RMSE {d['rmse']:.5f} (truth->mesh {d['gt_to_rec']['rmse']:.5f}, mesh->truth "

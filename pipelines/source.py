@@ -9,9 +9,9 @@ import numpy as np
 
 from adafit.constants import NOISE_LEVELS
 from adafit.data.benchmark import Benchmark, sample_surface, uniform_noise
+from adafit.data.download import PCPNET_URL
 from adafit.data.io import MESH_SUFFIXES, read_cloud, read_mesh
 from adafit.data.pcpnet import load_pcpnet, pcpnet_names
-from adafit.data.download import PCPNET_URL
 
 #: PCPNet shapes the paper reconstructs; named without their ``100k`` suffix on the command line.
 PCPNET_ALIASES = {"netsuke": "netsuke100k", "liberty": "Liberty100k", "column": "column100k"}

@@ -32,9 +32,9 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import os
 import json
 import logging
+import os
 import sys
 import time
 import zlib
@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from adafit.cli import cli_main
 from adafit.constants import TABLE_COLUMNS
 from adafit.data.io import atomic_path, read_mesh
 from adafit.data.root import PROJECT_ROOT, cache_root, data_root
@@ -248,6 +249,7 @@ class Benchmark:
         return read_mesh(self._shape_dir(name) / "mesh.ply")
 
 
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
@@ -255,17 +257,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--split", choices=("train", "test", "all"), default="all")
     ap.add_argument("--report", type=Path, default=None, help="write a Markdown summary (per-shape facts and timing)")
     args = ap.parse_args(argv)
-    try:
-        bench = Benchmark()
-        splits = SPLITS if args.split == "all" else (args.split,)
-        names = [n for s in splits for n in bench.names(s)]
-        t0 = time.perf_counter()
-        spent = 0.0
-        for n in tqdm(names, desc="benchmark", unit="shape"):
-            spent += bench.generate(n)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    bench = Benchmark()
+    splits = SPLITS if args.split == "all" else (args.split,)
+    names = [n for s in splits for n in bench.names(s)]
+    t0 = time.perf_counter()
+    spent = 0.0
+    for n in tqdm(names, desc="benchmark", unit="shape"):
+        spent += bench.generate(n)
     print(f"benchmark {bench.config.digest()} at {bench.dir}: {len(names)} shapes, "
           f"generated in {spent:.1f} s (this call {time.perf_counter() - t0:.1f} s)")
     if args.report is not None:

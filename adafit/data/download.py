@@ -18,6 +18,8 @@ import zipfile
 from pathlib import Path
 from typing import Callable
 
+from adafit.cli import cli_main
+
 PCPNET_URL = "http://geometry.cs.ucl.ac.uk/projects/2018/pcpnet/pclouds.zip"
 
 
@@ -82,6 +84,7 @@ def download_pcpnet(
             os.unlink(tmp)
 
 
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
@@ -100,12 +103,9 @@ def main(argv: list[str] | None = None) -> int:
             bar = tqdm(total=total, unit="B", unit_scale=True, desc="pclouds.zip")
         bar.update(done - bar.n)
 
+    dest = args.dest or data_root() / "pcpnet"
     try:
-        dest = args.dest or data_root() / "pcpnet"
         files = download_pcpnet(dest, url=args.url, timeout=args.timeout, progress=progress)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
     finally:
         if bar is not None:
             bar.close()

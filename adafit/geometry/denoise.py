@@ -42,7 +42,7 @@ def normal_guided_update(points: np.ndarray, normals: np.ndarray, *, k: int = 15
 
 def cgal_jet_smooth(points: np.ndarray, *, k: int = 30) -> np.ndarray:
     """CGAL's ``jet_smooth_point_set`` (project each point onto its local 2-jet): (n, 3) -> (n, 3)."""
-    from adafit.baselines import cgal_point_set, cgal_vectors, cgal_available
+    from adafit.baselines import cgal_available, cgal_point_set, cgal_vectors
 
     if not cgal_available():
         raise ValueError("cgal jet smoothing: the optional 'cgal' package is not installed (pip install cgal)")

@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.model.checkpoint import load_model, save_checkpoint
@@ -45,16 +46,13 @@ def export(src: Path, name: str, dest_dir: Path = CHECKPOINT_DIR) -> tuple[Path,
     return pt, js
 
 
+@cli_main
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m adafit.model.export", description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("--name", required=True)
     args = ap.parse_args(argv)
-    try:
-        pt, js = export(args.checkpoint, args.name)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    pt, js = export(args.checkpoint, args.name)
     print(f"wrote {pt} ({pt.stat().st_size / 1e6:.2f} MB) and {js}")
     return 0
 
