@@ -7,7 +7,6 @@ per-point error maps (PNG). Estimated normals are cached per method, k and bench
 from __future__ import annotations
 
 import argparse
-import hashlib
 import logging
 import platform
 import sys
@@ -36,10 +35,9 @@ def method_label(method: str, k: int | None) -> str:
 def _method_key(method: str, k: int | None) -> str:
     if method in CLASSICAL:
         return f"{method}-k{k}"
-    from adafit.model.registry import resolve_checkpoint
+    from adafit.model.registry import checkpoint_digest, resolve_checkpoint
 
-    path = resolve_checkpoint(method)
-    return f"{path.stem}-{hashlib.sha1(path.read_bytes()).hexdigest()[:10]}"
+    return f"{resolve_checkpoint(method).stem}-{checkpoint_digest(method)[:10]}"
 
 
 def cached_normals(bench: Benchmark, s: Shape, method: str, k: int | None, *, progress=None) -> np.ndarray:

@@ -87,7 +87,6 @@ def run_denoise(args) -> dict:
     rows = {"noisy input": {"mean": float(before.mean()), "rmse": float(np.sqrt((before**2).mean())),
                             "chamfer": chamfer(noisy, src.points, diag), "seconds": 0.0}}
     run = args.out or PROJECT_ROOT / "outputs" / "denoise" / f"{src.name}-{args.noise or 'med'}"
-    run.mkdir(parents=True, exist_ok=True)
     clouds = {}
     for m in methods:
         t0 = time.perf_counter()
@@ -98,7 +97,13 @@ def run_denoise(args) -> dict:
         rows[m] = {"mean": float(d.mean()), "rmse": float(np.sqrt((d**2).mean())), "chamfer": chamfer(out, src.points, diag),
                    "seconds": round(time.perf_counter() - t0, 1)}
         clouds[m] = (out, d)
-        write_cloud(run / f"denoised_{m.replace(':', '_')}.ply", out)
+    targets = {m: run / f"denoised_{m.replace(':', '_')}.ply" for m in clouds}
+    inp = Path(args.shape).resolve() if Path(args.shape).is_file() else None
+    if inp is not None and inp in [t.resolve() for t in [*targets.values(), run / "report.json", run / "report.md"]]:
+        raise ValueError(f"--out: the outputs would overwrite the input {inp}; choose another directory")
+    run.mkdir(parents=True, exist_ok=True)  # only once every method has finished: nothing half-written
+    for m, (out, _) in clouds.items():
+        write_cloud(targets[m], out)
     report = {"shape": src.name, "kind": src.kind, "noise_width": width, "seed": args.seed, "denoise": vars(cfg.denoise),
               "distance_mode": "exact point-to-mesh" if src.mesh is not None else "nearest reference point",
               "results": rows, "output_dir": str(run)}

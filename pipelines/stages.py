@@ -22,15 +22,12 @@ Progress = Callable[[int], None] | None
 
 def _model_id(method: str) -> str:
     """The method name, or for a trained model the hash of its checkpoint file."""
-    import hashlib
-
+    from adafit.model.registry import checkpoint_digest
     from adafit.normals import CLASSICAL
 
     if method in CLASSICAL or method == "gt":
         return method
-    from adafit.model.registry import resolve_checkpoint
-
-    return hashlib.sha1(resolve_checkpoint(method).read_bytes()).hexdigest()[:16]
+    return checkpoint_digest(method)[:16]
 
 
 def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, gt: np.ndarray | None = None,

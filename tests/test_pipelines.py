@@ -133,3 +133,15 @@ def test_pipeline_config_override_and_bad_mode():
         PipelineConfig().override(["poisson.depht=10"])
     with pytest.raises(ValueError, match="expected auto, always or never"):
         should_denoise(np.random.default_rng(0).normal(size=(100, 3)), PipelineConfig().override(["denoise.mode=sometimes"]).denoise)
+
+
+def test_denoise_never_overwrites_its_input(tmp_path, capsys):
+    pts, _ = fibonacci_sphere(3000, radius=1.0, rng=np.random.default_rng(0))
+    inp = tmp_path / "denoised_lu_pca.ply"
+    write_cloud(inp, pts)
+    before = inp.read_bytes()
+    rc = denoise_main(["--shape", str(inp), "--noise", "0.02", "--methods", "lu:pca", "--k", "16", "--out", str(tmp_path),
+                       "--quiet"])
+    assert rc == 2
+    assert "would overwrite the input" in capsys.readouterr().err
+    assert inp.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == [inp.name]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import hashlib
 from pathlib import Path
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
@@ -27,3 +29,15 @@ def resolve_checkpoint(model: str) -> Path:
         f"unknown normal estimator {model!r}: expected one of pca, jet, open3d, cgal-jet, cgal-pca, cgal-vcm, "
         f"a trained model ({known}) or a path to a .pt checkpoint"
     )
+
+
+def checkpoint_digest(model: str) -> str:
+    """SHA-1 (hex) of a model's checkpoint file; computed once per file version (path, size, mtime)."""
+    path = resolve_checkpoint(model).resolve()
+    st = path.stat()
+    return _digest(str(path), st.st_size, st.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=32)
+def _digest(path: str, size: int, mtime_ns: int) -> str:
+    return hashlib.sha1(Path(path).read_bytes()).hexdigest()
