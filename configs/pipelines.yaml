@@ -3,8 +3,8 @@ normals:
   method: adafit-lite
   k: 128
 denoise:
-  mode: auto            # always / never / auto (denoise when relative thickness > auto_threshold)
-  auto_threshold: 0.1
+  mode: auto              # always / never / auto (denoise when thickness / diagonal > auto_threshold)
+  auto_threshold: 0.00225
   rounds: 2
   k: 15
   iterations: 15
@@ -15,7 +15,8 @@ poisson:
   depth: 9
   scale: 1.1
   point_weight: 4.0
-  trim_quantile: 0.02
+  trim_quantile: 0.0         # clouds the noise test calls clean
+  noisy_trim_quantile: 0.02  # clouds it calls noisy
 eval:
   samples: 200000
   coverage_tol: 0.005

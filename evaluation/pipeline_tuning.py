@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     for shape in shapes:
         src = resolve_shape(shape)
         for noise in args.noise:
-            thickness[noise][shape] = estimate_noise(noisy_points(src.points, None if noise == "none" else noise, 0)).relative
+            thickness[noise][shape] = estimate_noise(noisy_points(src.points, None if noise == "none" else noise, 0)).thickness_per_diagonal
             for v in cells[noise]:
                 bar.set_postfix_str(f"{shape} {noise} {v}")
                 cells[noise][v][shape] = run_cell(src, noise, cfgs[v], cache)[0]
@@ -103,10 +103,10 @@ def main(argv: list[str] | None = None) -> int:
             row.append(f"{np.mean(vals):.5f} ({wins})")
         body.append(row)
     md += markdown_table(["variant"] + [f"{n} noise" for n in args.noise], body)
-    md += ["", "Relative neighbourhood thickness (k = 8; `denoise.mode: auto` denoises above "
+    md += ["", "Neighbourhood thickness / bounding-box diagonal (k = 16; `denoise.mode: auto` denoises above "
            f"{base.denoise.auto_threshold}):", ""]
     md += markdown_table(["noise", "min", "median", "max"], [
-        [n, f"{min(t.values()):.3f}", f"{np.median(list(t.values())):.3f}", f"{max(t.values()):.3f}"] for n, t in thickness.items()])
+        [n, f"{min(t.values()):.5f}", f"{np.median(list(t.values())):.5f}", f"{max(t.values()):.5f}"] for n, t in thickness.items()])
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / f"{args.name}.md") as tmp:
         tmp.write_text("\n".join(md + [""]))

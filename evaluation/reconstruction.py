@@ -43,8 +43,8 @@ def run_cell(src: Source, noise: str, cfg: PipelineConfig, cache: StageCache, *,
     rec = reconstruct(src, points, cfg, cache, Stages(quiet=True))
     d = rec.distance
     return {"rmse": d.rmse, "gt_to_rec_rmse": d.gt_to_rec.rmse, "rec_to_gt_rmse": d.rec_to_gt.rmse,
-            "coverage": d.coverage, "hausdorff": d.hausdorff, "mode": d.mode, "denoised": rec.denoised,
-            "relative_thickness": rec.noise.relative, "orientation_agreement": rec.orientation_agreement,
+            "coverage": d.coverage, "hausdorff": d.hausdorff, "mode": d.mode, "denoised": rec.noise.denoise,
+            "thickness_per_diagonal": rec.noise.estimate.thickness_per_diagonal, "orientation_agreement": rec.orientation_agreement,
             "seconds": round(time.perf_counter() - t0, 1)}, rec
 
 
@@ -91,8 +91,45 @@ def plot_table(results: dict, sources: list[str], shapes: list[str], noises: lis
     save_figure(fig, path)
 
 
+def evaluate_shape(spec: str, sources: list[str], noises: list[str], cfg: PipelineConfig, denoisers: list[str],
+                   n_points: int, threads: int | None = None) -> dict:
+    """Every cell of one shape: reconstructions per noise level and source, the denoising row, the
+    points-only check (first source, first noise level, benchmark meshes only)."""
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
+    src = resolve_shape(spec, n_points=n_points)
+    cache = StageCache()
+    cells: dict = {n: {} for n in noises}
+    validation = None
+    for noise in noises:
+        for s in sources + (["reference"] if noise == "med" else []):
+            if s == "gt" and src.normals is None:
+                continue
+            c = reference_chain(cfg) if s == "reference" else with_normals(cfg, s)
+            try:
+                cell, rec = run_cell(src, noise, c, cache)
+            except ValueError as exc:  # a failed solve is reported in its cell, never hidden
+                cell, rec = {"error": str(exc)}, None
+            cells[noise][s] = cell
+            if rec is not None and src.mesh is not None and s == sources[0] and noise == noises[0]:
+                pd = points_distance(rec.mesh.vertices, rec.mesh.faces, src.points, n_samples=cfg.eval.samples)
+                validation = {"mesh_rmse": rec.distance.rmse, "points_rmse": pd.rmse,
+                              "mesh_gt_to_rec": rec.distance.gt_to_rec.rmse, "points_gt_to_rec": pd.gt_to_rec.rmse}
+    noisy = noisy_points(src.points, "med", 0)
+    before = surface_distance(noisy, src)
+    row = {"noisy input": {"mean": float(before.mean()), "rmse": float(np.sqrt(np.mean(before**2)))}}
+    for m in denoisers:
+        d = surface_distance(denoise_with(m, noisy, cfg, cache), src)
+        row[m] = {"mean": float(d.mean()), "rmse": float(np.sqrt(np.mean(d**2)))}
+    return {"name": src.name, "cells": cells, "validation": validation, "denoising": row}
+
+
 @cli_main
 def main(argv: list[str] | None = None) -> int:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
     from tqdm import tqdm
 
     ap = argparse.ArgumentParser(prog="python -m evaluation.reconstruction", description=__doc__.splitlines()[0])
@@ -100,51 +137,43 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shapes", nargs="+", default=None, help="default: netsuke, liberty and the test meshes")
     ap.add_argument("--noise", nargs="+", default=["none", "med"], choices=["none", "low", "med", "high"])
     ap.add_argument("--points", type=int, default=100_000, help="points sampled from a mesh given by path")
+    ap.add_argument("--samples", type=int, default=None, help="surface samples per distance evaluation (default: config)")
     ap.add_argument("--denoisers", nargs="+", default=None, help="default: lu:<first source>, lu:pca, CGAL's two if present")
+    ap.add_argument("--workers", type=int, default=1, help="shapes evaluated in parallel, one thread each")
     ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
     ap.add_argument("--name", default="reconstruction")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
     cfg = PipelineConfig.from_yaml(args.config)
-    loaded = [resolve_shape(s, n_points=args.points) for s in args.shapes or ["netsuke", "liberty"] + Benchmark().names("test")]
-    sources = {src.name: src for src in loaded}
-    shapes = list(sources)
+    if args.samples is not None:
+        cfg.eval.samples = args.samples
+    specs = args.shapes or ["netsuke", "liberty"] + Benchmark().names("test")
+    shapes = [resolve_shape(s, n_points=min(args.points, 1000)).name for s in specs]  # fail early on unknown names
     denoisers = args.denoisers or [f"lu:{args.sources[0]}"] + (["lu:pca"] if args.sources[0] != "pca" else []) + (
         ["cgal-jet-smooth", "cgal-bilateral"] if cgal_available() else [])
-    cache = StageCache()
-    results = {n: {s: {} for s in args.sources + ["reference"]} for n in args.noise}
-    validation, denoising = {}, {}
-    bar = tqdm(total=len(shapes) * (len(args.noise) * (len(args.sources) + 1) + 1), unit="run")
-    for shape in shapes:
-        src = sources[shape]
-        for noise in args.noise:
-            for s in args.sources + ["reference"]:
-                bar.set_postfix_str(f"{shape} {noise} {s}")
-                if s == "gt" and src.normals is None:
-                    bar.update(1)
-                    continue
-                c = reference_chain(cfg) if s == "reference" else with_normals(cfg, s)
-                try:
-                    cell, rec = run_cell(src, noise, c, cache)
-                except ValueError as exc:  # a failed solve is reported in its cell, never hidden
-                    cell, rec = {"error": str(exc)}, None
-                results[noise][s][shape] = cell
-                if rec is not None and src.mesh is not None and s == args.sources[0] and noise == args.noise[0]:
-                    pd = points_distance(rec.mesh.vertices, rec.mesh.faces, src.points, n_samples=cfg.eval.samples)
-                    validation[shape] = {"mesh_rmse": rec.distance.rmse, "points_rmse": pd.rmse,
-                                         "mesh_gt_to_rec": rec.distance.gt_to_rec.rmse, "points_gt_to_rec": pd.gt_to_rec.rmse}
+    jobs = [(spec, args.sources, args.noise, cfg, denoisers, args.points) for spec in specs]
+    done: dict = {}
+    with tqdm(total=len(jobs), unit="shape") as bar:
+        if args.workers <= 1:
+            for job in jobs:
+                bar.set_postfix_str(job[0])
+                r = evaluate_shape(*job)
+                done[r["name"]] = r
                 bar.update(1)
-        noisy = noisy_points(src.points, "med", 0)
-        before = surface_distance(noisy, src)
-        row = {"noisy input": {"mean": float(before.mean()), "rmse": float(np.sqrt(np.mean(before**2)))}}
-        for m in denoisers:
-            bar.set_postfix_str(f"{shape} denoise {m}")
-            d = surface_distance(denoise_with(m, noisy, cfg, cache), src)
-            row[m] = {"mean": float(d.mean()), "rmse": float(np.sqrt(np.mean(d**2)))}
-        denoising[shape] = row
-        bar.update(1)
-    bar.close()
+        else:
+            with ProcessPoolExecutor(max_workers=args.workers) as pool:
+                futures = [pool.submit(evaluate_shape, *job, threads=1) for job in jobs]
+                for fut in as_completed(futures):
+                    r = fut.result()
+                    done[r["name"]] = r
+                    bar.set_postfix_str(r["name"])
+                    bar.update(1)
+    rows = args.sources + ["reference"]
+    results = {n: {s: {sh: done[sh]["cells"][n][s] for sh in shapes if s in done[sh]["cells"][n]} for s in rows}
+               for n in args.noise}
+    validation = {sh: done[sh]["validation"] for sh in shapes if done[sh]["validation"] is not None}
+    denoising = {sh: done[sh]["denoising"] for sh in shapes}
     minutes = (time.perf_counter() - t_start) / 60
     md = render_markdown(args, argv, cfg, results, denoising, validation, shapes, denoisers, minutes)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -154,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         tmp.write_text(json.dumps({"machine": machine_line(), "config": cfg.to_dict(), "minutes": round(minutes, 1),
                                    "reconstruction": results, "denoising": denoising, "points_vs_mesh": validation},
                                   indent=1))
-    plot_table(results, args.sources + ["reference"], shapes, args.noise, args.out / f"{args.name}.png")
+    plot_table(results, rows, shapes, args.noise, args.out / f"{args.name}.png")
     print("\n".join(md))
     return 0
 
@@ -166,8 +195,9 @@ def render_markdown(args, argv, cfg, results, denoising, validation, shapes, den
           f"Command: `python -m evaluation.reconstruction {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
           f"Machine: {machine_line()}  ",
           f"All cells from the same run ({minutes:.0f} min; cached stages reused). Chain: configs/pipelines.yaml "
-          f"(denoise {cfg.denoise.mode}, threshold {cfg.denoise.auto_threshold}, {cfg.denoise.rounds} rounds; orientation "
-          f"{cfg.orient.method}; Poisson depth {cfg.poisson.depth}, trim {cfg.poisson.trim_quantile}); classical k = "
+          f"(denoise {cfg.denoise.mode}, threshold {cfg.denoise.auto_threshold} of the diagonal, {cfg.denoise.rounds} rounds; "
+          f"orientation {cfg.orient.method}; Poisson depth {cfg.poisson.depth}, trim {cfg.poisson.trim_quantile} clean / "
+          f"{cfg.poisson.noisy_trim_quantile} noisy); classical k = "
           f"{cfg.normals.k}. `reference` = PCA k=128 + MST + Poisson depth 9, no denoising (the issue's baseline).", "",
           "Values: symmetric surface-distance RMSE / GT diagonal. Benchmark meshes: exact point-to-triangle distances "
           "both ways; netsuke and Liberty (no mesh here): reference points -> mesh exact, mesh samples -> nearest "
@@ -177,6 +207,8 @@ def render_markdown(args, argv, cfg, results, denoising, validation, shapes, den
         body = []
         for s in rows_all:
             cells = results[noise][s]
+            if not cells:
+                continue
             vals = [cells.get(sh, {}).get("rmse") for sh in shapes]
             best = [min((results[noise][r].get(sh, {}).get("rmse", np.inf) for r in rows_all if r != "gt"), default=None)
                     for sh in shapes]

@@ -22,11 +22,12 @@ class NormalsConfig:
 @dataclass
 class DenoiseConfig:
     mode: str = "auto"
-    """always, never, or auto: denoise when the cloud's relative neighbourhood thickness
-    (:func:`adafit.geometry.noise.estimate_noise`) is above ``auto_threshold``."""
-    auto_threshold: float = 0.1
-    """Relative thickness (k = 8) above which ``auto`` denoises; on the benchmark's shapes clean clouds
-    give 0.00-0.03 and the lowest noise level 0.17-0.24 (``python -m evaluation.pipeline_tuning``)."""
+    """always, never, or auto: denoise when the noise test finds the cloud noisy (``auto_threshold``)."""
+    auto_threshold: float = 0.00225
+    """A cloud is noisy when its neighbourhood thickness (:func:`adafit.geometry.noise.estimate_noise`,
+    k = 16) exceeds this fraction of its bounding-box diagonal. On the benchmark's 26 meshes and netsuke
+    and Liberty: clean 0.0000-0.0004, low noise 0.0013-0.0021, medium 0.0024-0.0040; denoising helped
+    at medium noise and not at low noise on the train split (``results/pipeline_tuning.md``)."""
     rounds: int = 2
     """Rounds of (estimate normals, move points); normals re-estimated at each round."""
     k: int = 15
@@ -47,8 +48,10 @@ class PoissonConfig:
     depth: int = 9
     scale: float = 1.1
     point_weight: float = 4.0
-    trim_quantile: float = 0.02
-    """Remove vertices whose Poisson density is under this quantile."""
+    trim_quantile: float = 0.0
+    """Remove vertices whose Poisson density is under this quantile, on clouds the noise test calls clean."""
+    noisy_trim_quantile: float = 0.02
+    """The same on clouds the noise test calls noisy (where low-density vertices are mostly spurious)."""
 
 
 @dataclass

@@ -20,7 +20,6 @@ import numpy as np
 from adafit.cli import cli_main
 from adafit.data.io import atomic_path, write_cloud
 from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.noise import NoiseEstimate
 from adafit.geometry.poisson import PoissonMesh
 from evaluation.surface import SurfaceDistance
 from pipelines.cache import StageCache
@@ -28,9 +27,10 @@ from pipelines.config import PipelineConfig
 from pipelines.render import render_mesh
 from pipelines.source import Source, noise_width, noisy_points, resolve_shape
 from pipelines.stages import (
+    NoiseDecision,
     check_cloud,
+    noise_decision,
     orientation_agreement,
-    should_denoise,
     stage_denoise,
     stage_evaluate,
     stage_normals,
@@ -69,15 +69,16 @@ def apply_overrides(cfg: PipelineConfig, args) -> PipelineConfig:
         elif name == "depth":
             cfg.poisson.depth = val
         elif name == "trim":
-            cfg.poisson.trim_quantile = val
+            cfg.poisson.trim_quantile = cfg.poisson.noisy_trim_quantile = val
         elif name == "rounds":
             cfg.denoise.rounds = val
     if getattr(args, "samples", None) is not None:
         cfg.eval.samples = args.samples
     if not 1 <= cfg.poisson.depth <= 14:
         raise ValueError(f"--depth: expected a Poisson depth in [1, 14], got {cfg.poisson.depth}")
-    if not 0 <= cfg.poisson.trim_quantile < 1:
-        raise ValueError(f"--trim: expected a quantile in [0, 1), got {cfg.poisson.trim_quantile}")
+    for q in (cfg.poisson.trim_quantile, cfg.poisson.noisy_trim_quantile):
+        if not 0 <= q < 1:
+            raise ValueError(f"--trim: expected a quantile in [0, 1), got {q}")
     if cfg.orient.method not in ("exterior", "mst", "gt"):
         raise ValueError(f"--orient: expected exterior, mst or gt, got {cfg.orient.method!r}")
     return cfg
@@ -114,8 +115,7 @@ class Reconstruction(NamedTuple):
     mesh : the trimmed Poisson mesh
     distance : surface distances to the truth, / GT diagonal
     per_vertex : (v,) each mesh vertex's distance to the truth, / GT diagonal
-    denoised : whether the denoising stage ran
-    noise : the noise estimate that decided it
+    noise : the noise test's verdict, whether the denoising stage ran, and the test's numbers
     orientation_agreement : share of points whose normal agrees with GT (None without GT)
     """
 
@@ -124,8 +124,7 @@ class Reconstruction(NamedTuple):
     mesh: PoissonMesh
     distance: SurfaceDistance
     per_vertex: np.ndarray
-    denoised: bool
-    noise: NoiseEstimate
+    noise: NoiseDecision
     orientation_agreement: float | None
 
 
@@ -134,18 +133,17 @@ def reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: Sta
     gt = src.normals
     with st.stage("normals", len(points)) as prog:
         normals = stage_normals(cache, points, cfg.normals, gt=gt, progress=prog)
-    denoise, noise = should_denoise(points, cfg.denoise)
-    if denoise:
+    decision = noise_decision(points, cfg.denoise)
+    if decision.denoise:
         with st.stage("denoise", len(points) * cfg.denoise.rounds) as prog:
             points, normals = stage_denoise(cache, points, normals, cfg.normals, cfg.denoise, progress=prog)
     with st.stage("orient"):
         oriented = stage_orient(cache, points, normals, cfg.orient, gt=gt)
     with st.stage("poisson"):
-        mesh = stage_poisson(cache, points, oriented, cfg.poisson)
+        mesh = stage_poisson(cache, points, oriented, cfg.poisson, noisy=decision.noisy)
     with st.stage("evaluate"):
         dist, per_vertex = stage_evaluate(mesh, src, cfg.eval)
-    return Reconstruction(points, oriented, mesh, dist, per_vertex, bool(denoise), noise,
-                          orientation_agreement(oriented, gt))
+    return Reconstruction(points, oriented, mesh, dist, per_vertex, decision, orientation_agreement(oriented, gt))
 
 
 def run_reconstruct(args) -> dict:
@@ -160,10 +158,11 @@ def run_reconstruct(args) -> dict:
     rec = reconstruct(src, points, cfg, cache, st)
     dist = rec.distance
     run = args.out or PROJECT_ROOT / "outputs" / "reconstruct" / (
-        f"{src.name}-{args.noise or 'clean'}-{cfg.normals.method}{'-denoised' if rec.denoised else ''}-{cfg.orient.method}")
+        f"{src.name}-{args.noise or 'clean'}-{cfg.normals.method}{'-denoised' if rec.noise.denoise else ''}-{cfg.orient.method}")
     report = {
         "shape": src.name, "kind": src.kind, "points": int(len(points)), "noise_width": width, "seed": args.seed,
-        "config": cfg.to_dict(), "noise_estimate": rec.noise._asdict(), "denoised": rec.denoised,
+        "config": cfg.to_dict(), "noise_estimate": {**rec.noise.estimate._asdict(), "thickness_per_diagonal": rec.noise.estimate.thickness_per_diagonal,
+                                              "noisy": rec.noise.noisy}, "denoised": rec.noise.denoise,
         "orientation_agreement_with_gt": rec.orientation_agreement,
         "distance": {"mode": dist.mode, "rmse": dist.rmse, "hausdorff": dist.hausdorff, "coverage": dist.coverage,
                      "gt_to_rec": dist.gt_to_rec._asdict(), "rec_to_gt": dist.rec_to_gt._asdict()},
@@ -192,7 +191,7 @@ def write_outputs(run: Path, src, points, normals, mesh, per_vertex, report: dic
     md = [f"# Reconstruction of {report['shape']} ({report['kind']})", "",
           f"Noise width {report['noise_width']} of the longest side (seed {report['seed']}); normals "
           f"{report['config']['normals']['method']}; denoise {'on' if report['denoised'] else 'off'} "
-          f"({report['config']['denoise']['mode']}; relative thickness {report['noise_estimate']['relative']:.3f}); "
+          f"({report['config']['denoise']['mode']}; thickness {report['noise_estimate']['thickness_per_diagonal']:.5f} of the diagonal); "
           f"orientation {report['config']['orient']['method']}; Poisson depth {report['config']['poisson']['depth']}.", "",
           f"Distances in units of the GT bounding-box diagonal ({d['mode']}).", "",
           "| direction | RMSE | mean | p95 | max |", "|---|---|---|---|---|"]

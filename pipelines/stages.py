@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -42,12 +42,21 @@ def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, 
     return cache.get("normals", key, lambda: {"n": estimate_normals(points, cfg.method, k=k, progress=progress)})["n"]
 
 
-def should_denoise(points: np.ndarray, cfg: DenoiseConfig) -> tuple[bool, NoiseEstimate]:
-    """Whether to denoise under ``cfg.mode`` (always / never / auto), and the cloud's noise estimate."""
+class NoiseDecision(NamedTuple):
+    """noisy : the noise test's verdict; denoise : whether to denoise (``cfg.mode`` applied); estimate : the test's numbers."""
+
+    noisy: bool
+    denoise: bool
+    estimate: NoiseEstimate
+
+
+def noise_decision(points: np.ndarray, cfg: DenoiseConfig) -> NoiseDecision:
+    """Is the cloud noisy, and is it to be denoised under ``cfg.mode`` (always / never / auto)?"""
     if cfg.mode not in ("auto", "always", "never"):
         raise ValueError(f"denoise.mode: expected auto, always or never, got {cfg.mode!r}")
     est = estimate_noise(points)
-    return (est.relative > cfg.auto_threshold if cfg.mode == "auto" else cfg.mode == "always"), est
+    noisy = est.thickness_per_diagonal > cfg.auto_threshold
+    return NoiseDecision(bool(noisy), bool(noisy if cfg.mode == "auto" else cfg.mode == "always"), est)
 
 
 def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray, ncfg: NormalsConfig, cfg: DenoiseConfig,
@@ -73,12 +82,15 @@ def stage_orient(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg
     return cache.get("orient", key, lambda: {"n": orient_normals(points, normals, method=cfg.method, k=cfg.k).normals})["n"]
 
 
-def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg: PoissonConfig) -> PoissonMesh:
-    key = fingerprint(points, normals, cfg.depth, cfg.scale, cfg.point_weight, cfg.trim_quantile)
+def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg: PoissonConfig, *,
+                  noisy: bool = False) -> PoissonMesh:
+    """Screened Poisson, trimmed by ``cfg.noisy_trim_quantile`` on noisy clouds, else by ``cfg.trim_quantile``."""
+    trim = cfg.noisy_trim_quantile if noisy else cfg.trim_quantile
+    key = fingerprint(points, normals, cfg.depth, cfg.scale, cfg.point_weight, trim)
 
     def run():
         m = poisson_reconstruct(points, normals, depth=cfg.depth, scale=cfg.scale, point_weight=cfg.point_weight,
-                                trim_quantile=cfg.trim_quantile)
+                                trim_quantile=trim)
         return {"v": m.vertices, "f": m.faces, "d": m.densities}
 
     out = cache.get("poisson", key, run)

@@ -15,6 +15,7 @@ def grid_plane(n_side=120, spacing=1.0):
 def test_clean_plane_has_zero_thickness():
     est = estimate_noise(grid_plane() + np.array([0.0, 0.0, 3.0]))
     assert est.thickness < 1e-9 and est.relative < 1e-9
+    assert est.diagonal == pytest.approx(119 * np.sqrt(2))
 
 
 def test_small_normal_noise_thickness_is_its_std(rng):
@@ -39,11 +40,11 @@ def test_noise_raises_relative_thickness_over_the_auto_threshold(rng):
     from pipelines.config import DenoiseConfig
 
     pts, _ = fibonacci_sphere(20000, radius=1.0, rng=rng)
-    clean = estimate_noise(pts).relative
-    noisy = estimate_noise(pts + rng.uniform(-0.01, 0.01, pts.shape)).relative  # 1% of the radius
+    clean = estimate_noise(pts).thickness_per_diagonal
+    noisy = estimate_noise(pts + rng.uniform(-0.03, 0.03, pts.shape)).thickness_per_diagonal  # 3% of the radius
     assert clean < DenoiseConfig().auto_threshold < noisy
 
 
 def test_too_few_points_raise():
-    with pytest.raises(ValueError, match="at least 8"):
-        estimate_noise(np.random.default_rng(0).normal(size=(5, 3)))
+    with pytest.raises(ValueError, match="at least 16"):
+        estimate_noise(np.random.default_rng(0).normal(size=(10, 3)))

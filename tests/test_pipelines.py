@@ -108,14 +108,15 @@ def test_reconstruction_table_on_a_mesh_file(tmp_path, sphere_mesh, capsys):
         ["normals.k=16", "poisson.depth=6", "eval.samples=20000", "denoise.rounds=1"]).to_dict()))
     out = tmp_path / "res"
     rc = table_main(["--shapes", str(sphere_mesh), "--points", "20000", "--sources", "pca", "gt", "--noise", "none", "med",
-                     "--denoisers", "lu:pca", "--config", str(cfg), "--out", str(out)])
+                     "--denoisers", "lu:pca", "--config", str(cfg), "--out", str(out), "--workers", "2"])
     assert rc == 0, capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == ["reconstruction.json", "reconstruction.md", "reconstruction.png"]
     res = json.loads((out / "reconstruction.json").read_text())
     cells = res["reconstruction"]
     assert cells["none"]["gt"]["ball"]["rmse"] < 0.005
     assert cells["med"]["pca"]["ball"]["denoised"] and not cells["none"]["pca"]["ball"]["denoised"]
-    assert cells["none"]["reference"]["ball"]["rmse"] < 0.005
+    assert cells["med"]["reference"]["ball"]["rmse"] < 0.02
+    assert not cells["none"]["reference"]  # the reference chain is the medium-noise baseline only
     den = res["denoising"]["ball"]
     assert den["lu:pca"]["mean"] < den["noisy input"]["mean"]
     v = res["points_vs_mesh"]["ball"]  # 20k clean points standing in for the sphere
@@ -125,14 +126,14 @@ def test_reconstruction_table_on_a_mesh_file(tmp_path, sphere_mesh, capsys):
 
 def test_pipeline_config_override_and_bad_mode():
     from pipelines.config import PipelineConfig
-    from pipelines.stages import should_denoise
+    from pipelines.stages import noise_decision
 
     cfg = PipelineConfig().override(["poisson.depth=10", "denoise.mode=never"])
     assert cfg.poisson.depth == 10 and cfg.denoise.mode == "never"
     with pytest.raises(ValueError, match="unknown setting"):
         PipelineConfig().override(["poisson.depht=10"])
     with pytest.raises(ValueError, match="expected auto, always or never"):
-        should_denoise(np.random.default_rng(0).normal(size=(100, 3)), PipelineConfig().override(["denoise.mode=sometimes"]).denoise)
+        noise_decision(np.random.default_rng(0).normal(size=(100, 3)), PipelineConfig().override(["denoise.mode=sometimes"]).denoise)
 
 
 def test_denoise_never_overwrites_its_input(tmp_path, capsys):

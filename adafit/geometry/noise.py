@@ -16,15 +16,22 @@ class NoiseEstimate(NamedTuple):
     thickness : RMS distance of a point's k neighbours to their best-fit plane (units of the cloud)
     radius : distance to the k-th neighbour (units of the cloud)
     relative : median of thickness / radius per point: near 0 on a clean smooth surface, about
-        0.22 (k = 8) when the noise is larger than the sampling spacing; scale-free
+        0.2 when the noise is larger than the sampling spacing; scale-free
+    diagonal : the cloud's bounding-box diagonal
     """
 
     thickness: float
     radius: float
     relative: float
+    diagonal: float
+
+    @property
+    def thickness_per_diagonal(self) -> float:
+        """``thickness`` as a fraction of the bounding-box diagonal (scale-free)."""
+        return self.thickness / self.diagonal
 
 
-def estimate_noise(points: np.ndarray, *, k: int = 8, samples: int = 5000, seed: int = 0) -> NoiseEstimate:
+def estimate_noise(points: np.ndarray, *, k: int = 16, samples: int = 5000, seed: int = 0) -> NoiseEstimate:
     """The relative thickness of the cloud's k-neighbourhoods, at ``samples`` random points.
 
     points : (n, 3) float, n >= k. A clean sample of a surface with curvature radius R gives
@@ -45,4 +52,5 @@ def estimate_noise(points: np.ndarray, *, k: int = 8, samples: int = 5000, seed:
     if not ok.any():
         raise ValueError("estimate_noise: expected distinct points, got neighbourhoods of zero radius")
     rel = thickness[ok] / radius[ok]
-    return NoiseEstimate(float(np.median(thickness)), float(np.median(radius)), float(np.median(rel)))
+    diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
+    return NoiseEstimate(float(np.median(thickness)), float(np.median(radius)), float(np.median(rel)), diag)
