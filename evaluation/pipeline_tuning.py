@@ -29,19 +29,27 @@ from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
 from pipelines.source import noisy_points, resolve_shape
 
-#: label -> (overrides of configs/pipelines.yaml, noise levels it runs at); the normal source is --normals
+#: label -> (overrides of configs/pipelines.yaml, noise levels it runs at); the normal source is --normals.
+#: Every variant sets its trim for clean and noisy clouds alike (0.02 unless its label says otherwise).
 VARIANTS = {
     "no denoise": (["denoise.mode=never"], ("none", "low", "med")),
     "denoise 2 rounds": (["denoise.mode=always", "denoise.rounds=2"], ("none", "low", "med")),
     "denoise 1 round": (["denoise.mode=always", "denoise.rounds=1"], ("med",)),
     "denoise 3 rounds": (["denoise.mode=always", "denoise.rounds=3"], ("med",)),
     "no denoise, depth 10": (["denoise.mode=never", "poisson.depth=10"], ("none",)),
-    "no denoise, no trim": (["denoise.mode=never", "poisson.trim_quantile=0.0"], ("none",)),
+    "no denoise, no trim": (["denoise.mode=never", "trim=0.0"], ("none",)),
     "2 rounds, depth 8": (["denoise.mode=always", "poisson.depth=8"], ("med",)),
     "2 rounds, depth 10": (["denoise.mode=always", "poisson.depth=10"], ("med",)),
-    "2 rounds, no trim": (["denoise.mode=always", "poisson.trim_quantile=0.0"], ("med",)),
-    "2 rounds, trim 0.05": (["denoise.mode=always", "poisson.trim_quantile=0.05"], ("med",)),
+    "2 rounds, no trim": (["denoise.mode=always", "trim=0.0"], ("med",)),
+    "2 rounds, trim 0.05": (["denoise.mode=always", "trim=0.05"], ("med",)),
 }
+
+
+def variant_overrides(label: str) -> list[str]:
+    """The variant's overrides, with ``trim=q`` (default 0.02) applied to clean and noisy clouds alike."""
+    over = VARIANTS[label][0]
+    trim = next((o.split("=", 1)[1] for o in over if o.startswith("trim=")), "0.02")
+    return [o for o in over if not o.startswith("trim=")] + [f"poisson.trim_quantile={trim}", f"poisson.noisy_trim_quantile={trim}"]
 
 
 @cli_main
@@ -69,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [v for v in labels if v not in VARIANTS]
     if unknown:
         raise ValueError(f"--variants: unknown {unknown}; expected some of {list(VARIANTS)}")
-    cfgs = {v: base.override(VARIANTS[v][0]) for v in labels}
+    cfgs = {v: base.override(variant_overrides(v)) for v in labels}
     cache = StageCache()
     cells: dict = {n: {v: {} for v in labels if n in VARIANTS[v][1]} for n in args.noise}
     thickness: dict = {n: {} for n in args.noise}
@@ -111,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     with atomic_path(args.out / f"{args.name}.md") as tmp:
         tmp.write_text("\n".join(md + [""]))
     with atomic_path(args.out / f"{args.name}.json") as tmp:
-        tmp.write_text(json.dumps({"machine": machine_line(), "normals": args.normals, "variants": {v: VARIANTS[v][0] for v in labels},
+        tmp.write_text(json.dumps({"machine": machine_line(), "normals": args.normals, "variants": {v: variant_overrides(v) for v in labels},
                                    "cells": cells, "relative_thickness": thickness, "minutes": round(minutes, 1)}, indent=1))
     print("\n".join(md))
     return 0
