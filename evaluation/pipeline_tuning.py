@@ -42,6 +42,9 @@ VARIANTS = {
     "2 rounds, depth 10": (["denoise.mode=always", "poisson.depth=10"], ("med",)),
     "2 rounds, no trim": (["denoise.mode=always", "trim=0.0"], ("med",)),
     "2 rounds, trim 0.05": (["denoise.mode=always", "trim=0.05"], ("med",)),
+    "2 rounds, point weight 1": (["denoise.mode=always", "poisson.point_weight=1"], ("med",)),
+    "2 rounds, point weight 10": (["denoise.mode=always", "poisson.point_weight=10"], ("med",)),
+    "2 rounds, K 30": (["denoise.mode=always", "denoise.k=30"], ("med",)),
 }
 
 
@@ -81,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     cache = StageCache()
     cells: dict = {n: {v: {} for v in labels if n in VARIANTS[v][1]} for n in args.noise}
     thickness: dict = {n: {} for n in args.noise}
-    bar = tqdm(total=len(shapes) * sum(len(c) for c in cells.values()), unit="run")
+    bar = tqdm(total=len(shapes) * sum(len(c) for c in cells.values()), unit="run", miniters=1)
     for shape in shapes:
         src = resolve_shape(shape)
         for noise in args.noise:

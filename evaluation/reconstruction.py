@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         ["cgal-jet-smooth", "cgal-bilateral"] if cgal_available() else [])
     jobs = [(spec, args.sources, args.noise, cfg, denoisers, args.points) for spec in specs]
     done: dict = {}
-    with tqdm(total=len(jobs), unit="shape") as bar:
+    with tqdm(total=len(jobs), unit="shape", miniters=1) as bar:
         if args.workers <= 1:
             for job in jobs:
                 bar.set_postfix_str(job[0])
