@@ -51,9 +51,11 @@ def add_common_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--no-cache", action="store_true", help="recompute every stage")
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. denoise.k=30")
 
 
 def apply_overrides(cfg: PipelineConfig, args) -> PipelineConfig:
+    cfg = cfg.override(list(getattr(args, "set", None) or []))
     if args.normals is not None:
         cfg.normals.method = args.normals
     if args.k is not None:

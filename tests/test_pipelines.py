@@ -146,3 +146,15 @@ def test_denoise_never_overwrites_its_input(tmp_path, capsys):
     assert rc == 2
     assert "would overwrite the input" in capsys.readouterr().err
     assert inp.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == [inp.name]
+
+
+def test_reconstruct_set_overrides(tmp_path, sphere_mesh, capsys):
+    out = tmp_path / "run"
+    rc = reconstruct_main(["--shape", str(sphere_mesh), "--points", "20000", "--out", str(out), "--no-denoise", *FAST,
+                           "--set", "poisson.depth=5", "orient.k=12"])
+    assert rc == 0, capsys.readouterr().err
+    cfg = json.loads((out / "report.json").read_text())["config"]
+    assert cfg["poisson"]["depth"] == 6 and cfg["orient"]["k"] == 12  # --depth 6 (a named flag) wins over --set
+    rc = reconstruct_main(["--shape", str(sphere_mesh), "--out", str(tmp_path / "bad"), "--set", "poisson.depht=5"])
+    assert rc == 2 and "unknown setting 'poisson.depht'" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
