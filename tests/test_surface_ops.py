@@ -92,3 +92,11 @@ def test_points_distance_agrees_with_mesh_distance():
     d = point_to_mesh(np.array([[0, 0, 2.0]]), gt.vertices, gt.faces)
     assert abs(d[0] - 1.0) < 0.01
     assert exact.coverage > 0.99
+
+
+def test_mst_orientation_of_one_and_two_points():
+    pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    nrm = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
+    np.testing.assert_array_equal(orient_normals(pts[:1], nrm[:1], method="mst").normals, nrm[:1])
+    out = orient_normals(pts, nrm, method="mst", k=10).normals
+    assert out[0] @ out[1] > 0  # k larger than the cloud: clipped, still consistent

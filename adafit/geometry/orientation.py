@@ -102,7 +102,9 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, *, k: int = 10) -> np.nd
     """Hoppe's MST propagation over the kNN graph with weights 1 - |n_i . n_j|; each connected
     component is rooted at its point of largest x, whose normal is made to point to +x."""
     n = len(points)
-    i, j = knn_graph(points, k)
+    if n < 2:
+        return normals.copy()
+    i, j = knn_graph(points, min(k, n - 1))
     w = 1.0 - np.abs((normals[i] * normals[j]).sum(1)) + 1e-6
     g = sparse.coo_matrix((w, (i, j)), shape=(n, n)).tocsr()
     tree = minimum_spanning_tree(g)
