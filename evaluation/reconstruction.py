@@ -245,14 +245,24 @@ def render_markdown(args, argv, cfg, results, denoising, validation, shapes, den
             md.append(f"- {a} below {b} on {len(w)} of {len(shapes)} shapes")
     if validation:
         rel = {sh: v["points_rmse"] / v["mesh_rmse"] - 1 for sh, v in validation.items()}
+        rel_gt = {sh: v["points_gt_to_rec"] / v["mesh_gt_to_rec"] - 1 for sh, v in validation.items()}
         md += ["", "## Points-only distance against the exact mesh distance", "",
                f"The same meshes ({first}, {NOISE_LABEL.get(args.noise[0], args.noise[0])}) scored both ways, with the "
-               "100k clean benchmark points standing in for the mesh:", ""]
-        md += markdown_table(["shape", "mesh RMSE", "points-only RMSE", "difference"],
-                             [[sh, f"{v['mesh_rmse']:.5f}", f"{v['points_rmse']:.5f}", f"{100 * rel[sh]:+.1f}%"]
+               "100k clean benchmark points standing in for the GT mesh. truth -> mesh: GT mesh samples (mesh mode) or the "
+               "reference points (points mode), both exact point-to-triangle distances; symmetric RMSE: adds mesh -> "
+               "truth, exact in mesh mode, to the nearest reference point in points mode.", ""]
+        md += markdown_table(["shape", "truth -> mesh, mesh", "truth -> mesh, points", "difference", "symmetric, mesh",
+                              "symmetric, points", "difference"],
+                             [[sh, f"{v['mesh_gt_to_rec']:.5f}", f"{v['points_gt_to_rec']:.5f}", f"{100 * rel_gt[sh]:+.1f}%",
+                               f"{v['mesh_rmse']:.5f}", f"{v['points_rmse']:.5f}", f"{100 * rel[sh]:+.1f}%"]
                               for sh, v in validation.items()])
-        md += ["", f"Points-only over mesh RMSE: mean {100 * np.mean(list(rel.values())):+.1f}%, range "
-               f"{100 * min(rel.values()):+.1f}% to {100 * max(rel.values()):+.1f}%."]
+        md += ["", f"truth -> mesh, points over mesh mode: median {100 * np.median(list(rel_gt.values())):+.1f}%, range "
+               f"{100 * min(rel_gt.values()):+.1f}% to {100 * max(rel_gt.values()):+.1f}%. Symmetric RMSE: median "
+               f"{100 * np.median(list(rel.values())):+.1f}%: the nearest-reference-point distance adds about the sampling "
+               "spacing (about 0.001 of the diagonal at 100k points), which dominates when the true errors are smaller, so "
+               "the points-only symmetric RMSE is an upper bound and the truth -> mesh direction is the comparable one. That "
+               "direction reads lower in points mode because the reference points are the very samples the clean "
+               "reconstruction was fitted to; fresh GT samples lie between them."]
     return md + ["", f"![RMSE per shape]({args.name}.png)", ""]
 
 
