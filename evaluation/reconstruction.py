@@ -70,7 +70,7 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def plot_table(results: dict, sources: list[str], shapes: list[str], noises: list[str], path: Path) -> None:
-    """One panel per noise level: RMSE of each source on each shape, relative to the best source there."""
+    """One panel per noise level: RMSE of each source on each shape (log scale)."""
     import matplotlib
 
     matplotlib.use("Agg")
