@@ -22,12 +22,11 @@ from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.noise import estimate_noise
 from evaluation.normals import machine_line
 from evaluation.reconstruction import markdown_table, run_cell
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
-from pipelines.source import noisy_points, resolve_shape
+from pipelines.source import resolve_shape
 
 #: label -> (overrides of configs/pipelines.yaml, noise levels it runs at); the normal source is --normals.
 #: Every variant sets its trim for clean and noisy clouds alike (0.02 unless its label says otherwise).
@@ -88,10 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     for shape in shapes:
         src = resolve_shape(shape)
         for noise in args.noise:
-            thickness[noise][shape] = estimate_noise(noisy_points(src.points, None if noise == "none" else noise, 0)).thickness_per_diagonal
             for v in cells[noise]:
                 bar.set_postfix_str(f"{shape} {noise} {v}")
                 cells[noise][v][shape] = run_cell(src, noise, cfgs[v], cache)[0]
+                thickness[noise][shape] = cells[noise][v][shape]["thickness_per_diagonal"]  # the same cloud for every variant
                 bar.update(1)
     bar.close()
     minutes = (time.perf_counter() - t0) / 60
@@ -117,13 +116,13 @@ def main(argv: list[str] | None = None) -> int:
     md += ["", "Neighbourhood thickness / bounding-box diagonal (k = 16; `denoise.mode: auto` denoises above "
            f"{base.denoise.auto_threshold}):", ""]
     md += markdown_table(["noise", "min", "median", "max"], [
-        [n, f"{min(t.values()):.5f}", f"{np.median(list(t.values())):.5f}", f"{max(t.values()):.5f}"] for n, t in thickness.items()])
+        [n, f"{min(t.values()):.5f}", f"{np.median(list(t.values())):.5f}", f"{max(t.values()):.5f}"] for n, t in thickness.items() if t])
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / f"{args.name}.md") as tmp:
         tmp.write_text("\n".join(md + [""]))
     with atomic_path(args.out / f"{args.name}.json") as tmp:
         tmp.write_text(json.dumps({"machine": machine_line(), "normals": args.normals, "variants": {v: variant_overrides(v) for v in labels},
-                                   "cells": cells, "relative_thickness": thickness, "minutes": round(minutes, 1)}, indent=1))
+                                   "cells": cells, "thickness_per_diagonal": thickness, "minutes": round(minutes, 1)}, indent=1))
     print("\n".join(md))
     return 0
 

@@ -12,7 +12,6 @@ Writes ``results/reconstruction.{md,json,png}``.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import sys
 import time
@@ -49,16 +48,12 @@ def run_cell(src: Source, noise: str, cfg: PipelineConfig, cache: StageCache, *,
 
 
 def with_normals(cfg: PipelineConfig, method: str) -> PipelineConfig:
-    out = copy.deepcopy(cfg)
-    out.normals.method = method
-    return out
+    return cfg.override([f"normals.method={method}"])
 
 
 def reference_chain(cfg: PipelineConfig) -> PipelineConfig:
     """The issue's reference: PCA (k = 128) + MST orientation + Poisson depth 9, no denoising."""
-    out = with_normals(cfg, "pca")
-    out.normals.k, out.orient.method, out.poisson.depth, out.denoise.mode = 128, "mst", 9, "never"
-    return out
+    return cfg.override(["normals.method=pca", "normals.k=128", "orient.method=mst", "poisson.depth=9", "denoise.mode=never"])
 
 
 def fmt(v) -> str:

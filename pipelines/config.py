@@ -25,9 +25,9 @@ class DenoiseConfig:
     """always, never, or auto: denoise when the noise test finds the cloud noisy (``auto_threshold``)."""
     auto_threshold: float = 0.00225
     """A cloud is noisy when its neighbourhood thickness (:func:`adafit.geometry.noise.estimate_noise`,
-    k = 16) exceeds this fraction of its bounding-box diagonal. On the benchmark's 26 meshes and netsuke
-    and Liberty: clean 0.0000-0.0004, low noise 0.0013-0.0021, medium 0.0024-0.0040; denoising helped
-    at medium noise and not at low noise on the train split (``results/pipeline_tuning.md``)."""
+    k = 16) exceeds this fraction of its bounding-box diagonal. On the six tuning meshes of the train
+    split: clean 0.00000-0.00042, low noise 0.00132-0.00179, medium 0.00253-0.00313; denoising helped at
+    medium noise and not at low noise there (``results/pipeline_tuning.md``)."""
     rounds: int = 2
     """Rounds of (estimate normals, move points); normals re-estimated at each round."""
     k: int = 15

@@ -112,7 +112,7 @@ class Stages:
 class Reconstruction(NamedTuple):
     """What :func:`reconstruct` produces for one cloud.
 
-    points : (n, 3) the cloud Poisson saw (denoised when ``denoised``)
+    points : (n, 3) the cloud Poisson saw (denoised when ``noise.denoise``)
     normals : (n, 3) its oriented unit normals
     mesh : the trimmed Poisson mesh
     distance : surface distances to the truth, / GT diagonal
