@@ -157,7 +157,8 @@ def test_config_presets_and_overrides(tmp_path):
 def test_ablation_switches_change_the_network():
     p = paraboloid_patches(3, 48, 0.05, seed=4)
     for cfg in (ModelConfig(**{**TINY.__dict__, "use_offsets": False}), ModelConfig(**{**TINY.__dict__, "use_csa": False}),
-                ModelConfig(**{**TINY.__dict__, "use_point_stn": True, "use_feature_stn": True})):
+                ModelConfig(**{**TINY.__dict__, "use_point_stn": True, "use_feature_stn": True}),
+                ModelConfig(**{**TINY.__dict__, "use_fine_branch": True})):
         net = randomise_head(AdaFitNet(cfg)).eval()
         with torch.no_grad():
             out = adafit_forward(net, p, check=False)
@@ -175,7 +176,7 @@ def test_sine_error():
 
 def test_fused_batchnorm_gives_the_same_outputs():
     torch.manual_seed(0)
-    cfg = ModelConfig(**{**TINY.__dict__, "use_point_stn": True, "use_feature_stn": True})
+    cfg = ModelConfig(**{**TINY.__dict__, "use_point_stn": True, "use_feature_stn": True, "use_fine_branch": True})
     net = randomise_head(AdaFitNet(cfg))
     # give the BatchNorms non-trivial statistics
     net.train()
@@ -190,3 +191,22 @@ def test_fused_batchnorm_gives_the_same_outputs():
     assert torch.allclose(ref.weights, fused.weights, atol=1e-5)
     assert torch.allclose(ref.offsets, fused.offsets, atol=1e-5)
     assert not any(isinstance(m, torch.nn.BatchNorm1d) for m in net.modules())
+
+
+def test_fine_branch_sees_the_fitted_points_at_unit_radius():
+    """Scaling the fitted points (and not the rest of the patch) leaves the fine branch's features unchanged."""
+    torch.manual_seed(0)
+    net = AdaFitNet(ModelConfig(**{**TINY.__dict__, "use_fine_branch": True})).eval()
+    p = paraboloid_patches(4, 48, 0.05, seed=7)
+    s = TINY.scales[-1]
+    seen = []
+    net.fine_mlp.register_forward_hook(lambda mod, inp, out: seen.append((inp[0], out)))
+    with torch.no_grad():
+        net(p)
+        q = p.clone()
+        q[:, :s] *= 0.5
+        net(q)
+    (x0, f0), (x1, f1) = seen
+    radius = x0.norm(dim=-1).amax(dim=1)
+    assert torch.allclose(radius, torch.ones(4), atol=1e-6), radius
+    assert torch.allclose(x0, x1, atol=1e-6) and torch.allclose(f0, f1, atol=1e-5)

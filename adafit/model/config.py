@@ -30,6 +30,10 @@ class ModelConfig:
     """Predict per-point offsets (AdaFit); off reduces the model to weights only (DeepFit-like)."""
     use_csa: bool = True
     """Cascaded Scale Aggregation; off: a single-scale network on the last scale."""
+    use_fine_branch: bool = False
+    """A second per-point MLP on the fitted (last-scale) points rescaled to their own unit radius,
+    its features joined to the cascade's before the head, so that fine detail is not seen only at
+    the resolution of the largest patch. Off: the paper's network."""
     use_point_stn: bool = False
     """Quaternion spatial transformer on the input points."""
     use_feature_stn: bool = False

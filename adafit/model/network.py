@@ -141,6 +141,9 @@ class AdaFitNet(nn.Module):
             self.csa_pool.append(SharedMLP((c, d)))
             self.csa_point.append(SharedMLP((c, d), context_dim=d * (i + 1)))
             c = d
+        self.fine_mlp = SharedMLP((3,) + tuple(cfg.point_dims)) if cfg.use_fine_branch else None
+        if self.fine_mlp is not None:
+            c += cfg.point_dims[-1]
         self.global_mlp = SharedMLP((c, d))
         self.head = SharedMLP(
             (c,) + tuple(cfg.head_dims) + (4 if cfg.use_offsets else 1,), last_activation=False, context_dim=d * (1 + n_csa)
@@ -182,6 +185,10 @@ class AdaFitNet(nn.Module):
             s_next = cfg.scales[i + 1]
             f = point(f[:, :s_next], torch.cat(pooled, dim=-1))
         s = f.shape[1]
+        if self.fine_mlp is not None:
+            fine = x[:, :s]
+            radius = fine[:, -1].norm(dim=-1).clamp_min(torch.finfo(x.dtype).tiny)  # nearest first: the last is the farthest
+            f = torch.cat([f, self.fine_mlp(fine / radius[:, None, None])], dim=-1)
         g = self.global_mlp(f.amax(dim=1))
         out = self.head(f, torch.cat([g] + pooled, dim=-1))
         weights = torch.sigmoid(out[..., 0]) + cfg.weight_eps
