@@ -11,6 +11,9 @@ denoise:
 orient:
   method: exterior
   k: 10
+  voxel_factors: [1.2, 1.5, 3.0]  # exterior-test voxel sizes in point spacings (results/orientation.md)
+  voxel_weights: [1.0, 1.0, 0.5]  # weight of each size's vote
+  min_vote_consistency: 0.85      # below: an open surface, oriented by MST
 poisson:
   depth: 9
   scale: 1.1

@@ -8,6 +8,7 @@ from pathlib import Path
 import yaml
 
 from adafit.data.root import PROJECT_ROOT
+from adafit.geometry.orientation import EXTERIOR_VOXEL_FACTORS, EXTERIOR_VOXEL_WEIGHTS, MIN_VOTE_CONSISTENCY
 from adafit.model.config import _build, apply_assignments
 
 
@@ -41,6 +42,14 @@ class OrientConfig:
     method: str = "exterior"
     """exterior (voxel exterior votes + propagation), mst, or gt (the papers' protocol)."""
     k: int = 10
+    """Neighbours of the propagation graph (exterior and mst)."""
+    voxel_factors: tuple = EXTERIOR_VOXEL_FACTORS
+    """Voxel sizes of the exterior test in mean 8-NN spacings, finest first (``results/orientation.md``)."""
+    voxel_weights: tuple = EXTERIOR_VOXEL_WEIGHTS
+    """Weight of each voxel size's vote."""
+    min_vote_consistency: float = MIN_VOTE_CONSISTENCY
+    """Components whose exterior votes agree on fewer kNN edges are taken as open surfaces and
+    oriented by MST; 0 disables the check."""
 
 
 @dataclass

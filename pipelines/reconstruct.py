@@ -22,7 +22,7 @@ from adafit.data.io import atomic_path, write_cloud
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.poisson import PoissonMesh
 from evaluation.surface import SurfaceDistance
-from pipelines.cache import StageCache
+from pipelines.cache import StageCache, fingerprint
 from pipelines.config import PipelineConfig
 from pipelines.render import render_mesh
 from pipelines.source import Source, noise_width, noisy_points, resolve_shape
@@ -148,6 +148,19 @@ def reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: Sta
     return Reconstruction(points, oriented, mesh, dist, per_vertex, decision, orientation_agreement(oriented, gt))
 
 
+def run_name(shape: str, args, cfg: PipelineConfig, preset: PipelineConfig, *, denoised: bool) -> str:
+    """The default output directory's name: shape, noise, normals, denoising, orientation, and a hash of
+    the settings when they differ from the preset in anything else (so that variants do not overwrite)."""
+    named = preset.override([f"normals.method={cfg.normals.method}", f"orient.method={cfg.orient.method}",
+                             f"denoise.mode={cfg.denoise.mode}"])
+    name = f"{shape}-{args.noise or 'clean'}-{cfg.normals.method}{'-denoised' if denoised else ''}-{cfg.orient.method}"
+    if args.seed:
+        name += f"-seed{args.seed}"
+    if cfg.to_dict() != named.to_dict():
+        name += f"-cfg{fingerprint(cfg.to_dict())[:6]}"
+    return name
+
+
 def run_reconstruct(args) -> dict:
     cfg = apply_overrides(PipelineConfig.from_yaml(args.config), args)
     cache = StageCache(enabled=not args.no_cache)
@@ -159,8 +172,8 @@ def run_reconstruct(args) -> dict:
         points = check_cloud(noisy_points(src.points, width, args.seed))
     rec = reconstruct(src, points, cfg, cache, st)
     dist = rec.distance
-    run = args.out or PROJECT_ROOT / "outputs" / "reconstruct" / (
-        f"{src.name}-{args.noise or 'clean'}-{cfg.normals.method}{'-denoised' if rec.noise.denoise else ''}-{cfg.orient.method}")
+    run = args.out or PROJECT_ROOT / "outputs" / "reconstruct" / run_name(src.name, args, cfg, PipelineConfig.from_yaml(args.config),
+                                                                          denoised=rec.noise.denoise)
     report = {
         "shape": src.name, "kind": src.kind, "points": int(len(points)), "noise_width": width, "seed": args.seed,
         "config": cfg.to_dict(), "noise_estimate": {**rec.noise.estimate._asdict(), "thickness_per_diagonal": rec.noise.estimate.thickness_per_diagonal,

@@ -158,3 +158,20 @@ def test_reconstruct_set_overrides(tmp_path, sphere_mesh, capsys):
     rc = reconstruct_main(["--shape", str(sphere_mesh), "--out", str(tmp_path / "bad"), "--set", "poisson.depht=5"])
     assert rc == 2 and "unknown setting 'poisson.depht'" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_run_names_tell_variants_apart():
+    from types import SimpleNamespace
+
+    from pipelines.config import PipelineConfig
+    from pipelines.reconstruct import run_name
+
+    preset = PipelineConfig()
+    args = SimpleNamespace(noise="med", seed=0)
+    plain = run_name("netsuke", args, preset.override(["normals.method=pca"]), preset, denoised=True)
+    assert plain == "netsuke-med-pca-denoised-exterior"
+    k30 = run_name("netsuke", args, preset.override(["denoise.k=30"]), preset, denoised=True)
+    k20 = run_name("netsuke", args, preset.override(["denoise.k=20"]), preset, denoised=True)
+    assert k30.startswith("netsuke-med-adafit-lite-denoised-exterior-cfg") and k30 != k20
+    assert run_name("netsuke", SimpleNamespace(noise=None, seed=3), preset, preset, denoised=False) == \
+        "netsuke-clean-adafit-lite-exterior-seed3"

@@ -100,3 +100,45 @@ def test_mst_orientation_of_one_and_two_points():
     np.testing.assert_array_equal(orient_normals(pts[:1], nrm[:1], method="mst").normals, nrm[:1])
     out = orient_normals(pts, nrm, method="mst", k=10).normals
     assert out[0] @ out[1] > 0  # k larger than the cloud: clipped, still consistent
+
+
+def test_vote_consistency_against_a_naive_count(rng):
+    from adafit.geometry.orientation import knn_graph, vote_consistency
+
+    pts, nrm = fibonacci_sphere(2000, rng=rng)
+    flips = rng.choice([-1.0, 1.0], size=len(nrm))
+    unoriented = nrm * flips[:, None]
+    i, j = knn_graph(pts, 8)
+    comp = (pts[:, 0] > 0).astype(int)  # two labelled halves (edges counted on the side of i)
+    votes = flips.copy()  # consistent exterior votes: +1 where the unoriented normal points outward
+    votes[:50] = 0  # undecided points are left out
+    noisy = np.where(rng.uniform(size=len(votes)) < 0.3, -votes, votes)
+    for v in (votes, noisy):
+        got = vote_consistency(unoriented, v, i, j, comp, 2)
+        for c in (0, 1):
+            agree = total = 0
+            for a, b in zip(i, j):
+                d = unoriented[a] @ unoriented[b]
+                if comp[a] == c and v[a] != 0 and v[b] != 0 and abs(d) > 0.7:
+                    total += 1
+                    agree += np.sign(v[a]) * np.sign(v[b]) * np.sign(d) > 0
+            assert got[c] == pytest.approx(agree / total)
+    assert vote_consistency(unoriented, votes, i, j, comp, 2).min() == 1.0
+    assert vote_consistency(unoriented, noisy, i, j, comp, 2).max() < 0.7
+
+
+def test_orientation_falls_back_to_mst_where_votes_disagree(rng, monkeypatch):
+    """An open surface whose exterior votes are noise (the flood fill leaked inside) is oriented by MST."""
+    import adafit.geometry.orientation as orientation
+
+    pts, nrm = fibonacci_sphere(6000, rng=rng)
+    keep = pts[:, 2] < 0.5  # a sphere with a wide hole at the top
+    pts, nrm = pts[keep], nrm[keep]
+    unoriented = nrm * rng.choice([-1, 1], size=(len(nrm), 1))
+    monkeypatch.setattr(orientation, "multiscale_exterior_votes",
+                        lambda p, n, **kw: rng.choice([-1.0, 1.0], size=len(p)))
+    checked = orient_normals(pts, unoriented, method="exterior").normals
+    agree = ((checked * nrm).sum(1) > 0).mean()
+    assert agree > 0.999 or agree < 0.001  # consistent, as MST orients it
+    unchecked = orient_normals(pts, unoriented, method="exterior", min_vote_consistency=0.0).normals
+    assert 0.02 < ((unchecked * nrm).sum(1) > 0).mean() < 0.98

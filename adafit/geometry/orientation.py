@@ -83,11 +83,10 @@ def exterior_votes(points: np.ndarray, normals: np.ndarray, *, voxel: float | No
     return votes
 
 
-def _propagate(points, normals, signs, votes, k, iterations, vote_weight):
-    i, j = knn_graph(points, k)
+def _propagate(n_points, normals, i, j, signs, votes, k, iterations, vote_weight):
     dots = (normals[i] * normals[j]).sum(1)
-    n = len(points)
-    a = sparse.coo_matrix((np.concatenate([dots, dots]), (np.concatenate([i, j]), np.concatenate([j, i]))), shape=(n, n)).tocsr()
+    a = sparse.coo_matrix((np.concatenate([dots, dots]), (np.concatenate([i, j]), np.concatenate([j, i]))),
+                          shape=(n_points, n_points)).tocsr()
     s = signs.astype(np.float64).copy()
     for _ in range(iterations):
         field = a @ s + vote_weight * votes * k
@@ -96,6 +95,24 @@ def _propagate(points, normals, signs, votes, k, iterations, vote_weight):
             break
         s = new
     return s
+
+
+def vote_consistency(normals: np.ndarray, votes: np.ndarray, i: np.ndarray, j: np.ndarray, comp: np.ndarray,
+                     n_comp: int, *, min_dot: float = 0.7) -> np.ndarray:
+    """Per connected component, the share of graph edges whose exterior votes agree.
+
+    normals : (n, 3) unoriented; votes : (n,); i, j : (e,) edges; comp : (n,) component labels.
+    An edge between two decided points with near-parallel normals (``|n_i . n_j| > min_dot``) agrees
+    when the votes imply the same orientation. Returns (n_comp,) in [0, 1]; 1 where no edge counts.
+    On a closed surface the votes agree almost everywhere; where the flood fill leaks inside an open
+    surface they are close to random.
+    """
+    d = (normals[i] * normals[j]).sum(1)
+    use = (votes[i] != 0) & (votes[j] != 0) & (np.abs(d) > min_dot)
+    agree = (np.sign(votes[i]) * np.sign(votes[j]) * np.sign(d) > 0) & use
+    total = np.bincount(comp[i[use]], minlength=n_comp)
+    good = np.bincount(comp[i[agree]], minlength=n_comp)
+    return np.where(total > 0, good / np.maximum(total, 1), 1.0)
 
 
 def orient_mst(points: np.ndarray, normals: np.ndarray, *, k: int = 10) -> np.ndarray:
@@ -123,11 +140,27 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, *, k: int = 10) -> np.nd
     return out
 
 
+#: Voxel sizes of the exterior test, in mean 8-NN spacings, finest first, and the weight of each
+#: scale's vote (chosen on the train split: ``results/orientation.md``).
+EXTERIOR_VOXEL_FACTORS = (1.2, 1.5, 3.0)
+EXTERIOR_VOXEL_WEIGHTS = (1.0, 1.0, 0.5)
+#: A component whose exterior votes agree on fewer of its edges than this is taken for an open
+#: surface and oriented by MST instead (``results/orientation.md``).
+MIN_VOTE_CONSISTENCY = 0.85
+
+
 def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "exterior", reference: np.ndarray | None = None,
-                   k: int = 10, iterations: int = 50, vote_weight: float = 1.0) -> Orientation:
+                   k: int = 10, iterations: int = 50, vote_weight: float = 1.0,
+                   voxel_factors: tuple = EXTERIOR_VOXEL_FACTORS, voxel_weights: tuple = EXTERIOR_VOXEL_WEIGHTS,
+                   min_vote_consistency: float = MIN_VOTE_CONSISTENCY) -> Orientation:
     """Outward-consistent normals for an (n, 3) cloud with (n, 3) unoriented unit normals.
 
     method : ``exterior`` (default), ``mst`` or ``reference`` (needs ``reference`` (n, 3)).
+    voxel_factors, voxel_weights : voxel sizes of the exterior test in mean 8-NN spacings, finest
+        first, and the weight of each one's vote; a finer grid sees thinner walls, a coarser one
+        closes gaps of sparse or noisy sampling.
+    min_vote_consistency : components whose votes agree on fewer edges (:func:`vote_consistency`)
+        are oriented by MST (open surfaces, where the flood fill leaks inside); 0 disables the check.
     """
     if method == "reference":
         if reference is None:
@@ -137,22 +170,33 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "ex
         return Orientation(orient_mst(points, normals, k=k), np.zeros(len(points)))
     if method != "exterior":
         raise ValueError(f"orient_normals: expected method 'exterior', 'mst' or 'reference', got {method!r}")
-    votes = multiscale_exterior_votes(points, normals)
-    signs = np.sign(votes)
-    s = _propagate(points, normals, signs, votes, k, iterations, vote_weight)
+    n = len(points)
+    votes = multiscale_exterior_votes(points, normals, factors=voxel_factors, weights=voxel_weights)
+    if n < 2:
+        return Orientation(normals * np.where(votes < 0, -1.0, 1.0)[:, None], np.minimum(np.abs(votes), 1.0))
+    i, j = knn_graph(points, min(k, n - 1))
+    n_comp, comp = connected_components(sparse.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)), directed=False)
+    open_comp = vote_consistency(normals, votes, i, j, comp, n_comp) < min_vote_consistency
+    votes = np.where(open_comp[comp], 0.0, votes)
+    s = _propagate(n, normals, i, j, np.sign(votes), votes, k, iterations, vote_weight)
     out = normals * s[:, None]
     undecided = s == 0
-    if undecided.any():  # components that no exterior test reached (e.g. open sheets): MST within them
+    if undecided.any():  # open surfaces and components no exterior test reached: MST within them
         out[undecided] = orient_mst(points[undecided], normals[undecided], k=min(k, max(1, int(undecided.sum()) - 1)))
-    return Orientation(out, np.abs(votes))
+    return Orientation(out, np.minimum(np.abs(votes), 1.0))
 
 
-def multiscale_exterior_votes(points: np.ndarray, normals: np.ndarray, factors=(1.5, 3.0)) -> np.ndarray:
-    """Exterior votes on a fine grid where it decides, else on a coarser one (voxel = factor x spacing)."""
+def multiscale_exterior_votes(points: np.ndarray, normals: np.ndarray, factors=EXTERIOR_VOXEL_FACTORS,
+                              weights=EXTERIOR_VOXEL_WEIGHTS) -> np.ndarray:
+    """Weighted sum of the exterior votes on several grids (voxel = factor x mean 8-NN spacing).
+
+    points, normals : (n, 3); factors : increasing voxel factors; weights : one non-negative weight
+    per factor. Returns (n,) votes in [-sum(weights), sum(weights)], 0 where no grid decides.
+    """
+    if not factors or list(factors) != sorted(factors) or min(factors) <= 0:
+        raise ValueError(f"exterior voxel factors: expected increasing positive numbers, got {factors}")
+    if len(weights) != len(factors) or min(weights) < 0:
+        raise ValueError(f"exterior voxel weights: expected {len(factors)} non-negative numbers, got {weights}")
     d, _ = cKDTree(points).query(points[:: max(1, len(points) // 5000)], k=9)
     spacing = float(d[:, -1].mean())
-    out = np.zeros(len(points))
-    for f in factors:
-        v = exterior_votes(points, normals, voxel=f * spacing)
-        out = np.where(out == 0, v, out)
-    return out
+    return sum(w * exterior_votes(points, normals, voxel=f * spacing) for f, w in zip(factors, weights) if w > 0)
