@@ -31,7 +31,7 @@ def model_card(model: str) -> str:
     m, t = ck["config"]["model"], ck["config"]["train"]
     hist = ck.get("history") or [{}]
     return (f"`{model}` ({path.name}): scales {m['scales']}, offsets {'on' if m['use_offsets'] else 'off'}, "
-            f"CSA {'on' if m['use_csa'] else 'off'}, epoch {ck.get('epoch')} of {t['epochs']}, "
+            f"CSA {'on' if m['use_csa'] else 'off'}{', fine branch on' if m.get('use_fine_branch') else ''}, epoch {ck.get('epoch')} of {t['epochs']}, "
             f"{ck.get('wall_seconds', 0) / 60:.0f} min of training, validation RMS {hist[-1].get('val_rms_deg', {}).get('all', float('nan')):.2f}°")
 
 
