@@ -44,6 +44,9 @@ VARIANTS = {
     "2 rounds, point weight 1": (["denoise.mode=always", "poisson.point_weight=1"], ("med",)),
     "2 rounds, point weight 10": (["denoise.mode=always", "poisson.point_weight=10"], ("med",)),
     "2 rounds, K 30": (["denoise.mode=always", "denoise.k=30"], ("med",)),
+    "2 rounds, K 20": (["denoise.mode=always", "denoise.k=20"], ("med",)),
+    "2 rounds, T 30": (["denoise.mode=always", "denoise.iterations=30"], ("med",)),
+    "2 rounds, T 8": (["denoise.mode=always", "denoise.iterations=8"], ("med",)),
 }
 
 
