@@ -6,7 +6,7 @@ denoise:
   mode: auto              # always / never / auto (denoise when thickness / diagonal > auto_threshold)
   auto_threshold: 0.00225
   rounds: 2
-  k: 15
+  k: 15                   # Lu et al.; K = 30 won on six train meshes but lost on the CAD test meshes (README)
   iterations: 15
 orient:
   method: exterior

@@ -32,7 +32,7 @@ class DenoiseConfig:
     rounds: int = 2
     """Rounds of (estimate normals, move points); normals re-estimated at each round."""
     k: int = 15
-    """Neighbours of the update (Lu et al.'s default)."""
+    """Neighbours of the update (Lu et al.'s default; see the README on K = 30)."""
     iterations: int = 15
     """Position-update iterations per round (Lu et al.'s default)."""
 

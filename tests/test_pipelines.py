@@ -170,8 +170,8 @@ def test_run_names_tell_variants_apart():
     args = SimpleNamespace(noise="med", seed=0)
     plain = run_name("netsuke", args, preset.override(["normals.method=pca"]), preset, denoised=True)
     assert plain == "netsuke-med-pca-denoised-exterior"
-    k30 = run_name("netsuke", args, preset.override(["denoise.k=30"]), preset, denoised=True)
+    k45 = run_name("netsuke", args, preset.override(["denoise.k=45"]), preset, denoised=True)
     k20 = run_name("netsuke", args, preset.override(["denoise.k=20"]), preset, denoised=True)
-    assert k30.startswith("netsuke-med-adafit-lite-denoised-exterior-cfg") and k30 != k20
+    assert k45.startswith("netsuke-med-adafit-lite-denoised-exterior-cfg") and k45 != k20
     assert run_name("netsuke", SimpleNamespace(noise=None, seed=3), preset, preset, denoised=False) == \
         "netsuke-clean-adafit-lite-exterior-seed3"
