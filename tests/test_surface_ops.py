@@ -142,3 +142,10 @@ def test_orientation_falls_back_to_mst_where_votes_disagree(rng, monkeypatch):
     assert agree > 0.999 or agree < 0.001  # consistent, as MST orients it
     unchecked = orient_normals(pts, unoriented, method="exterior", min_vote_consistency=0.0).normals
     assert 0.02 < ((unchecked * nrm).sum(1) > 0).mean() < 0.98
+    with pytest.raises(ValueError, match="min_vote_consistency"):
+        orient_normals(pts, unoriented, method="exterior", min_vote_consistency=1.5)
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="voxel weights"):
+        orient_normals(pts, unoriented, method="exterior", voxel_factors=(1.0, 2.0), voxel_weights=(1.0,))
+    with pytest.raises(ValueError, match="voxel factors"):
+        orient_normals(pts, unoriented, method="exterior", voxel_factors=(2.0, 1.0), voxel_weights=(1.0, 1.0))

@@ -170,6 +170,8 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "ex
         return Orientation(orient_mst(points, normals, k=k), np.zeros(len(points)))
     if method != "exterior":
         raise ValueError(f"orient_normals: expected method 'exterior', 'mst' or 'reference', got {method!r}")
+    if not 0.0 <= min_vote_consistency <= 1.0:
+        raise ValueError(f"orient_normals: expected min_vote_consistency in [0, 1], got {min_vote_consistency}")
     n = len(points)
     votes = multiscale_exterior_votes(points, normals, factors=voxel_factors, weights=voxel_weights)
     if n < 2:
