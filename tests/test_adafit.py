@@ -210,3 +210,13 @@ def test_fine_branch_sees_the_fitted_points_at_unit_radius():
     radius = x0.norm(dim=-1).amax(dim=1)
     assert torch.allclose(radius, torch.ones(4), atol=1e-6), radius
     assert torch.allclose(x0, x1, atol=1e-6) and torch.allclose(f0, f1, atol=1e-5)
+
+
+def test_overrides_accept_exponent_numbers():
+    from adafit.model.config import AdaFitConfig
+
+    cfg = AdaFitConfig.from_yaml("adafit-lite").override(["train.weight_decay=1e-4", "train.epochs=3"])
+    assert cfg.train.weight_decay == pytest.approx(1e-4) and cfg.train.epochs == 3
+    for bad in ("train.weight_decay=abc", "train.epochs=2.5", "train.lr=nan"):
+        with pytest.raises(ValueError, match="expected a number"):
+            AdaFitConfig.from_yaml("adafit-lite").override([bad])

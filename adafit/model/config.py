@@ -151,8 +151,24 @@ def _build(cls, raw: Any, where: str):
             if not isinstance(val, bool):
                 raise ValueError(f"{where}: {name}: expected true/false, got {val!r}")
             kwargs[name] = val
-        elif isinstance(default, (int, float)) and not isinstance(val, (int, float)):
-            raise ValueError(f"{where}: {name}: expected a number, got {val!r}")
+        elif isinstance(default, (int, float)):
+            num = val if isinstance(val, (int, float)) and not isinstance(val, bool) else _number_or_none(val)
+            # YAML 1.1 reads 1e-4 (no dot) as a string; an integer setting takes no fraction
+            if num is None or (isinstance(default, int) and not float(num).is_integer()):
+                whole = " without a fraction" if isinstance(default, int) else ""
+                raise ValueError(f"{where}: {name}: expected a number{whole}, got {val!r}")
+            kwargs[name] = type(default)(num)
         else:
             kwargs[name] = type(default)(val) if isinstance(default, (int, float, str)) else val
     return cls(**kwargs)
+
+
+def _number_or_none(val: Any) -> float | None:
+    """A string such as ``1e-4`` as a float; None for anything that is not a finite number."""
+    if not isinstance(val, str):
+        return None
+    try:
+        out = float(val)
+    except ValueError:
+        return None
+    return out if out == out and abs(out) != float("inf") else None
