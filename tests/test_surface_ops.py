@@ -147,5 +147,7 @@ def test_orientation_falls_back_to_mst_where_votes_disagree(rng, monkeypatch):
     monkeypatch.undo()
     with pytest.raises(ValueError, match="voxel weights"):
         orient_normals(pts, unoriented, method="exterior", voxel_factors=(1.0, 2.0), voxel_weights=(1.0,))
+    with pytest.raises(ValueError, match="voxel weights"):
+        orient_normals(pts, unoriented, method="exterior", voxel_factors=(1.0, 2.0), voxel_weights=(0.0, 0.0))
     with pytest.raises(ValueError, match="voxel factors"):
         orient_normals(pts, unoriented, method="exterior", voxel_factors=(2.0, 1.0), voxel_weights=(1.0, 1.0))

@@ -197,8 +197,8 @@ def multiscale_exterior_votes(points: np.ndarray, normals: np.ndarray, factors=E
     """
     if not factors or list(factors) != sorted(factors) or min(factors) <= 0:
         raise ValueError(f"exterior voxel factors: expected increasing positive numbers, got {factors}")
-    if len(weights) != len(factors) or min(weights) < 0:
-        raise ValueError(f"exterior voxel weights: expected {len(factors)} non-negative numbers, got {weights}")
+    if len(weights) != len(factors) or min(weights) < 0 or max(weights) <= 0:
+        raise ValueError(f"exterior voxel weights: expected {len(factors)} non-negative numbers, not all zero, got {weights}")
     d, _ = cKDTree(points).query(points[:: max(1, len(points) // 5000)], k=9)
     spacing = float(d[:, -1].mean())
     return sum(w * exterior_votes(points, normals, voxel=f * spacing) for f, w in zip(factors, weights) if w > 0)
