@@ -162,7 +162,8 @@ def run_name(shape: str, args, cfg: PipelineConfig, preset: PipelineConfig, *, d
 
 
 def run_reconstruct(args) -> dict:
-    cfg = apply_overrides(PipelineConfig.from_yaml(args.config), args)
+    preset = PipelineConfig.from_yaml(args.config)
+    cfg = apply_overrides(preset, args)  # a copy: the preset stays as read
     cache = StageCache(enabled=not args.no_cache)
     st = Stages(args.quiet)
     t_start = time.perf_counter()
@@ -172,8 +173,7 @@ def run_reconstruct(args) -> dict:
         points = check_cloud(noisy_points(src.points, width, args.seed))
     rec = reconstruct(src, points, cfg, cache, st)
     dist = rec.distance
-    run = args.out or PROJECT_ROOT / "outputs" / "reconstruct" / run_name(src.name, args, cfg, PipelineConfig.from_yaml(args.config),
-                                                                          denoised=rec.noise.denoise)
+    run = args.out or PROJECT_ROOT / "outputs" / "reconstruct" / run_name(src.name, args, cfg, preset, denoised=rec.noise.denoise)
     report = {
         "shape": src.name, "kind": src.kind, "points": int(len(points)), "noise_width": width, "seed": args.seed,
         "config": cfg.to_dict(), "noise_estimate": {**rec.noise.estimate._asdict(), "thickness_per_diagonal": rec.noise.estimate.thickness_per_diagonal,
