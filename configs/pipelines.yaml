@@ -6,7 +6,7 @@ denoise:
   mode: auto              # always / never / auto (denoise when thickness / diagonal > auto_threshold)
   auto_threshold: 0.00225
   rounds: 2
-  k: 15                   # Lu et al.; K = 30 won on six train meshes but lost on the CAD test meshes (README)
+  k: 30                   # Lu et al. use 15; 30 won on the 14 train meshes (results/pipeline_tuning_denoise.md)
   iterations: 15
 orient:
   method: exterior
@@ -14,6 +14,7 @@ orient:
   voxel_factors: [1.2, 1.5, 3.0]  # exterior-test voxel sizes in point spacings (results/orientation.md)
   voxel_weights: [1.0, 1.0, 0.5]  # weight of each size's vote
   min_vote_consistency: 0.85      # below: an open surface, oriented by MST
+  min_grid_agreement: 0.65        # finer grids agreeing less with the coarsest are not used (leaked fill)
 poisson:
   depth: 9
   scale: 1.1

@@ -22,8 +22,8 @@ from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.orientation import (EXTERIOR_VOXEL_FACTORS, MIN_VOTE_CONSISTENCY, knn_graph, multiscale_exterior_votes,
-                                        orient_normals, vote_consistency)
+from adafit.geometry.orientation import (EXTERIOR_VOXEL_FACTORS, MIN_VOTE_CONSISTENCY, knn_graph, orient_normals,
+                                        trusted_exterior_votes, vote_consistency)
 from adafit.normals import estimate_normals
 from evaluation.normals import machine_line
 from evaluation.reconstruction import markdown_table
@@ -31,21 +31,23 @@ from evaluation.reconstruction import markdown_table
 #: label -> orient_normals keyword arguments (voxel factors x spacing, their vote weights)
 SETTINGS = {
     "exterior 1.5, 3.0 (weights 1, 0.5)": {"method": "exterior", "voxel_factors": (1.5, 3.0), "voxel_weights": (1.0, 0.5),
-                          "min_vote_consistency": 0.0},
+                          "min_vote_consistency": 0.0, "min_grid_agreement": 0.0},
     "exterior 1.2, 1.5, 3.0 (weights 1, 1, 0.5)": {"method": "exterior", "voxel_factors": (1.2, 1.5, 3.0), "voxel_weights": (1.0, 1.0, 0.5),
-                               "min_vote_consistency": 0.0},
+                               "min_vote_consistency": 0.0, "min_grid_agreement": 0.0},
     "exterior 1.2, 1.5, 3.0 (weights 1, 1, 1)": {"method": "exterior", "voxel_factors": (1.2, 1.5, 3.0),
-                                              "voxel_weights": (1.0, 1.0, 1.0), "min_vote_consistency": 0.0},
-    "default: 1.2, 1.5, 3.0 (1, 1, 0.5) + open-surface check": {"method": "exterior"},
+                                              "voxel_weights": (1.0, 1.0, 1.0), "min_vote_consistency": 0.0, "min_grid_agreement": 0.0},
+    "1.2, 1.5, 3.0 (1, 1, 0.5) + open-surface check, every grid used": {"method": "exterior", "min_grid_agreement": 0.0},
+    "default: 1.2, 1.5, 3.0 (1, 1, 0.5) + open-surface check + grid agreement": {"method": "exterior"},
     "mst": {"method": "mst"},
 }
 
 
 def default_vote_consistency(points: np.ndarray, normals: np.ndarray, k: int = 10) -> float:
     """The open-surface check's statistic for a one-component cloud, with the default votes."""
-    votes = multiscale_exterior_votes(points, normals)
+    comp = np.zeros(len(points), dtype=int)
+    votes = trusted_exterior_votes(points, normals, comp, 1).every
     i, j = knn_graph(points, k)
-    return float(vote_consistency(normals, votes, i, j, np.zeros(len(points), dtype=int), 1)[0])
+    return float(vote_consistency(normals, votes, i, j, comp, 1)[0])
 
 
 def agreement(oriented: np.ndarray, gt: np.ndarray) -> float:

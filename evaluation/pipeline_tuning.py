@@ -29,24 +29,26 @@ from pipelines.config import PipelineConfig
 from pipelines.source import resolve_shape
 
 #: label -> (overrides of configs/pipelines.yaml, noise levels it runs at); the normal source is --normals.
-#: Every variant sets its trim for clean and noisy clouds alike (0.02 unless its label says otherwise).
+#: Every variant sets its trim for clean and noisy clouds alike (0.02 unless its label says otherwise),
+#: and its denoising K (15, Lu et al.'s, unless its label says otherwise; the preset's is 30 since the
+#: 14-mesh run of results/pipeline_tuning_denoise.md).
 VARIANTS = {
     "no denoise": (["denoise.mode=never"], ("none", "low", "med")),
-    "denoise 2 rounds": (["denoise.mode=always", "denoise.rounds=2"], ("none", "low", "med")),
-    "denoise 1 round": (["denoise.mode=always", "denoise.rounds=1"], ("med",)),
-    "denoise 3 rounds": (["denoise.mode=always", "denoise.rounds=3"], ("med",)),
+    "denoise 2 rounds": (["denoise.mode=always", "denoise.k=15", "denoise.rounds=2"], ("none", "low", "med")),
+    "denoise 1 round": (["denoise.mode=always", "denoise.k=15", "denoise.rounds=1"], ("med",)),
+    "denoise 3 rounds": (["denoise.mode=always", "denoise.k=15", "denoise.rounds=3"], ("med",)),
     "no denoise, depth 10": (["denoise.mode=never", "poisson.depth=10"], ("none",)),
     "no denoise, no trim": (["denoise.mode=never", "trim=0.0"], ("none",)),
-    "2 rounds, depth 8": (["denoise.mode=always", "poisson.depth=8"], ("med",)),
-    "2 rounds, depth 10": (["denoise.mode=always", "poisson.depth=10"], ("med",)),
-    "2 rounds, no trim": (["denoise.mode=always", "trim=0.0"], ("med",)),
-    "2 rounds, trim 0.05": (["denoise.mode=always", "trim=0.05"], ("med",)),
-    "2 rounds, point weight 1": (["denoise.mode=always", "poisson.point_weight=1"], ("med",)),
-    "2 rounds, point weight 10": (["denoise.mode=always", "poisson.point_weight=10"], ("med",)),
+    "2 rounds, depth 8": (["denoise.mode=always", "denoise.k=15", "poisson.depth=8"], ("med",)),
+    "2 rounds, depth 10": (["denoise.mode=always", "denoise.k=15", "poisson.depth=10"], ("med",)),
+    "2 rounds, no trim": (["denoise.mode=always", "denoise.k=15", "trim=0.0"], ("med",)),
+    "2 rounds, trim 0.05": (["denoise.mode=always", "denoise.k=15", "trim=0.05"], ("med",)),
+    "2 rounds, point weight 1": (["denoise.mode=always", "denoise.k=15", "poisson.point_weight=1"], ("med",)),
+    "2 rounds, point weight 10": (["denoise.mode=always", "denoise.k=15", "poisson.point_weight=10"], ("med",)),
     "2 rounds, K 30": (["denoise.mode=always", "denoise.k=30"], ("med",)),
     "2 rounds, K 20": (["denoise.mode=always", "denoise.k=20"], ("med",)),
-    "2 rounds, T 30": (["denoise.mode=always", "denoise.iterations=30"], ("med",)),
-    "2 rounds, T 8": (["denoise.mode=always", "denoise.iterations=8"], ("med",)),
+    "2 rounds, T 30": (["denoise.mode=always", "denoise.k=15", "denoise.iterations=30"], ("med",)),
+    "2 rounds, T 8": (["denoise.mode=always", "denoise.k=15", "denoise.iterations=8"], ("med",)),
 }
 
 

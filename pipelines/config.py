@@ -8,7 +8,7 @@ from pathlib import Path
 import yaml
 
 from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.orientation import EXTERIOR_VOXEL_FACTORS, EXTERIOR_VOXEL_WEIGHTS, MIN_VOTE_CONSISTENCY
+from adafit.geometry.orientation import EXTERIOR_VOXEL_FACTORS, EXTERIOR_VOXEL_WEIGHTS, MIN_GRID_AGREEMENT, MIN_VOTE_CONSISTENCY
 from adafit.model.config import _build, apply_assignments
 
 
@@ -31,8 +31,9 @@ class DenoiseConfig:
     medium noise and not at low noise there (``results/pipeline_tuning.md``)."""
     rounds: int = 2
     """Rounds of (estimate normals, move points); normals re-estimated at each round."""
-    k: int = 15
-    """Neighbours of the update (Lu et al.'s default; see the README on K = 30)."""
+    k: int = 30
+    """Neighbours of the update (Lu et al. use 15; 30 was better on 13 of the 14 train meshes at medium
+    noise, ``results/pipeline_tuning_denoise.md``)."""
     iterations: int = 15
     """Position-update iterations per round (Lu et al.'s default)."""
 
@@ -50,6 +51,10 @@ class OrientConfig:
     min_vote_consistency: float = MIN_VOTE_CONSISTENCY
     """Components whose exterior votes agree on fewer kNN edges are taken as open surfaces and
     oriented by MST; 0 disables the check."""
+    min_grid_agreement: float = MIN_GRID_AGREEMENT
+    """A finer grid's exterior votes are used on a component only where they agree with the coarsest
+    grid's on this share of the points both decide (a flood fill that leaked through a noisy cloud's
+    gaps votes at chance level); 0 uses every grid."""
 
 
 @dataclass

@@ -8,7 +8,7 @@ import numpy as np
 
 from adafit.geometry.denoise import normal_guided_update
 from adafit.geometry.noise import NoiseEstimate, estimate_noise
-from adafit.geometry.orientation import orient_normals
+from adafit.geometry.orientation import ORIENTATION_VERSION, orient_normals
 from adafit.geometry.poisson import PoissonMesh, poisson_reconstruct
 from adafit.geometry.validate import as_normals, as_points
 from adafit.normals import estimate_normals
@@ -78,10 +78,12 @@ def stage_orient(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg
         if gt is None:
             raise ValueError("--orient gt: this shape has no ground-truth normals")
         return orient_normals(points, normals, method="reference", reference=gt).normals
-    key = fingerprint(points, normals, cfg.method, cfg.k, list(cfg.voxel_factors), list(cfg.voxel_weights), cfg.min_vote_consistency)
+    key = fingerprint(points, normals, ORIENTATION_VERSION, cfg.method, cfg.k, list(cfg.voxel_factors), list(cfg.voxel_weights), cfg.min_vote_consistency,
+                      cfg.min_grid_agreement)
     return cache.get("orient", key, lambda: {"n": orient_normals(
         points, normals, method=cfg.method, k=cfg.k, voxel_factors=tuple(cfg.voxel_factors),
-        voxel_weights=tuple(cfg.voxel_weights), min_vote_consistency=cfg.min_vote_consistency).normals})["n"]
+        voxel_weights=tuple(cfg.voxel_weights), min_vote_consistency=cfg.min_vote_consistency,
+        min_grid_agreement=cfg.min_grid_agreement).normals})["n"]
 
 
 def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg: PoissonConfig, *,

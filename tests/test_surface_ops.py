@@ -135,8 +135,8 @@ def test_orientation_falls_back_to_mst_where_votes_disagree(rng, monkeypatch):
     keep = pts[:, 2] < 0.5  # a sphere with a wide hole at the top
     pts, nrm = pts[keep], nrm[keep]
     unoriented = nrm * rng.choice([-1, 1], size=(len(nrm), 1))
-    monkeypatch.setattr(orientation, "multiscale_exterior_votes",
-                        lambda p, n, **kw: rng.choice([-1.0, 1.0], size=len(p)))
+    monkeypatch.setattr(orientation, "trusted_exterior_votes",
+                        lambda p, n, comp, n_comp, **kw: orientation.ExteriorVotes(*[rng.choice([-1.0, 1.0], size=len(p))] * 2))
     checked = orient_normals(pts, unoriented, method="exterior").normals
     agree = ((checked * nrm).sum(1) > 0).mean()
     assert agree > 0.999 or agree < 0.001  # consistent, as MST orients it
@@ -151,3 +151,36 @@ def test_orientation_falls_back_to_mst_where_votes_disagree(rng, monkeypatch):
         orient_normals(pts, unoriented, method="exterior", voxel_factors=(1.0, 2.0), voxel_weights=(0.0, 0.0))
     with pytest.raises(ValueError, match="voxel factors"):
         orient_normals(pts, unoriented, method="exterior", voxel_factors=(2.0, 1.0), voxel_weights=(1.0, 1.0))
+
+
+def test_grid_agreement_against_a_naive_count(rng):
+    from adafit.geometry.orientation import grid_agreement
+
+    a = rng.choice([-1.0, -0.5, 0.0, 0.5, 1.0], size=500)
+    b = rng.choice([-1.0, 0.0, 1.0], size=500)
+    comp = rng.integers(0, 3, size=500)
+    got = grid_agreement(a, b, comp, 4)
+    for c in range(3):
+        both = [(x, y) for x, y, k in zip(a, b, comp) if k == c and x != 0 and y != 0]
+        assert got[c] == pytest.approx(sum(np.sign(x) == np.sign(y) for x, y in both) / len(both))
+    assert got[3] == 1.0  # no points: nothing speaks against the grid
+
+
+def test_a_fine_grid_voting_at_chance_is_not_used(rng, monkeypatch):
+    """A sphere whose finest grid leaked (votes at chance level, with the largest weight): with the
+    grid-agreement rule the orientation follows the sound coarse grid; trusting every grid, it does not."""
+    import adafit.geometry.orientation as orientation
+
+    pts, nrm = fibonacci_sphere(4000, rng=rng)
+    flips = rng.choice([-1.0, 1.0], size=len(nrm))
+    unoriented = nrm * flips[:, None]
+    sound = flips.copy()  # +1 where the unoriented normal points outward
+    leaked = rng.choice([-1.0, 1.0], size=len(pts))
+    monkeypatch.setattr(orientation, "grid_exterior_votes", lambda p, n, factors: np.stack([leaked, sound]))
+    kw = dict(method="exterior", voxel_factors=(1.0, 3.0), voxel_weights=(3.0, 1.0), min_vote_consistency=0.0)
+    used = orient_normals(pts, unoriented, **kw).normals
+    assert ((used * nrm).sum(1) > 0).mean() > 0.999
+    every = orient_normals(pts, unoriented, min_grid_agreement=0.0, **kw).normals
+    assert ((every * nrm).sum(1) > 0).mean() < 0.99
+    with pytest.raises(ValueError, match="min_grid_agreement"):
+        orient_normals(pts, unoriented, min_grid_agreement=-0.1, **kw)

@@ -140,6 +140,9 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, *, k: int = 10) -> np.nd
     return out
 
 
+#: Bumped whenever :func:`orient_normals` gives different results for the same inputs (cached
+#: orientations carry it in their key).
+ORIENTATION_VERSION = 2
 #: Voxel sizes of the exterior test, in mean 8-NN spacings, finest first, and the weight of each
 #: scale's vote (chosen on the train split: ``results/orientation.md``).
 EXTERIOR_VOXEL_FACTORS = (1.2, 1.5, 3.0)
@@ -147,20 +150,32 @@ EXTERIOR_VOXEL_WEIGHTS = (1.0, 1.0, 0.5)
 #: A component whose exterior votes agree on fewer of its edges than this is taken for an open
 #: surface and oriented by MST instead (``results/orientation.md``).
 MIN_VOTE_CONSISTENCY = 0.85
+#: A finer grid whose votes agree with the coarsest grid's on fewer of the points both decide is
+#: not used on that component. Measured with PCA normals: leaked fine grids on a denoised noisy
+#: CAD part (adis16480) agreed on 0.49-0.50; sound ones on clean and noisy train meshes on 0.96-1.0,
+#: except tray_bottom's thin walls (0.74, where the fine grid is the right one).
+MIN_GRID_AGREEMENT = 0.65
 
 
 def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "exterior", reference: np.ndarray | None = None,
                    k: int = 10, iterations: int = 50, vote_weight: float = 1.0,
                    voxel_factors: tuple = EXTERIOR_VOXEL_FACTORS, voxel_weights: tuple = EXTERIOR_VOXEL_WEIGHTS,
-                   min_vote_consistency: float = MIN_VOTE_CONSISTENCY) -> Orientation:
+                   min_vote_consistency: float = MIN_VOTE_CONSISTENCY,
+                   min_grid_agreement: float = MIN_GRID_AGREEMENT) -> Orientation:
     """Outward-consistent normals for an (n, 3) cloud with (n, 3) unoriented unit normals.
 
     method : ``exterior`` (default), ``mst`` or ``reference`` (needs ``reference`` (n, 3)).
     voxel_factors, voxel_weights : voxel sizes of the exterior test in mean 8-NN spacings, finest
         first, and the weight of each one's vote; a finer grid sees thinner walls, a coarser one
         closes gaps of sparse or noisy sampling.
-    min_vote_consistency : components whose votes agree on fewer edges (:func:`vote_consistency`)
-        are oriented by MST (open surfaces, where the flood fill leaks inside); 0 disables the check.
+    min_grid_agreement : a finer grid's votes count on a component only where they agree with the
+        coarsest grid's on at least this share of the points both decide (:func:`grid_agreement`):
+        on a noisy cloud a fine grid's flood fill can leak through the gaps and vote at chance level,
+        while on a clean cloud it disagrees only where it sees walls too thin for the coarse grid.
+        0 trusts every grid.
+    min_vote_consistency : components whose votes, summed over every grid, agree on fewer edges
+        (:func:`vote_consistency`) are oriented by MST (open surfaces, where the flood fill leaks
+        inside); 0 disables the check.
     """
     if method == "reference":
         if reference is None:
@@ -172,13 +187,19 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "ex
         raise ValueError(f"orient_normals: expected method 'exterior', 'mst' or 'reference', got {method!r}")
     if not 0.0 <= min_vote_consistency <= 1.0:
         raise ValueError(f"orient_normals: expected min_vote_consistency in [0, 1], got {min_vote_consistency}")
+    if not 0.0 <= min_grid_agreement <= 1.0:
+        raise ValueError(f"orient_normals: expected min_grid_agreement in [0, 1], got {min_grid_agreement}")
     n = len(points)
-    votes = multiscale_exterior_votes(points, normals, factors=voxel_factors, weights=voxel_weights)
     if n < 2:
+        votes = multiscale_exterior_votes(points, normals, factors=voxel_factors, weights=voxel_weights)
         return Orientation(normals * np.where(votes < 0, -1.0, 1.0)[:, None], np.minimum(np.abs(votes), 1.0))
     i, j = knn_graph(points, min(k, n - 1))
     n_comp, comp = connected_components(sparse.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)), directed=False)
-    open_comp = vote_consistency(normals, votes, i, j, comp, n_comp) < min_vote_consistency
+    ev = trusted_exterior_votes(points, normals, comp, n_comp, factors=voxel_factors, weights=voxel_weights,
+                                min_grid_agreement=min_grid_agreement)
+    # the open-surface test reads every grid: where all flood fills leak inside, the fine ones vote at random
+    open_comp = vote_consistency(normals, ev.every, i, j, comp, n_comp) < min_vote_consistency
+    votes = ev.trusted
     votes = np.where(open_comp[comp], 0.0, votes)
     s = _propagate(n, normals, i, j, np.sign(votes), votes, k, iterations, vote_weight)
     out = normals * s[:, None]
@@ -188,17 +209,59 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "ex
     return Orientation(out, np.minimum(np.abs(votes), 1.0))
 
 
-def multiscale_exterior_votes(points: np.ndarray, normals: np.ndarray, factors=EXTERIOR_VOXEL_FACTORS,
-                              weights=EXTERIOR_VOXEL_WEIGHTS) -> np.ndarray:
-    """Weighted sum of the exterior votes on several grids (voxel = factor x mean 8-NN spacing).
+def grid_agreement(votes: np.ndarray, reference: np.ndarray, comp: np.ndarray, n_comp: int) -> np.ndarray:
+    """Per component, the share of points decided by both (n,) vote arrays on which their signs agree.
 
-    points, normals : (n, 3); factors : increasing voxel factors; weights : one non-negative weight
-    per factor. Returns (n,) votes in [-sum(weights), sum(weights)], 0 where no grid decides.
+    comp : (n,) component labels. Returns (n_comp,) in [0, 1]; 1 where no point is decided by both.
+    """
+    both = (votes != 0) & (reference != 0)
+    same = both & (np.sign(votes) == np.sign(reference))
+    total = np.bincount(comp[both], minlength=n_comp)
+    return np.where(total > 0, np.bincount(comp[same], minlength=n_comp) / np.maximum(total, 1), 1.0)
+
+
+def _check_weights(factors, weights) -> None:
+    if len(weights) != len(factors) or min(weights) < 0 or max(weights) <= 0:
+        raise ValueError(f"exterior voxel weights: expected {len(factors)} non-negative numbers, not all zero, got {weights}")
+
+
+def grid_exterior_votes(points: np.ndarray, normals: np.ndarray, factors=EXTERIOR_VOXEL_FACTORS) -> np.ndarray:
+    """The exterior votes (:func:`exterior_votes`) on each of several grids, voxel = factor x mean 8-NN spacing.
+
+    points, normals : (n, 3); factors : increasing positive voxel factors. Returns (len(factors), n)
+    votes in {-1, -0.5, 0, 0.5, 1}.
     """
     if not factors or list(factors) != sorted(factors) or min(factors) <= 0:
         raise ValueError(f"exterior voxel factors: expected increasing positive numbers, got {factors}")
-    if len(weights) != len(factors) or min(weights) < 0 or max(weights) <= 0:
-        raise ValueError(f"exterior voxel weights: expected {len(factors)} non-negative numbers, not all zero, got {weights}")
-    d, _ = cKDTree(points).query(points[:: max(1, len(points) // 5000)], k=9)
-    spacing = float(d[:, -1].mean())
-    return sum(w * exterior_votes(points, normals, voxel=f * spacing) for f, w in zip(factors, weights) if w > 0)
+    d, _ = cKDTree(points).query(points[:: max(1, len(points) // 5000)], k=min(9, len(points)))
+    spacing = float(np.atleast_2d(d)[:, -1].mean())
+    return np.stack([exterior_votes(points, normals, voxel=f * spacing) for f in factors])
+
+
+def multiscale_exterior_votes(points: np.ndarray, normals: np.ndarray, factors=EXTERIOR_VOXEL_FACTORS,
+                              weights=EXTERIOR_VOXEL_WEIGHTS) -> np.ndarray:
+    """Weighted sum of :func:`grid_exterior_votes`, every grid trusted: (n,) in [-sum(weights), sum(weights)]."""
+    _check_weights(factors, weights)
+    return np.asarray(weights, dtype=np.float64) @ grid_exterior_votes(points, normals, factors)
+
+
+class ExteriorVotes(NamedTuple):
+    """trusted : (n,) weighted votes of the grids used on each component; every : (n,) of all grids."""
+
+    trusted: np.ndarray
+    every: np.ndarray
+
+
+def trusted_exterior_votes(points: np.ndarray, normals: np.ndarray, comp: np.ndarray, n_comp: int, *,
+                           factors=EXTERIOR_VOXEL_FACTORS, weights=EXTERIOR_VOXEL_WEIGHTS,
+                           min_grid_agreement: float = MIN_GRID_AGREEMENT) -> ExteriorVotes:
+    """Weighted sums of the grids' exterior votes: over the grids used on each component (comp : (n,)
+    labels), those that agree with the coarsest grid on ``min_grid_agreement`` of the points both
+    decide, and over every grid."""
+    _check_weights(factors, weights)
+    grids = grid_exterior_votes(points, normals, factors)
+    trusted = np.zeros(len(points))
+    for w, v in zip(weights, grids):
+        used = grid_agreement(v, grids[-1], comp, n_comp) >= min_grid_agreement
+        trusted += w * np.where(used[comp], v, 0.0)
+    return ExteriorVotes(trusted, np.asarray(weights, dtype=np.float64) @ grids)
