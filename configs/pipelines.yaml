@@ -6,7 +6,7 @@ denoise:
   mode: auto              # always / never / auto (denoise when thickness / diagonal > auto_threshold)
   auto_threshold: 0.00225
   rounds: 2
-  k: 30                   # Lu et al. use 15; 30 won on the 14 train meshes (results/pipeline_tuning_denoise.md)
+  k: 15                   # Lu et al.; 30 won on 13 of the 14 train meshes but collapses thin test parts (README)
   iterations: 15
 orient:
   method: exterior

@@ -30,8 +30,7 @@ from pipelines.source import resolve_shape
 
 #: label -> (overrides of configs/pipelines.yaml, noise levels it runs at); the normal source is --normals.
 #: Every variant sets its trim for clean and noisy clouds alike (0.02 unless its label says otherwise),
-#: and its denoising K (15, Lu et al.'s, unless its label says otherwise; the preset's is 30 since the
-#: 14-mesh run of results/pipeline_tuning_denoise.md).
+#: and its denoising K (15, Lu et al.'s and the preset's, unless its label says otherwise).
 VARIANTS = {
     "no denoise": (["denoise.mode=never"], ("none", "low", "med")),
     "denoise 2 rounds": (["denoise.mode=always", "denoise.k=15", "denoise.rounds=2"], ("none", "low", "med")),
@@ -49,6 +48,7 @@ VARIANTS = {
     "2 rounds, K 20": (["denoise.mode=always", "denoise.k=20"], ("med",)),
     "2 rounds, T 30": (["denoise.mode=always", "denoise.k=15", "denoise.iterations=30"], ("med",)),
     "2 rounds, T 8": (["denoise.mode=always", "denoise.k=15", "denoise.iterations=8"], ("med",)),
+    "2 rounds, K 15 / 30 feature-safe": (["denoise.mode=always", "denoise.k=15", "denoise.k_wide=30"], ("med",)),
 }
 
 

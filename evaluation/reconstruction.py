@@ -138,9 +138,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
     ap.add_argument("--name", default="reconstruction")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="overrides of --config, e.g. denoise.k=30")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
-    cfg = PipelineConfig.from_yaml(args.config)
+    cfg = PipelineConfig.from_yaml(args.config).override(args.set)
     if args.samples is not None:
         cfg.eval.samples = args.samples
     specs = args.shapes or ["netsuke", "liberty"] + Benchmark().names("test")

@@ -31,11 +31,20 @@ class DenoiseConfig:
     medium noise and not at low noise there (``results/pipeline_tuning.md``)."""
     rounds: int = 2
     """Rounds of (estimate normals, move points); normals re-estimated at each round."""
-    k: int = 30
-    """Neighbours of the update (Lu et al. use 15; 30 was better on 13 of the 14 train meshes at medium
-    noise, ``results/pipeline_tuning_denoise.md``)."""
+    k: int = 15
+    """Neighbours of the update (Lu et al.'s default). 30 was better on 13 of the 14 train meshes at
+    medium noise (``results/pipeline_tuning_denoise.md``) and worse on the thin test parts and netsuke
+    (``results/reconstruction_k30.md``); see the README."""
     iterations: int = 15
     """Position-update iterations per round (Lu et al.'s default)."""
+    k_wide: int = 0
+    """When > k: each round also runs the update with this many neighbours and keeps its result
+    wherever it lands within ``max_disagreement`` noise thicknesses of the K result (thin parts keep
+    the K result); 0 turns it off."""
+    max_disagreement: float = 1.5
+    """In units of the input cloud's neighbourhood thickness (:func:`adafit.geometry.noise.estimate_noise`).
+    On three train meshes at medium noise (PCA normals, first round) 99% of points moved by under
+    1.4-1.5 thicknesses more with K = 30 than with K = 15."""
 
 
 @dataclass

@@ -6,7 +6,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from adafit.geometry.denoise import normal_guided_update
+from adafit.geometry.denoise import feature_safe_update, normal_guided_update
 from adafit.geometry.noise import NoiseEstimate, estimate_noise
 from adafit.geometry.orientation import ORIENTATION_VERSION, orient_normals
 from adafit.geometry.poisson import PoissonMesh, poisson_reconstruct
@@ -61,11 +61,21 @@ def noise_decision(points: np.ndarray, cfg: DenoiseConfig) -> NoiseDecision:
 
 def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray, ncfg: NormalsConfig, cfg: DenoiseConfig,
                   *, progress: Progress = None) -> tuple[np.ndarray, np.ndarray]:
-    """``cfg.rounds`` rounds of the normal-guided update; returns the moved points and their last normals."""
+    """``cfg.rounds`` rounds of the normal-guided update (feature-safe with ``cfg.k_wide``); returns the
+    moved points and their last normals."""
+    if cfg.k_wide and cfg.k_wide <= cfg.k:
+        raise ValueError(f"denoise.k_wide: expected 0 or more than denoise.k ({cfg.k}), got {cfg.k_wide}")
+    scale = estimate_noise(points).thickness if cfg.k_wide else 0.0
     p, n = points, normals
     for r in range(cfg.rounds):
-        key = fingerprint(p, n, cfg.k, cfg.iterations)
-        p = cache.get("denoise", key, lambda: {"p": normal_guided_update(p, n, k=cfg.k, iterations=cfg.iterations)})["p"]
+        if cfg.k_wide:
+            key = fingerprint(p, n, cfg.k, cfg.iterations, cfg.k_wide, scale, cfg.max_disagreement)
+            p = cache.get("denoise", key, lambda: {"p": feature_safe_update(
+                p, n, k=cfg.k, k_wide=cfg.k_wide, iterations=cfg.iterations, scale=scale,
+                max_disagreement=cfg.max_disagreement)})["p"]
+        else:
+            key = fingerprint(p, n, cfg.k, cfg.iterations)
+            p = cache.get("denoise", key, lambda: {"p": normal_guided_update(p, n, k=cfg.k, iterations=cfg.iterations)})["p"]
         if ncfg.method != "gt":
             n = stage_normals(cache, p, ncfg, progress=progress)
     return p, n

@@ -184,3 +184,31 @@ def test_a_fine_grid_voting_at_chance_is_not_used(rng, monkeypatch):
     assert ((every * nrm).sum(1) > 0).mean() < 0.99
     with pytest.raises(ValueError, match="min_grid_agreement"):
         orient_normals(pts, unoriented, min_grid_agreement=-0.1, **kw)
+
+
+def test_feature_safe_update_keeps_a_thin_slab_apart_and_smooths_a_single_sheet(rng):
+    """Two noisy parallel sheets 0.1 apart (a thin slab): the wide update pulls them together, the
+    feature-safe one keeps the narrow result there; on one noisy sheet it smooths like the wide one."""
+    from adafit.geometry.denoise import feature_safe_update, normal_guided_update
+
+    xy = rng.uniform(0, 1, size=(8000, 2))
+    side = np.where(np.arange(8000) < 4000, 0.05, -0.05)
+    noise = rng.uniform(-0.02, 0.02, size=8000)
+    slab = np.column_stack([xy, side + noise])
+    nz = np.tile([0.0, 0.0, 1.0], (8000, 1))
+    gap = lambda p: p[:4000, 2].mean() - p[4000:, 2].mean()  # noqa: E731
+    kw = dict(k=15, iterations=15)
+    narrow = normal_guided_update(slab, nz, **kw)
+    wide = normal_guided_update(slab, nz, k=120, iterations=15)
+    safe = feature_safe_update(slab, nz, k_wide=120, scale=0.012, max_disagreement=1.5, **kw)
+    assert gap(wide) < 0.08 < gap(narrow)  # the wide neighbourhood reaches across the slab
+    assert abs(gap(safe) - gap(narrow)) < 0.005
+    sheet = np.column_stack([xy, noise])
+    err = lambda p: np.abs(p[:, 2]).mean()  # noqa: E731
+    safe_sheet = feature_safe_update(sheet, nz, k_wide=120, scale=0.012, max_disagreement=1.5, **kw)
+    assert err(safe_sheet) == pytest.approx(err(normal_guided_update(sheet, nz, k=120, iterations=15)), rel=0.05)
+    assert err(safe_sheet) < err(normal_guided_update(sheet, nz, **kw))
+    with pytest.raises(ValueError, match="k_wide"):
+        feature_safe_update(sheet, nz, k_wide=10, scale=0.01, max_disagreement=1.5, **kw)
+    with pytest.raises(ValueError, match="scale"):
+        feature_safe_update(sheet, nz, k_wide=30, scale=float("nan"), max_disagreement=1.5, **kw)

@@ -40,6 +40,26 @@ def normal_guided_update(points: np.ndarray, normals: np.ndarray, *, k: int = 15
     return p
 
 
+def feature_safe_update(points: np.ndarray, normals: np.ndarray, *, k: int, k_wide: int, iterations: int,
+                        scale: float, max_disagreement: float) -> np.ndarray:
+    """The update with ``k_wide`` neighbours, except where it moves a point farther than
+    ``max_disagreement * scale`` from where the update with ``k`` neighbours puts it; there the
+    ``k`` result is kept.
+
+    points : (n, 3); normals : (n, 3) unit; scale : a length, the cloud's noise thickness. A wide
+    neighbourhood smooths noise better, but where it reaches the other side of a thin part it pulls
+    the two sides together and the two results part. Returns the moved (n, 3) points.
+    """
+    if not (np.isfinite(scale) and scale >= 0 and max_disagreement > 0):
+        raise ValueError(f"feature_safe_update: expected scale >= 0 and max_disagreement > 0, got {scale} and {max_disagreement}")
+    if k_wide <= k:
+        raise ValueError(f"feature_safe_update: expected k_wide > k = {k}, got {k_wide}")
+    narrow = normal_guided_update(points, normals, k=k, iterations=iterations)
+    wide = normal_guided_update(points, normals, k=min(k_wide, len(points)), iterations=iterations)
+    agree = np.linalg.norm(wide - narrow, axis=1) <= max_disagreement * scale
+    return np.where(agree[:, None], wide, narrow)
+
+
 def cgal_jet_smooth(points: np.ndarray, *, k: int = 30) -> np.ndarray:
     """CGAL's ``jet_smooth_point_set`` (project each point onto its local 2-jet): (n, 3) -> (n, 3)."""
     from adafit.baselines import cgal_available, cgal_point_set, cgal_vectors
