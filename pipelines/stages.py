@@ -88,8 +88,8 @@ def stage_orient(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg
         if gt is None:
             raise ValueError("--orient gt: this shape has no ground-truth normals")
         return orient_normals(points, normals, method="reference", reference=gt).normals
-    key = fingerprint(points, normals, ORIENTATION_VERSION, cfg.method, cfg.k, list(cfg.voxel_factors), list(cfg.voxel_weights), cfg.min_vote_consistency,
-                      cfg.min_grid_agreement)
+    key = fingerprint(points, normals, ORIENTATION_VERSION, cfg.method, cfg.k, list(cfg.voxel_factors),
+                      list(cfg.voxel_weights), cfg.min_vote_consistency, cfg.min_grid_agreement)
     return cache.get("orient", key, lambda: {"n": orient_normals(
         points, normals, method=cfg.method, k=cfg.k, voxel_factors=tuple(cfg.voxel_factors),
         voxel_weights=tuple(cfg.voxel_weights), min_vote_consistency=cfg.min_vote_consistency,

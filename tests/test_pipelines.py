@@ -61,6 +61,7 @@ def test_denoise_noisy_sphere_file(tmp_path, sphere_mesh, capsys):
         ("ok", ["--normals", "magic"], "unknown normal estimator"),
         ("ok", ["--noise", "loud"], "--noise"),
         (None, ["--shape", "column"], "python -m adafit.data.download"),
+        ("ok", ["--normals", "pca", "--denoise", "--set", "denoise.k_wide=10"], "denoise.k_wide: expected 0 or more than"),
     ],
 )
 def test_reconstruct_bad_input(tmp_path, capsys, make, extra, msg):

@@ -199,8 +199,7 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "ex
                                 min_grid_agreement=min_grid_agreement)
     # the open-surface test reads every grid: where all flood fills leak inside, the fine ones vote at random
     open_comp = vote_consistency(normals, ev.every, i, j, comp, n_comp) < min_vote_consistency
-    votes = ev.trusted
-    votes = np.where(open_comp[comp], 0.0, votes)
+    votes = np.where(open_comp[comp], 0.0, ev.trusted)
     s = _propagate(n, normals, i, j, np.sign(votes), votes, k, iterations, vote_weight)
     out = normals * s[:, None]
     undecided = s == 0
