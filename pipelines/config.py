@@ -44,7 +44,7 @@ class DenoiseConfig:
     max_disagreement: float = 1.5
     """In units of the input cloud's neighbourhood thickness (:func:`adafit.geometry.noise.estimate_noise`).
     On three train meshes at medium noise (PCA normals, first round) 99% of points moved by under
-    1.4-1.5 thicknesses more with K = 30 than with K = 15."""
+    1.4-1.5 thicknesses more with K = 30 than with K = 15 (``results/grid_leaks.md``)."""
 
 
 @dataclass

@@ -152,8 +152,8 @@ EXTERIOR_VOXEL_WEIGHTS = (1.0, 1.0, 0.5)
 MIN_VOTE_CONSISTENCY = 0.85
 #: A finer grid whose votes agree with the coarsest grid's on fewer of the points both decide is
 #: not used on that component. Measured with PCA normals: leaked fine grids on a denoised noisy
-#: CAD part (adis16480) agreed on 0.49-0.50; sound ones on clean and noisy train meshes on 0.96-1.0,
-#: except tray_bottom's thin walls (0.74, where the fine grid is the right one).
+#: CAD part (adis16480) agreed on 0.49-0.50; sound ones on closed train meshes on 0.96-1.0,
+#: except tray_bottom's thin walls (0.74, where the fine grid is the right one); results/grid_leaks.md.
 MIN_GRID_AGREEMENT = 0.65
 
 
