@@ -71,8 +71,7 @@ def test_orientation_closed_shapes(rng):
         o = orient_normals(pts, unoriented, method="exterior")
         assert ((o.normals * nrm).sum(1) > 0).mean() > 0.999
         m = orient_normals(pts, unoriented, method="mst").normals
-        agree = ((m * nrm).sum(1) > 0).mean()
-        assert agree > 0.999 or agree < 0.001  # consistent, possibly globally flipped
+        assert ((m * nrm).sum(1) > 0).mean() > 0.999  # consistent and outward (the flux sign)
     ref = orient_normals(pts, unoriented, method="reference", reference=nrm)
     assert ((ref.normals * nrm).sum(1) > 0).all()
     with pytest.raises(ValueError, match="reference normals"):
@@ -100,6 +99,36 @@ def test_mst_orientation_of_one_and_two_points():
     np.testing.assert_array_equal(orient_normals(pts[:1], nrm[:1], method="mst").normals, nrm[:1])
     out = orient_normals(pts, nrm, method="mst", k=10).normals
     assert out[0] @ out[1] > 0  # k larger than the cloud: clipped, still consistent
+
+
+def test_outward_flux_signs_on_closed_and_flat_components(rng):
+    from adafit.geometry.orientation import outward_flux_signs
+
+    sphere, sn = fibonacci_sphere(3000, radius=0.5, rng=rng)
+    torus, tn = torus_samples(6000, rng)[:2]
+    pts = np.concatenate([sphere + [3.0, 0, 0], torus])
+    nrm = np.concatenate([-sn, tn])  # the sphere inward, the torus (not star-shaped about its centre) outward
+    comp = np.r_[np.zeros(len(sphere), int), np.ones(len(torus), int)]
+    np.testing.assert_array_equal(outward_flux_signs(pts, nrm, comp, 2), [-1.0, 1.0])
+    # 20% of the normals wrong still leaves the sign right
+    wrong = rng.uniform(size=len(nrm)) < 0.2
+    np.testing.assert_array_equal(outward_flux_signs(pts, np.where(wrong[:, None], -nrm, nrm), comp, 2), [-1.0, 1.0])
+    # a flat patch has no outside: its largest-x point's normal decides, as in the classic rule
+    xy = rng.uniform(-1, 1, (500, 2))
+    flat = np.c_[xy, 0.001 * rng.standard_normal(500)]
+    tilted = np.tile([0.6, 0.0, -0.8], (500, 1))
+    np.testing.assert_array_equal(outward_flux_signs(flat, tilted, np.zeros(500, int), 1), [1.0])
+    np.testing.assert_array_equal(outward_flux_signs(flat, -tilted, np.zeros(500, int), 1), [-1.0])
+
+
+def test_mst_orientation_ignores_a_misleading_extreme_point(rng):
+    pts, nrm = fibonacci_sphere(4000, rng=rng)
+    unoriented = nrm * rng.choice([-1, 1], size=(len(nrm), 1))
+    top = np.argmax(pts[:, 0])
+    unoriented[top] = [0.0, 0.0, 1.0]  # a noisy estimate at the root: the +x rule would decide at random
+    m = orient_normals(pts, unoriented, method="mst", k=10).normals
+    rest = np.arange(len(pts)) != top
+    assert ((m[rest] * nrm[rest]).sum(1) > 0).mean() > 0.999
 
 
 def test_vote_consistency_against_a_naive_count(rng):

@@ -5,8 +5,8 @@ of the surface is outside; a sign propagation over the kNN graph (iterated condi
 carries that to the points where the test is ambiguous (thin parts, open boundaries) and keeps
 neighbours consistent. Works per connected component, on noisy clouds and on open surfaces
 (where the flood fill leaks inside and propagation does more of the work).
-``mst``: the classic minimum-spanning-tree propagation (Hoppe 1992), rooted per component at its
-extreme point. ``reference``: flip to agree with given normals (the papers' protocol with GT).
+``mst``: the classic minimum-spanning-tree propagation (Hoppe 1992), each component then signed
+by its outward flux. ``reference``: flip to agree with given normals (the papers' protocol with GT).
 """
 
 from __future__ import annotations
@@ -116,8 +116,11 @@ def vote_consistency(normals: np.ndarray, votes: np.ndarray, i: np.ndarray, j: n
 
 
 def orient_mst(points: np.ndarray, normals: np.ndarray, *, k: int = 10) -> np.ndarray:
-    """Hoppe's MST propagation over the kNN graph with weights 1 - |n_i . n_j|; each connected
-    component is rooted at its point of largest x, whose normal is made to point to +x."""
+    """Hoppe's MST propagation over the kNN graph with weights 1 - |n_i . n_j|, then one sign per
+    connected component (:func:`outward_flux_signs`).
+
+    points, normals : (n, 3). Returns (n, 3) normals, consistent within each component.
+    """
     n = len(points)
     if n < 2:
         return normals.copy()
@@ -131,18 +134,48 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, *, k: int = 10) -> np.nd
     for c in range(ncomp):
         members = np.flatnonzero(comp == c)
         root = members[np.argmax(points[members, 0])]
-        if out[root, 0] < 0:
-            out[root] *= -1
         order, pred = breadth_first_order(tree, root, directed=False)
         for v in order[1:]:
             if out[v] @ out[pred[v]] < 0:
                 out[v] *= -1
-    return out
+    return out * outward_flux_signs(points, out, comp, ncomp)[comp][:, None]
+
+
+#: :func:`outward_flux_signs` flips a component only when its flux is below minus this share of the
+#: sum of its absolute terms (on flat, open patches the flux is near zero and says nothing).
+MIN_FLUX_SHARE = 0.01
+
+
+def outward_flux_signs(points: np.ndarray, normals: np.ndarray, comp: np.ndarray, n_comp: int) -> np.ndarray:
+    """Per component, +1 or -1: the sign that makes its consistently oriented normals point outward.
+
+    points, normals : (n, 3); comp : (n,) component labels. Returns (n_comp,).
+    By the divergence theorem a closed surface with outward normals has flux
+    sum (p - c) . n dA = 3 x volume > 0 about any centre c; on a uniformly sampled component the sum
+    over its points has the same sign, whatever the shape, and stays positive on surfaces with holes
+    and where noise or propagation errors flip some normals. Where the flux is near zero (a flat,
+    open patch, :data:`MIN_FLUX_SHARE`) the normal at the component's largest-x point is made to
+    point to +x instead.
+    """
+    counts = np.maximum(np.bincount(comp, minlength=n_comp), 1)[:, None]
+    centre = np.stack([np.bincount(comp, weights=points[:, d], minlength=n_comp) for d in range(3)], 1) / counts
+    terms = ((points - centre[comp]) * normals).sum(1)
+    flux = np.bincount(comp, weights=terms, minlength=n_comp)
+    scale = np.bincount(comp, weights=np.abs(terms), minlength=n_comp)
+    signs = np.where(flux < 0, -1.0, 1.0)
+    flat = np.abs(flux) <= MIN_FLUX_SHARE * scale
+    if flat.any():
+        order = np.lexsort((points[:, 0], comp))  # by component, then x: the last of each run is its largest-x point
+        last = order[np.r_[np.flatnonzero(np.diff(comp[order])), len(order) - 1]]
+        extreme = np.ones(n_comp)
+        extreme[comp[last]] = np.where(normals[last, 0] < 0, -1.0, 1.0)
+        signs = np.where(flat, extreme, signs)
+    return signs
 
 
 #: Bumped whenever :func:`orient_normals` gives different results for the same inputs (cached
 #: orientations carry it in their key).
-ORIENTATION_VERSION = 2
+ORIENTATION_VERSION = 3
 #: Voxel sizes of the exterior test, in mean 8-NN spacings, finest first, and the weight of each
 #: scale's vote (chosen on the train split: ``results/orientation.md``).
 EXTERIOR_VOXEL_FACTORS = (1.2, 1.5, 3.0)
