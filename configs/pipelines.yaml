@@ -5,8 +5,8 @@ normals:
 denoise:
   mode: auto              # always / never / auto (denoise when thickness / diagonal > auto_threshold)
   auto_threshold: 0.00225
-  rounds: 2
-  k: 15                   # Lu et al.; 30 won on 13 of the 14 train meshes but collapses thin test parts (README)
+  rounds: 1               # one round of K = 20 beat two of K = 15 with AdaFit normals (results/pipeline_tuning_rounds_adafit.md)
+  k: 20                   # Lu et al. use 15; 30 (two rounds, PCA normals) collapses thin test parts (README)
   iterations: 15
 orient:
   method: exterior

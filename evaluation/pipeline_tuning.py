@@ -2,9 +2,9 @@
 ``python -m evaluation.pipeline_tuning [--normals pca] [--shapes ...]``.
 
 Each variant is ``configs/pipelines.yaml`` with a few overrides; every variant reconstructs every
-chosen train shape at each noise level with the same normal source, and the table gives the
-symmetric surface-distance RMSE / diagonal averaged over the shapes (and the share of shapes
-on which the variant is the best). Also lists the noise estimate that drives ``denoise.mode: auto``.
+chosen train shape at each noise level with the same normal source, and the tables give the
+symmetric and the truth -> reconstruction surface-distance RMSE / diagonal averaged over the shapes
+(and the number of shapes on which the variant is the best). Also lists the noise estimate that drives ``denoise.mode: auto``.
 Writes ``results/pipeline_tuning.{md,json}``.
 """
 
@@ -30,7 +30,7 @@ from pipelines.source import resolve_shape
 
 #: label -> (overrides of configs/pipelines.yaml, noise levels it runs at); the normal source is --normals.
 #: Every variant sets its trim for clean and noisy clouds alike (0.02 unless its label says otherwise),
-#: and its denoising K (15, Lu et al.'s and the preset's, unless its label says otherwise).
+#: and its denoising rounds and K as its label says (K = 15, Lu et al.'s, where it says none).
 VARIANTS = {
     "no denoise": (["denoise.mode=never"], ("none", "low", "med")),
     "denoise 2 rounds": (["denoise.mode=always", "denoise.k=15", "denoise.rounds=2"], ("none", "low", "med")),
@@ -38,17 +38,18 @@ VARIANTS = {
     "denoise 3 rounds": (["denoise.mode=always", "denoise.k=15", "denoise.rounds=3"], ("med",)),
     "no denoise, depth 10": (["denoise.mode=never", "poisson.depth=10"], ("none",)),
     "no denoise, no trim": (["denoise.mode=never", "trim=0.0"], ("none",)),
-    "2 rounds, depth 8": (["denoise.mode=always", "denoise.k=15", "poisson.depth=8"], ("med",)),
-    "2 rounds, depth 10": (["denoise.mode=always", "denoise.k=15", "poisson.depth=10"], ("med",)),
-    "2 rounds, no trim": (["denoise.mode=always", "denoise.k=15", "trim=0.0"], ("med",)),
-    "2 rounds, trim 0.05": (["denoise.mode=always", "denoise.k=15", "trim=0.05"], ("med",)),
-    "2 rounds, point weight 1": (["denoise.mode=always", "denoise.k=15", "poisson.point_weight=1"], ("med",)),
-    "2 rounds, point weight 10": (["denoise.mode=always", "denoise.k=15", "poisson.point_weight=10"], ("med",)),
-    "2 rounds, K 30": (["denoise.mode=always", "denoise.k=30"], ("med",)),
-    "2 rounds, K 20": (["denoise.mode=always", "denoise.k=20"], ("med",)),
-    "2 rounds, T 30": (["denoise.mode=always", "denoise.k=15", "denoise.iterations=30"], ("med",)),
-    "2 rounds, T 8": (["denoise.mode=always", "denoise.k=15", "denoise.iterations=8"], ("med",)),
-    "2 rounds, K 15 / 30 feature-safe": (["denoise.mode=always", "denoise.k=15", "denoise.k_wide=30"], ("med",)),
+    "2 rounds, depth 8": (["denoise.mode=always", "denoise.rounds=2", "denoise.k=15", "poisson.depth=8"], ("med",)),
+    "2 rounds, depth 10": (["denoise.mode=always", "denoise.rounds=2", "denoise.k=15", "poisson.depth=10"], ("med",)),
+    "2 rounds, no trim": (["denoise.mode=always", "denoise.rounds=2", "denoise.k=15", "trim=0.0"], ("med",)),
+    "2 rounds, trim 0.05": (["denoise.mode=always", "denoise.rounds=2", "denoise.k=15", "trim=0.05"], ("med",)),
+    "2 rounds, point weight 1": (["denoise.mode=always", "denoise.rounds=2", "denoise.k=15", "poisson.point_weight=1"], ("med",)),
+    "2 rounds, point weight 10": (["denoise.mode=always", "denoise.rounds=2", "denoise.k=15", "poisson.point_weight=10"], ("med",)),
+    "2 rounds, K 30": (["denoise.mode=always", "denoise.rounds=2", "denoise.k=30"], ("med",)),
+    "2 rounds, K 20": (["denoise.mode=always", "denoise.rounds=2", "denoise.k=20"], ("med",)),
+    "2 rounds, T 30": (["denoise.mode=always", "denoise.rounds=2", "denoise.k=15", "denoise.iterations=30"], ("med",)),
+    "2 rounds, T 8": (["denoise.mode=always", "denoise.rounds=2", "denoise.k=15", "denoise.iterations=8"], ("med",)),
+    "2 rounds, K 15 / 30 feature-safe": (["denoise.mode=always", "denoise.rounds=2", "denoise.k=15", "denoise.k_wide=30"], ("med",)),
+    "1 round, K 20": (["denoise.mode=always", "denoise.k=20", "denoise.rounds=1"], ("med",)),
 }
 
 
@@ -104,20 +105,26 @@ def main(argv: list[str] | None = None) -> int:
           f"Machine: {machine_line()}  ",
           f"One run, {minutes:.0f} min. Normals: {args.normals} (k = {base.normals.k} where classical), re-estimated after "
           f"each denoising round; orientation {base.orient.method}. Shapes ({len(shapes)}): {', '.join(shapes)}.", "",
-          "Values: symmetric surface-distance RMSE / diagonal (exact, mesh to mesh), mean over the shapes; in brackets "
-          "the number of shapes on which the variant is the best of the table.", ""]
-    body = []
-    for v in labels:
-        row = [v]
-        for n in args.noise:
-            if v not in cells[n]:
-                row.append("")
-                continue
-            vals = [cells[n][v][s]["rmse"] for s in shapes]
-            wins = sum(cells[n][v][s]["rmse"] == min(cells[n][u][s]["rmse"] for u in cells[n]) for s in shapes)
-            row.append(f"{np.mean(vals):.5f} ({wins})")
-        body.append(row)
-    md += markdown_table(["variant"] + [f"{n} noise" for n in args.noise], body)
+          "Values: surface-distance RMSE / diagonal (exact, mesh to mesh), mean over the shapes; in brackets the "
+          "number of shapes on which the variant is the best of the table. Symmetric (the reports' headline):", ""]
+
+    def table(metric: str) -> list[str]:
+        body = []
+        for v in labels:
+            row = [v]
+            for n in args.noise:
+                if v not in cells[n]:
+                    row.append("")
+                    continue
+                vals = [cells[n][v][s][metric] for s in shapes]
+                wins = sum(cells[n][v][s][metric] == min(cells[n][u][s][metric] for u in cells[n]) for s in shapes)
+                row.append(f"{np.mean(vals):.5f} ({wins})")
+            body.append(row)
+        return markdown_table(["variant"] + [f"{n} noise" for n in args.noise], body)
+
+    md += table("rmse")
+    md += ["", "Truth -> reconstruction only (the direction of the netsuke target; it does not see spurious surface):", ""]
+    md += table("gt_to_rec_rmse")
     md += ["", "Neighbourhood thickness / bounding-box diagonal (k = 16; `denoise.mode: auto` denoises above "
            f"{base.denoise.auto_threshold}):", ""]
     md += markdown_table(["noise", "min", "median", "max"], [

@@ -29,12 +29,14 @@ class DenoiseConfig:
     k = 16) exceeds this fraction of its bounding-box diagonal. On the six tuning meshes of the train
     split: clean 0.00000-0.00042, low noise 0.00132-0.00179, medium 0.00253-0.00313; denoising helped at
     medium noise and not at low noise there (``results/pipeline_tuning.md``)."""
-    rounds: int = 2
-    """Rounds of (estimate normals, move points); normals re-estimated at each round."""
-    k: int = 15
-    """Neighbours of the update (Lu et al.'s default). 30 was better on 13 of the 14 train meshes at
-    medium noise (``results/pipeline_tuning_denoise.md``) and worse on the thin test parts and netsuke
-    (``results/reconstruction_k30.md``); see the README."""
+    rounds: int = 1
+    """Rounds of (estimate normals, move points); normals re-estimated after each round. With AdaFit
+    normals on the 14 train meshes at medium noise one round of K = 20 beat two of K = 15 on average
+    (``results/pipeline_tuning_rounds_adafit.md``); see the README."""
+    k: int = 20
+    """Neighbours of the update (Lu et al.'s default is 15). 30 (in two rounds) was better on 13 of
+    the 14 train meshes with PCA normals (``results/pipeline_tuning_denoise.md``) and worse on the thin
+    test parts and netsuke (``results/reconstruction_k30.md``); see the README."""
     iterations: int = 15
     """Position-update iterations per round (Lu et al.'s default)."""
     k_wide: int = 0
