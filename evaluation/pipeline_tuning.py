@@ -73,9 +73,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
     ap.add_argument("--name", default="pipeline_tuning")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="overrides of --config under every variant, e.g. orient.min_grid_agreement=0")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    base = PipelineConfig.from_yaml(args.config).override([f"normals.method={args.normals}", f"eval.samples={args.samples}"])
+    base = PipelineConfig.from_yaml(args.config).override([f"normals.method={args.normals}", f"eval.samples={args.samples}", *args.set])
     train = Benchmark().names("train")
     shapes = args.shapes or train
     bad = [s for s in shapes if s not in train]

@@ -176,3 +176,12 @@ def test_run_names_tell_variants_apart():
     assert k45.startswith("netsuke-med-adafit-lite-denoised-exterior-cfg") and k45 != k20
     assert run_name("netsuke", SimpleNamespace(noise=None, seed=3), preset, preset, denoised=False) == \
         "netsuke-clean-adafit-lite-exterior-seed3"
+
+
+def test_pipeline_tuning_rejects_a_bad_override(tmp_path, capsys):
+    from evaluation.pipeline_tuning import main as tuning_main
+
+    rc = tuning_main(["--shapes", "torus", "--noise", "none", "--variants", "no denoise", "--out", str(tmp_path),
+                      "--set", "orient.min_grid_agreemnt=0"])
+    assert rc == 2 and "unknown setting 'orient.min_grid_agreemnt'" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
