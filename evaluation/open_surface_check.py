@@ -4,7 +4,7 @@
 For each shape, the cloud the chain hands to orientation (noisy, then denoised as the config says)
 with its normals: the vote consistency the open-surface check thresholds (``orient.min_vote_consistency``,
 below it a component is oriented by MST), whether the mesh is watertight, and the share of points the
-``exterior`` and ``mst`` orientations get right against GT. One row per ``--set`` variant (the preset
+chain's orientation (``orient.*``: ``exterior`` in the preset) and plain ``mst`` get right against GT. One row per ``--set`` variant (the preset
 alone first). Writes ``results/{--name}.md``.
 """
 
@@ -17,28 +17,18 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from scipy import sparse
-from scipy.sparse.csgraph import connected_components
 
 from adafit.cli import cli_main
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.orientation import knn_graph, orient_normals, trusted_exterior_votes, vote_consistency
+from adafit.geometry.orientation import orient_normals
 from evaluation.normals import machine_line
+from evaluation.orientation import largest_component_consistency
 from evaluation.reconstruction import markdown_table
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
 from pipelines.source import noisy_points, resolve_shape
-from pipelines.stages import noise_decision, stage_denoise, stage_normals
-
-
-def largest_component_consistency(points: np.ndarray, normals: np.ndarray, k: int) -> float:
-    """The open-surface statistic (:func:`vote_consistency`, default votes) of the cloud's largest kNN component."""
-    n = len(points)
-    i, j = knn_graph(points, k)
-    n_comp, comp = connected_components(sparse.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)), directed=False)
-    votes = trusted_exterior_votes(points, normals, comp, n_comp).every
-    return float(vote_consistency(normals, votes, i, j, comp, n_comp)[np.argmax(np.bincount(comp))])
+from pipelines.stages import noise_decision, stage_denoise, stage_normals, stage_orient
 
 
 @cli_main
@@ -68,18 +58,19 @@ def main(argv: list[str] | None = None) -> int:
             if noise_decision(points, cfg.denoise).denoise:
                 points, normals = stage_denoise(cache, points, normals, cfg.normals, cfg.denoise)
             gt = src.normals  # the denoising moves points but keeps their order
-            score = {m: float(np.mean((orient_normals(points, normals, method=m, k=cfg.orient.k).normals * gt).sum(1) > 0))
-                     for m in ("exterior", "mst")}
+            oriented = {"chain": stage_orient(cache, points, normals, cfg.orient),
+                        "mst": orient_normals(points, normals, method="mst", k=cfg.orient.k).normals}
+            score = {m: float(np.mean((o * gt).sum(1) > 0)) for m, o in oriented.items()}
             rows.append([shape, closed, " ".join(over) or "preset", f"{largest_component_consistency(points, normals, cfg.orient.k):.4f}",
-                         f"{100 * score['exterior']:.2f}", f"{100 * score['mst']:.2f}"])
+                         f"{100 * score['chain']:.2f}", f"{100 * score['mst']:.2f}"])
     md = ["# The open-surface check on the chain's clouds", "",
           f"Command: `python -m evaluation.open_surface_check {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
           f"Machine: {machine_line()}  ",
           f"One run, {(time.perf_counter() - t0) / 60:.1f} min. Noise {args.noise} (seed 0), normals and denoising as "
           f"configs/pipelines.yaml with the variant's overrides. A component whose vote consistency is under "
-          f"{preset.orient.min_vote_consistency} is oriented by MST (the exterior column then equals the MST one).", "",
+          f"{preset.orient.min_vote_consistency} is oriented by MST (the chain column then equals the MST one).", "",
           "Values: vote consistency of the largest kNN component; % of points oriented as GT.", ""]
-    md += markdown_table(["shape", "mesh", "variant", "vote consistency", "exterior %", "mst %"], rows)
+    md += markdown_table(["shape", "mesh", "variant", "vote consistency", "chain %", "mst %"], rows)
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / f"{args.name}.md") as tmp:
         tmp.write_text("\n".join(md + [""]))

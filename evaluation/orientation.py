@@ -17,13 +17,21 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
 
 from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.orientation import (EXTERIOR_VOXEL_FACTORS, MIN_VOTE_CONSISTENCY, knn_graph, orient_normals,
-                                        trusted_exterior_votes, vote_consistency)
+from adafit.geometry.orientation import (
+    EXTERIOR_VOXEL_FACTORS,
+    MIN_VOTE_CONSISTENCY,
+    knn_graph,
+    orient_normals,
+    trusted_exterior_votes,
+    vote_consistency,
+)
 from adafit.normals import estimate_normals
 from evaluation.normals import machine_line
 from evaluation.reconstruction import markdown_table
@@ -42,12 +50,14 @@ SETTINGS = {
 }
 
 
-def default_vote_consistency(points: np.ndarray, normals: np.ndarray, k: int = 10) -> float:
-    """The open-surface check's statistic for a one-component cloud, with the default votes."""
-    comp = np.zeros(len(points), dtype=int)
-    votes = trusted_exterior_votes(points, normals, comp, 1).every
+def largest_component_consistency(points: np.ndarray, normals: np.ndarray, k: int = 10) -> float:
+    """The open-surface check's statistic (:func:`vote_consistency`, default votes) on the cloud's
+    largest kNN component (the whole cloud where it is one component)."""
+    n = len(points)
     i, j = knn_graph(points, k)
-    return float(vote_consistency(normals, votes, i, j, comp, 1)[0])
+    n_comp, comp = connected_components(sparse.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)), directed=False)
+    votes = trusted_exterior_votes(points, normals, comp, n_comp).every
+    return float(vote_consistency(normals, votes, i, j, comp, n_comp)[np.argmax(np.bincount(comp))])
 
 
 def agreement(oriented: np.ndarray, gt: np.ndarray) -> float:
@@ -80,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         shape = bench.load(name, args.noise, with_mesh=True)
         k = None if args.normals.startswith("adafit") else args.k
         n = estimate_normals(shape.points, args.normals, k=k)
-        rows[name] = {"closed": bool(shape.mesh.is_watertight), "vote_consistency": default_vote_consistency(shape.points, n)}
+        rows[name] = {"closed": bool(shape.mesh.is_watertight), "vote_consistency": largest_component_consistency(shape.points, n)}
         for label in args.settings:
             bar.set_postfix_str(f"{name} {label}")
             rows[name][label] = agreement(orient_normals(shape.points, n, **SETTINGS[label]).normals, shape.normals)

@@ -3,7 +3,7 @@
 
 Each variant is ``configs/pipelines.yaml`` with a few overrides; every variant reconstructs every
 chosen train shape at each noise level with the same normal source, and the tables give the
-symmetric and the truth -> reconstruction surface-distance RMSE / diagonal averaged over the shapes
+symmetric and the one-way surface-distance RMSEs / diagonal averaged over the shapes
 (and the number of shapes on which the variant is the best). Also lists the noise estimate that drives ``denoise.mode: auto``.
 Writes ``results/pipeline_tuning.{md,json}``.
 """
@@ -127,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     md += table("rmse")
     md += ["", "Truth -> reconstruction only (the direction of the netsuke target; it does not see spurious surface):", ""]
     md += table("gt_to_rec_rmse")
+    md += ["", "Reconstruction -> truth only (spurious surface and residual bumps):", ""]
+    md += table("rec_to_gt_rmse")
     md += ["", "Neighbourhood thickness / bounding-box diagonal (k = 16; `denoise.mode: auto` denoises above "
            f"{base.denoise.auto_threshold}):", ""]
     md += markdown_table(["noise", "min", "median", "max"], [
