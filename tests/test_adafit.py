@@ -8,7 +8,7 @@ import torch
 from adafit.baselines import jet_patch_normals
 from adafit.inference import estimate_normals_adafit
 from adafit.model.checkpoint import load_model, save_checkpoint
-from adafit.model.config import AdaFitConfig, ModelConfig
+from adafit.model.config import AdaFitConfig, LossConfig, ModelConfig
 from adafit.model.fit import adafit_forward
 from adafit.model.network import AdaFitNet
 from adafit.training.loss import adafit_loss, sine_error
@@ -172,6 +172,29 @@ def test_sine_error():
     a = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
     b = torch.tensor([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
     assert torch.allclose(sine_error(a, b), torch.tensor([0.0, 1.0]))
+
+
+def test_loss_normal_term_is_the_sine_or_its_square():
+    # normals at 0, 30 and 90 degrees from the truth; the other terms are zero (perfect neighbours,
+    # unit weights, no offsets), so the total is the normal term alone
+    gt = torch.tensor([[0.0, 0.0, 1.0]]).expand(3, 3)
+    t = torch.deg2rad(torch.tensor([0.0, 30.0, 90.0]))
+    n = torch.stack([torch.sin(t), torch.zeros(3), torch.cos(t)], -1)
+    nn_gt = torch.randn(3, 5, 3)
+    nn_gt = nn_gt / nn_gt.norm(dim=-1, keepdim=True)
+    w, off = torch.ones(3, 5), torch.zeros(3, 5, 3)
+    expected = {"sine": (0.0 + 0.5 + 1.0) / 3, "sine_squared": (0.0 + 0.25 + 1.0) / 3}
+    for kind, value in expected.items():
+        terms = adafit_loss(n, gt, nn_gt, nn_gt, w, off, LossConfig(normal=kind))
+        assert terms.normal.item() == pytest.approx(value, abs=1e-6)
+        assert terms.total.item() == pytest.approx(value, abs=1e-6)
+    mask = torch.tensor([False, True, True])
+    masked = adafit_loss(n, gt, nn_gt, nn_gt, w, off, LossConfig(normal="sine_squared"), mask=mask)
+    assert masked.normal.item() == pytest.approx((0.25 + 1.0) / 2, abs=1e-6)
+    cfg = AdaFitConfig.from_yaml("adafit-lite").override(["loss.normal=sine_squared"])
+    assert cfg.loss.normal == "sine_squared"
+    with pytest.raises(ValueError, match="loss.normal: expected one of"):
+        AdaFitConfig.from_yaml("adafit-lite").override(["loss.normal=cosine"])
 
 
 def test_fused_batchnorm_gives_the_same_outputs():

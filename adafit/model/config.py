@@ -43,16 +43,27 @@ class ModelConfig:
     """Added to the sigmoid weights so that no weight is exactly zero."""
 
 
+NORMAL_LOSSES = ("sine", "sine_squared")
+"""Choices of :attr:`LossConfig.normal`."""
+
+
 @dataclass
 class LossConfig:
     """Weights of the loss terms (DeepFit's loss, which AdaFit follows)."""
 
+    normal: str = "sine"
+    """Per-patch normal term: ``sine`` (DeepFit's |n x n_gt|) or ``sine_squared`` (|n x n_gt|^2,
+    the square the benchmark's RMS angle error averages, so large errors weigh more)."""
     consistency: float = 0.25
     """Weighted sine error of the jet's normals at the fitted points against their GT normals."""
     weight_reg: float = 0.05
     """Regulariser -log(w) averaged over the fitted points."""
     offset_reg: float = 0.1
     """Mean squared offset length (in units of the patch radius)."""
+
+    def __post_init__(self) -> None:
+        if self.normal not in NORMAL_LOSSES:
+            raise ValueError(f"loss.normal: expected one of {NORMAL_LOSSES}, got {self.normal!r}")
 
 
 @dataclass

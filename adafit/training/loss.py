@@ -34,7 +34,7 @@ def adafit_loss(
     cfg: LossConfig,
     mask: torch.Tensor | None = None,
 ) -> LossTerms:
-    """The training loss of a batch.
+    """The training loss of a batch; ``cfg.normal`` picks the sine or its square as the normal term.
 
     normals, gt_normals : (B, 3); neighbour_normals, gt_neighbour_normals : (B, S, 3);
     weights : (B, S); offsets : (B, S, 3); mask : (B,) bool of the patches to count (all if None).
@@ -47,7 +47,8 @@ def adafit_loss(
     def mean_b(x: torch.Tensor) -> torch.Tensor:
         return (x * m).sum() / denom
 
-    normal = mean_b(sine_error(normals, gt_normals))
+    sine = sine_error(normals, gt_normals)
+    normal = mean_b(sine**2 if cfg.normal == "sine_squared" else sine)
     consistency = mean_b((weights * sine_error(neighbour_normals, gt_neighbour_normals)).mean(dim=1))
     weight_reg = mean_b((-torch.log(weights)).mean(dim=1))
     offset_reg = mean_b((offsets**2).sum(dim=-1).mean(dim=1))
