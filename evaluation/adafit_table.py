@@ -29,9 +29,10 @@ def model_card(model: str) -> str:
     path = resolve_checkpoint(model)
     ck = read_checkpoint(path)
     m, t = ck["config"]["model"], ck["config"]["train"]
+    loss = ck["config"].get("loss", {}).get("normal", "sine")
     hist = ck.get("history") or [{}]
     return (f"`{model}` ({path.name}): scales {m['scales']}, offsets {'on' if m['use_offsets'] else 'off'}, "
-            f"CSA {'on' if m['use_csa'] else 'off'}{', fine branch on' if m.get('use_fine_branch') else ''}, epoch {ck.get('epoch')} of {t['epochs']}, "
+            f"CSA {'on' if m['use_csa'] else 'off'}{', fine branch on' if m.get('use_fine_branch') else ''}, normal loss {loss}, epoch {ck.get('epoch')} of {t['epochs']}, "
             f"{ck.get('wall_seconds', 0) / 60:.0f} min of training, validation RMS {hist[-1].get('val_rms_deg', {}).get('all', float('nan')):.2f}°")
 
 
@@ -68,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         beat_all = [c for c in table.columns if table.value(lab, c) < min(r["columns"][c] for r in all_k.values())]
         ratio = table.average(lab) / table.average(best_label)
         cols = [c for c in table.columns if table.value(lab, c) < min(table.value(b, c) for b in classical_labels)]
-        lines.append(f"- **{lab}**: average {table.average(lab):.2f}° = {ratio:.2f} x the best classical average "
+        lines.append(f"- **{lab}**: average {table.average(lab):.2f}° = {ratio:.3f} x the best classical average "
                      f"({best_label}, {table.average(best_label):.2f}°; target <= 0.75); lower than every classical "
                      f"row in {len(cols)} of {len(table.columns)} columns ({', '.join(cols) or 'none'}); lower than "
                      f"every row of baselines.md, at every k (18/112/450), in {len(beat_all)} columns "
