@@ -6,6 +6,8 @@ the RMS of its test points' errors; a table cell averages shapes' scores.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 #: Thresholds (degrees) of the PGP curve.
@@ -36,6 +38,30 @@ def rms(errors: np.ndarray) -> float:
     if e.size == 0:
         raise ValueError("rms: expected at least one error, got none")
     return float(np.sqrt(np.mean(e**2)))
+
+
+class ErrorTail(NamedTuple):
+    """How much of a mean squared error comes from the errors above a threshold.
+
+    point_share : share of the errors above the threshold, in [0, 1]
+    squared_share : their share of the summed squared error, in [0, 1]
+    """
+
+    point_share: float
+    squared_share: float
+
+
+def error_tail(errors: np.ndarray, threshold: float) -> ErrorTail:
+    """The share of points and of the squared error (what RMS averages) above ``threshold``.
+
+    errors : (n,) non-negative angle errors (degrees); threshold : in the same unit.
+    """
+    e = np.asarray(errors, dtype=np.float64).ravel()
+    if e.size == 0:
+        raise ValueError("error_tail: expected at least one error, got none")
+    above = e > threshold
+    total = float(np.sum(e**2))
+    return ErrorTail(float(above.mean()), float(np.sum(e[above] ** 2)) / total if total > 0 else 0.0)
 
 
 def pgp_curve(errors: np.ndarray, thresholds: np.ndarray = PGP_THRESHOLDS) -> np.ndarray:

@@ -34,3 +34,17 @@ def test_evaluate_cli_bad_shape(capsys, shared_root):
     rc = evaluate_main(["--method", "pca", "--shapes", "armadillo", "--split", "test", "--quiet"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "in the train split" in err
+
+
+def test_error_tail_cli_bad_input(tmp_path, capsys):
+    from evaluation.error_tail import main as tail_main
+
+    for args, msg in (
+        (["--threshold", "95"], "degrees in [0, 90)"),
+        (["--models", "jet"], "jet:K"),
+        (["--models", "adafit-lite:5"], "goes with a classical method"),
+    ):
+        rc = tail_main(args + ["--out", str(tmp_path)])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and err.startswith("error:") and msg in err and len(err.splitlines()) == 1, err
+    assert not list(tmp_path.iterdir())

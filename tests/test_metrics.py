@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from evaluation.metrics import angle_errors, pgp_auc, pgp_curve, rms
+from evaluation.metrics import angle_errors, error_tail, pgp_auc, pgp_curve, rms
 from evaluation.report import NormalTable
 
 
@@ -28,6 +28,17 @@ def test_rms_pgp_auc():
     assert pgp_auc(pgp_curve(np.full(10, 90.0))) == pytest.approx(0.5 / 90)  # only the last threshold counts them
     with pytest.raises(ValueError):
         rms(np.array([]))
+
+
+def test_error_tail_against_hand_counts():
+    e = np.array([0.0, 3.0, 4.0, 90.0])
+    tail = error_tail(e, 45.0)
+    assert tail.point_share == pytest.approx(0.25)
+    assert tail.squared_share == pytest.approx(8100 / (9 + 16 + 8100))
+    assert error_tail(e, 90.0) == (0.0, 0.0)  # strictly above
+    assert error_tail(np.zeros(3), 1.0) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="at least one error"):
+        error_tail(np.array([]), 45.0)
 
 
 def test_table_averages_shapes_then_columns():
