@@ -11,7 +11,6 @@ model:
   use_point_stn: false
   use_feature_stn: false
 loss:
-  normal: sine_squared   # DeepFit's sine squared: the benchmark's RMS weighs large errors (results/adafit.md)
   consistency: 0.25
   weight_reg: 0.05
   offset_reg: 0.1

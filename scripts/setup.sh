@@ -5,7 +5,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-have_libusb() { ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; }
+# grep reads the whole list (no -q): with pipefail, an early exit would SIGPIPE ldconfig and fail the test
+have_libusb() { ldconfig -p 2>/dev/null | grep 'libusb-1.0.so.0' >/dev/null; }
 
 if ! have_libusb; then
   echo "setup: Open3D needs the system library libusb-1.0-0; installing it with apt-get" >&2
