@@ -58,3 +58,7 @@ def test_resume_errors(tmp_path, tiny_bench):
     other.model.csa_dim = 16
     with pytest.raises(ValueError, match="another model config"):
         train(other, tmp_path / "c", bench=tiny_bench, resume=True)
+    other = tiny_cfg(2)
+    other.loss.normal = "sine_squared"
+    with pytest.raises(ValueError, match="was trained with loss"):
+        train(other, tmp_path / "c", bench=tiny_bench, resume=True)

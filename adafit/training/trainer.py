@@ -95,6 +95,10 @@ def train(
         ck = read_checkpoint(last)
         if ck["config"]["model"] != cfg.to_dict()["model"]:
             raise ValueError(f"--resume: {last} was trained with another model config; use a new output directory")
+        saved_loss = AdaFitConfig.from_dict(ck["config"], where=str(last)).loss
+        if saved_loss != cfg.loss:
+            raise ValueError(f"--resume: {last} was trained with loss {saved_loss}, not {cfg.loss}; pass the same "
+                             "loss settings (e.g. --set loss.normal=...) or use a new output directory")
         net.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optimizer"])
         start_epoch, best, history, wall = ck["epoch"], ck["best"], ck["history"], ck.get("wall_seconds", 0.0)
