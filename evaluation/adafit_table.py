@@ -20,6 +20,7 @@ from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
 from adafit.model.checkpoint import read_checkpoint
+from adafit.model.config import AdaFitConfig
 from adafit.model.registry import resolve_checkpoint
 from evaluation.normals import evaluate, machine_line
 
@@ -29,7 +30,7 @@ def model_card(model: str) -> str:
     path = resolve_checkpoint(model)
     ck = read_checkpoint(path)
     m, t = ck["config"]["model"], ck["config"]["train"]
-    loss = ck["config"].get("loss", {}).get("normal", "sine")
+    loss = AdaFitConfig.from_dict(ck["config"], where=str(path)).loss.normal  # older checkpoints: the default
     hist = ck.get("history") or [{}]
     return (f"`{model}` ({path.name}): scales {m['scales']}, offsets {'on' if m['use_offsets'] else 'off'}, "
             f"CSA {'on' if m['use_csa'] else 'off'}{', fine branch on' if m.get('use_fine_branch') else ''}, normal loss {loss}, epoch {ck.get('epoch')} of {t['epochs']}, "

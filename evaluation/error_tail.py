@@ -54,18 +54,17 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     bench = Benchmark()
     shapes = bench.names("test")
-    rows = {}
-    bar = tqdm(total=len(methods) * len(shapes) * len(TABLE_COLUMNS), unit="cloud")
-    for method, k in methods:
-        cells = []
-        for col in TABLE_COLUMNS:
-            errs = []
-            for shape in shapes:
-                s = bench.load(shape, col)
-                errs.append(angle_errors(cached_normals(bench, s, method, k), s.normals[s.test_idx]))
-                bar.update(1)
-            cells.append(error_tail(np.concatenate(errs), args.threshold))
-        rows[method_label(method, k)] = cells
+    rows = {method_label(m, k): [] for m, k in methods}
+    bar = tqdm(total=len(shapes) * len(TABLE_COLUMNS), unit="cloud")
+    for col in TABLE_COLUMNS:
+        errs = {label: [] for label in rows}
+        for shape in shapes:
+            s = bench.load(shape, col)  # once per cloud, for every method
+            for method, k in methods:
+                errs[method_label(method, k)].append(angle_errors(cached_normals(bench, s, method, k), s.normals[s.test_idx]))
+            bar.update(1)
+        for label, e in errs.items():
+            rows[label].append(error_tail(np.concatenate(e), args.threshold))
     bar.close()
     t = f"{args.threshold:g}°"
     md = [f"# Share of the squared angle error above {t} (test split)", "",
