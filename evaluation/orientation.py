@@ -25,6 +25,7 @@ from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.orientation import (
+    EXTERIOR_PROBE_STEPS,
     EXTERIOR_VOXEL_FACTORS,
     MIN_VOTE_CONSISTENCY,
     knn_graph,
@@ -45,7 +46,9 @@ SETTINGS = {
     "exterior 1.2, 1.5, 3.0 (weights 1, 1, 1)": {"method": "exterior", "voxel_factors": (1.2, 1.5, 3.0),
                                               "voxel_weights": (1.0, 1.0, 1.0), "min_vote_consistency": 0.0, "min_grid_agreement": 0.0},
     "1.2, 1.5, 3.0 (1, 1, 0.5) + open-surface check, every grid used": {"method": "exterior", "min_grid_agreement": 0.0},
-    "default: 1.2, 1.5, 3.0 (1, 1, 0.5) + open-surface check + grid agreement": {"method": "exterior"},
+    "1.2, 1.5, 3.0 (1, 1, 0.5) + open-surface check + grid agreement, probes at 1.5, 2.5, 4.0 voxels":
+        {"method": "exterior", "probe_steps": (1.5, 2.5, 4.0)},
+    "default: 1.2, 1.5, 3.0 (1, 1, 0.5) + open-surface check + grid agreement, probes at 1.5, 2.5 voxels": {"method": "exterior"},
     "mst": {"method": "mst"},
 }
 
@@ -112,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{'' if args.normals.startswith('adafit') else f' (k = {args.k})'}. The pipelines use the default "
           f"(voxel factors {', '.join(map(str, EXTERIOR_VOXEL_FACTORS))}, `configs/pipelines.yaml` `orient`).", "",
           "Values: % of points whose orientation agrees with GT. Exterior settings: voxel factors x mean 8-NN spacing "
-          "(weights of their summed votes); without the open-surface check unless it says so.", ""]
+          "(weights of their summed votes); without the open-surface check unless it says so; exterior probes at "
+          f"{', '.join(map(str, EXTERIOR_PROBE_STEPS))} voxels unless it says so.", ""]
     opened = [s for s in names if not rows[s]["closed"]]
     vc = lambda group: ", ".join(f"{rows[s]['vote_consistency']:.3f}" for s in group) or "none"  # noqa: E731
     summary.append(f"- vote consistency (default votes, k = 10; the check sends components under {MIN_VOTE_CONSISTENCY} "

@@ -8,7 +8,13 @@ from pathlib import Path
 import yaml
 
 from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.orientation import EXTERIOR_VOXEL_FACTORS, EXTERIOR_VOXEL_WEIGHTS, MIN_GRID_AGREEMENT, MIN_VOTE_CONSISTENCY
+from adafit.geometry.orientation import (
+    EXTERIOR_PROBE_STEPS,
+    EXTERIOR_VOXEL_FACTORS,
+    EXTERIOR_VOXEL_WEIGHTS,
+    MIN_GRID_AGREEMENT,
+    MIN_VOTE_CONSISTENCY,
+)
 from adafit.model.config import _build, apply_assignments
 
 
@@ -62,6 +68,9 @@ class OrientConfig:
     min_vote_consistency: float = MIN_VOTE_CONSISTENCY
     """Components whose exterior votes agree on fewer kNN edges are taken as open surfaces and
     oriented by MST; 0 disables the check."""
+    probe_steps: tuple = EXTERIOR_PROBE_STEPS
+    """Distances of the exterior test's probe pairs in voxels, nearest first (the nearest pair that
+    tells the two sides apart decides)."""
     min_grid_agreement: float = MIN_GRID_AGREEMENT
     """A finer grid's exterior votes are used on a component only where they agree with the coarsest
     grid's on this share of the points both decide (a flood fill that leaked through a noisy cloud's

@@ -89,11 +89,12 @@ def stage_orient(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg
             raise ValueError("--orient gt: this shape has no ground-truth normals")
         return orient_normals(points, normals, method="reference", reference=gt).normals
     key = fingerprint(points, normals, ORIENTATION_VERSION, cfg.method, cfg.k, list(cfg.voxel_factors),
-                      list(cfg.voxel_weights), cfg.min_vote_consistency, cfg.min_grid_agreement)
+                      list(cfg.voxel_weights), cfg.min_vote_consistency, cfg.min_grid_agreement,
+                      list(cfg.probe_steps))
     return cache.get("orient", key, lambda: {"n": orient_normals(
         points, normals, method=cfg.method, k=cfg.k, voxel_factors=tuple(cfg.voxel_factors),
         voxel_weights=tuple(cfg.voxel_weights), min_vote_consistency=cfg.min_vote_consistency,
-        min_grid_agreement=cfg.min_grid_agreement).normals})["n"]
+        min_grid_agreement=cfg.min_grid_agreement, probe_steps=tuple(cfg.probe_steps)).normals})["n"]
 
 
 def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg: PoissonConfig, *,

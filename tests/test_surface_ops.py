@@ -182,6 +182,50 @@ def test_orientation_falls_back_to_mst_where_votes_disagree(rng, monkeypatch):
         orient_normals(pts, unoriented, method="exterior", voxel_factors=(2.0, 1.0), voxel_weights=(1.0, 1.0))
 
 
+def box_surface(lo, hi, density, rng):
+    """Points uniformly on the faces of the box [lo, hi] (about ``density`` per unit area) and their outward normals."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    pts, nrm = [], []
+    for ax in range(3):
+        other = [a for a in range(3) if a != ax]
+        for side, value in ((-1.0, lo[ax]), (1.0, hi[ax])):
+            m = int(np.prod(hi[other] - lo[other]) * density)
+            q = rng.uniform(lo, hi, size=(m, 3))
+            q[:, ax] = value
+            nn = np.zeros((m, 3))
+            nn[:, ax] = side
+            pts.append(q)
+            nrm.append(nn)
+    return np.concatenate(pts), np.concatenate(nrm)
+
+
+def test_far_probes_across_a_narrow_gap_are_not_used(rng):
+    """A 2-voxel plate 2 voxels under a wider block: on the plate's top face both near probe pairs stay
+    in the occupied band, and a pair 4 voxels out lands inside the block on one side and below the
+    plate on the other, i.e. votes the face inward. The default probe pairs leave it undecided."""
+    from adafit.geometry.orientation import exterior_votes
+
+    plate, n_plate = box_surface((0, 0, 0), (30, 30, 2), 8, rng)
+    block, n_block = box_surface((-5, -5, 4), (35, 35, 20), 8, rng)
+    pts, nrm = np.concatenate([plate, block]), np.concatenate([n_plate, n_block])
+    top = (np.abs(pts[:, 2] - 2) < 1e-9) & (nrm[:, 2] > 0) & (np.abs(pts[:, :2] - 15).max(1) < 10)
+    far = exterior_votes(pts, nrm, voxel=1.0, probe_steps=(1.5, 2.5, 4.0))[top]
+    assert (far < 0).mean() > 0.99
+    default = exterior_votes(pts, nrm, voxel=1.0)[top]
+    assert not (default < 0).any()
+    side = (np.abs(nrm[:, 0]) > 0.5) & (pts[:, 2] > 6)  # the block's side faces: open space, decided right
+    assert (exterior_votes(pts, nrm, voxel=1.0)[side] > 0).mean() > 0.99
+
+
+@pytest.mark.parametrize("steps", [(), (2.5, 1.5), (0.0, 1.5), (1.5, 1.5)])
+def test_exterior_probe_steps_are_validated(rng, steps):
+    from adafit.geometry.orientation import exterior_votes
+
+    pts, nrm = fibonacci_sphere(200, rng=rng)
+    with pytest.raises(ValueError, match="probe steps: expected increasing positive"):
+        exterior_votes(pts, nrm, probe_steps=steps)
+
+
 def test_grid_agreement_against_a_naive_count(rng):
     from adafit.geometry.orientation import grid_agreement
 
@@ -205,7 +249,7 @@ def test_a_fine_grid_voting_at_chance_is_not_used(rng, monkeypatch):
     unoriented = nrm * flips[:, None]
     sound = flips.copy()  # +1 where the unoriented normal points outward
     leaked = rng.choice([-1.0, 1.0], size=len(pts))
-    monkeypatch.setattr(orientation, "grid_exterior_votes", lambda p, n, factors: np.stack([leaked, sound]))
+    monkeypatch.setattr(orientation, "grid_exterior_votes", lambda p, n, factors, **kw: np.stack([leaked, sound]))
     kw = dict(method="exterior", voxel_factors=(1.0, 3.0), voxel_weights=(3.0, 1.0), min_vote_consistency=0.0)
     used = orient_normals(pts, unoriented, **kw).normals
     assert ((used * nrm).sum(1) > 0).mean() > 0.999

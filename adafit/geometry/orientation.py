@@ -47,12 +47,24 @@ def knn_graph(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     return key // len(points), key % len(points)
 
 
-def exterior_votes(points: np.ndarray, normals: np.ndarray, *, voxel: float | None = None, max_grid: int = 192) -> np.ndarray:
+#: Distances, in voxels, of the exterior test's probe pairs, nearest first. A third pair at 4 voxels
+#: decided almost nothing right on clean train clouds (50-58% of the points it decided, GT normals;
+#: the probes cross narrow gaps into other parts of the solid) and misoriented concave strips of
+#: thin CAD parts; without it clean train orientation is the same or better on 12 of 14 meshes
+#: (``results/orientation.md``).
+EXTERIOR_PROBE_STEPS = (1.5, 2.5)
+
+
+def exterior_votes(points: np.ndarray, normals: np.ndarray, *, voxel: float | None = None, max_grid: int = 192,
+                   probe_steps: tuple = EXTERIOR_PROBE_STEPS) -> np.ndarray:
     """Per point, in [-1, 1]: +1 if probes along +n land outside and along -n inside, -1 the reverse.
 
     points, normals : (n, 3). The outside is the empty space connected to the bounding box's border
     on a voxel grid of size ``voxel`` (default: 2.5 times the mean 8-NN spacing).
+    probe_steps : increasing probe distances in voxels; the nearest pair of probes that tells the
+        two sides apart decides.
     """
+    steps = _check_steps(probe_steps)
     lo, hi = points.min(0), points.max(0)
     if voxel is None:
         d, _ = cKDTree(points).query(points[:: max(1, len(points) // 5000)], k=9)
@@ -76,7 +88,6 @@ def exterior_votes(points: np.ndarray, normals: np.ndarray, *, voxel: float | No
 
     # the nearest probe pair that tells the two sides apart decides; farther probes may cross other parts
     votes = np.zeros(len(points))
-    steps = (1.5, 2.5, 4.0)
     for t in steps:
         v = (look(points + t * voxel * normals) - look(points - t * voxel * normals)) / 2
         votes = np.where(votes == 0, v, votes)
@@ -175,7 +186,7 @@ def outward_flux_signs(points: np.ndarray, normals: np.ndarray, comp: np.ndarray
 
 #: Bumped whenever :func:`orient_normals` gives different results for the same inputs (cached
 #: orientations carry it in their key).
-ORIENTATION_VERSION = 3
+ORIENTATION_VERSION = 4
 #: Voxel sizes of the exterior test, in mean 8-NN spacings, finest first, and the weight of each
 #: scale's vote (chosen on the train split: ``results/orientation.md``).
 EXTERIOR_VOXEL_FACTORS = (1.2, 1.5, 3.0)
@@ -194,13 +205,15 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "ex
                    k: int = 10, iterations: int = 50, vote_weight: float = 1.0,
                    voxel_factors: tuple = EXTERIOR_VOXEL_FACTORS, voxel_weights: tuple = EXTERIOR_VOXEL_WEIGHTS,
                    min_vote_consistency: float = MIN_VOTE_CONSISTENCY,
-                   min_grid_agreement: float = MIN_GRID_AGREEMENT) -> Orientation:
+                   min_grid_agreement: float = MIN_GRID_AGREEMENT,
+                   probe_steps: tuple = EXTERIOR_PROBE_STEPS) -> Orientation:
     """Outward-consistent normals for an (n, 3) cloud with (n, 3) unoriented unit normals.
 
     method : ``exterior`` (default), ``mst`` or ``reference`` (needs ``reference`` (n, 3)).
     voxel_factors, voxel_weights : voxel sizes of the exterior test in mean 8-NN spacings, finest
         first, and the weight of each one's vote; a finer grid sees thinner walls, a coarser one
         closes gaps of sparse or noisy sampling.
+    probe_steps : distances of the exterior test's probe pairs in voxels (:func:`exterior_votes`).
     min_grid_agreement : a finer grid's votes count on a component only where they agree with the
         coarsest grid's on at least this share of the points both decide (:func:`grid_agreement`):
         on a noisy cloud a fine grid's flood fill can leak through the gaps and vote at chance level,
@@ -224,12 +237,13 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "ex
         raise ValueError(f"orient_normals: expected min_grid_agreement in [0, 1], got {min_grid_agreement}")
     n = len(points)
     if n < 2:
-        votes = multiscale_exterior_votes(points, normals, factors=voxel_factors, weights=voxel_weights)
+        votes = multiscale_exterior_votes(points, normals, factors=voxel_factors, weights=voxel_weights,
+                                          probe_steps=probe_steps)
         return Orientation(normals * np.where(votes < 0, -1.0, 1.0)[:, None], np.minimum(np.abs(votes), 1.0))
     i, j = knn_graph(points, min(k, n - 1))
     n_comp, comp = connected_components(sparse.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)), directed=False)
     ev = trusted_exterior_votes(points, normals, comp, n_comp, factors=voxel_factors, weights=voxel_weights,
-                                min_grid_agreement=min_grid_agreement)
+                                min_grid_agreement=min_grid_agreement, probe_steps=probe_steps)
     # the open-surface test reads every grid: where all flood fills leak inside, the fine ones vote at random
     open_comp = vote_consistency(normals, ev.every, i, j, comp, n_comp) < min_vote_consistency
     votes = np.where(open_comp[comp], 0.0, ev.trusted)
@@ -252,12 +266,20 @@ def grid_agreement(votes: np.ndarray, reference: np.ndarray, comp: np.ndarray, n
     return np.where(total > 0, np.bincount(comp[same], minlength=n_comp) / np.maximum(total, 1), 1.0)
 
 
+def _check_steps(steps) -> tuple:
+    steps = tuple(float(t) for t in steps)
+    if not steps or list(steps) != sorted(set(steps)) or steps[0] <= 0:
+        raise ValueError(f"exterior probe steps: expected increasing positive distances in voxels, got {steps}")
+    return steps
+
+
 def _check_weights(factors, weights) -> None:
     if len(weights) != len(factors) or min(weights) < 0 or max(weights) <= 0:
         raise ValueError(f"exterior voxel weights: expected {len(factors)} non-negative numbers, not all zero, got {weights}")
 
 
-def grid_exterior_votes(points: np.ndarray, normals: np.ndarray, factors=EXTERIOR_VOXEL_FACTORS) -> np.ndarray:
+def grid_exterior_votes(points: np.ndarray, normals: np.ndarray, factors=EXTERIOR_VOXEL_FACTORS, *,
+                        probe_steps: tuple = EXTERIOR_PROBE_STEPS) -> np.ndarray:
     """The exterior votes (:func:`exterior_votes`) on each of several grids, voxel = factor x mean 8-NN spacing.
 
     points, normals : (n, 3); factors : increasing positive voxel factors. Returns (len(factors), n)
@@ -267,14 +289,14 @@ def grid_exterior_votes(points: np.ndarray, normals: np.ndarray, factors=EXTERIO
         raise ValueError(f"exterior voxel factors: expected increasing positive numbers, got {factors}")
     d, _ = cKDTree(points).query(points[:: max(1, len(points) // 5000)], k=min(9, len(points)))
     spacing = float(np.atleast_2d(d)[:, -1].mean())
-    return np.stack([exterior_votes(points, normals, voxel=f * spacing) for f in factors])
+    return np.stack([exterior_votes(points, normals, voxel=f * spacing, probe_steps=probe_steps) for f in factors])
 
 
 def multiscale_exterior_votes(points: np.ndarray, normals: np.ndarray, factors=EXTERIOR_VOXEL_FACTORS,
-                              weights=EXTERIOR_VOXEL_WEIGHTS) -> np.ndarray:
+                              weights=EXTERIOR_VOXEL_WEIGHTS, *, probe_steps: tuple = EXTERIOR_PROBE_STEPS) -> np.ndarray:
     """Weighted sum of :func:`grid_exterior_votes`, every grid trusted: (n,) in [-sum(weights), sum(weights)]."""
     _check_weights(factors, weights)
-    return np.asarray(weights, dtype=np.float64) @ grid_exterior_votes(points, normals, factors)
+    return np.asarray(weights, dtype=np.float64) @ grid_exterior_votes(points, normals, factors, probe_steps=probe_steps)
 
 
 class ExteriorVotes(NamedTuple):
@@ -286,12 +308,13 @@ class ExteriorVotes(NamedTuple):
 
 def trusted_exterior_votes(points: np.ndarray, normals: np.ndarray, comp: np.ndarray, n_comp: int, *,
                            factors=EXTERIOR_VOXEL_FACTORS, weights=EXTERIOR_VOXEL_WEIGHTS,
-                           min_grid_agreement: float = MIN_GRID_AGREEMENT) -> ExteriorVotes:
+                           min_grid_agreement: float = MIN_GRID_AGREEMENT,
+                           probe_steps: tuple = EXTERIOR_PROBE_STEPS) -> ExteriorVotes:
     """Weighted sums of the grids' exterior votes: over the grids used on each component (comp : (n,)
     labels), those that agree with the coarsest grid on ``min_grid_agreement`` of the points both
     decide, and over every grid."""
     _check_weights(factors, weights)
-    grids = grid_exterior_votes(points, normals, factors)
+    grids = grid_exterior_votes(points, normals, factors, probe_steps=probe_steps)
     trusted = np.zeros(len(points))
     for w, v in zip(weights, grids):
         used = grid_agreement(v, grids[-1], comp, n_comp) >= min_grid_agreement
