@@ -8,9 +8,11 @@ model:
   jet_order: 3
   use_offsets: true
   use_csa: true
+  use_fine_branch: true  # a second per-point MLP on the fitted points at their own radius (results/adafit.md)
   use_point_stn: false
   use_feature_stn: false
 loss:
+  normal: sine_squared   # DeepFit's sine squared: the benchmark's RMS weighs large errors (results/adafit.md)
   consistency: 0.25
   weight_reg: 0.05
   offset_reg: 0.1
