@@ -48,10 +48,11 @@ def knn_graph(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 #: Distances, in voxels, of the exterior test's probe pairs, nearest first. A third pair at 4 voxels
-#: decided almost nothing right on clean train clouds (50-58% of the points it decided, GT normals;
-#: the probes cross narrow gaps into other parts of the solid) and misoriented concave strips of
-#: thin CAD parts; without it clean train orientation is the same or better on 12 of 14 meshes
-#: (``results/orientation.md``).
+#: decided 49-64% of its points rightly on the clean closed train meshes (GT normals; that far out
+#: the probes cross narrow gaps into other parts of the solid, ``results/probe_reliability.md``) and
+#: turned concave strips of thin CAD parts inward; without it clean train orientation is the same or
+#: better on 12 of 14 meshes (``results/orientation.md``). On raw noisy clouds it is more reliable
+#: (``results/probe_reliability_med.md``); the pipelines orient those after denoising.
 EXTERIOR_PROBE_STEPS = (1.5, 2.5)
 
 
