@@ -13,7 +13,7 @@ orient:
   k: 10
   voxel_factors: [1.2, 1.5, 3.0]  # exterior-test voxel sizes in point spacings (results/orientation.md)
   voxel_weights: [1.0, 1.0, 0.5]  # weight of each size's vote
-  probe_steps: [1.5, 2.5]         # exterior-test probe distances in voxels (results/orientation.md)
+  probe_steps: [1.5, 2.5]         # exterior-test probe distances in voxels (results/probe_reliability.md)
   min_vote_consistency: 0.85      # below: an open surface, oriented by MST
   min_grid_agreement: 0.65        # finer grids agreeing less with the coarsest are not used (leaked fill)
 poisson:
