@@ -23,6 +23,7 @@ from adafit.data.root import PROJECT_ROOT
 from adafit.normals import CLASSICAL
 from evaluation.metrics import angle_errors, error_tail
 from evaluation.normals import cached_normals, machine_line, method_label
+from evaluation.reconstruction import markdown_table
 
 
 def parse_method(spec: str) -> tuple[str, int | None]:
@@ -73,9 +74,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{time.perf_counter() - t0:.0f} s (cached normals reused). Each cell pools the 5,000 test points of all "
           f"{len(shapes)} test shapes: the share of points with an unoriented error above {t}, then their share of "
           "the summed squared error, which is what the RMS averages.", "",
-          "| Method | " + " | ".join(TABLE_COLUMNS) + " |", "|---|" + "---|" * len(TABLE_COLUMNS)]
-    for label, cells in rows.items():
-        md.append(f"| {label} | " + " | ".join(f"{c.point_share:.2%} / {c.squared_share:.0%}" for c in cells) + " |")
+          *markdown_table(["Method", *TABLE_COLUMNS],
+                          [[label] + [f"{c.point_share:.2%} / {c.squared_share:.0%}" for c in cells] for label, cells in rows.items()])]
     path = args.out / f"{args.name}.md"
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
