@@ -20,3 +20,14 @@ subdivide:        # coarse organic/smooth meshes: Loop-subdivided until >= subdi
   - homer
   - max_planck
   - camelhead
+  # extra_train and val: the coarse organic / smooth ones (CAD parts, the many-part truck and fuze,
+  # the unjoined-face quadknot and the already fine beast are sampled as they are)
+  - camel_b
+  - capsule
+  - spot
+  - teapot
+  - suzanne
+  - arm
+  - ballA
+  - inspired_mesh
+  - lilium

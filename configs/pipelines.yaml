@@ -1,4 +1,10 @@
 # Defaults of pipelines.reconstruct and pipelines.denoise (pipelines/config.py documents each field).
+clean:
+  enabled: true
+  merge_tolerance: 0.001  # near duplicates: closer than this many spacings
+  outlier_ratio: 3.0      # mean 16-NN distance over the neighbours' median (results/cleaning.md)
+  outlier_k: 16
+  max_points: 500000      # voxel-thin above (results/large_scans.md)
 normals:
   method: adafit-lite
   k: 128
@@ -10,6 +16,7 @@ denoise:
   iterations: 15
 orient:
   method: exterior
+  use_viewpoint: true             # toward the sensor when its position is known
   k: 10
   voxel_factors: [1.2, 1.5, 3.0]  # exterior-test voxel sizes in point spacings (results/orientation.md)
   voxel_weights: [1.0, 1.0, 0.5]  # weight of each size's vote
@@ -22,6 +29,7 @@ poisson:
   point_weight: 4.0
   trim_quantile: 0.0         # clouds the noise test calls clean
   noisy_trim_quantile: 0.02  # clouds it calls noisy
+  support_trim: 3.0          # drop mesh farther than this many spacings from the data (results/real_scans.md)
 eval:
   samples: 200000
   coverage_tol: 0.005

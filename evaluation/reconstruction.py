@@ -25,7 +25,7 @@ from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path, save_figure
 from adafit.data.root import PROJECT_ROOT
 from evaluation.normals import machine_line
-from evaluation.surface import points_distance
+from adafit.geometry.surface_distance import points_distance
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
 from pipelines.denoise import denoise_with, surface_distance

@@ -15,7 +15,25 @@ from adafit.geometry.orientation import (
     MIN_GRID_AGREEMENT,
     MIN_VOTE_CONSISTENCY,
 )
+from adafit.geometry.cleaning import MAX_POINTS, MERGE_TOLERANCE, OUTLIER_K, OUTLIER_RATIO
 from adafit.model.config import _build, apply_assignments
+
+
+@dataclass
+class CleanConfig:
+    """The cleaning stage (:func:`adafit.geometry.cleaning.clean_cloud`), first in both pipelines."""
+
+    enabled: bool = True
+    """Off: the cloud must already be finite and free of duplicates (the estimators check)."""
+    merge_tolerance: float = MERGE_TOLERANCE
+    """Points closer than this many spacings are merged (exact duplicates always are)."""
+    outlier_ratio: float = OUTLIER_RATIO
+    """Remove points whose mean distance to ``outlier_k`` neighbours exceeds this many times their
+    neighbours' median (``results/cleaning.md``); 0 keeps every point."""
+    outlier_k: int = OUTLIER_K
+    """Neighbours of the outlier test."""
+    max_points: int = MAX_POINTS
+    """Voxel-thin clouds above this many points (``results/large_scans.md``); 0 never thins."""
 
 
 @dataclass
@@ -58,7 +76,11 @@ class DenoiseConfig:
 @dataclass
 class OrientConfig:
     method: str = "exterior"
-    """exterior (voxel exterior votes + propagation), mst, or gt (the papers' protocol)."""
+    """exterior (voxel exterior votes + propagation), mst, or gt (the papers' protocol), used when no
+    sensor position is known."""
+    use_viewpoint: bool = True
+    """Orient toward the sensor where its position is known (``--viewpoint``, or the file's own for an
+    organised PCD cloud or a non-default PCD VIEWPOINT) instead of by ``method``."""
     k: int = 10
     """Neighbours of the propagation graph (exterior and mst)."""
     voxel_factors: tuple = EXTERIOR_VOXEL_FACTORS
@@ -86,6 +108,10 @@ class PoissonConfig:
     """Remove vertices whose Poisson density is under this quantile, on clouds the noise test calls clean."""
     noisy_trim_quantile: float = 0.02
     """The same on clouds the noise test calls noisy (where low-density vertices are mostly spurious)."""
+    support_trim: float = 3.0
+    """Remove mesh vertices farther from the data than this many spacings (the larger of the cloud's
+    spacing and the nearest point's own), on every cloud: what Poisson closes over holes and open
+    boundaries (``results/real_scans.md``); 0 keeps the whole mesh."""
 
 
 @dataclass
@@ -98,6 +124,7 @@ class EvalConfig:
 
 @dataclass
 class PipelineConfig:
+    clean: CleanConfig = field(default_factory=CleanConfig)
     normals: NormalsConfig = field(default_factory=NormalsConfig)
     denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
     orient: OrientConfig = field(default_factory=OrientConfig)

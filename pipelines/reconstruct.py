@@ -18,24 +18,29 @@ from typing import NamedTuple
 import numpy as np
 
 from adafit.cli import cli_main
-from adafit.data.io import atomic_path, write_cloud
+from adafit.data.io import write_ply
 from adafit.data.root import PROJECT_ROOT
+from adafit.geometry.cleaning import CleanedCloud
 from adafit.geometry.poisson import PoissonMesh
-from evaluation.surface import SurfaceDistance
+from adafit.geometry.support import Support
+from adafit.geometry.surface_distance import SurfaceDistance
 from pipelines.cache import StageCache, fingerprint
 from pipelines.config import PipelineConfig
 from pipelines.render import render_mesh
 from pipelines.source import Source, noise_width, noisy_points, resolve_shape
 from pipelines.stages import (
     NoiseDecision,
-    check_cloud,
+    local_origin,
     noise_decision,
     orientation_agreement,
+    stage_clean,
     stage_denoise,
     stage_evaluate,
     stage_normals,
+    orientation_method,
     stage_orient,
     stage_poisson,
+    stage_support,
 )
 
 
@@ -110,42 +115,77 @@ class Stages:
 
 
 class Reconstruction(NamedTuple):
-    """What :func:`reconstruct` produces for one cloud.
+    """What :func:`reconstruct` produces for one cloud, in the input's own coordinates.
 
-    points : (n, 3) the cloud Poisson saw (denoised when ``noise.denoise``)
+    points : (n, 3) the cloud Poisson saw (cleaned; denoised when ``noise.denoise``)
     normals : (n, 3) its oriented unit normals
-    mesh : the trimmed Poisson mesh
-    distance : surface distances to the truth, / GT diagonal
-    per_vertex : (v,) each mesh vertex's distance to the truth, / GT diagonal
+    colors : (n, 3) uint8 colours of those points, or None
+    mesh : the trimmed Poisson mesh; mesh_colors : (v, 3) uint8 per vertex (nearest point's), or None
+    distance : surface distances to the truth, / GT diagonal (None without truth)
+    per_vertex : (v,) each mesh vertex's distance to the truth, / GT diagonal (None without truth)
     noise : the noise test's verdict, whether the denoising stage ran, and the test's numbers
     orientation_agreement : share of points whose normal agrees with GT (None without GT)
+    clean : the cleaning stage's result (points in the local frame)
+    support : invented area and data coverage of the mesh against the cleaned cloud
+    support_trimmed_area : share of the Poisson mesh's area the support trim removed
+    orientation : the orientation used (``viewpoint``, ``exterior``, ``mst``, ``gt``)
+    origin : (3,) the local frame's origin (the pipeline computes in coordinates minus this)
     """
 
     points: np.ndarray
     normals: np.ndarray
+    colors: np.ndarray | None
     mesh: PoissonMesh
-    distance: SurfaceDistance
-    per_vertex: np.ndarray
+    mesh_colors: np.ndarray | None
+    distance: SurfaceDistance | None
+    per_vertex: np.ndarray | None
     noise: NoiseDecision
     orientation_agreement: float | None
+    clean: CleanedCloud
+    support: Support
+    support_trimmed_area: float
+    orientation: str
+    origin: np.ndarray
 
 
 def reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: StageCache, st: "Stages") -> Reconstruction:
-    """The chain on ``points`` (the source's cloud, possibly noisy): normals -> (denoise) -> orient -> Poisson -> evaluate."""
-    gt = src.normals
-    with st.stage("normals", len(points)) as prog:
-        normals = stage_normals(cache, points, cfg.normals, gt=gt, progress=prog)
-    decision = noise_decision(points, cfg.denoise)
+    """The chain on ``points`` (the source's rows, possibly noisy; NaN rows and duplicates allowed):
+    clean -> normals -> (denoise) -> orient -> Poisson -> trim -> support -> evaluate.
+
+    Computed in a frame centred on the cloud (float64), returned in the input's coordinates.
+    """
+    origin = local_origin(points)
+    local_src = src.translated(-origin)
+    with st.stage("clean"):
+        clean = stage_clean(cache, np.asarray(points, dtype=np.float64) - origin, cfg.clean)
+    data = clean.points
+    gt = None if src.normals is None else src.normals[clean.index]
+    colors = None if src.colors is None else src.colors[clean.index]
+    with st.stage("normals", len(data)) as prog:
+        normals = stage_normals(cache, data, cfg.normals, gt=gt, progress=prog)
+    decision = noise_decision(data, cfg.denoise)
+    pts = data
     if decision.denoise:
-        with st.stage("denoise", len(points) * cfg.denoise.rounds) as prog:
-            points, normals = stage_denoise(cache, points, normals, cfg.normals, cfg.denoise, progress=prog)
+        with st.stage("denoise", len(data) * cfg.denoise.rounds) as prog:
+            pts, normals = stage_denoise(cache, data, normals, cfg.normals, cfg.denoise, progress=prog)
+    method = orientation_method(cfg.orient, local_src.viewpoint)
     with st.stage("orient"):
-        oriented = stage_orient(cache, points, normals, cfg.orient, gt=gt)
+        oriented = stage_orient(cache, pts, normals, cfg.orient, gt=gt, viewpoint=local_src.viewpoint)
     with st.stage("poisson"):
-        mesh = stage_poisson(cache, points, oriented, cfg.poisson, noisy=decision.noisy)
+        trimmed = stage_poisson(cache, pts, oriented, cfg.poisson, noisy=decision.noisy, data=data, spacing=clean.spacing)
+    mesh = trimmed.mesh
+    with st.stage("support"):
+        support = stage_support(mesh, data, clean.spacing, cfg.eval.samples)
     with st.stage("evaluate"):
-        dist, per_vertex = stage_evaluate(mesh, src, cfg.eval)
-    return Reconstruction(points, oriented, mesh, dist, per_vertex, decision, orientation_agreement(oriented, gt))
+        dist, per_vertex = stage_evaluate(mesh, local_src, cfg.eval)
+    mesh_colors = None
+    if colors is not None:
+        from scipy.spatial import cKDTree
+
+        mesh_colors = colors[cKDTree(data).query(mesh.vertices, workers=-1)[1]]
+    world = PoissonMesh(mesh.vertices + origin, mesh.faces, mesh.densities)
+    return Reconstruction(pts + origin, oriented, colors, world, mesh_colors, dist, per_vertex, decision,
+                          orientation_agreement(oriented, gt), clean, support, trimmed.support_trimmed_area, method, origin)
 
 
 def run_name(shape: str, args, cfg: PipelineConfig, preset: PipelineConfig, *, denoised: bool) -> str:
@@ -168,59 +208,109 @@ def run_reconstruct(args) -> dict:
     st = Stages(args.quiet)
     t_start = time.perf_counter()
     with st.stage("load"):
-        src = resolve_shape(args.shape, n_points=args.points)
         width = noise_width(args.noise)
-        points = check_cloud(noisy_points(src.points, width, args.seed))
+        src = resolve_shape(args.shape, n_points=args.points, truth_from_file=width > 0)
+        if getattr(args, "viewpoint", None) is not None:
+            src = src.with_viewpoint(args.viewpoint)
+        points = noisy_points(src.points, width, args.seed)
     rec = reconstruct(src, points, cfg, cache, st)
-    dist = rec.distance
     run = args.out or PROJECT_ROOT / "outputs" / "reconstruct" / run_name(src.name, args, cfg, preset, denoised=rec.noise.denoise)
-    report = {
-        "shape": src.name, "kind": src.kind, "points": int(len(points)), "noise_width": width, "seed": args.seed,
-        "config": cfg.to_dict(), "noise_estimate": {**rec.noise.estimate._asdict(), "thickness_per_diagonal": rec.noise.estimate.thickness_per_diagonal,
-                                              "noisy": rec.noise.noisy}, "denoised": rec.noise.denoise,
-        "orientation_agreement_with_gt": rec.orientation_agreement,
-        "distance": {"mode": dist.mode, "rmse": dist.rmse, "hausdorff": dist.hausdorff, "coverage": dist.coverage,
-                     "gt_to_rec": dist.gt_to_rec._asdict(), "rec_to_gt": dist.rec_to_gt._asdict()},
-        "mesh": {"vertices": int(len(rec.mesh.vertices)), "faces": int(len(rec.mesh.faces))},
-        "stage_seconds": st.times, "cached_stages": sorted(set(cache.hits)),
-        "wall_seconds": round(time.perf_counter() - t_start, 2), "output_dir": str(run),
-    }
-    write_outputs(run, src, rec.points, rec.normals, rec.mesh, rec.per_vertex, report, args)
+    report = build_report(src, points, width, args.seed, cfg, rec, st, cache, t_start, run)
+    write_outputs(run, rec, report, args)
     return report
 
 
-def write_outputs(run: Path, src, points, normals, mesh, per_vertex, report: dict, args) -> None:
-    import trimesh
+def build_report(src: Source, points: np.ndarray, width: float, seed: int, cfg: PipelineConfig, rec: Reconstruction,
+                 st: "Stages", cache: StageCache, t_start: float, run: Path) -> dict:
+    """The JSON report of one reconstruction."""
+    dist = rec.distance
+    vp = None if src.viewpoint is None else [float(v) for v in src.viewpoint]
+    return {
+        "shape": src.name, "kind": src.kind, "input_rows": int(len(points)), "points": int(len(rec.points)),
+        "noise_width": width, "seed": seed, "config": cfg.to_dict(),
+        "cleaning": {"removed": rec.clean.removed, "kept": int(len(rec.clean.index)), "spacing": rec.clean.spacing,
+                     "thinning_voxel": rec.clean.voxel},
+        "frame_origin": [float(v) for v in rec.origin],
+        "noise_estimate": {**rec.noise.estimate._asdict(), "thickness_per_diagonal": rec.noise.estimate.thickness_per_diagonal,
+                           "noisy": rec.noise.noisy}, "denoised": rec.noise.denoise,
+        "orientation": {"method": rec.orientation, "viewpoint": vp if rec.orientation == "viewpoint" else None,
+                        "viewpoint_from": src.viewpoint_from if rec.orientation == "viewpoint" else None},
+        "orientation_agreement_with_gt": rec.orientation_agreement,
+        "support": {"invented_area": rec.support.invented_area, "data_coverage": rec.support.data_coverage,
+                    "spacing": rec.support.spacing, "support_trimmed_area": rec.support_trimmed_area},
+        "distance": None if dist is None else {
+            "mode": dist.mode, "rmse": dist.rmse, "hausdorff": dist.hausdorff, "coverage": dist.coverage,
+            "gt_to_rec": dist.gt_to_rec._asdict(), "rec_to_gt": dist.rec_to_gt._asdict()},
+        "mesh": {"vertices": int(len(rec.mesh.vertices)), "faces": int(len(rec.mesh.faces)), "colored": rec.mesh_colors is not None},
+        "stage_seconds": st.times, "cached_stages": sorted(set(cache.hits)),
+        "wall_seconds": round(time.perf_counter() - t_start, 2), "output_dir": str(run),
+    }
 
-    inp = Path(args.shape).resolve() if Path(args.shape).exists() else None
-    run.mkdir(parents=True, exist_ok=True)
-    targets = [run / n for n in ("mesh.ply", "points_with_normals.ply", "report.json", "report.md", "render.png")]
-    if inp is not None and inp in [t.resolve() for t in targets]:
-        raise ValueError(f"--out: the outputs would overwrite the input {inp}; choose another directory")
-    with atomic_path(targets[0]) as tmp:
-        trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(tmp, file_type="ply")
-    write_cloud(targets[1], points, normals)
-    with atomic_path(targets[2]) as tmp:
-        tmp.write_text(json.dumps(report, indent=1))
-    d = report["distance"]
+
+def report_markdown(report: dict) -> list[str]:
+    """The Markdown report of :func:`build_report`'s dict."""
+    c, sup, o = report["cleaning"], report["support"], report["orientation"]
+    removed = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in c["removed"].items() if v) or "nothing"
+    vp = f" toward the viewpoint {o['viewpoint']} ({o['viewpoint_from']})" if o["method"] == "viewpoint" else ""
     md = [f"# Reconstruction of {report['shape']} ({report['kind']})", "",
-          f"Noise width {report['noise_width']} of the longest side (seed {report['seed']}); normals "
-          f"{report['config']['normals']['method']}; denoise {'on' if report['denoised'] else 'off'} "
-          f"({report['config']['denoise']['mode']}; thickness {report['noise_estimate']['thickness_per_diagonal']:.5f} of the diagonal); "
-          f"orientation {report['config']['orient']['method']}; Poisson depth {report['config']['poisson']['depth']}.", "",
-          f"Distances in units of the GT bounding-box diagonal ({d['mode']}).", "",
-          "| direction | RMSE | mean | p95 | max |", "|---|---|---|---|---|"]
-    for key, name in (("gt_to_rec", "truth -> reconstruction"), ("rec_to_gt", "reconstruction -> truth")):
-        s = d[key]
-        md.append(f"| {name} | {s['rmse']:.5f} | {s['mean']:.5f} | {s['p95']:.5f} | {s['max']:.5f} |")
-    agree = report["orientation_agreement_with_gt"]
-    md += ["", f"Symmetric RMSE **{d['rmse']:.5f}**, Hausdorff {d['hausdorff']:.4f}, coverage {d['coverage']:.3f}; "
-           f"orientation agrees with GT on {'n/a' if agree is None else f'{100 * agree:.2f}%'} of points; "
-           f"{report['mesh']['faces']} faces; {report['wall_seconds']:.1f} s.", "", "![reconstruction](render.png)", ""]
-    with atomic_path(targets[3]) as tmp:
-        tmp.write_text("\n".join(md))
-    render_mesh(mesh.vertices, mesh.faces, per_vertex, targets[4],
-                title=f"{report['shape']}: distance to the truth (RMSE {d['rmse']:.4f} of the diagonal)")
+          f"{report['input_rows']} input rows; cleaning removed {removed}; {report['points']} points reconstructed "
+          f"(spacing {c['spacing']:.4g}). Noise width {report['noise_width']} of the longest side (seed {report['seed']}); "
+          f"normals {report['config']['normals']['method']}; denoise {'on' if report['denoised'] else 'off'} "
+          f"({report['config']['denoise']['mode']}; thickness {report['noise_estimate']['thickness_per_diagonal']:.5f} of the "
+          f"diagonal); orientation {o['method']}{vp}; Poisson depth {report['config']['poisson']['depth']}.", "",
+          f"Support (no ground truth needed): invented area **{100 * sup['invented_area']:.2f}%** of the mesh (farther than "
+          f"5 spacings from every point), data coverage **{100 * sup['data_coverage']:.2f}%** of the points (within 3 spacings "
+          f"of the mesh); the support trim removed {100 * sup['support_trimmed_area']:.2f}% of the Poisson mesh's area.", ""]
+    d = report["distance"]
+    if d is not None:
+        md += [f"Distances in units of the GT bounding-box diagonal ({d['mode']}).", "",
+               "| direction | RMSE | mean | p95 | max |", "|---|---|---|---|---|"]
+        for key, name in (("gt_to_rec", "truth -> reconstruction"), ("rec_to_gt", "reconstruction -> truth")):
+            s = d[key]
+            md.append(f"| {name} | {s['rmse']:.5f} | {s['mean']:.5f} | {s['p95']:.5f} | {s['max']:.5f} |")
+        agree = report["orientation_agreement_with_gt"]
+        md += ["", f"Symmetric RMSE **{d['rmse']:.5f}**, Hausdorff {d['hausdorff']:.4f}, coverage {d['coverage']:.3f}; "
+               f"orientation agrees with GT on {'n/a' if agree is None else f'{100 * agree:.2f}%'} of points.", ""]
+    times = ", ".join(f"{k} {v:.1f} s" for k, v in report["stage_seconds"].items())
+    md += [f"{report['mesh']['faces']} faces; {report['wall_seconds']:.1f} s in all ({times}).", "",
+           "![reconstruction](render.png)", ""]
+    return md
+
+
+def write_outputs(run: Path, rec: Reconstruction, report: dict, args) -> None:
+    """Mesh, oriented cloud, report and picture, in the input's coordinates; written beside ``run`` first
+    and moved in only once every file is complete."""
+    import os
+    import shutil
+    import tempfile
+
+    names = ("mesh.ply", "points_with_normals.ply", "report.json", "report.md", "render.png")
+    inp = Path(args.shape).resolve() if Path(args.shape).exists() else None
+    if inp is not None and inp in [(run / n).resolve() for n in names]:
+        raise ValueError(f"--out: the outputs would overwrite the input {inp}; choose another directory")
+    run.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{run.name}-", dir=run.parent))
+    try:
+        write_ply(tmp / names[0], rec.mesh.vertices, faces=rec.mesh.faces, colors=rec.mesh_colors)
+        write_ply(tmp / names[1], rec.points, normals=rec.normals, colors=rec.colors)
+        (tmp / names[2]).write_text(json.dumps(report, indent=1))
+        (tmp / names[3]).write_text("\n".join(report_markdown(report)))
+        d = report["distance"]
+        if rec.per_vertex is not None:
+            values, label = rec.per_vertex, "distance to the truth / diagonal"
+            title = f"{report['shape']}: distance to the truth (RMSE {d['rmse']:.4f} of the diagonal)"
+            vmax = None
+        else:
+            values, label = rec.support.mesh_to_data, "distance to the nearest scanned point (spacings)"
+            title = (f"{report['shape']}: mesh to scan (invented area {100 * report['support']['invented_area']:.2f}%, "
+                     f"coverage {100 * report['support']['data_coverage']:.1f}%)")
+            vmax = 5.0
+        render_mesh(rec.mesh.vertices, rec.mesh.faces, values, tmp / names[4], title=title, label=label, vmax=vmax)
+        run.mkdir(parents=True, exist_ok=True)
+        for n in names:
+            os.replace(tmp / n, run / n)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 @cli_main
@@ -233,13 +323,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--orient", default=None, help="exterior, mst or gt")
     ap.add_argument("--depth", type=int, default=None, help="Poisson octree depth (1-14)")
     ap.add_argument("--trim", type=float, default=None, help="density quantile of trimmed vertices")
+    ap.add_argument("--viewpoint", nargs="+", default=None, metavar="X",
+                    help="sensor position x y z (input coordinates): normals are turned toward it")
     args = ap.parse_args(argv)
     report = run_reconstruct(args)
     d = report["distance"]
-    agree = report["orientation_agreement_with_gt"]
-    print(f"{report['shape']}: RMSE {d['rmse']:.5f} (truth->mesh {d['gt_to_rec']['rmse']:.5f}, mesh->truth "
-          f"{d['rec_to_gt']['rmse']:.5f}) of the diagonal, coverage {d['coverage']:.3f}, orientation agreement "
-          f"{'n/a' if agree is None else f'{100 * agree:.2f}%'}; wrote {report['output_dir']}")
+    sup = report["support"]
+    line = (f"{report['shape']}: invented area {100 * sup['invented_area']:.2f}%, data coverage "
+            f"{100 * sup['data_coverage']:.2f}%")
+    if d is not None:
+        agree = report["orientation_agreement_with_gt"]
+        line += (f"; RMSE {d['rmse']:.5f} (truth->mesh {d['gt_to_rec']['rmse']:.5f}, mesh->truth "
+                 f"{d['rec_to_gt']['rmse']:.5f}) of the diagonal, coverage {d['coverage']:.3f}, orientation agreement "
+                 f"{'n/a' if agree is None else f'{100 * agree:.2f}%'}")
+    print(f"{line}; wrote {report['output_dir']}")
     return 0
 
 

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from adafit.constants import NOISE_LEVELS
-from adafit.data.benchmark import Benchmark, sample_surface, uniform_noise
+from adafit.data.benchmark import SPLITS, Benchmark, sample_surface, uniform_noise
 from adafit.data.download import PCPNET_URL
-from adafit.data.io import MESH_SUFFIXES, read_cloud, read_mesh
+from adafit.data.io import MESH_SUFFIXES, read_mesh, read_scan
 from adafit.data.pcpnet import load_pcpnet, pcpnet_names
 
 #: PCPNet shapes the paper reconstructs; named without their ``100k`` suffix on the command line.
@@ -21,10 +21,13 @@ PCPNET_ALIASES = {"netsuke": "netsuke100k", "liberty": "Liberty100k", "column": 
 class Source:
     """A cloud to process and the truth to score it against.
 
-    points : (n, 3) the clean input cloud (before ``--noise``)
+    points : (n, 3) the input cloud as read (before ``--noise``; a scan's NaN rows and duplicates kept)
     normals : (n, 3) GT normals or None
     mesh : GT surface as (vertices, faces) or None
     reference : (r, 3) reference points of the true surface when there is no mesh, or None
+    colors : (n, 3) uint8 colours of the points, or None
+    viewpoint : (3,) sensor position, or None when unknown
+    viewpoint_from : where the viewpoint came from (``file``, ``--viewpoint``, ``scan``), or None
     """
 
     name: str
@@ -33,10 +36,38 @@ class Source:
     normals: np.ndarray | None = None
     mesh: tuple | None = None
     reference: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    viewpoint: np.ndarray | None = None
+    viewpoint_from: str | None = None
 
     @property
     def diagonal(self) -> float:
-        return float(np.linalg.norm(self.points.max(0) - self.points.min(0)))
+        """Bounding-box diagonal of the finite points."""
+        p = self.points[np.isfinite(self.points).all(axis=1)]
+        return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) else 0.0
+
+    @property
+    def has_truth(self) -> bool:
+        return self.mesh is not None or self.reference is not None
+
+    def translated(self, offset) -> "Source":
+        """The same source with every coordinate (points, truth, viewpoint) moved by ``offset`` (3,)."""
+        off = np.asarray(offset, dtype=np.float64)
+        mesh = None if self.mesh is None else (np.asarray(self.mesh[0], dtype=np.float64) + off, self.mesh[1])
+        return replace(self, points=self.points + off, mesh=mesh,
+                       reference=None if self.reference is None else self.reference + off,
+                       viewpoint=None if self.viewpoint is None else self.viewpoint + off)
+
+    def with_viewpoint(self, viewpoint) -> "Source":
+        """A copy whose sensor position is ``viewpoint``: three finite numbers (``--viewpoint x y z``)."""
+        vals = list(viewpoint)
+        try:
+            vp = np.array([float(v) for v in vals], dtype=np.float64)
+        except (TypeError, ValueError):
+            vp = None
+        if vp is None or vp.shape != (3,) or not np.isfinite(vp).all():
+            raise ValueError(f"--viewpoint: expected three finite numbers x y z, got {' '.join(map(str, vals)) or 'nothing'}")
+        return replace(self, viewpoint=vp, viewpoint_from="--viewpoint")
 
 
 def available_shapes() -> list[str]:
@@ -45,11 +76,15 @@ def available_shapes() -> list[str]:
     present = pcpnet_names()
     aliases = [a for a, target in PCPNET_ALIASES.items() if target in present]
     others = [n for n in present if n not in PCPNET_ALIASES.values()]
-    return bench.names("train") + bench.names("test") + aliases + others
+    return [n for sp in SPLITS for n in bench.names(sp)] + aliases + others
 
 
-def resolve_shape(spec: str, *, n_points: int = 100_000, seed: int = 0) -> Source:
-    """A :class:`Source` for a benchmark name, a PCPNet name (``netsuke``, ``Liberty100k``) or a file path."""
+def resolve_shape(spec: str, *, n_points: int = 100_000, seed: int = 0, truth_from_file: bool = False) -> Source:
+    """A :class:`Source` for a benchmark name, a PCPNet name (``netsuke``, ``Liberty100k``) or a file path.
+
+    A point file has no truth, unless ``truth_from_file`` (synthetic noise is to be added: the file's
+    own points are then the truth).
+    """
     path = Path(spec)
     if path.suffix and (path.exists() or "/" in spec):
         if not path.is_file():
@@ -59,10 +94,14 @@ def resolve_shape(spec: str, *, n_points: int = 100_000, seed: int = 0) -> Sourc
             v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
             pts, nrm, _ = sample_surface(v, f, n_points, np.random.default_rng(seed))
             return Source(path.stem, "mesh file", pts, nrm, mesh=(v, f))
-        pts, nrm = read_cloud(path)
-        return Source(path.stem, "point file", pts, nrm, reference=pts)
+        scan = read_scan(path)
+        ref = None
+        if truth_from_file:
+            ref = scan.points[np.isfinite(scan.points).all(axis=1)]
+        return Source(path.stem, "point file", scan.points, scan.normals, reference=ref, colors=scan.colors,
+                      viewpoint=scan.viewpoint, viewpoint_from=None if scan.viewpoint is None else "file")
     bench = Benchmark()
-    if spec in bench.names("train") + bench.names("test"):
+    if spec in [n for sp in SPLITS for n in bench.names(sp)]:
         s = bench.load(spec, "none")
         m = bench.mesh(spec)
         return Source(spec, "benchmark mesh", s.points, s.normals, mesh=(np.asarray(m.vertices), np.asarray(m.faces)))
@@ -107,4 +146,11 @@ def noise_width(noise: str | float | None) -> float:
 def noisy_points(points: np.ndarray, noise, seed: int) -> np.ndarray:
     """The benchmark's noise on a cloud (uniform per coordinate, ``noise`` x the longest side wide)."""
     w = noise_width(noise)
-    return points if w == 0 else uniform_noise(points, w, np.random.default_rng(seed))
+    if w == 0:
+        return points
+    finite = np.isfinite(points).all(axis=1)
+    if finite.all():
+        return uniform_noise(points, w, np.random.default_rng(seed))
+    out = points.copy()  # a scan's NaN rows stay NaN (the cleaning stage drops them)
+    out[finite] = uniform_noise(points[finite], w, np.random.default_rng(seed))
+    return out

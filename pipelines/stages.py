@@ -6,15 +6,17 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from adafit.geometry.cleaning import CleanedCloud, clean_cloud
 from adafit.geometry.denoise import feature_safe_update, normal_guided_update
 from adafit.geometry.noise import NoiseEstimate, estimate_noise
 from adafit.geometry.orientation import ORIENTATION_VERSION, orient_normals
 from adafit.geometry.poisson import PoissonMesh, poisson_reconstruct
+from adafit.geometry.support import Support, mesh_support, trim_unsupported
+from adafit.geometry.surface_distance import SurfaceDistance, mesh_distance, point_to_mesh, points_distance
 from adafit.geometry.validate import as_normals, as_points
 from adafit.normals import estimate_normals
-from evaluation.surface import SurfaceDistance, mesh_distance, point_to_mesh, points_distance
 from pipelines.cache import StageCache, fingerprint
-from pipelines.config import DenoiseConfig, EvalConfig, NormalsConfig, OrientConfig, PoissonConfig
+from pipelines.config import CleanConfig, DenoiseConfig, EvalConfig, NormalsConfig, OrientConfig, PoissonConfig
 from pipelines.source import Source
 
 Progress = Callable[[int], None] | None
@@ -28,6 +30,37 @@ def _model_id(method: str) -> str:
     if method in CLASSICAL or method == "gt":
         return method
     return checkpoint_digest(method)[:16]
+
+
+def local_origin(points: np.ndarray) -> np.ndarray:
+    """The origin of the frame the pipelines compute in: the bounding-box centre of the finite rows (3,)
+    float64 (coordinates far from the origin, e.g. UTM metres, would lose their precision in float32)."""
+    p = np.asarray(points, dtype=np.float64)
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) == 0:
+        raise ValueError(f"input cloud: expected finite coordinates, got none in {len(points)} rows")
+    return 0.5 * (p.min(0) + p.max(0))
+
+
+def stage_clean(cache: StageCache, points: np.ndarray, cfg: CleanConfig) -> CleanedCloud:
+    """The cleaning stage (:func:`adafit.geometry.cleaning.clean_cloud`); off: only checked."""
+    if not cfg.enabled:
+        pts = check_cloud(points)
+        from adafit.geometry.support import point_spacing
+
+        return CleanedCloud(pts, np.arange(len(pts)), {}, point_spacing(pts), 0.0)
+    key = fingerprint(points, "clean-v1", cfg.merge_tolerance, cfg.outlier_ratio, cfg.outlier_k, cfg.max_points)
+
+    def run():
+        c = clean_cloud(points, merge_tolerance=cfg.merge_tolerance, outlier_ratio=cfg.outlier_ratio,
+                        outlier_k=cfg.outlier_k, max_points=cfg.max_points)
+        return {"index": c.index, "removed": np.array([c.removed[k] for k in sorted(c.removed)]),
+                "steps": np.array(sorted(c.removed)), "spacing": np.array(c.spacing), "voxel": np.array(c.voxel)}
+
+    out = cache.get("clean", key, run)
+    removed = {str(k): int(v) for k, v in zip(out["steps"], out["removed"])}
+    idx = out["index"]
+    return CleanedCloud(np.asarray(points, dtype=np.float64)[idx], idx, removed, float(out["spacing"]), float(out["voxel"]))
 
 
 def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, gt: np.ndarray | None = None,
@@ -81,13 +114,23 @@ def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray, nc
     return p, n
 
 
+def orientation_method(cfg: OrientConfig, viewpoint: np.ndarray | None) -> str:
+    """The orientation the stage uses: ``viewpoint`` where a sensor position is known and wanted, else ``cfg.method``."""
+    return "viewpoint" if viewpoint is not None and cfg.use_viewpoint and cfg.method != "gt" else cfg.method
+
+
 def stage_orient(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg: OrientConfig, *,
-                 gt: np.ndarray | None = None) -> np.ndarray:
-    """Consistently oriented normals (``gt``: flipped to agree with the GT normals of the same points)."""
+                 gt: np.ndarray | None = None, viewpoint: np.ndarray | None = None) -> np.ndarray:
+    """Consistently oriented normals (``gt``: flipped to agree with the GT normals of the same points;
+    toward ``viewpoint`` (3,) where it is given and ``cfg.use_viewpoint``)."""
     if cfg.method == "gt":
         if gt is None:
             raise ValueError("--orient gt: this shape has no ground-truth normals")
         return orient_normals(points, normals, method="reference", reference=gt).normals
+    if orientation_method(cfg, viewpoint) == "viewpoint":
+        key = fingerprint(points, normals, ORIENTATION_VERSION, "viewpoint", np.asarray(viewpoint, dtype=np.float64), cfg.k)
+        return cache.get("orient", key, lambda: {"n": orient_normals(
+            points, normals, method="viewpoint", viewpoint=viewpoint, k=cfg.k).normals})["n"]
     key = fingerprint(points, normals, ORIENTATION_VERSION, cfg.method, cfg.k, list(cfg.voxel_factors),
                       list(cfg.voxel_weights), cfg.min_vote_consistency, cfg.min_grid_agreement,
                       list(cfg.probe_steps))
@@ -97,11 +140,21 @@ def stage_orient(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg
         min_grid_agreement=cfg.min_grid_agreement, probe_steps=tuple(cfg.probe_steps)).normals})["n"]
 
 
+class TrimmedMesh(NamedTuple):
+    """The Poisson stage's result: ``mesh`` after both trims, and the share of the density-trimmed
+    mesh's area the support trim removed."""
+
+    mesh: PoissonMesh
+    support_trimmed_area: float
+
+
 def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg: PoissonConfig, *,
-                  noisy: bool = False) -> PoissonMesh:
-    """Screened Poisson, trimmed by ``cfg.noisy_trim_quantile`` on noisy clouds, else by ``cfg.trim_quantile``."""
+                  noisy: bool = False, data: np.ndarray | None = None, spacing: float | None = None) -> TrimmedMesh:
+    """Screened Poisson, trimmed by ``cfg.noisy_trim_quantile`` on noisy clouds, else by ``cfg.trim_quantile``,
+    then by support: vertices farther than ``cfg.support_trim`` spacings from ``data`` (default ``points``)."""
     trim = cfg.noisy_trim_quantile if noisy else cfg.trim_quantile
-    key = fingerprint(points, normals, cfg.depth, cfg.scale, cfg.point_weight, trim)
+    data = points if data is None else data
+    key = fingerprint(points, normals, "poisson-v2", cfg.depth, cfg.scale, cfg.point_weight, trim)
 
     def run():
         m = poisson_reconstruct(points, normals, depth=cfg.depth, scale=cfg.scale, point_weight=cfg.point_weight,
@@ -109,11 +162,25 @@ def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cf
         return {"v": m.vertices, "f": m.faces, "d": m.densities}
 
     out = cache.get("poisson", key, run)
-    return PoissonMesh(out["v"], out["f"], out["d"])
+    if cfg.support_trim <= 0:
+        return TrimmedMesh(PoissonMesh(out["v"], out["f"], out["d"]), 0.0)
+    t = trim_unsupported(out["v"], out["f"], data, factor=cfg.support_trim, spacing=spacing)
+    if len(t.faces) == 0:
+        raise ValueError("poisson reconstruction: no face of the mesh lies within "
+                         f"{cfg.support_trim} spacings of the data (poisson.support_trim); inconsistent normals?")
+    return TrimmedMesh(PoissonMesh(t.vertices, t.faces, out["d"][t.kept_vertices]), t.removed_area_share)
 
 
-def stage_evaluate(mesh: PoissonMesh, source: Source, cfg: EvalConfig) -> tuple[SurfaceDistance, np.ndarray]:
-    """Surface distances to the truth and the per-vertex distance (for the picture), / GT diagonal."""
+def stage_support(mesh: PoissonMesh, data: np.ndarray, spacing: float, samples: int) -> Support:
+    """The no-ground-truth figures of the mesh against the data it was made from (:func:`mesh_support`)."""
+    return mesh_support(mesh.vertices, mesh.faces, data, spacing=spacing, samples=samples)
+
+
+def stage_evaluate(mesh: PoissonMesh, source: Source, cfg: EvalConfig) -> tuple[SurfaceDistance | None, np.ndarray | None]:
+    """Surface distances to the truth and the per-vertex distance (for the picture), / GT diagonal;
+    (None, None) for a source without truth."""
+    if not source.has_truth:
+        return None, None
     if source.mesh is not None:
         gv, gf = source.mesh
         dist = mesh_distance(mesh.vertices, mesh.faces, gv, gf, n_samples=cfg.samples, coverage_tol=cfg.coverage_tol)

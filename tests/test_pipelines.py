@@ -139,7 +139,7 @@ def test_pipeline_config_override_and_bad_mode():
 
 def test_denoise_never_overwrites_its_input(tmp_path, capsys):
     pts, _ = fibonacci_sphere(3000, radius=1.0, rng=np.random.default_rng(0))
-    inp = tmp_path / "denoised_lu_pca.ply"
+    inp = tmp_path / "denoised.ply"
     write_cloud(inp, pts)
     before = inp.read_bytes()
     rc = denoise_main(["--shape", str(inp), "--noise", "0.02", "--methods", "lu:pca", "--k", "16", "--out", str(tmp_path),

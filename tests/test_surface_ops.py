@@ -7,7 +7,7 @@ import trimesh
 from adafit.geometry.denoise import normal_guided_update
 from adafit.geometry.orientation import orient_normals
 from adafit.geometry.poisson import poisson_reconstruct
-from evaluation.surface import mesh_distance, point_to_mesh, points_distance
+from adafit.geometry.surface_distance import mesh_distance, point_to_mesh, points_distance
 from tests.conftest import fibonacci_sphere
 
 

@@ -1,5 +1,5 @@
 """The PCPNet-protocol mesh benchmark: clouds with exact ground truth sampled from the meshes
-under ``<data root>/meshes/{train,test}``.
+under ``<data root>/meshes/{train,test,extra_train,val}``.
 
 For every mesh, deterministically from ``seed`` and the mesh's name:
 
@@ -49,10 +49,16 @@ from adafit.constants import TABLE_COLUMNS
 from adafit.data.io import atomic_path, read_mesh
 from adafit.data.root import PROJECT_ROOT, cache_root, data_root
 from adafit.data.shape import Shape
+from adafit.geometry.surface_distance import sample_surface
 
 log = logging.getLogger(__name__)
 
-SPLITS = ("train", "test")
+#: Mesh folders under ``<data root>/meshes``: ``train``/``test`` (the PCPNet-protocol split),
+#: ``extra_train`` (more training shapes from other collections) and ``val`` (model selection only,
+#: never trained on).
+SPLITS = ("train", "test", "extra_train", "val")
+#: Splits a data root may lack (then they have no shapes).
+OPTIONAL_SPLITS = ("extra_train", "val")
 VARIANTS = TABLE_COLUMNS
 NOISE_VARIANTS = ("none", "low", "med", "high")
 
@@ -97,6 +103,8 @@ def mesh_files(split: str, root: Path | None = None) -> dict[str, Path]:
     if split not in SPLITS:
         raise ValueError(f"benchmark split: expected one of {SPLITS}, got {split!r}")
     d = (root or data_root()) / "meshes" / split
+    if not d.is_dir() and split in OPTIONAL_SPLITS:
+        return {}
     if not d.is_dir():
         raise ValueError(f"benchmark: expected a directory of meshes at {d}, got none")
     return {p.stem: p for p in sorted(d.iterdir()) if p.is_file() and not p.name.startswith(".")}
@@ -118,28 +126,6 @@ def normalise_mesh(mesh):
     m.apply_translation(-(lo + hi) / 2)
     m.apply_scale(1.0 / float(np.linalg.norm(hi - lo)))
     return m
-
-
-def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator):
-    """Area-uniform samples of a triangle mesh with their exact face normals.
-
-    vertices : (v, 3); faces : (f, 3) int. Returns points (n, 3), normals (n, 3), face index (n,).
-    """
-    tri = vertices[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area2 = np.linalg.norm(cross, axis=1)
-    ok = area2 > 0
-    if not ok.any():
-        raise ValueError("sample_surface: expected triangles with positive area, got none")
-    p = np.where(ok, area2, 0) / area2[ok].sum()
-    face = rng.choice(len(faces), size=n, p=p)
-    u, v = rng.random(n), rng.random(n)
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    t = tri[face]
-    pts = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
-    nrm = cross[face] / area2[face, None]
-    return pts, nrm, face
 
 
 def uniform_noise(points: np.ndarray, width: float, rng: np.random.Generator) -> np.ndarray:
@@ -179,7 +165,7 @@ class Benchmark:
             if name in mesh_files(split, self.root):
                 return split
         raise ValueError(
-            f"benchmark shape: expected one of {', '.join(self.names('train') + self.names('test'))}, got {name!r}"
+            f"benchmark shape: expected one of {', '.join(n for sp in SPLITS for n in self.names(sp))}, got {name!r}"
         )
 
     def _shape_dir(self, name: str) -> Path:
@@ -254,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     ap = argparse.ArgumentParser(prog="python -m adafit.data.benchmark", description="Generate the mesh benchmark (cached).")
-    ap.add_argument("--split", choices=("train", "test", "all"), default="all")
+    ap.add_argument("--split", choices=(*SPLITS, "all"), default="all")
     ap.add_argument("--report", type=Path, default=None, help="write a Markdown summary (per-shape facts and timing)")
     args = ap.parse_args(argv)
     bench = Benchmark()

@@ -8,6 +8,7 @@ import contextlib
 import os
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -98,23 +99,45 @@ def write_pidx(path, idx: np.ndarray) -> None:
     _write_table(path, np.asarray(idx, dtype=np.int64).reshape(-1, 1), "%d")
 
 
-def read_cloud(path) -> tuple[np.ndarray, np.ndarray | None]:
-    """Points and, where the file carries them, normals, from ``.xyz`` (with a sibling
-    ``.normals``), ``.ply``/``.pcd``/``.pts`` (Open3D), ``.npy`` or a mesh file (its vertices).
+class Scan(NamedTuple):
+    """A cloud file as read, before cleaning.
 
-    Returns (n, 3) float64 points and (n, 3) normals or None.
+    points : (n, 3) float64, every row (non-finite rows kept: cleaning drops them)
+    normals : (n, 3) float64 or None; colors : (n, 3) uint8 or None
+    viewpoint : (3,) sensor position the file gives, where it is meaningful (an organised PCD cloud, or a
+        PCD VIEWPOINT other than PCL's default), else None
     """
+
+    points: np.ndarray
+    normals: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    viewpoint: np.ndarray | None = None
+
+
+def read_scan(path) -> Scan:
+    """Points, and where the file carries them normals, colours and the sensor position, from
+    ``.pcd`` (:func:`adafit.data.pcd.read_pcd`), ``.ply``/``.pts`` (Open3D), ``.xyz`` (with a sibling
+    ``.normals``), ``.npy`` or a mesh file (its vertices). NaN rows are kept."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: expected an existing point-cloud file, got no such file")
     suffix = path.suffix.lower()
+    if suffix == ".pcd":
+        from adafit.data.pcd import read_pcd
+
+        c = read_pcd(path)
+        if len(c.points) == 0:
+            raise ValueError(f"{path}: expected points, got an empty cloud (POINTS 0)")
+        h = c.header
+        vp = np.asarray(h.viewpoint[:3], dtype=np.float64) if h.organised or not h.has_default_viewpoint else None
+        return Scan(c.points, c.normals, c.colors, vp)
     if suffix == ".xyz":
         pts = read_xyz(path)
         nfile = path.with_suffix(".normals")
         nrm = read_normals(nfile) if nfile.is_file() else None
         if nrm is not None and len(nrm) != len(pts):
             raise ValueError(f"{nfile}: expected {len(pts)} normals (one per point of {path.name}), got {len(nrm)}")
-        return pts, nrm
+        return Scan(pts, nrm)
     if suffix == ".npy":
         try:
             arr = np.load(path, allow_pickle=False)
@@ -122,22 +145,29 @@ def read_cloud(path) -> tuple[np.ndarray, np.ndarray | None]:
             raise ValueError(f"{path}: expected a numeric .npy array, could not read it ({exc})") from None
         if arr.ndim != 2 or arr.shape[1] not in (3, 6):
             raise ValueError(f"{path}: expected an (N, 3) or (N, 6) array, got shape {arr.shape}")
-        return arr[:, :3].astype(np.float64), (arr[:, 3:].astype(np.float64) if arr.shape[1] == 6 else None)
-    if suffix in (".ply", ".pcd", ".pts"):
+        return Scan(arr[:, :3].astype(np.float64), arr[:, 3:].astype(np.float64) if arr.shape[1] == 6 else None)
+    if suffix in (".ply", ".pts"):
         import open3d as o3d
 
-        pcd = o3d.io.read_point_cloud(str(path))
+        pcd = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
         if len(pcd.points) == 0:
             if suffix == ".ply":
                 mesh = read_mesh(path)
-                return np.asarray(mesh.vertices, dtype=np.float64), None
+                return Scan(np.asarray(mesh.vertices, dtype=np.float64))
             raise ValueError(f"{path}: expected points, got none (empty or malformed file)")
         nrm = np.asarray(pcd.normals, dtype=np.float64) if pcd.has_normals() else None
-        return np.asarray(pcd.points, dtype=np.float64), nrm
+        col = np.round(np.asarray(pcd.colors) * 255).astype(np.uint8) if pcd.has_colors() else None
+        return Scan(np.asarray(pcd.points, dtype=np.float64), nrm, col)
     if suffix in MESH_SUFFIXES:
         mesh = read_mesh(path)
-        return np.asarray(mesh.vertices, dtype=np.float64), None
+        return Scan(np.asarray(mesh.vertices, dtype=np.float64))
     raise ValueError(f"{path}: expected a cloud file ({', '.join(CLOUD_SUFFIXES)}) or a mesh, got suffix {suffix!r}")
+
+
+def read_cloud(path) -> tuple[np.ndarray, np.ndarray | None]:
+    """Points (n, 3) float64 and normals (n, 3) or None of a cloud file (:func:`read_scan`)."""
+    scan = read_scan(path)
+    return scan.points, scan.normals
 
 
 def read_mesh(path):
@@ -158,8 +188,45 @@ def read_mesh(path):
     return mesh
 
 
-def write_cloud(path, points: np.ndarray, normals: np.ndarray | None = None) -> None:
-    """Write points (and normals) as PLY/PCD (Open3D) or PCPNet ``.xyz`` (+ ``.normals``), atomically."""
+def write_ply(path, points: np.ndarray, *, normals: np.ndarray | None = None, colors: np.ndarray | None = None,
+              faces: np.ndarray | None = None) -> None:
+    """Binary PLY with float64 vertices (coordinates far from the origin keep their precision), float32
+    normals, uint8 colours and triangle faces where given; atomic."""
+    v = np.ascontiguousarray(points, dtype="<f8").reshape(-1, 3)
+    n = len(v)
+    cols = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    if normals is not None:
+        cols += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
+    if colors is not None:
+        cols += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    rec = np.empty(n, dtype=cols)
+    rec["x"], rec["y"], rec["z"] = v[:, 0], v[:, 1], v[:, 2]
+    if normals is not None:
+        nr = np.asarray(normals, dtype=np.float32).reshape(n, 3)
+        rec["nx"], rec["ny"], rec["nz"] = nr[:, 0], nr[:, 1], nr[:, 2]
+    if colors is not None:
+        c = np.asarray(colors, dtype=np.uint8).reshape(n, 3)
+        rec["red"], rec["green"], rec["blue"] = c[:, 0], c[:, 1], c[:, 2]
+    names = {"<f8": "double", "<f4": "float", "u1": "uchar"}
+    head = ["ply", "format binary_little_endian 1.0", f"element vertex {n}"]
+    head += [f"property {names[t]} {c}" for c, t in cols]
+    if faces is not None:
+        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        head += [f"element face {len(f)}", "property list uchar int vertex_indices"]
+    head.append("end_header")
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(("\n".join(head) + "\n").encode("ascii"))
+            fh.write(rec.tobytes())
+            if faces is not None:
+                frec = np.empty(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+                frec["n"], frec["i"] = 3, f
+                fh.write(frec.tobytes())
+
+
+def write_cloud(path, points: np.ndarray, normals: np.ndarray | None = None, colors: np.ndarray | None = None) -> None:
+    """Write points (and normals, colours) as PLY (float64, :func:`write_ply`), PCD (Open3D) or PCPNet
+    ``.xyz`` (+ ``.normals``), atomically."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".xyz":
@@ -167,13 +234,18 @@ def write_cloud(path, points: np.ndarray, normals: np.ndarray | None = None) -> 
         if normals is not None:
             write_normals(path.with_suffix(".normals"), normals)
         return
-    if suffix not in (".ply", ".pcd"):
+    if suffix == ".ply":
+        write_ply(path, points, normals=normals, colors=colors)
+        return
+    if suffix != ".pcd":
         raise ValueError(f"{path}: expected a .ply, .pcd or .xyz output path, got suffix {suffix!r}")
     import open3d as o3d
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
     if normals is not None:
         pcd.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
+    if colors is not None:
+        pcd.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64) / 255.0)
     with atomic_path(path) as tmp:
         if not o3d.io.write_point_cloud(str(tmp), pcd):
             raise ValueError(f"{path}: Open3D could not write the cloud")

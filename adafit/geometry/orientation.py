@@ -6,7 +6,9 @@ carries that to the points where the test is ambiguous (thin parts, open boundar
 neighbours consistent. Works per connected component, on noisy clouds and on open surfaces
 (where the flood fill leaks inside and propagation does more of the work).
 ``mst``: the classic minimum-spanning-tree propagation (Hoppe 1992), each component then signed
-by its outward flux. ``reference``: flip to agree with given normals (the papers' protocol with GT).
+by its outward flux. ``viewpoint``: toward a known sensor position (a scan's own), the sign of points
+seen at grazing angles settled by their neighbours. ``reference``: flip to agree with given normals
+(the papers' protocol with GT).
 """
 
 from __future__ import annotations
@@ -202,15 +204,41 @@ MIN_VOTE_CONSISTENCY = 0.85
 MIN_GRID_AGREEMENT = 0.65
 
 
+def orient_to_viewpoint(points: np.ndarray, normals: np.ndarray, viewpoint, *, k: int = 10, iterations: int = 50,
+                        vote_weight: float = 1.0) -> Orientation:
+    """Normals (n, 3) of points (n, 3) turned toward the sensor at ``viewpoint`` (3,) or (n, 3) (one per point).
+
+    Each point votes with the cosine between its normal and its line of sight; the votes and the
+    kNN graph's agreement are combined as in the exterior method (iterated conditional modes), so a
+    point seen edge-on, whose cosine is near zero, takes the sign of its neighbours.
+    confidence : |cosine| of each point.
+    """
+    vp = np.asarray(viewpoint, dtype=np.float64)
+    if vp.shape not in ((3,), points.shape) or not np.isfinite(vp).all():
+        raise ValueError(f"orient_normals: expected a finite viewpoint of shape (3,) or {points.shape}, got shape {vp.shape}")
+    sight = vp - points
+    dist = np.linalg.norm(sight, axis=1)
+    if (dist == 0).any():
+        raise ValueError(f"orient_normals: expected a viewpoint off the cloud, got one on {int((dist == 0).sum())} point(s)")
+    cos = (normals * sight).sum(1) / dist
+    n = len(points)
+    if n < 2:
+        return Orientation(normals * np.where(cos < 0, -1.0, 1.0)[:, None], np.abs(cos))
+    i, j = knn_graph(points, min(k, n - 1))
+    s = _propagate(n, normals, i, j, np.where(cos < 0, -1.0, 1.0), cos, k, iterations, vote_weight)
+    return Orientation(normals * s[:, None], np.abs(cos))
+
+
 def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "exterior", reference: np.ndarray | None = None,
-                   k: int = 10, iterations: int = 50, vote_weight: float = 1.0,
+                   viewpoint=None, k: int = 10, iterations: int = 50, vote_weight: float = 1.0,
                    voxel_factors: tuple = EXTERIOR_VOXEL_FACTORS, voxel_weights: tuple = EXTERIOR_VOXEL_WEIGHTS,
                    min_vote_consistency: float = MIN_VOTE_CONSISTENCY,
                    min_grid_agreement: float = MIN_GRID_AGREEMENT,
                    probe_steps: tuple = EXTERIOR_PROBE_STEPS) -> Orientation:
     """Outward-consistent normals for an (n, 3) cloud with (n, 3) unoriented unit normals.
 
-    method : ``exterior`` (default), ``mst`` or ``reference`` (needs ``reference`` (n, 3)).
+    method : ``exterior`` (default), ``mst``, ``viewpoint`` (needs ``viewpoint``, (3,) or (n, 3);
+        :func:`orient_to_viewpoint`) or ``reference`` (needs ``reference`` (n, 3)).
     voxel_factors, voxel_weights : voxel sizes of the exterior test in mean 8-NN spacings, finest
         first, and the weight of each one's vote; a finer grid sees thinner walls, a coarser one
         closes gaps of sparse or noisy sampling.
@@ -230,8 +258,12 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "ex
         return Orientation(orient_to_reference(normals, reference), np.ones(len(points)))
     if method == "mst":
         return Orientation(orient_mst(points, normals, k=k), np.zeros(len(points)))
+    if method == "viewpoint":
+        if viewpoint is None:
+            raise ValueError("orient_normals: method 'viewpoint' needs a viewpoint, got none")
+        return orient_to_viewpoint(points, normals, viewpoint, k=k, iterations=iterations, vote_weight=vote_weight)
     if method != "exterior":
-        raise ValueError(f"orient_normals: expected method 'exterior', 'mst' or 'reference', got {method!r}")
+        raise ValueError(f"orient_normals: expected method 'exterior', 'mst', 'viewpoint' or 'reference', got {method!r}")
     if not 0.0 <= min_vote_consistency <= 1.0:
         raise ValueError(f"orient_normals: expected min_vote_consistency in [0, 1], got {min_vote_consistency}")
     if not 0.0 <= min_grid_agreement <= 1.0:

@@ -6,6 +6,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from adafit.geometry.support import submesh
+
 
 class PoissonMesh(NamedTuple):
     """vertices : (v, 3); faces : (f, 3) int; densities : (v,) Poisson sample densities (after trimming)."""
@@ -35,8 +37,7 @@ def poisson_reconstruct(points: np.ndarray, normals: np.ndarray, *, depth: int =
     dens = np.asarray(dens)
     if len(dens) == 0 or len(mesh.triangles) == 0:
         raise ValueError("poisson reconstruction: Open3D returned an empty mesh (too few or inconsistent normals?)")
-    if trim_quantile > 0:
-        mesh.remove_vertices_by_mask(dens < np.quantile(dens, trim_quantile))
-        dens = dens[dens >= np.quantile(dens, trim_quantile)]
-    mesh.remove_unreferenced_vertices()
-    return PoissonMesh(np.asarray(mesh.vertices), np.asarray(mesh.triangles, dtype=np.int64), dens)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.triangles, dtype=np.int64)
+    keep = dens >= np.quantile(dens, trim_quantile) if trim_quantile > 0 else np.ones(len(v), dtype=bool)
+    v, f, used = submesh(v, f, keep[f].all(axis=1))
+    return PoissonMesh(v, f, dens[used])

@@ -82,13 +82,28 @@ class TrainConfig:
     seed: int = 0
     variants: tuple = ("none", "low", "med", "high")
     """Benchmark variants of every train mesh used for training."""
+    splits: tuple = ("train",)
+    """Benchmark splits whose meshes are trained on (``train``, ``extra_train``)."""
+    val_splits: tuple = ()
+    """Benchmark splits of the validation patches (``val``: shapes from other collections, never
+    trained on). Empty: held-out patches of the training clouds."""
     val_per_cloud: int = 40
-    """Held-out validation patches per training cloud, centred on its benchmark test indices
-    (never drawn for training)."""
+    """Validation patches per validation cloud, centred on its benchmark test indices (never drawn
+    for training)."""
     max_minutes: float = 0.0
     """Stop after this wall time (minutes) at an epoch boundary; 0 for no limit."""
     threads: int = 2
     """torch CPU threads."""
+
+    def __post_init__(self) -> None:
+        self.splits, self.val_splits = tuple(self.splits), tuple(self.val_splits)
+        bad = [s for s in self.splits if s not in ("train", "extra_train")]
+        if bad or not self.splits:
+            raise ValueError(f"train.splits: expected some of ('train', 'extra_train'), got {list(self.splits)}")
+        bad = [s for s in self.val_splits if s not in ("val", "extra_train") or s in self.splits]
+        if bad:
+            raise ValueError(f"train.val_splits: expected splits that are not trained on, 'val' or 'extra_train', "
+                             f"got {list(self.val_splits)} with train.splits {list(self.splits)}")
 
 
 @dataclass

@@ -42,10 +42,11 @@ def seed_everything(seed: int) -> None:
     np.random.seed(seed)
 
 
-def training_shapes(cfg: AdaFitConfig, bench: Benchmark | None = None):
-    """The benchmark's train clouds at the configured variants."""
+def training_shapes(cfg: AdaFitConfig, bench: Benchmark | None = None, *, splits: tuple | None = None):
+    """The benchmark's clouds of ``splits`` (default ``cfg.train.splits``) at the configured variants."""
     bench = bench or Benchmark()
-    return [bench.load(n, v) for n in bench.names("train") for v in cfg.train.variants]
+    splits = cfg.train.splits if splits is None else splits
+    return [bench.load(n, v) for sp in splits for n in bench.names(sp) for v in cfg.train.variants]
 
 
 def validate(net: AdaFitNet, val: PatchBatch, variants: list[str], batch_size: int = 512) -> dict:
@@ -107,7 +108,12 @@ def train(
     shapes = training_shapes(cfg, bench)
     variants = [s.meta["variant"] for s in shapes]
     sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed)
-    val = sampler.validation(tc.val_per_cloud)
+    if tc.val_splits:
+        val_shapes = training_shapes(cfg, bench, splits=tc.val_splits)
+        val = PatchSampler(val_shapes, cfg.model.scales[0], seed=tc.seed).validation(tc.val_per_cloud)
+        variants = [s.meta["variant"] for s in val_shapes]
+    else:
+        val = sampler.validation(tc.val_per_cloud)
     n_batches = max(1, (tc.patches_per_cloud * len(shapes)) // tc.batch_size)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=tc.epochs * n_batches, eta_min=tc.lr_min)
     if resume and "scheduler" in ck:
@@ -180,7 +186,7 @@ def plot_validation(history: list[dict], path: Path, *, title: str = "") -> None
         ax.plot(epochs, [h["val_rms_deg"][key] for h in history], label=key, lw=2 if key == "all" else 1)
     ax.set_xlabel("epoch")
     ax.set_ylabel("validation RMS angle error (°)")
-    ax.set_title(f"{title}: held-out patches of the train meshes")
+    ax.set_title(f"{title}: validation patches")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()

@@ -41,20 +41,47 @@ class SurfaceDistance(NamedTuple):
     mode: str
 
 
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator):
+    """Area-uniform samples of a triangle mesh with their exact face normals.
+
+    vertices : (v, 3); faces : (f, 3) int. Returns points (n, 3), normals (n, 3), face index (n,).
+    """
+    tri = vertices[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.linalg.norm(cross, axis=1)
+    ok = area2 > 0
+    if not ok.any():
+        raise ValueError("sample_surface: expected triangles with positive area, got none")
+    p = np.where(ok, area2, 0) / area2[ok].sum()
+    face = rng.choice(len(faces), size=n, p=p)
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[face]
+    pts = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+    nrm = cross[face] / area2[face, None]
+    return pts, nrm, face
+
+
 def sample_mesh(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     """``n`` area-uniform points on a triangle mesh (v, 3), (f, 3) -> (n, 3)."""
-    from adafit.data.benchmark import sample_surface
-
     return sample_surface(np.asarray(vertices, dtype=np.float64), np.asarray(faces), n, np.random.default_rng(seed))[0]
 
 
 def point_to_mesh(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Exact unsigned distance of each of (n, 3) points to a triangle mesh: (n,)."""
+    """Exact unsigned distance of each of (n, 3) points to a triangle mesh: (n,).
+
+    Computed in a frame centred on the mesh (Open3D's scene works in float32), so coordinates far
+    from the origin keep their precision.
+    """
     import open3d as o3d
 
+    v = np.asarray(vertices, dtype=np.float64)
+    c = 0.5 * (v.min(0) + v.max(0)) if len(v) else np.zeros(3)
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, dtype=np.float32)), o3d.core.Tensor(np.asarray(faces, dtype=np.uint32)))
-    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, dtype=np.float32))).numpy().astype(np.float64)
+    scene.add_triangles(o3d.core.Tensor((v - c).astype(np.float32)), o3d.core.Tensor(np.asarray(faces, dtype=np.uint32)))
+    q = (np.asarray(points, dtype=np.float64) - c).astype(np.float32)
+    return scene.compute_distance(o3d.core.Tensor(q)).numpy().astype(np.float64)
 
 
 def _combine(d_gt, d_rec, diag, coverage_tol, mode):
