@@ -168,9 +168,12 @@ def reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: Sta
     if decision.denoise:
         with st.stage("denoise", len(data) * cfg.denoise.rounds) as prog:
             pts, normals = stage_denoise(cache, data, normals, cfg.normals, cfg.denoise, progress=prog)
-    method = orientation_method(cfg.orient, local_src.viewpoint)
+    viewpoint = local_src.viewpoint
+    if viewpoint is not None and viewpoint.ndim == 2:  # one sensor position per input row
+        viewpoint = viewpoint[clean.index]
+    method = orientation_method(cfg.orient, viewpoint)
     with st.stage("orient"):
-        oriented = stage_orient(cache, pts, normals, cfg.orient, gt=gt, viewpoint=local_src.viewpoint)
+        oriented = stage_orient(cache, pts, normals, cfg.orient, gt=gt, viewpoint=viewpoint)
     with st.stage("poisson"):
         trimmed = stage_poisson(cache, pts, oriented, cfg.poisson, noisy=decision.noisy, data=data, spacing=clean.spacing)
     mesh = trimmed.mesh
@@ -224,7 +227,7 @@ def build_report(src: Source, points: np.ndarray, width: float, seed: int, cfg: 
                  st: "Stages", cache: StageCache, t_start: float, run: Path) -> dict:
     """The JSON report of one reconstruction."""
     dist = rec.distance
-    vp = None if src.viewpoint is None else [float(v) for v in src.viewpoint]
+    vp = None if src.viewpoint is None else ("per point" if src.viewpoint.ndim == 2 else [float(v) for v in src.viewpoint])
     return {
         "shape": src.name, "kind": src.kind, "input_rows": int(len(points)), "points": int(len(rec.points)),
         "noise_width": width, "seed": seed, "config": cfg.to_dict(),

@@ -26,7 +26,7 @@ class Source:
     mesh : GT surface as (vertices, faces) or None
     reference : (r, 3) reference points of the true surface when there is no mesh, or None
     colors : (n, 3) uint8 colours of the points, or None
-    viewpoint : (3,) sensor position, or None when unknown
+    viewpoint : (3,) sensor position, (n, 3) one per point, or None when unknown
     viewpoint_from : where the viewpoint came from (``file``, ``--viewpoint``, ``scan``), or None
     """
 

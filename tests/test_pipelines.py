@@ -69,9 +69,8 @@ def test_reconstruct_bad_input(tmp_path, capsys, make, extra, msg):
     pts, _ = fibonacci_sphere(2000)
     if make == "garbage":
         path.write_text("1 2 3\nfoo bar baz\n")
-    elif make == "nan":
-        pts[5, 0] = np.nan
-        np.savetxt(path, pts)
+    elif make == "nan":  # a scan's NaN rows are cleaned away; a file of nothing else is an error
+        np.savetxt(path, np.full_like(pts, np.nan))
     elif make == "empty":
         path.write_text("")
     elif make == "normals":

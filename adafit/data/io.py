@@ -31,7 +31,8 @@ def atomic_path(path: str | os.PathLike):
             os.unlink(tmp)
 
 
-def _read_table(path: str | os.PathLike, ncols: int, dtype=np.float64, what: str = "values") -> np.ndarray:
+def _read_table(path: str | os.PathLike, ncols: int, dtype=np.float64, what: str = "values", *,
+                allow_nonfinite: bool = False) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: expected a readable file, got none")
@@ -46,14 +47,14 @@ def _read_table(path: str | os.PathLike, ncols: int, dtype=np.float64, what: str
         raise ValueError(f"{path}: expected at least one line of {what}, got an empty file")
     if arr.shape[1] != ncols:
         raise ValueError(f"{path}: expected {ncols} {what} per line, got {arr.shape[1]}")
-    if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr).all():
+    if not allow_nonfinite and np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr).all():
         raise ValueError(f"{path}: expected finite numbers, got {int((~np.isfinite(arr)).any(axis=1).sum())} bad lines")
     return arr
 
 
-def read_xyz(path) -> np.ndarray:
-    """PCPNet ``.xyz``: (n, 3) float64 points."""
-    return _read_table(path, 3, what="coordinates")
+def read_xyz(path, *, allow_nonfinite: bool = False) -> np.ndarray:
+    """PCPNet ``.xyz``: (n, 3) float64 points (NaN rows an error unless ``allow_nonfinite``)."""
+    return _read_table(path, 3, what="coordinates", allow_nonfinite=allow_nonfinite)
 
 
 def read_normals(path) -> np.ndarray:
@@ -132,7 +133,7 @@ def read_scan(path) -> Scan:
         vp = np.asarray(h.viewpoint[:3], dtype=np.float64) if h.organised or not h.has_default_viewpoint else None
         return Scan(c.points, c.normals, c.colors, vp)
     if suffix == ".xyz":
-        pts = read_xyz(path)
+        pts = read_xyz(path, allow_nonfinite=True)
         nfile = path.with_suffix(".normals")
         nrm = read_normals(nfile) if nfile.is_file() else None
         if nrm is not None and len(nrm) != len(pts):

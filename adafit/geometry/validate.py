@@ -34,7 +34,8 @@ def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarra
     bad = ~np.isfinite(arr).all(axis=1)
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"{name}: expected finite coordinates, got {int(bad.sum())} non-finite rows (first at index {first})")
+        raise ValueError(f"{name}: expected finite coordinates, got {int(bad.sum())} non-finite rows (first at index {first}); "
+                         "adafit.clean_cloud(points) drops them")
     return np.ascontiguousarray(arr)
 
 
@@ -78,5 +79,5 @@ def check_no_duplicates(points: np.ndarray, *, name: str = "points") -> None:
         n_dup = int((counts - 1).sum())
         raise ValueError(
             f"{name}: expected distinct points, got {n_dup} duplicate(s) "
-            f"(remove them first, e.g. numpy.unique(points, axis=0))"
+            f"(adafit.clean_cloud(points) merges them)"
         )

@@ -1,0 +1,151 @@
+"""The real scans of the data root, as they are, through ``pipelines.reconstruct`` with default settings:
+``python -m evaluation.real_scans``.
+
+For each scan under ``<data root>/real`` the default chain runs through the command-line entry point
+(exit status, outputs in the scan's coordinates), and, on the same cleaned cloud, the recipe a careful
+Open3D user would try: Open3D's PCA normals (k = 30) oriented toward the sensor where it is known
+(else by Open3D's tangent-plane propagation), screened Poisson depth 9, and the 5% lowest-density
+vertices dropped. Both are scored without ground truth: the invented area (mesh farther than 5
+spacings from every point) and the data coverage (points within 3 spacings of the mesh).
+Writes ``results/real_scans.{md,json}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from adafit.cli import cli_main
+from adafit.data.io import atomic_path
+from adafit.data.root import PROJECT_ROOT, data_root
+from adafit.geometry.poisson import poisson_reconstruct
+from adafit.geometry.support import mesh_support
+from evaluation.normals import machine_line
+from evaluation.reconstruction import markdown_table
+from pipelines.cache import StageCache
+from pipelines.config import PipelineConfig
+from pipelines.reconstruct import main as reconstruct_main
+from pipelines.source import resolve_shape
+from pipelines.stages import local_origin, stage_clean
+
+SCAN_SUFFIXES = (".pcd", ".ply", ".xyz", ".pts")
+
+
+def open3d_recipe(points: np.ndarray, viewpoint: np.ndarray | None, *, k: int = 30, depth: int = 9,
+                  trim: float = 0.05):
+    """Open3D's usual recipe on a clean (n, 3) cloud: PCA normals, orientation toward the sensor (or
+    tangent-plane propagation), screened Poisson, the ``trim`` lowest-density share of vertices dropped."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(k))
+    if viewpoint is not None:
+        pcd.orient_normals_towards_camera_location(np.asarray(viewpoint, dtype=np.float64))
+    else:
+        pcd.orient_normals_consistent_tangent_plane(10)
+    return poisson_reconstruct(points, np.asarray(pcd.normals), depth=depth, trim_quantile=trim)
+
+
+def evaluate_scan(path: Path, out_dir: Path, *, quiet: bool = True) -> dict:
+    """The default chain through the CLI and the Open3D recipe on one scan."""
+    t0 = time.perf_counter()
+    argv = ["--shape", str(path), "--out", str(out_dir / path.stem)] + (["--quiet"] if quiet else [])
+    rc = reconstruct_main(argv)
+    row: dict = {"scan": path.name, "exit_status": rc, "seconds": round(time.perf_counter() - t0, 1)}
+    if rc != 0:
+        return row
+    rep = json.loads((out_dir / path.stem / "report.json").read_text())
+    row.update({k: rep[k] for k in ("input_rows", "points", "cleaning", "orientation", "support", "stage_seconds",
+                                    "frame_origin")})
+    src = resolve_shape(str(path))
+    finite = src.points[np.isfinite(src.points).all(axis=1)]
+    import trimesh
+
+    mesh = trimesh.load(out_dir / path.stem / "mesh.ply", process=False)
+    lo, hi = finite.min(0), finite.max(0)
+    margin = 0.05 * float(np.linalg.norm(hi - lo))
+    row["mesh_in_scan_box"] = bool((mesh.vertices >= lo - margin).all() and (mesh.vertices <= hi + margin).all())
+    # the Open3D recipe on the same cleaned cloud (local frame, as the pipeline computes)
+    origin = local_origin(src.points)
+    clean = stage_clean(StageCache(), src.points - origin, PipelineConfig.from_yaml().clean)
+    vp = None if src.viewpoint is None else src.viewpoint - origin
+    t1 = time.perf_counter()
+    m = open3d_recipe(clean.points, vp)
+    sup = mesh_support(m.vertices, m.faces, clean.points, spacing=clean.spacing)
+    row["open3d"] = {"invented_area": sup.invented_area, "data_coverage": sup.data_coverage,
+                     "seconds": round(time.perf_counter() - t1, 1)}
+    return row
+
+
+def write_report(rows: list[dict], path: Path, seconds: float) -> None:
+    ok = [r for r in rows if r["exit_status"] == 0]
+    table = []
+    for r in rows:
+        if r["exit_status"] != 0:
+            table.append([r["scan"], f"exit {r['exit_status']}"] + [""] * 7)
+            continue
+        c = r["cleaning"]["removed"]
+        o = r["orientation"]
+        table.append([r["scan"], str(r["input_rows"]), f"{c['non_finite']} / {c['duplicates']} / {c['near_duplicates']} / "
+                      f"{c['outliers']} / {c['thinned']}", str(r["points"]),
+                      o["method"] + (f" ({o['viewpoint_from']})" if o["viewpoint_from"] else ""),
+                      f"{100 * r['support']['invented_area']:.2f}%", f"{100 * r['support']['data_coverage']:.2f}%",
+                      f"{100 * r['open3d']['invented_area']:.2f}% / {100 * r['open3d']['data_coverage']:.2f}%",
+                      f"{r['seconds']:.0f}"])
+    md = ["# Real scans, as they are, with default settings", "",
+          f"Command: `python -m evaluation.real_scans` ({seconds / 60:.1f} min). Machine: {machine_line()}.", "",
+          "Each scan of `<data root>/real` through `python -m pipelines.reconstruct --shape <scan>` (exit status, mesh "
+          "and report in `outputs/real_scans/<scan>/`, in the scan's coordinates), then Open3D's usual recipe on the same "
+          "cleaned cloud (PCA k = 30, toward the sensor where known, else tangent-plane propagation; Poisson depth 9; "
+          "5% lowest-density vertices dropped). Invented area: share of the mesh area farther than 5 spacings from every "
+          "point; data coverage: share of the (cleaned) points within 3 spacings of the mesh; spacing: median "
+          "8th-neighbour distance. Targets: invented area <= 1%, coverage >= 95%.", "",
+          *markdown_table(["scan", "rows", "removed: NaN / duplicates / near dup. / outliers / thinned", "points",
+                           "orientation", "invented area", "data coverage", "Open3D recipe: invented / coverage", "s"],
+                          table), ""]
+    if ok:
+        md += ["Seconds per stage (default chain):", ""]
+        stages = list(ok[0]["stage_seconds"])
+        md += markdown_table(["scan", *stages], [[r["scan"], *[f"{r['stage_seconds'].get(s, 0):.1f}" for s in stages]]
+                                                 for r in ok])
+        met = all(r["support"]["invented_area"] <= 0.01 and r["support"]["data_coverage"] >= 0.95 and r["mesh_in_scan_box"]
+                  for r in ok) and len(ok) == len(rows)
+        md += ["", f"All scans exit 0 with the mesh inside the scan's bounding box (5% margin), invented area <= 1% and "
+               f"coverage >= 95%: **{'yes' if met else 'no'}**.", ""]
+    with atomic_path(path.with_suffix(".md")) as tmp:
+        tmp.write_text("\n".join(md))
+    with atomic_path(path.with_suffix(".json")) as tmp:
+        tmp.write_text(json.dumps(rows, indent=1))
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m evaluation.real_scans", description=__doc__.splitlines()[0])
+    ap.add_argument("--scans", nargs="+", type=Path, default=None, help="default: every scan under <data root>/real")
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results" / "real_scans.md")
+    ap.add_argument("--meshes", type=Path, default=PROJECT_ROOT / "outputs" / "real_scans", help="where the runs go")
+    args = ap.parse_args(argv)
+    scans = args.scans or sorted(p for p in (data_root() / "real").iterdir() if p.suffix.lower() in SCAN_SUFFIXES)
+    if not scans:
+        raise ValueError(f"--scans: expected scan files, found none under {data_root() / 'real'}")
+    t0 = time.perf_counter()
+    rows = []
+    for p in scans:
+        print(f"{p.name} ...", file=sys.stderr, flush=True)
+        rows.append(evaluate_scan(p, args.meshes))
+        r = rows[-1]
+        print(f"  exit {r['exit_status']}" + ("" if r["exit_status"] else
+              f", invented {100 * r['support']['invented_area']:.2f}%, coverage {100 * r['support']['data_coverage']:.2f}%, "
+              f"{r['seconds']:.0f} s"), file=sys.stderr, flush=True)
+    write_report(rows, args.out, time.perf_counter() - t0)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
