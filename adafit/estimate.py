@@ -21,7 +21,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--method", default="adafit-lite", help="adafit-lite, adafit, pca, jet, open3d, cgal-jet, ...")
     ap.add_argument("--k", type=int, default=None, help="neighbourhood size of the classical methods")
     ap.add_argument("--device", default="auto")
-    ap.add_argument("--batch-size", type=int, default=1024)
+    ap.add_argument("--batch-size", type=int, default=None, help="patches per batch (default: per method)")
     ap.add_argument("--out", type=Path, default=None, help="output .ply/.pcd/.xyz (default: <input>_normals.ply)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)

@@ -36,7 +36,12 @@ def _cached_model(path: str, mtime: float, device: str):
     return net.fuse_batchnorm_(), cfg, extra
 
 
-def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, batch_size: int = 1024,
+#: Patches per forward pass. Small batches keep the per-point features in the CPU's caches: 100k normals
+#: took 0.56x the time at 128 as at 1024 (``results/speed.md``); the outputs do not depend on it.
+ADAFIT_BATCH = 128
+
+
+def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, batch_size: int = ADAFIT_BATCH,
                             device: str = "auto", progress=None) -> np.ndarray:
     """AdaFit normals: (n, 3) points -> (m, 3) unit normals at ``query`` (all points if None).
 
@@ -45,6 +50,8 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
     path = resolve_checkpoint(model)
     dev = resolve_device(device)
     net, cfg, _ = _cached_model(str(path), path.stat().st_mtime, str(dev))
+    if not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+        raise ValueError(f"estimate_normals: expected a positive batch_size, got {batch_size!r}")
     k = cfg.model.scales[0]
     pts = as_points(points, min_points=k)
     check_no_duplicates(pts)

@@ -37,7 +37,7 @@ def estimate_normals(
     k: int | None = None,
     query=None,
     order: int = 3,
-    batch_size: int = 2048,
+    batch_size: int | None = None,
     device: str = "auto",
     progress: Progress | None = None,
 ) -> np.ndarray:
@@ -51,7 +51,7 @@ def estimate_normals(
     k : neighbourhood size (classical methods; AdaFit models use their trained size)
     query : (m,) int indices of the points whose normals are wanted; all points when None
     order : jet order for ``jet``
-    batch_size : patches per batch
+    batch_size : patches per batch (default: 2048 for the classical methods, ``ADAFIT_BATCH`` for AdaFit)
     device : torch device for AdaFit models (``auto``: CUDA when present)
     progress : called with the number of normals finished since the last call
 
@@ -64,7 +64,11 @@ def estimate_normals(
     if method not in CLASSICAL:
         from adafit.inference import estimate_normals_adafit
 
-        return estimate_normals_adafit(points, method, query=query, batch_size=batch_size, device=device, progress=progress)
+        from adafit.inference import ADAFIT_BATCH
+
+        return estimate_normals_adafit(points, method, query=query, batch_size=batch_size or ADAFIT_BATCH, device=device,
+                                       progress=progress)
+    batch_size = batch_size or 2048
     k = DEFAULT_K[method] if k is None else k
     if not isinstance(k, (int, np.integer)) or k < 3:
         raise ValueError(f"estimate_normals: expected an integer neighbourhood size k >= 3, got {k!r}")

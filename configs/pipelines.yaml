@@ -3,6 +3,7 @@ clean:
   enabled: true
   merge_tolerance: 0.001  # near duplicates: closer than this many spacings
   outlier_ratio: 3.0      # mean 16-NN distance over the neighbours' median (results/cleaning.md)
+  outlier_global_ratio: 8.0  # ... or over the cloud's median
   outlier_k: 16
   max_points: 500000      # voxel-thin above (results/large_scans.md)
 normals:

@@ -15,7 +15,7 @@ from adafit.geometry.orientation import (
     MIN_GRID_AGREEMENT,
     MIN_VOTE_CONSISTENCY,
 )
-from adafit.geometry.cleaning import MAX_POINTS, MERGE_TOLERANCE, OUTLIER_K, OUTLIER_RATIO
+from adafit.geometry.cleaning import MAX_POINTS, MERGE_TOLERANCE, OUTLIER_GLOBAL_RATIO, OUTLIER_K, OUTLIER_RATIO
 from adafit.model.config import _build, apply_assignments
 
 
@@ -30,6 +30,8 @@ class CleanConfig:
     outlier_ratio: float = OUTLIER_RATIO
     """Remove points whose mean distance to ``outlier_k`` neighbours exceeds this many times their
     neighbours' median (``results/cleaning.md``); 0 keeps every point."""
+    outlier_global_ratio: float = OUTLIER_GLOBAL_RATIO
+    """... or exceeds this many times its median over the cloud (a scatter of outliers); 0 turns it off."""
     outlier_k: int = OUTLIER_K
     """Neighbours of the outlier test."""
     max_points: int = MAX_POINTS

@@ -49,11 +49,12 @@ def stage_clean(cache: StageCache, points: np.ndarray, cfg: CleanConfig) -> Clea
         from adafit.geometry.support import point_spacing
 
         return CleanedCloud(pts, np.arange(len(pts)), {}, point_spacing(pts), 0.0)
-    key = fingerprint(points, "clean-v1", cfg.merge_tolerance, cfg.outlier_ratio, cfg.outlier_k, cfg.max_points)
+    key = fingerprint(points, "clean-v1", cfg.merge_tolerance, cfg.outlier_ratio, cfg.outlier_global_ratio, cfg.outlier_k,
+                      cfg.max_points)
 
     def run():
         c = clean_cloud(points, merge_tolerance=cfg.merge_tolerance, outlier_ratio=cfg.outlier_ratio,
-                        outlier_k=cfg.outlier_k, max_points=cfg.max_points)
+                        outlier_global_ratio=cfg.outlier_global_ratio, outlier_k=cfg.outlier_k, max_points=cfg.max_points)
         return {"index": c.index, "removed": np.array([c.removed[k] for k in sorted(c.removed)]),
                 "steps": np.array(sorted(c.removed)), "spacing": np.array(c.spacing), "voxel": np.array(c.voxel)}
 

@@ -243,3 +243,15 @@ def test_overrides_accept_exponent_numbers():
     for bad in ("train.weight_decay=abc", "train.epochs=2.5", "train.lr=nan"):
         with pytest.raises(ValueError, match="expected a number"):
             AdaFitConfig.from_yaml("adafit-lite").override([bad])
+
+
+def test_batch_size_changes_speed_only():
+    """The inference batch (a speed setting) leaves the normals as they are."""
+    from adafit.inference import estimate_normals_adafit
+
+    pts, _ = fibonacci_sphere(1500, rng=np.random.default_rng(2))
+    a = estimate_normals_adafit(pts, "adafit-lite", batch_size=7)
+    b = estimate_normals_adafit(pts, "adafit-lite", batch_size=1024)
+    assert np.abs(a - b).max() < 1e-5
+    with pytest.raises(ValueError, match="positive batch_size"):
+        estimate_normals_adafit(pts, "adafit-lite", batch_size=0)

@@ -11,7 +11,8 @@ points than a reconstruction needs. The steps, in order, each counted:
 4. ``near_duplicates``: points closer than ``merge_tolerance`` spacings are merged (the first kept);
 5. ``outliers``: points whose mean distance to their ``outlier_k`` neighbours exceeds
    ``outlier_ratio`` times the median of the same figure over those neighbours (a density-relative
-   test, so sparse far-range lidar returns are not taken for outliers).
+   test, so sparse far-range returns are not taken for outliers), or ``outlier_global_ratio`` times
+   its median over the cloud (a scatter of outliers that are each other's neighbours).
 
 Every output point is an input row (``index``), so colours and normals follow with ``attr[index]``.
 """
@@ -34,6 +35,8 @@ MERGE_TOLERANCE = 0.001
 OUTLIER_K = 16
 #: A point is an outlier when its mean neighbour distance is this many times its neighbours' median.
 OUTLIER_RATIO = 3.0
+#: ... or when it exceeds this many times the cloud's median (outliers that neighbour each other).
+OUTLIER_GLOBAL_RATIO = 8.0
 #: Above this many points a cloud is thinned (see ``results/large_scans.md``).
 MAX_POINTS = 500_000
 #: Fewest points a cleaned cloud may keep.
@@ -60,11 +63,13 @@ class CleanedCloud(NamedTuple):
 
 
 def clean_cloud(points, *, merge_tolerance: float = MERGE_TOLERANCE, outlier_ratio: float = OUTLIER_RATIO,
-                outlier_k: int = OUTLIER_K, max_points: int = MAX_POINTS, min_points: int = MIN_POINTS) -> CleanedCloud:
+                outlier_global_ratio: float = OUTLIER_GLOBAL_RATIO, outlier_k: int = OUTLIER_K,
+                max_points: int = MAX_POINTS, min_points: int = MIN_POINTS) -> CleanedCloud:
     """A raw scan (n, 3), NaN rows, duplicates and outliers allowed, as a cloud the estimators accept.
 
     merge_tolerance : near-duplicate distance in spacings (0: exact duplicates only)
-    outlier_ratio : outlier threshold (0: no outlier removal)
+    outlier_ratio : outlier threshold against the neighbours (0: no outlier removal)
+    outlier_global_ratio : outlier threshold against the whole cloud (0: off)
     outlier_k : neighbours of the outlier test
     max_points : thin above this many points (0: never)
     min_points : raise ``ValueError`` when fewer points remain
@@ -75,7 +80,8 @@ def clean_cloud(points, *, merge_tolerance: float = MERGE_TOLERANCE, outlier_rat
         raise ValueError(f"clean_cloud: expected an (N, 3) array of numbers, got {type(points).__name__} ({exc})") from None
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"clean_cloud: expected shape (N, 3), got {arr.shape}")
-    for name, val in (("merge_tolerance", merge_tolerance), ("outlier_ratio", outlier_ratio)):
+    for name, val in (("merge_tolerance", merge_tolerance), ("outlier_ratio", outlier_ratio),
+                      ("outlier_global_ratio", outlier_global_ratio)):
         if not np.isfinite(val) or val < 0:
             raise ValueError(f"clean_cloud: expected {name} >= 0, got {val}")
     if outlier_ratio and outlier_ratio <= 1:
@@ -108,7 +114,8 @@ def clean_cloud(points, *, merge_tolerance: float = MERGE_TOLERANCE, outlier_rat
             tree = cKDTree(pts)
     _enough(len(index), min_points, n_in, removed)
     if outlier_ratio:
-        out = outlier_mask(pts, k=min(outlier_k, len(pts) - 1), ratio=outlier_ratio, tree=tree)
+        out = outlier_mask(pts, k=min(outlier_k, len(pts) - 1), ratio=outlier_ratio, global_ratio=outlier_global_ratio,
+                           tree=tree)
         removed["outliers"] = int(out.sum())
         index, pts = index[~out], pts[~out]
     _enough(len(index), min_points, n_in, removed)
@@ -145,14 +152,19 @@ def merge_near_duplicates(points: np.ndarray, tolerance: float, *, tree: cKDTree
 
 
 def outlier_mask(points: np.ndarray, *, k: int = OUTLIER_K, ratio: float = OUTLIER_RATIO,
-                 tree: cKDTree | None = None) -> np.ndarray:
+                 global_ratio: float = OUTLIER_GLOBAL_RATIO, tree: cKDTree | None = None) -> np.ndarray:
     """(n,) bool, True where a point's mean distance to its ``k`` neighbours exceeds ``ratio`` times the
-    median of that figure over those neighbours. points : (n, 3), n > k."""
+    median of that figure over those neighbours (an isolated point), or ``global_ratio`` times its median
+    over the whole cloud (a scatter of outliers that are each other's neighbours; 0 turns this off).
+    points : (n, 3), n > k."""
     tree = cKDTree(points) if tree is None else tree
     d, idx = tree.query(points, k=k + 1, workers=-1)
     mean = d[:, 1:].mean(axis=1)
     ref = np.median(mean[idx[:, 1:]], axis=1)
-    return mean > ratio * np.maximum(ref, 1e-300)
+    out = mean > ratio * np.maximum(ref, 1e-300)
+    if global_ratio:
+        out |= mean > global_ratio * np.median(mean)
+    return out
 
 
 def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
