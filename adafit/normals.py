@@ -19,6 +19,27 @@ DEFAULT_K = {"pca": 450, "jet": 450, "open3d": 450, "cgal-jet": 450, "cgal-pca":
 
 CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
+#: ``k="auto"``: k from the cloud's noise figure (``estimate_noise(points).relative``, 16-neighbourhood
+#: thickness over radius: near 0 on clean surfaces, about 0.3 once the noise exceeds the spacing), as
+#: (upper bound of the figure, k) steps; read off the train split (``results/auto_k.md``: best k per
+#: variant, clean 0.000-0.074, low noise 0.19-0.29, medium and high 0.296-0.312).
+AUTO_K_RULE = {"pca": ((0.1, 16), (0.29, 64), (float("inf"), 512)),
+               "jet": ((0.1, 64), (0.29, 256), (float("inf"), 512))}
+_AUTO_RULE_OF = {"pca": "pca", "open3d": "pca", "cgal-pca": "pca", "cgal-vcm": "pca", "jet": "jet", "cgal-jet": "jet"}
+
+
+def auto_k(points, method: str = "pca") -> int:
+    """The neighbourhood size ``k="auto"`` picks for ``method`` on an (n, 3) cloud (:data:`AUTO_K_RULE`),
+    at most n."""
+    from adafit.geometry.noise import estimate_noise
+
+    if method not in _AUTO_RULE_OF:
+        raise ValueError(f"auto_k: expected a classical method {CLASSICAL}, got {method!r}")
+    pts = as_points(points, min_points=16)
+    figure = estimate_noise(pts).relative
+    k = next(k for bound, k in AUTO_K_RULE[_AUTO_RULE_OF[method]] if figure <= bound)
+    return int(min(k, len(pts)))
+
 Progress = Callable[[int], None]
 
 
@@ -34,7 +55,7 @@ def estimate_normals(
     points,
     method: str = "pca",
     *,
-    k: int | None = None,
+    k: int | str | None = None,
     query=None,
     order: int = 3,
     batch_size: int | None = None,
@@ -48,7 +69,8 @@ def estimate_normals(
     points : (n, 3) float, finite, without duplicates
     method : ``pca``, ``jet``, ``open3d``, ``cgal-jet``, ``cgal-pca``, ``cgal-vcm``, a trained
         AdaFit model name (``adafit-lite``, ``adafit``) or a checkpoint path
-    k : neighbourhood size (classical methods; AdaFit models use their trained size)
+    k : neighbourhood size of the classical methods, or ``"auto"`` (from the cloud's measured noise,
+        :func:`auto_k`); AdaFit models use their trained size
     query : (m,) int indices of the points whose normals are wanted; all points when None
     order : jet order for ``jet``
     batch_size : patches per batch (default: 2048 for the classical methods, ``ADAFIT_BATCH`` for AdaFit)
@@ -70,8 +92,10 @@ def estimate_normals(
                                        progress=progress)
     batch_size = batch_size or 2048
     k = DEFAULT_K[method] if k is None else k
+    if isinstance(k, str) and k == "auto":
+        k = auto_k(points, method)
     if not isinstance(k, (int, np.integer)) or k < 3:
-        raise ValueError(f"estimate_normals: expected an integer neighbourhood size k >= 3, got {k!r}")
+        raise ValueError(f"estimate_normals: expected an integer neighbourhood size k >= 3 or 'auto', got {k!r}")
     pts = as_points(points, min_points=k)
     check_no_duplicates(pts)
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))

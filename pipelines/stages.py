@@ -12,7 +12,13 @@ from adafit.geometry.noise import NoiseEstimate, estimate_noise
 from adafit.geometry.orientation import ORIENTATION_VERSION, orient_normals
 from adafit.geometry.poisson import PoissonMesh, poisson_reconstruct
 from adafit.geometry.support import Support, mesh_support, trim_unsupported
-from adafit.geometry.surface_distance import SurfaceDistance, mesh_distance, point_to_mesh, points_distance
+from adafit.geometry.surface_distance import (
+    SurfaceDistance,
+    mesh_distance,
+    point_to_mesh,
+    points_distance,
+    reference_surface_distance,
+)
 from adafit.geometry.validate import as_normals, as_points
 from adafit.normals import estimate_normals
 from pipelines.cache import StageCache, fingerprint
@@ -188,10 +194,10 @@ def stage_evaluate(mesh: PoissonMesh, source: Source, cfg: EvalConfig) -> tuple[
         per_vertex = point_to_mesh(mesh.vertices, gv, gf)
         diag = float(np.linalg.norm(gv.max(0) - gv.min(0)))
     else:
-        from scipy.spatial import cKDTree
-
-        dist = points_distance(mesh.vertices, mesh.faces, source.reference, n_samples=cfg.samples, coverage_tol=cfg.coverage_tol)
-        per_vertex = cKDTree(source.reference).query(mesh.vertices, workers=-1)[0]
+        ref_normals = source.normals if source.normals is not None and len(source.normals) == len(source.reference) else None
+        dist = points_distance(mesh.vertices, mesh.faces, source.reference, n_samples=cfg.samples, coverage_tol=cfg.coverage_tol,
+                               reference_normals=ref_normals)
+        per_vertex = reference_surface_distance(mesh.vertices, source.reference, normals=ref_normals)
         diag = source.diagonal
     return dist, per_vertex / diag
 

@@ -145,3 +145,33 @@ def test_degenerate_cloud_raises_not_nan():
             estimate_normals(line, method, k=10)
     with pytest.raises(ValueError, match="degenerate"):
         estimate_normals(line, "open3d", k=10)
+
+
+def cube_surface(n: int, rng):
+    """n points uniform on the faces of the cube [-1, 1]^3 and their exact normals."""
+    face = rng.integers(6, size=n)
+    axis, sign = face % 3, np.where(face < 3, 1.0, -1.0)
+    pts = rng.uniform(-1, 1, size=(n, 3))
+    pts[np.arange(n), axis] = sign
+    nrm = np.zeros((n, 3))
+    nrm[np.arange(n), axis] = sign
+    return pts, nrm
+
+
+def test_auto_k_small_when_clean_large_when_noisy_and_better_than_either_extreme():
+    from adafit.normals import auto_k
+    from evaluation.metrics import angle_errors, rms
+
+    pts, _ = fibonacci_sphere(20000, rng=np.random.default_rng(0))
+    noisy = pts + np.random.default_rng(1).uniform(-0.1, 0.1, size=pts.shape)  # 10% of the longest side, as "high"
+    assert auto_k(pts, "pca") <= 32 and auto_k(noisy, "pca") >= 256
+    assert auto_k(pts, "jet") < auto_k(noisy, "jet")
+    # a sphere's symmetric neighbourhoods favour large k even when clean; sharp edges do not
+    cube, nrm = cube_surface(20000, np.random.default_rng(2))
+    noisy_cube = cube + np.random.default_rng(3).uniform(-0.1, 0.1, size=cube.shape)
+    q = np.arange(0, 20000, 10)
+    err = {k: [rms(angle_errors(estimate_normals(c, "pca", k=k, query=q), nrm[q])) for c in (cube, noisy_cube)]
+           for k in ("auto", 16, 512)}
+    assert np.mean(err["auto"]) < min(np.mean(err[16]), np.mean(err[512]))
+    with pytest.raises(ValueError, match="or 'auto'"):
+        estimate_normals(pts, "pca", k="many")

@@ -121,7 +121,7 @@ def test_reconstruction_table_on_a_mesh_file(tmp_path, sphere_mesh, capsys):
     assert den["lu:pca"]["mean"] < den["noisy input"]["mean"]
     v = res["points_vs_mesh"]["ball"]  # 20k clean points standing in for the sphere
     assert v["points_gt_to_rec"] == pytest.approx(v["mesh_gt_to_rec"], rel=0.1)  # exact both: other samples only
-    assert v["points_rmse"] > v["mesh_rmse"]  # nearest-reference-point distances over-estimate
+    assert v["points_rmse"] == pytest.approx(v["mesh_rmse"], rel=0.15)  # surfel distances: the spacing is not error
 
 
 def test_pipeline_config_override_and_bad_mode():

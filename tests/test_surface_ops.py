@@ -85,8 +85,20 @@ def test_points_distance_agrees_with_mesh_distance():
     ref_pts = trimesh.sample.sample_surface(gt, 100000, seed=0)[0]
     approx = points_distance(rec.vertices, rec.faces, ref_pts, n_samples=50000)
     assert abs(approx.gt_to_rec.rmse - exact.gt_to_rec.rmse) < 0.05 * exact.gt_to_rec.rmse
-    assert approx.rec_to_gt.rmse >= exact.rec_to_gt.rmse * 0.95
-    assert approx.rmse < 1.5 * exact.rmse
+    assert approx.rec_to_gt.rmse == pytest.approx(exact.rec_to_gt.rmse, rel=0.05)
+    assert approx.rmse == pytest.approx(exact.rmse, rel=0.05)
+    # a sparse reference: the distance to the nearest point counts its spacing, the surfel distance does not
+    from scipy.spatial import cKDTree
+
+    from adafit.geometry.surface_distance import reference_surface_distance, sample_mesh
+
+    sparse = trimesh.sample.sample_surface(gt, 5000, seed=1)[0]
+    on_truth = sample_mesh(gt.vertices, gt.faces, 20000, 3)
+    exact_d = point_to_mesh(on_truth, gt.vertices, gt.faces)
+    surfel = reference_surface_distance(on_truth, sparse)
+    nearest = cKDTree(sparse).query(on_truth)[0]
+    assert np.sqrt(np.mean(surfel**2)) < 0.2 * np.sqrt(np.mean(nearest**2))
+    assert np.abs(surfel - exact_d).max() < 0.01
     # the distances themselves are right: a sphere of radius 1.01 against 1 (diagonal 2 sqrt 3)
     d = point_to_mesh(np.array([[0, 0, 2.0]]), gt.vertices, gt.faces)
     assert abs(d[0] - 1.0) < 0.01

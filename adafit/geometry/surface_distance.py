@@ -3,8 +3,8 @@
 ``mesh_distance``: exact point-to-triangle distances both ways between area samples of the two
 meshes (Open3D's RaycastingScene). ``points_distance``: where the truth is only a reference
 cloud, the reference points -> reconstruction distance is exact, the reconstruction ->
-reference distance is to the nearest reference point (an over-estimate by up to half the
-sampling spacing).
+reference distance is to the surfel (a disc along the local tangent plane) of the nearest
+reference point, so the sampling spacing does not count as error.
 """
 
 from __future__ import annotations
@@ -101,12 +101,41 @@ def mesh_distance(rec_vertices, rec_faces, gt_vertices, gt_faces, *, n_samples: 
                     "mesh: exact point-to-triangle distances both ways")
 
 
+def reference_surface_distance(queries: np.ndarray, reference: np.ndarray, *, normals: np.ndarray | None = None,
+                               k: int = 16) -> np.ndarray:
+    """Distance of (m, 3) queries to the surface that (r, 3) reference points sample: to the disc (surfel)
+    of the nearest reference point, centred on it, perpendicular to its normal, with radius its 8th-neighbour
+    distance. ``normals`` (r, 3): the reference's normals (GT where known), else PCA normals of its ``k``
+    neighbours. Unlike the distance to the nearest point, this is not inflated by the sampling spacing
+    between the reference points."""
+    from adafit.geometry.frames import pca_frames
+    from adafit.geometry.patches import extract_patches
+
+    ref = np.asarray(reference, dtype=np.float64)
+    tree = cKDTree(ref)
+    d8 = tree.query(ref, k=9, workers=-1)[0][:, -1]
+    if normals is None:
+        normals = np.empty_like(ref)
+        for s in range(0, len(ref), 20000):
+            idx = np.arange(s, min(s + 20000, len(ref)))
+            normals[idx] = pca_frames(extract_patches(ref, idx, k, tree=tree).points, check=False).axes[..., 0].numpy()
+    q = np.asarray(queries, dtype=np.float64)
+    _, nearest = tree.query(q, workers=-1)
+    rel = q - ref[nearest]
+    n = np.asarray(normals, dtype=np.float64)[nearest]
+    along = np.abs((rel * n).sum(1))
+    across = np.sqrt(np.maximum((rel**2).sum(1) - along**2, 0.0))
+    return np.sqrt(along**2 + np.maximum(across - d8[nearest], 0.0) ** 2)
+
+
 def points_distance(rec_vertices, rec_faces, reference: np.ndarray, *, n_samples: int = 200_000, coverage_tol: float = 0.005,
-                    seed: int = 0) -> SurfaceDistance:
-    """Distances between a reconstruction and a reference cloud (the truth known only by samples)."""
+                    seed: int = 0, reference_normals: np.ndarray | None = None) -> SurfaceDistance:
+    """Distances between a reconstruction and a reference cloud (the truth known only by samples):
+    reference points -> mesh exact; mesh samples -> the surface the reference samples
+    (:func:`reference_surface_distance`)."""
     ref = np.asarray(reference, dtype=np.float64)
     diag = float(np.linalg.norm(ref.max(0) - ref.min(0)))
     rec_s = sample_mesh(rec_vertices, rec_faces, n_samples, seed + 1)
-    d_rec = cKDTree(ref).query(rec_s, workers=-1)[0]
+    d_rec = reference_surface_distance(rec_s, ref, normals=reference_normals)
     return _combine(point_to_mesh(ref, rec_vertices, rec_faces), d_rec, diag, coverage_tol,
-                    "points: reference points -> mesh exact; mesh samples -> nearest reference point")
+                    "points: reference points -> mesh exact; mesh samples -> surfels of the reference points")
