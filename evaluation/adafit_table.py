@@ -1,9 +1,9 @@
-"""AdaFit against the classical baselines on the test split, in one run:
-``python -m evaluation.adafit_table [--models adafit-lite runs/adafit-lite-no-offsets/best.pt ...]``.
+"""AdaFit against the classical baselines on the test and validation splits, in one run:
+``python -m evaluation.adafit_table [--models adafit-lite runs/NAME/best.pt ...]``.
 
-The classical rows use the k chosen on the train split by ``python -m evaluation.baselines``
-(read from ``results/baselines.json``). Writes ``results/adafit.md`` (+ JSON, PGP PNG) with the
-issue's targets checked: the average against 0.75 x the best classical average, and every column.
+The classical rows: PCA and jet at the k chosen on the train split by ``python -m evaluation.baselines``
+(read from ``results/baselines.json``), the same with ``k="auto"``, PCA at the best single k of a grid,
+and (marked as such) the oracle: PCA at the best k of each column. Writes ``results/adafit.md`` (+ JSON).
 """
 
 from __future__ import annotations
@@ -37,12 +37,48 @@ def model_card(model: str) -> str:
             f"{ck.get('wall_seconds', 0) / 60:.0f} min of training, validation RMS {hist[-1].get('val_rms_deg', {}).get('all', float('nan')):.2f}°")
 
 
+def split_section(split: str, models: list[str], classical: list, oracle_ks: list[int], bench: Benchmark, bar):
+    """The table of one split, the oracle row (PCA at its best k per column, read off ``oracle_ks``) and the
+    comparison lines; returns Markdown lines, the JSON-able results and the table."""
+    methods = [(m, None) for m in models] + classical
+    table = evaluate(methods, split, bench=bench, on_job=lambda *a: bar.update(1))
+    grid = evaluate([("pca", k) for k in oracle_ks], split, bench=bench, on_job=lambda *a: bar.update(1))
+    oracle = {c: min(grid.value(lab, c) for lab in grid.cells) for c in table.columns}
+    oracle_k = {c: min(grid.cells, key=lambda lab: grid.value(lab, c)) for c in table.columns}
+    oracle_avg = sum(oracle.values()) / len(oracle)
+    single = min(grid.cells, key=grid.average)
+    labels = list(table.cells)
+    classical_labels = labels[len(models):] + [single]
+    avg = {lab: table.average(lab) for lab in labels[len(models):]}
+    avg[single] = grid.average(single)
+    best_label = min(avg, key=avg.get)
+    lines = [f"Oracle (PCA at the best k of each column among {oracle_ks}, chosen on this split's own truth, not a "
+             "method a user can run): " + ", ".join(f"{c} {oracle[c]:.2f} ({oracle_k[c]})" for c in table.columns) +
+             f"; average {oracle_avg:.2f}. Best single k of that grid: {single}, average {grid.average(single):.2f}.", ""]
+    for lab in labels[: len(models)]:
+        ratio = table.average(lab) / avg[best_label]
+        cols = [c for c in table.columns
+                if table.value(lab, c) < min(min(table.value(b, c) for b in labels[len(models):]), grid.value(single, c))]
+        below_oracle = [c for c in table.columns if table.value(lab, c) < oracle[c]]
+        lines.append(f"- **{lab}**: average {table.average(lab):.2f}° = {ratio:.3f} x the best classical average "
+                     f"({best_label}, {avg[best_label]:.2f}°), {table.average(lab) / grid.average(single):.3f} x PCA at the best "
+                     f"single k; lower than every classical row in {len(cols)} of {len(table.columns)} columns "
+                     f"({', '.join(cols) or 'none'}); lower than the oracle in {len(below_oracle)} "
+                     f"({', '.join(below_oracle) or 'none'}).")
+    n_shapes = len(bench.names(split))
+    md = [f"## {split} split ({n_shapes} shapes)", "", table.to_markdown(), "", *lines, ""]
+    return md, {"table": table.to_json(), "oracle": oracle, "oracle_k": oracle_k, "best_single_k": single,
+                "best_single_k_average": grid.average(single)}, table
+
+
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     ap = argparse.ArgumentParser(prog="python -m evaluation.adafit_table", description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+", default=["adafit-lite"], help="shipped model names or checkpoint paths")
+    ap.add_argument("--splits", nargs="+", default=["test", "val"], choices=["test", "val"])
+    ap.add_argument("--oracle-ks", nargs="+", type=int, default=[16, 32, 64, 128, 256, 512])
     ap.add_argument("--baselines", type=Path, default=PROJECT_ROOT / "results" / "baselines.json")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
     ap.add_argument("--name", default="adafit")
@@ -50,47 +86,37 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     if not args.baselines.is_file():
         raise ValueError(f"{args.baselines}: expected the baseline result, run `python -m evaluation.baselines` first")
-    base = json.loads(args.baselines.read_text())
-    chosen = base["chosen_k"]
-    classical = [("pca", chosen["pca"]), ("jet", chosen["jet"]), ("open3d", chosen["pca"])]
+    chosen = json.loads(args.baselines.read_text())["chosen_k"]
+    classical = [("pca", chosen["pca"]), ("jet", chosen["jet"]), ("pca", "auto"), ("jet", "auto")]
     if cgal_available():
-        classical += [("cgal-pca", chosen["pca"]), ("cgal-jet", chosen["jet"])]
-    methods = [(m, None) for m in args.models] + classical
+        classical += [("cgal-jet", chosen["jet"])]
     cards = [model_card(m) for m in args.models]
     bench = Benchmark()
-    bar = tqdm(total=len(methods) * len(bench.names("test")) * 6, unit="cloud")
-    table = evaluate(methods, "test", bench=bench, on_job=lambda *a: bar.update(1))
+    total = sum(len(bench.names(sp)) * 6 * (len(args.models) + len(classical) + len(args.oracle_ks)) for sp in args.splits)
+    bar = tqdm(total=total, unit="cloud")
+    sections, data, tables = [], {}, {}
+    for sp in args.splits:
+        md, data[sp], tables[sp] = split_section(sp, args.models, classical, args.oracle_ks, bench, bar)
+        sections += md
     bar.close()
-    labels = list(table.cells)
-    classical_labels = labels[len(args.models):]
-    best_label = min(classical_labels, key=table.average)
-    all_k = base["test"]["methods"]  # every classical row of baselines.md, at every k
-    lines = []
-    for lab in labels[: len(args.models)]:
-        beat_all = [c for c in table.columns if table.value(lab, c) < min(r["columns"][c] for r in all_k.values())]
-        ratio = table.average(lab) / table.average(best_label)
-        cols = [c for c in table.columns if table.value(lab, c) < min(table.value(b, c) for b in classical_labels)]
-        lines.append(f"- **{lab}**: average {table.average(lab):.2f}° = {ratio:.3f} x the best classical average "
-                     f"({best_label}, {table.average(best_label):.2f}°; target <= 0.75); lower than every classical "
-                     f"row in {len(cols)} of {len(table.columns)} columns ({', '.join(cols) or 'none'}); lower than "
-                     f"every row of baselines.md, at every k (18/112/450), in {len(beat_all)} columns "
-                     f"({', '.join(beat_all) or 'none'}).")
-    md = ["# AdaFit on the mesh benchmark (test split)", "",
+    md = ["# AdaFit on the mesh benchmark: test and validation splits", "",
           f"Command: `python -m evaluation.adafit_table {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
           f"Machine: {machine_line()}  ",
-          f"All rows from the same run ({(time.perf_counter() - t0) / 60:.1f} min; cached normals reused). Classical k "
-          f"chosen on the train split ({', '.join(f'{m} k={k}' for m, k in chosen.items())}, see baselines.md). "
-          "RMS unoriented angle error (°), 5,000 test points per shape, averaged over the 12 test shapes.", "",
-          "Models:", ""] + [f"- {c}" for c in cards] + ["", table.to_markdown(), "Targets:", ""] + lines + [
-          "", f"![PGP curves]({args.name}_pgp.png)", ""]
+          f"All rows from the same run ({(time.perf_counter() - t0) / 60:.1f} min; cached normals reused). Fixed classical "
+          f"k chosen on the train split ({', '.join(f'{m} k={k}' for m, k in chosen.items())}, see baselines.md); "
+          "`k=auto` from each cloud's measured noise (rule read off the train split, results/auto_k.md). The val split "
+          "(meshes/val, other collections) is for model selection and never trained on. RMS unoriented angle error (°), "
+          "5,000 test points per shape, averaged over the split's shapes.", "",
+          "Models:", ""] + [f"- {c}" for c in cards] + [""] + sections + [
+          f"![PGP curves, {args.splits[0]} split]({args.name}_pgp.png)", ""]
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / f"{args.name}.md") as tmp:
         tmp.write_text("\n".join(md))
     with atomic_path(args.out / f"{args.name}.json") as tmp:
-        tmp.write_text(json.dumps({"machine": machine_line(), "models": cards, "table": table.to_json()}, indent=1))
+        tmp.write_text(json.dumps({"machine": machine_line(), "models": cards, **data}, indent=1))
     from evaluation.report import plot_pgp
 
-    plot_pgp(table, args.out / f"{args.name}_pgp.png")
+    plot_pgp(tables[args.splits[0]], args.out / f"{args.name}_pgp.png")
     print("\n".join(md))
     return 0
 

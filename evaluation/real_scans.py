@@ -7,7 +7,7 @@ Open3D user would try: Open3D's PCA normals (k = 30) oriented toward the sensor 
 (else by Open3D's tangent-plane propagation), screened Poisson depth 9, and the 5% lowest-density
 vertices dropped. Both are scored without ground truth: the invented area (mesh farther than 5
 spacings from every point) and the data coverage (points within 3 spacings of the mesh).
-Writes ``results/real_scans.{md,json}``.
+Writes ``results/real_scans.{md,json}`` and, for the stereo mug scan, ``results/real_scans.png``.
 """
 
 from __future__ import annotations
@@ -82,6 +82,46 @@ def evaluate_scan(path: Path, out_dir: Path, *, quiet: bool = True) -> dict:
     return row
 
 
+def plot_scan_and_mesh(scan: Path, run: Path, path: Path) -> None:
+    """The scan's points in their colours beside the reconstructed mesh in its vertex colours, seen from
+    the sensor (organised clouds are in the camera's frame: x right, y down, z forward)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+
+    from adafit.data.io import read_scan, save_figure
+
+    pts = read_scan(run / "points_with_normals.ply")
+    mesh = read_scan(run / "mesh.ply")
+    import trimesh
+
+    m = trimesh.load(run / "mesh.ply", process=False)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), dpi=100)
+    sel = np.random.default_rng(0).choice(len(pts.points), min(120_000, len(pts.points)), replace=False)
+    col = pts.colors[sel] / 255.0 if pts.colors is not None else "k"
+    axes[0].scatter(pts.points[sel, 0], -pts.points[sel, 1], c=col, s=0.2, linewidths=0)
+    axes[0].set_title(f"{scan.name}: {len(pts.points):,} cleaned points", fontsize=9)
+    tri = v[f]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    shade = 0.45 + 0.55 * np.abs(nrm[:, 2])
+    fc = (mesh.colors[f].mean(1) / 255.0 if mesh.colors is not None else np.full((len(f), 3), 0.8)) * shade[:, None]
+    order = np.argsort(-tri[:, :, 2].mean(1))  # far to near, seen from the sensor at the origin
+    poly = tri[order][:, :, :2] * [1, -1]
+    axes[1].add_collection(PolyCollection(poly, facecolors=np.clip(fc[order], 0, 1), edgecolors="none"))
+    axes[1].set_title(f"reconstructed mesh: {len(f):,} faces, in the scan's colours", fontsize=9)
+    for ax in axes:
+        ax.set_xlim(pts.points[:, 0].min(), pts.points[:, 0].max())
+        ax.set_ylim(-pts.points[:, 1].max(), -pts.points[:, 1].min())
+        ax.set_aspect("equal")
+        ax.axis("off")
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
 def write_report(rows: list[dict], path: Path, seconds: float) -> None:
     ok = [r for r in rows if r["exit_status"] == 0]
     table = []
@@ -143,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
               f", invented {100 * r['support']['invented_area']:.2f}%, coverage {100 * r['support']['data_coverage']:.2f}%, "
               f"{r['seconds']:.0f} s"), file=sys.stderr, flush=True)
     write_report(rows, args.out, time.perf_counter() - t0)
+    shown = next((p for p, r in zip(scans, rows) if r["exit_status"] == 0 and "mug" in p.name), None)
+    if shown is not None:
+        plot_scan_and_mesh(shown, args.meshes / shown.stem, args.out.with_suffix(".png"))
     print(f"wrote {args.out}")
     return 0
 

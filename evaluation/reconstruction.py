@@ -158,7 +158,10 @@ def main(argv: list[str] | None = None) -> int:
                 done[r["name"]] = r
                 bar.update(1)
         else:
-            with ProcessPoolExecutor(max_workers=args.workers) as pool:
+            import multiprocessing
+
+            # fresh interpreters, not forks of one that has started torch's and Open3D's thread pools
+            with ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
                 futures = [pool.submit(evaluate_shape, *job, threads=1) for job in jobs]
                 for fut in as_completed(futures):
                     r = fut.result()
