@@ -24,12 +24,13 @@ import torch
 torch.set_num_threads(int(sys.argv[3]))
 from adafit.data.benchmark import Benchmark
 from adafit.normals import estimate_normals
-method, ckpt, nq = sys.argv[1], sys.argv[2], int(sys.argv[5])
+method, ckpt, nq, batch = sys.argv[1], sys.argv[2], int(sys.argv[5]), int(sys.argv[6])
 pts = Benchmark().load("cow", "none").points
 query = None if nq <= 0 else np.linspace(0, len(pts) - 1, nq).astype(int)
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t = time.perf_counter()
-estimate_normals(pts, ckpt if ckpt != "-" else method, k=None if method.startswith("adafit") else int(sys.argv[4]), query=query)
+estimate_normals(pts, ckpt if ckpt != "-" else method, k=None if method.startswith("adafit") else int(sys.argv[4]), query=query,
+                 batch_size=batch or None)
 dt = time.perf_counter() - t
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 n = len(pts) if query is None else len(query)
@@ -61,12 +62,12 @@ def main() -> int:
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for method in ("adafit-lite", "adafit", "pca", "jet", "open3d"):
-            ckpt, note = "-", ""
+        for method, batch in (("adafit-lite", 0), ("adafit-lite", 2048), ("adafit", 0), ("pca", 0), ("jet", 0), ("open3d", 0)):
+            ckpt, note = "-", "" if not batch else f"batches of {batch} patches (the default before 2026-12-15)"
             if method.startswith("adafit") and method not in available_models():
                 ckpt, note = str(untrained_checkpoint(method, Path(tmp) / f"{method}.pt")), "untrained weights"
             nq = args.adafit_queries if method == "adafit" else 0
-            res = subprocess.run([sys.executable, "-c", CHILD, method, ckpt, str(args.threads), str(args.k), str(nq)],
+            res = subprocess.run([sys.executable, "-c", CHILD, method, ckpt, str(args.threads), str(args.k), str(nq), str(batch)],
                                  capture_output=True, text=True, env=env, cwd=ROOT)
             if res.returncode != 0:
                 print(res.stderr, file=sys.stderr)

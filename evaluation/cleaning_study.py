@@ -5,7 +5,8 @@ uniformly in their bounding box grown by 10%; the outlier test (:func:`adafit.ge
 16 neighbours) at several ratios, and Open3D's statistical outlier removal (20 neighbours, 2 standard
 deviations, the usual recipe), are scored by the share of injected points they remove (recall) and the
 share of genuine points they remove (false removals). Then the share of each real scan's cleaned points
-each setting removes (no truth there: a lidar terrain or a room has few true outliers). Writes
+each setting removes (no truth there: a lidar terrain or a room has few true outliers), and how many
+near duplicates each merge tolerance merges. Writes
 ``results/cleaning.md``.
 """
 
@@ -28,6 +29,7 @@ from evaluation.reconstruction import markdown_table
 
 RATIOS = (2.0, 2.5, 3.0, 4.0, 6.0)
 GLOBAL_RATIOS = (4.0, 6.0, 8.0, 12.0)
+TOLERANCES = (0.001, 0.01, 0.02, 0.05)
 VARIANTS = ("none", "med", "stripes")
 
 
@@ -90,6 +92,14 @@ def main(argv: list[str] | None = None) -> int:
             c = clean_cloud(read_scan(p).points - np.nanmean(read_scan(p).points, axis=0), outlier_ratio=0)
             rows.append([p.name, f"{len(c.points):,}"] + [f"{100 * fn(c.points).mean():.3f}%" for fn in ms.values()])
         md += markdown_table(["scan", "points"] + list(ms), rows) + [""]
+        md += ["## Real scans: near duplicates merged at each tolerance (spacings), after exact duplicates", ""]
+        rows = []
+        for p in scans:
+            raw = read_scan(p).points
+            local = raw - np.nanmean(raw, axis=0)
+            rows.append([p.name] + [f"{clean_cloud(local, merge_tolerance=t, outlier_ratio=0).removed['near_duplicates']:,}"
+                                    for t in TOLERANCES])
+        md += markdown_table(["scan"] + [f"{t:g}" for t in TOLERANCES], rows) + [""]
     text = "\n".join(md).replace("{minutes}", f"{(time.perf_counter() - t0) / 60:.1f}")
     with atomic_path(args.out) as tmp:
         tmp.write_text(text)

@@ -138,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
     ap.add_argument("--name", default="reconstruction")
+    ap.add_argument("--compare", type=Path, default=None, help="an earlier run's JSON: per-shape ratios of the first source")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="overrides of --config, e.g. denoise.k=30")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
@@ -175,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     denoising = {sh: done[sh]["denoising"] for sh in shapes}
     minutes = (time.perf_counter() - t_start) / 60
     md = render_markdown(args, argv, cfg, results, denoising, validation, shapes, denoisers, minutes)
+    if args.compare is not None:
+        md += comparison_lines(results, args.compare, args.sources[0], shapes)
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / f"{args.name}.md") as tmp:
         tmp.write_text("\n".join(md))
@@ -185,6 +188,36 @@ def main(argv: list[str] | None = None) -> int:
     plot_table(results, rows, shapes, args.noise, args.out / f"{args.name}.png")
     print("\n".join(md))
     return 0
+
+
+def comparison_lines(results: dict, before_path: Path, source: str, shapes: list[str]) -> list[str]:
+    """The ``source`` row against the same row of an earlier run's JSON: symmetric RMSE and orientation per shape."""
+    before = json.loads(before_path.read_text())["reconstruction"]
+    md = [f"## Against `{before_path}` ({source})", "",
+          "Symmetric RMSE now / before (ratio) and orientation agreement now / before, per shape. Benchmark meshes "
+          "are scored the same way in both; netsuke and Liberty's mesh -> truth direction is now measured to the "
+          "reference points' surfels, before to the nearest reference point, so their ratios mix the method and the "
+          "metric.", ""]
+    for noise in results:
+        rows, ratios, fell = [], [], []
+        for sh in shapes:
+            now, old = results[noise].get(source, {}).get(sh), before.get(noise, {}).get(source, {}).get(sh)
+            if not now or not old or "rmse" not in now or "rmse" not in old:
+                continue
+            r = now["rmse"] / old["rmse"]
+            a, b = now.get("orientation_agreement"), old.get("orientation_agreement")
+            if a is not None and b is not None and a < b - 1e-4:
+                fell.append(sh)
+            if old["mode"].startswith("mesh"):
+                ratios.append(r)
+            rows.append([sh, f"{now['rmse']:.5f} / {old['rmse']:.5f} ({r:.3f})",
+                         "n/a" if a is None else f"{100 * a:.2f}% / {100 * b:.2f}%"])
+        md += [f"### {NOISE_LABEL.get(noise, noise)}", ""] + markdown_table(["shape", "RMSE now / before", "orientation"], rows)
+        if ratios:
+            md += ["", f"Benchmark meshes: RMSE ratio {min(ratios):.3f}-{max(ratios):.3f} (mean {np.mean(ratios):.3f}); "
+                   f"{sum(abs(r - 1) <= 0.02 for r in ratios)} of {len(ratios)} within 2%; orientation agreement lower "
+                   f"on {len(fell)} ({', '.join(fell) or 'none'}).", ""]
+    return md
 
 
 def render_markdown(args, argv, cfg, results, denoising, validation, shapes, denoisers, minutes) -> list[str]:
@@ -199,8 +232,8 @@ def render_markdown(args, argv, cfg, results, denoising, validation, shapes, den
           f"{cfg.poisson.noisy_trim_quantile} noisy); classical k = "
           f"{cfg.normals.k}. `reference` = PCA k=128 + MST + Poisson depth 9, no denoising (the issue's baseline).", "",
           "Values: symmetric surface-distance RMSE / GT diagonal. Benchmark meshes: exact point-to-triangle distances "
-          "both ways; netsuke and Liberty (no mesh here): reference points -> mesh exact, mesh samples -> nearest "
-          "reference point. GT normals do not exist for netsuke and Liberty (n/a).", ""]
+          "both ways; netsuke and Liberty (no mesh here): reference points -> mesh exact, mesh samples -> the "
+          "reference points' surfels. GT normals do not exist for netsuke and Liberty (n/a).", ""]
     for noise in args.noise:
         md += [f"## Reconstruction, {NOISE_LABEL.get(noise, noise)}", ""]
         body = []
