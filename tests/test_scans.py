@@ -74,6 +74,8 @@ def test_scan_viewpoint_only_where_meaningful(tmp_path, rng):
     assert np.array_equal(read_scan(tmp_path / "organised.pcd").viewpoint, [0, 0, 0])
     assert read_scan(tmp_path / "flat.pcd").viewpoint is None  # PCL's default pose on an unorganised cloud: unknown
     assert np.array_equal(read_scan(tmp_path / "posed.pcd").viewpoint, [1, 2, 3])
+    write_pcd(tmp_path / "utm.pcd", pts + [5e5, 5e6, 0], width=10, height=10)  # organised, pose at the origin, data in UTM
+    assert read_scan(tmp_path / "utm.pcd").viewpoint is None
 
 
 def test_ply_keeps_float64_far_from_the_origin(tmp_path, rng):

@@ -100,13 +100,17 @@ def write_pidx(path, idx: np.ndarray) -> None:
     _write_table(path, np.asarray(idx, dtype=np.int64).reshape(-1, 1), "%d")
 
 
+#: A file's sensor position farther than this many bounding-box diagonals from its points is not used.
+MAX_VIEWPOINT_DIAGONALS = 100.0
+
+
 class Scan(NamedTuple):
     """A cloud file as read, before cleaning.
 
     points : (n, 3) float64, every row (non-finite rows kept: cleaning drops them)
     normals : (n, 3) float64 or None; colors : (n, 3) uint8 or None
     viewpoint : (3,) sensor position the file gives, where it is meaningful (an organised PCD cloud, or a
-        PCD VIEWPOINT other than PCL's default), else None
+        PCD VIEWPOINT other than PCL's default, within ``MAX_VIEWPOINT_DIAGONALS`` of the points), else None
     """
 
     points: np.ndarray
@@ -131,6 +135,11 @@ def read_scan(path) -> Scan:
             raise ValueError(f"{path}: expected points, got an empty cloud (POINTS 0)")
         h = c.header
         vp = np.asarray(h.viewpoint[:3], dtype=np.float64) if h.organised or not h.has_default_viewpoint else None
+        finite = c.points[np.isfinite(c.points).all(axis=1)]
+        if vp is not None and len(finite):
+            lo, hi = finite.min(0), finite.max(0)
+            if np.linalg.norm(vp - 0.5 * (lo + hi)) > MAX_VIEWPOINT_DIAGONALS * max(float(np.linalg.norm(hi - lo)), 1e-12):
+                vp = None  # a pose that far from the data is not the sensor's (e.g. a default origin under UTM data)
         return Scan(c.points, c.normals, c.colors, vp)
     if suffix == ".xyz":
         pts = read_xyz(path, allow_nonfinite=True)
