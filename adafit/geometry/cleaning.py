@@ -27,6 +27,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from adafit.geometry.support import point_spacing
+from adafit.geometry.validate import as_points
 
 #: Points closer than this many spacings are near duplicates (coincident up to rounding: at 0.01 the
 #: lidar terrain in data/real loses 10% of its points, at 0.001 none; results/real_scans.md).
@@ -74,12 +75,7 @@ def clean_cloud(points, *, merge_tolerance: float = MERGE_TOLERANCE, outlier_rat
     max_points : thin above this many points (0: never)
     min_points : raise ``ValueError`` when fewer points remain
     """
-    try:
-        arr = np.asarray(points, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"clean_cloud: expected an (N, 3) array of numbers, got {type(points).__name__} ({exc})") from None
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ValueError(f"clean_cloud: expected shape (N, 3), got {arr.shape}")
+    arr = as_points(points, name="clean_cloud", min_points=0, finite=False)
     for name, val in (("merge_tolerance", merge_tolerance), ("outlier_ratio", outlier_ratio),
                       ("outlier_global_ratio", outlier_global_ratio)):
         if not np.isfinite(val) or val < 0:

@@ -8,7 +8,7 @@ import numpy as np
 from adafit.constants import DUPLICATE_REL_TOL
 
 
-def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarray:
+def as_points(points, *, name: str = "points", min_points: int = 1, finite: bool = True) -> np.ndarray:
     """Validate a cloud and return it as a C-contiguous float64 array.
 
     Parameters
@@ -16,6 +16,7 @@ def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarra
     points : (n, 3) array-like of float
     name : what to call the array in error messages
     min_points : smallest acceptable n
+    finite : require every coordinate to be finite (off: a raw scan, NaN rows allowed)
 
     Returns
     -------
@@ -32,7 +33,7 @@ def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarra
     if arr.shape[0] < min_points:
         raise ValueError(f"{name}: expected at least {min_points} points, got {arr.shape[0]}")
     bad = ~np.isfinite(arr).all(axis=1)
-    if bad.any():
+    if finite and bad.any():
         first = int(np.flatnonzero(bad)[0])
         raise ValueError(f"{name}: expected finite coordinates, got {int(bad.sum())} non-finite rows (first at index {first}); "
                          "adafit.clean_cloud(points) drops them")
