@@ -36,8 +36,9 @@ def _cached_model(path: str, mtime: float, device: str):
     return net.fuse_batchnorm_(), cfg, extra
 
 
-#: Patches per forward pass. Small batches keep the per-point features in the CPU's caches: 100k normals
-#: took 0.56x the time at 128 as at 1024 (``results/speed.md``); the outputs do not depend on it.
+#: Patches per forward pass. Small batches keep the per-point features in the CPU's caches (20,000 normals,
+#: one thread: 14 s at 128 against 25 s at 1,024, ``benchmarks/batch_size.py``, beside other jobs); the
+#: outputs do not depend on it (tested).
 ADAFIT_BATCH = 128
 
 
