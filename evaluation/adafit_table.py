@@ -48,7 +48,6 @@ def split_section(split: str, models: list[str], classical: list, oracle_ks: lis
     oracle_avg = sum(oracle.values()) / len(oracle)
     single = min(grid.cells, key=grid.average)
     labels = list(table.cells)
-    classical_labels = labels[len(models):] + [single]
     avg = {lab: table.average(lab) for lab in labels[len(models):]}
     avg[single] = grid.average(single)
     best_label = min(avg, key=avg.get)

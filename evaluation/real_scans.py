@@ -38,17 +38,19 @@ SCAN_SUFFIXES = (".pcd", ".ply", ".xyz", ".pts")
 
 def open3d_recipe(points: np.ndarray, viewpoint: np.ndarray | None, *, k: int = 30, depth: int = 9,
                   trim: float = 0.05):
-    """Open3D's usual recipe on a clean (n, 3) cloud: PCA normals, orientation toward the sensor (or
-    tangent-plane propagation), screened Poisson, the ``trim`` lowest-density share of vertices dropped."""
+    """Open3D's usual recipe on a clean (n, 3) cloud: PCA normals, turned toward the sensor (``viewpoint``
+    (3,), or (n, 3) one per point) or, without one, oriented by tangent-plane propagation; screened Poisson,
+    the ``trim`` lowest-density share of vertices dropped. Returns (oriented normals, mesh)."""
     import open3d as o3d
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(k))
-    if viewpoint is not None:
-        pcd.orient_normals_towards_camera_location(np.asarray(viewpoint, dtype=np.float64))
-    else:
+    if viewpoint is None:
         pcd.orient_normals_consistent_tangent_plane(10)
-    return poisson_reconstruct(points, np.asarray(pcd.normals), depth=depth, trim_quantile=trim)
+    n = np.asarray(pcd.normals)
+    if viewpoint is not None:  # Open3D's own takes one camera; the same flip, per point
+        n = n * np.where((n * (np.asarray(viewpoint, dtype=np.float64) - points)).sum(1) < 0, -1.0, 1.0)[:, None]
+    return n, poisson_reconstruct(points, n, depth=depth, trim_quantile=trim)
 
 
 def evaluate_scan(path: Path, out_dir: Path, *, quiet: bool = True) -> dict:
@@ -75,7 +77,7 @@ def evaluate_scan(path: Path, out_dir: Path, *, quiet: bool = True) -> dict:
     clean = stage_clean(StageCache(), src.points - origin, PipelineConfig.from_yaml().clean)
     vp = None if src.viewpoint is None else src.viewpoint - origin
     t1 = time.perf_counter()
-    m = open3d_recipe(clean.points, vp)
+    _, m = open3d_recipe(clean.points, vp)
     sup = mesh_support(m.vertices, m.faces, clean.points, spacing=clean.spacing)
     row["open3d"] = {"invented_area": sup.invented_area, "data_coverage": sup.data_coverage,
                      "seconds": round(time.perf_counter() - t1, 1)}

@@ -31,10 +31,10 @@ from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
 from adafit.data.virtual_scan import FEW_VIEWS, SINGLE_VIEW, virtual_scan, viewpoints
-from adafit.geometry.poisson import poisson_reconstruct
 from adafit.geometry.support import mesh_support, submesh
 from adafit.geometry.surface_distance import point_to_mesh, sample_mesh
 from evaluation.normals import machine_line
+from evaluation.real_scans import open3d_recipe
 from evaluation.reconstruction import markdown_table
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
@@ -59,17 +59,6 @@ def visible_rmse(rec_v: np.ndarray, rec_f: np.ndarray, gt_v: np.ndarray, gt_f: n
             "rec_to_gt": float(np.sqrt(np.mean(d_rec**2)))}
 
 
-def open3d_chain(points: np.ndarray, sensors: np.ndarray):
-    """PCA normals (k = 30) toward each point's sensor, Poisson depth 9, 5% density trim."""
-    import open3d as o3d
-
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(30))
-    n = np.asarray(pcd.normals)
-    n = n * np.where((n * (sensors - points)).sum(1) < 0, -1.0, 1.0)[:, None]
-    return n, poisson_reconstruct(points, n, depth=9, trim_quantile=0.05)
-
-
 def evaluate(name: str, setting: str, cfg: PipelineConfig, cache: StageCache, bench: Benchmark) -> dict:
     mesh = bench.mesh(name)
     v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
@@ -81,7 +70,7 @@ def evaluate(name: str, setting: str, cfg: PipelineConfig, cache: StageCache, be
         t0 = time.perf_counter()
         if chain == "open3d":
             clean = stage_clean(cache, scan.points, cfg.clean)
-            n, m = open3d_chain(clean.points, scan.sensors[clean.index])
+            n, m = open3d_recipe(clean.points, scan.sensors[clean.index])
             agree = float(((n * scan.normals[clean.index]).sum(1) > 0).mean())
             mv, mf = m.vertices, m.faces
             sup = mesh_support(mv, mf, clean.points, spacing=clean.spacing)

@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 
 from adafit.baselines import cgal_available
 from adafit.cli import cli_main
-from adafit.data.io import save_figure, write_ply
+from adafit.data.io import save_figure, staged_dir, write_ply
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.denoise import cgal_bilateral_smooth, cgal_jet_smooth
 from adafit.geometry.surface_distance import point_to_mesh
@@ -159,13 +159,7 @@ def write_denoise_outputs(run: Path, report: dict, clouds: dict, targets: dict, 
                           origin: np.ndarray, methods: list[str], cfg: PipelineConfig) -> None:
     """Denoised clouds (PLY in the input's coordinates, with normals and colours), report and picture;
     written beside ``run`` first and moved in only once every file is complete."""
-    import os
-    import shutil
-    import tempfile
-
-    run.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{run.name}-", dir=run.parent))
-    try:
+    with staged_dir(run) as tmp:
         for m, (out, nrm, _) in clouds.items():
             write_ply(tmp / targets[m].name, out + origin, normals=nrm, colors=colors)
         (tmp / "report.json").write_text(json.dumps(report, indent=1))
@@ -198,11 +192,6 @@ def write_denoise_outputs(run: Path, report: dict, clouds: dict, targets: dict, 
             plot_denoise(noisy, np.zeros(len(noisy)), moved, tmp / "denoise.png", label="moved (spacings)",
                          title=f"{report['shape']}: how far each point moved", vmax=float(max(
                              np.quantile(v, 0.95) for _, v in moved.values()) or 1.0))
-        run.mkdir(parents=True, exist_ok=True)
-        for f in tmp.iterdir():
-            os.replace(f, run / f.name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def plot_denoise(noisy, before, clouds: dict, path: Path, *, title: str, label: str = "distance / diagonal",

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from adafit.cli import cli_main
-from adafit.data.io import write_ply
+from adafit.data.io import staged_dir, write_ply
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.cleaning import CleanedCloud
 from adafit.geometry.poisson import PoissonMesh
@@ -283,17 +283,11 @@ def report_markdown(report: dict) -> list[str]:
 def write_outputs(run: Path, rec: Reconstruction, report: dict, args) -> None:
     """Mesh, oriented cloud, report and picture, in the input's coordinates; written beside ``run`` first
     and moved in only once every file is complete."""
-    import os
-    import shutil
-    import tempfile
-
     names = ("mesh.ply", "points_with_normals.ply", "report.json", "report.md", "render.png")
     inp = Path(args.shape).resolve() if Path(args.shape).exists() else None
     if inp is not None and inp in [(run / n).resolve() for n in names]:
         raise ValueError(f"--out: the outputs would overwrite the input {inp}; choose another directory")
-    run.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{run.name}-", dir=run.parent))
-    try:
+    with staged_dir(run) as tmp:
         write_ply(tmp / names[0], rec.mesh.vertices, faces=rec.mesh.faces, colors=rec.mesh_colors)
         write_ply(tmp / names[1], rec.points, normals=rec.normals, colors=rec.colors)
         (tmp / names[2]).write_text(json.dumps(report, indent=1))
@@ -309,11 +303,6 @@ def write_outputs(run: Path, rec: Reconstruction, report: dict, args) -> None:
                      f"coverage {100 * report['support']['data_coverage']:.1f}%)")
             vmax = 5.0
         render_mesh(rec.mesh.vertices, rec.mesh.faces, values, tmp / names[4], title=title, label=label, vmax=vmax)
-        run.mkdir(parents=True, exist_ok=True)
-        for n in names:
-            os.replace(tmp / n, run / n)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
 @cli_main

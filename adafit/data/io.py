@@ -31,6 +31,24 @@ def atomic_path(path: str | os.PathLike):
             os.unlink(tmp)
 
 
+@contextlib.contextmanager
+def staged_dir(path: str | os.PathLike):
+    """Yield a temporary folder beside ``path``; on success its files are moved into ``path`` (created),
+    so a failure leaves nothing half-written there."""
+    import shutil
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}-", dir=path.parent))
+    try:
+        yield tmp
+        path.mkdir(parents=True, exist_ok=True)
+        for f in tmp.iterdir():
+            os.replace(f, path / f.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def _read_table(path: str | os.PathLike, ncols: int, dtype=np.float64, what: str = "values", *,
                 allow_nonfinite: bool = False) -> np.ndarray:
     path = Path(path)

@@ -82,9 +82,9 @@ def trim_unsupported(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray
     tree = cKDTree(pts) if tree is None else tree
     spacing = point_spacing(pts, tree=tree) if spacing is None else spacing
     d, nearest = tree.query(v, k=1, workers=-1)
-    local = neighbour_distances(pts, tree=tree, query=np.unique(nearest))
+    used_pts = np.unique(nearest)
     local_of = np.zeros(len(pts))
-    local_of[np.unique(nearest)] = local
+    local_of[used_pts] = neighbour_distances(pts, tree=tree, query=used_pts)
     keep = d <= np.minimum(factor * np.maximum(spacing, local_of[nearest]), max(cap, factor) * spacing)
     face_keep = keep[f].all(axis=1)
     area = _face_areas(v, f)
