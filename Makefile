@@ -1,6 +1,10 @@
 # The two commands of the README: `make demo` (set up, run the main job) and `make test`.
+# `make results` regenerates every results file the README links, one after another (about 5 hours
+# on the 2-core development machine, most of it the reconstruction table; each target can run alone).
 PY ?= python
-.PHONY: setup demo test benchmark
+.PHONY: setup demo test lint benchmark results \
+	results-benchmark results-baselines results-normals results-orientation results-reconstruction \
+	results-real-scans results-virtual-scans results-speed results-large-scans
 
 setup:
 	@bash scripts/setup.sh
@@ -8,8 +12,44 @@ setup:
 demo: setup
 	$(PY) -m pipelines.reconstruct --shape netsuke
 
-test: setup
+lint: setup
+	$(PY) -m ruff check .
+
+test: lint
 	$(PY) -m pytest -q
 
 benchmark: setup
 	$(PY) -m adafit.data.benchmark --split all
+
+results: results-benchmark results-baselines results-normals results-orientation results-reconstruction \
+	results-real-scans results-virtual-scans results-speed results-large-scans
+
+results-benchmark: setup        # results/benchmark.md
+	$(PY) -m adafit.data.benchmark --split all --report results/benchmark.md
+
+results-baselines: setup        # results/baselines.{md,json}: the classical methods' k, chosen on train
+	$(PY) -m evaluation.baselines
+
+results-normals: setup          # results/adafit.{md,json}: AdaFit against the classical bar, test and val
+	$(PY) -m evaluation.adafit_table --splits test val --models adafit-lite \
+		runs/adafit-lite-sq-fine-no-offsets/best.pt runs/adafit-lite-sq-fine-no-csa/best.pt runs/adafit-lite-xtrain/best.pt
+
+results-orientation: setup      # results/orientation.md, results/orientation_med.md
+	$(PY) -m evaluation.orientation
+	$(PY) -m evaluation.orientation --noise med --name orientation_med
+
+results-reconstruction: setup   # results/reconstruction_default.{md,json,png}: reconstruction and denoising
+	$(PY) -m evaluation.reconstruction --workers 2 --sources adafit-lite --denoisers lu:adafit-lite \
+		--name reconstruction_default --compare docs/studies/reconstruction_before_support_trim.json
+
+results-real-scans: setup       # results/real_scans.{md,json,png}
+	$(PY) -m evaluation.real_scans
+
+results-virtual-scans: setup    # results/virtual_scans.{md,json}
+	$(PY) -m evaluation.virtual_scans
+
+results-speed: setup            # results/speed.md
+	$(PY) benchmarks/speed.py --threads 2
+
+results-large-scans: setup      # results/large_scans.md
+	$(PY) benchmarks/large_scans.py

@@ -8,5 +8,5 @@ The public entry point is :func:`estimate_normals` (strict: finite points withou
 from adafit.geometry.cleaning import CleanedCloud, clean_cloud
 from adafit.normals import available_methods, estimate_normals
 
-__all__ = ["estimate_normals", "available_methods", "clean_cloud", "CleanedCloud"]
+__all__ = ["CleanedCloud", "available_methods", "clean_cloud", "estimate_normals"]
 __version__ = "0.1.0"

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-from adafit.cli import cli_main
+from adafit.cli import cli_main, k_argument, make_parser
 
 
 @cli_main
@@ -16,10 +15,13 @@ def main(argv: list[str] | None = None) -> int:
     from adafit.data.io import read_cloud, write_cloud
     from adafit.normals import estimate_normals
 
-    ap = argparse.ArgumentParser(prog="python -m adafit.estimate", description=__doc__.splitlines()[0])
+    ap = make_parser("python -m adafit.estimate", __doc__, script="adafit-normals", examples=[
+        "python -m adafit.estimate scan.pcd --out scan_normals.ply",
+        "python -m adafit.estimate scan.xyz --method pca --k auto",
+    ])
     ap.add_argument("input", type=Path, help=".xyz, .ply, .pcd, .pts, .npy or a mesh file (its vertices)")
     ap.add_argument("--method", default="adafit-lite", help="adafit-lite, adafit, pca, jet, open3d, cgal-jet, ...")
-    ap.add_argument("--k", type=int, default=None, help="neighbourhood size of the classical methods")
+    ap.add_argument("--k", type=k_argument, default=None, help="neighbourhood size of the classical methods, or auto")
     ap.add_argument("--device", default="auto")
     ap.add_argument("--batch-size", type=int, default=None, help="patches per batch (default: per method)")
     ap.add_argument("--out", type=Path, default=None, help="output .ply/.pcd/.xyz (default: <input>_normals.ply)")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -21,7 +21,7 @@ CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
 #: ``k="auto"``: k from the cloud's noise figure (``estimate_noise(points).relative``, 16-neighbourhood
 #: thickness over radius: near 0 on clean surfaces, about 0.3 once the noise exceeds the spacing), as
-#: (upper bound of the figure, k) steps; read off the train split (``results/auto_k.md``: best k per
+#: (upper bound of the figure, k) steps; read off the train split (``docs/studies/auto_k.md``: best k per
 #: variant, clean 0.000-0.074, low noise 0.19-0.29, medium and high 0.296-0.312).
 AUTO_K_RULE = {"pca": ((0.1, 16), (0.29, 64), (float("inf"), 512)),
                "jet": ((0.1, 64), (0.29, 256), (float("inf"), 512))}
@@ -84,9 +84,7 @@ def estimate_normals(
     if not isinstance(method, str):
         raise ValueError(f"estimate_normals: expected a method name, got {type(method).__name__}")
     if method not in CLASSICAL:
-        from adafit.inference import estimate_normals_adafit
-
-        from adafit.inference import ADAFIT_BATCH
+        from adafit.inference import ADAFIT_BATCH, estimate_normals_adafit
 
         return estimate_normals_adafit(points, method, query=query, batch_size=batch_size or ADAFIT_BATCH, device=device,
                                        progress=progress)

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
 from pathlib import Path
 
-from adafit.cli import cli_main
+from adafit.cli import cli_main, make_parser
 from adafit.data.root import PROJECT_ROOT
 
 
@@ -18,7 +17,11 @@ def main(argv: list[str] | None = None) -> int:
     from adafit.model.config import AdaFitConfig
     from adafit.training.trainer import train
 
-    ap = argparse.ArgumentParser(prog="python -m adafit.train", description=__doc__)
+    ap = make_parser("python -m adafit.train", __doc__, script="adafit-train", examples=[
+        "python -m adafit.train --config adafit-lite                      # writes runs/adafit-lite/",
+        "python -m adafit.train --config adafit-lite --resume             # goes on from runs/adafit-lite/last.pt",
+        "python -m adafit.train --config adafit-lite --set train.epochs=5 --out runs/try",
+    ])
     ap.add_argument("--config", default="adafit-lite", help="preset name under configs/ or a YAML file")
     ap.add_argument("--out", type=Path, default=None, help="run directory (default runs/<config name>)")
     ap.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")

@@ -27,9 +27,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from adafit.data.benchmark import Benchmark  # noqa: E402
-from adafit.data.io import atomic_path, write_ply  # noqa: E402
-from adafit.geometry.surface_distance import mesh_distance, sample_surface  # noqa: E402
+from adafit.data.benchmark import Benchmark
+from adafit.data.io import atomic_path, write_ply
+from adafit.geometry.surface_distance import mesh_distance, sample_surface
 
 #: Runs the pipeline's CLI and prints the process's own peak resident memory last on stderr.
 PEAK_WRAPPER = ("import resource, runpy, sys\ntry:\n    runpy.run_module('pipelines.reconstruct', run_name='__main__', "
@@ -56,7 +56,7 @@ def run(path: Path, out: Path, extra: list[str]) -> dict:
     args = ["--shape", str(path), "--out", str(out), "--no-cache", "--quiet", *extra]
     cmd = [sys.executable, "-c", PEAK_WRAPPER, *args]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"pipelines.reconstruct {' '.join(args)} failed: {proc.stderr.strip()[-500:]}")

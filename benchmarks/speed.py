@@ -68,7 +68,7 @@ def main() -> int:
                 ckpt, note = str(untrained_checkpoint(method, Path(tmp) / f"{method}.pt")), "untrained weights"
             nq = args.adafit_queries if method == "adafit" else 0
             res = subprocess.run([sys.executable, "-c", CHILD, method, ckpt, str(args.threads), str(args.k), str(nq), str(batch)],
-                                 capture_output=True, text=True, env=env, cwd=ROOT)
+                                 capture_output=True, text=True, env=env, cwd=ROOT, check=False)
             if res.returncode != 0:
                 print(res.stderr, file=sys.stderr)
                 return 1

@@ -2,7 +2,7 @@
 clean:
   enabled: true
   merge_tolerance: 0.001  # near duplicates: closer than this many spacings
-  outlier_ratio: 3.0      # mean 16-NN distance over the neighbours' median (results/cleaning.md)
+  outlier_ratio: 3.0      # mean 16-NN distance over the neighbours' median (docs/studies/cleaning.md)
   outlier_global_ratio: 8.0  # ... or over the cloud's median
   outlier_k: 16
   max_points: 500000      # voxel-thin above (results/large_scans.md)
@@ -12,7 +12,7 @@ normals:
 denoise:
   mode: auto              # always / never / auto (denoise when thickness / diagonal > auto_threshold)
   auto_threshold: 0.00225
-  rounds: 1               # one round of K = 20 beat two of K = 15 with AdaFit normals (results/pipeline_tuning_rounds_adafit.md)
+  rounds: 1               # one round of K = 20 beat two of K = 15 with AdaFit normals (docs/studies/pipeline_tuning_rounds_adafit.md)
   k: 20                   # Lu et al. use 15; 30 (two rounds, PCA normals) collapses thin test parts (README)
   iterations: 15
 orient:
@@ -21,7 +21,7 @@ orient:
   k: 10
   voxel_factors: [1.2, 1.5, 3.0]  # exterior-test voxel sizes in point spacings (results/orientation.md)
   voxel_weights: [1.0, 1.0, 0.5]  # weight of each size's vote
-  probe_steps: [1.5, 2.5]         # exterior-test probe distances in voxels (results/probe_reliability.md)
+  probe_steps: [1.5, 2.5]         # exterior-test probe distances in voxels (docs/studies/probe_reliability.md)
   min_vote_consistency: 0.85      # below: an open surface, oriented by MST
   min_grid_agreement: 0.65        # finer grids agreeing less with the coarsest are not used (leaked fill)
 poisson:

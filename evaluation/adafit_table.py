@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
           f"Machine: {machine_line()}  ",
           f"All rows from the same run ({(time.perf_counter() - t0) / 60:.1f} min; cached normals reused). Fixed classical "
           f"k chosen on the train split ({', '.join(f'{m} k={k}' for m, k in chosen.items())}, see baselines.md); "
-          "`k=auto` from each cloud's measured noise (rule read off the train split, results/auto_k.md). The val split "
+          "`k=auto` from each cloud's measured noise (rule read off the train split, docs/studies/auto_k.md). The val split "
           "(meshes/val, other collections) is for model selection and never trained on. RMS unoriented angle error (°), "
           "5,000 test points per shape, averaged over the split's shapes.", "",
           "Models:", ""] + [f"- {c}" for c in cards] + [""] + sections + [

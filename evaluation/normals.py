@@ -47,9 +47,8 @@ def cached_normals(bench: Benchmark, s: Shape, method: str, k: int | None, *, pr
     if path.is_file():
         return np.load(path)
     n = estimate_normals(s.points, method, k=k, query=s.test_idx, progress=progress)
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.save(fh, n.astype(np.float32))
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.save(fh, n.astype(np.float32))
     return n
 
 

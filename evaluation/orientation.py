@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
           "(weights of their summed votes); without the open-surface check unless it says so; exterior probes at "
           f"{', '.join(map(str, EXTERIOR_PROBE_STEPS))} voxels unless it says so.", ""]
     opened = [s for s in names if not rows[s]["closed"]]
-    vc = lambda group: ", ".join(f"{rows[s]['vote_consistency']:.3f}" for s in group) or "none"  # noqa: E731
+    vc = lambda group: ", ".join(f"{rows[s]['vote_consistency']:.3f}" for s in group) or "none"
     summary.append(f"- vote consistency (default votes, k = 10; the check sends components under {MIN_VOTE_CONSISTENCY} "
                    f"to MST): closed meshes min {min(rows[s]['vote_consistency'] for s in closed):.3f}; open meshes {vc(opened)}")
     md += markdown_table(["shape"] + args.settings + ["vote consistency"], body) + ["", *summary, ""]

@@ -24,8 +24,8 @@ from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path, save_figure
 from adafit.data.root import PROJECT_ROOT
-from evaluation.normals import machine_line
 from adafit.geometry.surface_distance import points_distance
+from evaluation.normals import machine_line
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
 from pipelines.denoise import denoise_with, surface_distance
@@ -198,10 +198,10 @@ def comparison_lines(results: dict, before_path: Path, source: str, shapes: list
           "are scored the same way in both; netsuke and Liberty's mesh -> truth direction is now measured to the "
           "reference points' surfels, before to the nearest reference point, so their ratios mix the method and the "
           "metric.", ""]
-    for noise in results:
+    for noise, by_source in results.items():
         rows, ratios, fell = [], [], []
         for sh in shapes:
-            now, old = results[noise].get(source, {}).get(sh), before.get(noise, {}).get(source, {}).get(sh)
+            now, old = by_source.get(source, {}).get(sh), before.get(noise, {}).get(source, {}).get(sh)
             if not now or not old or "rmse" not in now or "rmse" not in old:
                 continue
             r = now["rmse"] / old["rmse"]

@@ -30,7 +30,7 @@ from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
-from adafit.data.virtual_scan import FEW_VIEWS, SINGLE_VIEW, virtual_scan, viewpoints
+from adafit.data.virtual_scan import FEW_VIEWS, SINGLE_VIEW, viewpoints, virtual_scan
 from adafit.geometry.support import mesh_support, submesh
 from adafit.geometry.surface_distance import point_to_mesh, sample_mesh
 from evaluation.normals import machine_line
@@ -65,7 +65,7 @@ def evaluate(name: str, setting: str, cfg: PipelineConfig, cache: StageCache, be
     sensors = viewpoints(v, SETTINGS[setting])
     scan = virtual_scan(v, f, sensors, depth_noise=DEPTH_NOISE, seed=0)
     vp = sensors[0] if len(sensors) == 1 else scan.sensors
-    row = {"shape": name, "setting": setting, "points": int(len(scan.points)), "visible_faces": float(scan.visible_faces.mean())}
+    row = {"shape": name, "setting": setting, "points": len(scan.points), "visible_faces": float(scan.visible_faces.mean())}
     for chain in CHAINS:
         t0 = time.perf_counter()
         if chain == "open3d":
@@ -89,11 +89,11 @@ def write_report(rows: list[dict], path: Path, seconds: float, shapes: list[str]
     md = ["# Virtual scans of the test meshes", "",
           f"Command: `python -m evaluation.virtual_scans` ({seconds / 60:.1f} min). Machine: {machine_line()}.", "",
           __doc__.split("\n\n", 1)[1].split("Writes")[0].strip(), ""]
-    for setting in SETTINGS:
+    for setting, views in SETTINGS.items():
         sel = [r for r in rows if r["setting"] == setting]
         if not sel:
             continue
-        md += [f"## {setting} view{'s' if setting == 'few' else ''} ({len(SETTINGS[setting])})", "",
+        md += [f"## {setting} view{'s' if setting == 'few' else ''} ({len(views)})", "",
                "Orientation agreement (%) and RMSE over the visible part (/ diagonal):", ""]
         head = ["shape", "points"] + [f"{c}: orient." for c in CHAINS] + [f"{c}: RMSE" for c in CHAINS]
         table = [[r["shape"], str(r["points"])] + [f"{100 * r[c]['orientation_agreement']:.2f}" for c in CHAINS] +

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -42,7 +42,6 @@ class StageCache:
                 return {k: z[k] for k in z.files}
         out = compute()
         if self.enabled:
-            with atomic_path(path) as tmp:
-                with open(tmp, "wb") as fh:
-                    np.savez(fh, **out)
+            with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+                np.savez(fh, **out)
         return out

@@ -8,6 +8,7 @@ from pathlib import Path
 import yaml
 
 from adafit.data.root import PROJECT_ROOT
+from adafit.geometry.cleaning import MAX_POINTS, MERGE_TOLERANCE, OUTLIER_GLOBAL_RATIO, OUTLIER_K, OUTLIER_RATIO
 from adafit.geometry.orientation import (
     EXTERIOR_PROBE_STEPS,
     EXTERIOR_VOXEL_FACTORS,
@@ -15,7 +16,6 @@ from adafit.geometry.orientation import (
     MIN_GRID_AGREEMENT,
     MIN_VOTE_CONSISTENCY,
 )
-from adafit.geometry.cleaning import MAX_POINTS, MERGE_TOLERANCE, OUTLIER_GLOBAL_RATIO, OUTLIER_K, OUTLIER_RATIO
 from adafit.model.config import _build, apply_assignments
 
 
@@ -29,7 +29,7 @@ class CleanConfig:
     """Points closer than this many spacings are merged (exact duplicates always are)."""
     outlier_ratio: float = OUTLIER_RATIO
     """Remove points whose mean distance to ``outlier_k`` neighbours exceeds this many times their
-    neighbours' median (``results/cleaning.md``); 0 keeps every point."""
+    neighbours' median (``docs/studies/cleaning.md``); 0 keeps every point."""
     outlier_global_ratio: float = OUTLIER_GLOBAL_RATIO
     """... or exceeds this many times its median over the cloud (a scatter of outliers); 0 turns it off."""
     outlier_k: int = OUTLIER_K
@@ -54,15 +54,15 @@ class DenoiseConfig:
     """A cloud is noisy when its neighbourhood thickness (:func:`adafit.geometry.noise.estimate_noise`,
     k = 16) exceeds this fraction of its bounding-box diagonal. On the six tuning meshes of the train
     split: clean 0.00000-0.00042, low noise 0.00132-0.00179, medium 0.00253-0.00313; denoising helped at
-    medium noise and not at low noise there (``results/pipeline_tuning.md``)."""
+    medium noise and not at low noise there (``docs/studies/pipeline_tuning.md``)."""
     rounds: int = 1
     """Rounds of (estimate normals, move points); normals re-estimated after each round. With AdaFit
     normals on the 14 train meshes at medium noise one round of K = 20 beat two of K = 15 on average
-    (``results/pipeline_tuning_rounds_adafit.md``); see the README."""
+    (``docs/studies/pipeline_tuning_rounds_adafit.md``); see the README."""
     k: int = 20
     """Neighbours of the update (Lu et al.'s default is 15). 30 (in two rounds) was better on 13 of
-    the 14 train meshes with PCA normals (``results/pipeline_tuning_denoise.md``) and worse on the thin
-    test parts and netsuke (``results/reconstruction_k30.md``); see the README."""
+    the 14 train meshes with PCA normals (``docs/studies/pipeline_tuning_denoise.md``) and worse on the thin
+    test parts and netsuke (``docs/studies/reconstruction_k30.md``); see the README."""
     iterations: int = 15
     """Position-update iterations per round (Lu et al.'s default)."""
     k_wide: int = 0
@@ -72,7 +72,7 @@ class DenoiseConfig:
     max_disagreement: float = 1.5
     """In units of the input cloud's neighbourhood thickness (:func:`adafit.geometry.noise.estimate_noise`).
     On three train meshes at medium noise (PCA normals, first round) 99% of points moved by under
-    1.4-1.5 thicknesses more with K = 30 than with K = 15 (``results/grid_leaks.md``)."""
+    1.4-1.5 thicknesses more with K = 30 than with K = 15 (``docs/studies/grid_leaks.md``)."""
 
 
 @dataclass
@@ -134,7 +134,7 @@ class PipelineConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
 
     @classmethod
-    def from_yaml(cls, path: str | Path = PROJECT_ROOT / "configs" / "pipelines.yaml") -> "PipelineConfig":
+    def from_yaml(cls, path: str | Path = PROJECT_ROOT / "configs" / "pipelines.yaml") -> PipelineConfig:
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"--config: expected a YAML file, got {str(path)!r} (not found)")
@@ -143,6 +143,6 @@ class PipelineConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
-    def override(self, assignments: list[str]) -> "PipelineConfig":
+    def override(self, assignments: list[str]) -> PipelineConfig:
         """A copy with dotted ``key=value`` overrides applied, e.g. ``poisson.depth=10``."""
         return _build(PipelineConfig, apply_assignments(self.to_dict(), assignments), "overrides")

@@ -14,7 +14,6 @@ the clean cloud.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -24,15 +23,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from adafit.baselines import cgal_available
-from adafit.cli import cli_main
+from adafit.cli import cli_main, make_parser
 from adafit.data.io import save_figure, staged_dir, write_ply
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.denoise import cgal_bilateral_smooth, cgal_jet_smooth
+from adafit.geometry.noise import estimate_noise
 from adafit.geometry.surface_distance import point_to_mesh
 from pipelines.cache import StageCache, fingerprint
 from pipelines.config import NormalsConfig, PipelineConfig
 from pipelines.source import Source, noise_width, noisy_points, resolve_shape
-from adafit.geometry.noise import estimate_noise
 from pipelines.stages import local_origin, stage_clean, stage_denoise, stage_normals, stage_orient
 
 
@@ -145,8 +144,8 @@ def run_denoise(args) -> dict:
     inp = Path(args.shape).resolve() if Path(args.shape).is_file() else None
     if inp is not None and inp in [t.resolve() for t in [*targets.values(), run / "report.json", run / "report.md"]]:
         raise ValueError(f"--out: the outputs would overwrite the input {inp}; choose another directory")
-    report = {"shape": src.name, "kind": src.kind, "input_rows": int(len(raw)), "noise_width": width, "seed": args.seed,
-              "cleaning": {"removed": clean.removed, "kept": int(len(clean.index)), "spacing": clean.spacing},
+    report = {"shape": src.name, "kind": src.kind, "input_rows": len(raw), "noise_width": width, "seed": args.seed,
+              "cleaning": {"removed": clean.removed, "kept": len(clean.index), "spacing": clean.spacing},
               "frame_origin": [float(v) for v in origin], "denoise": vars(cfg.denoise),
               "distance_mode": None if not local_src.has_truth else
               ("exact point-to-mesh" if src.mesh is not None else "nearest reference point"),
@@ -218,7 +217,11 @@ def plot_denoise(noisy, before, clouds: dict, path: Path, *, title: str, label: 
 
 @cli_main
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipelines.denoise", description=__doc__.splitlines()[0])
+    ap = make_parser("python -m pipelines.denoise", __doc__, script="adafit-denoise", examples=[
+        "python -m pipelines.denoise                                   # netsuke with the benchmark's medium noise",
+        "python -m pipelines.denoise --shape scan.ply --out out/scan   # your file as it is: denoised.ply, report.md",
+        "python -m pipelines.denoise --shape fandisk --noise high --methods lu:adafit-lite lu:pca",
+    ])
     ap.add_argument("--shape", default="netsuke")
     ap.add_argument("--noise", default=None,
                     help="synthetic noise: low, med, high or a width (default: med for benchmark shapes, none for a file)")

@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from adafit.cli import cli_main
+from adafit.cli import cli_main, make_parser
 from adafit.data.io import staged_dir, write_ply
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.cleaning import CleanedCloud
@@ -33,11 +33,11 @@ from pipelines.stages import (
     local_origin,
     noise_decision,
     orientation_agreement,
+    orientation_method,
     stage_clean,
     stage_denoise,
     stage_evaluate,
     stage_normals,
-    orientation_method,
     stage_orient,
     stage_poisson,
     stage_support,
@@ -148,7 +148,7 @@ class Reconstruction(NamedTuple):
     origin: np.ndarray
 
 
-def reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: StageCache, st: "Stages") -> Reconstruction:
+def reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: StageCache, st: Stages) -> Reconstruction:
     """The chain on ``points`` (the source's rows, possibly noisy; NaN rows and duplicates allowed):
     clean -> normals -> (denoise) -> orient -> Poisson -> trim -> support -> evaluate.
 
@@ -224,14 +224,14 @@ def run_reconstruct(args) -> dict:
 
 
 def build_report(src: Source, points: np.ndarray, width: float, seed: int, cfg: PipelineConfig, rec: Reconstruction,
-                 st: "Stages", cache: StageCache, t_start: float, run: Path) -> dict:
+                 st: Stages, cache: StageCache, t_start: float, run: Path) -> dict:
     """The JSON report of one reconstruction."""
     dist = rec.distance
     vp = None if src.viewpoint is None else ("per point" if src.viewpoint.ndim == 2 else [float(v) for v in src.viewpoint])
     return {
-        "shape": src.name, "kind": src.kind, "input_rows": int(len(points)), "points": int(len(rec.points)),
+        "shape": src.name, "kind": src.kind, "input_rows": len(points), "points": len(rec.points),
         "noise_width": width, "seed": seed, "config": cfg.to_dict(),
-        "cleaning": {"removed": rec.clean.removed, "kept": int(len(rec.clean.index)), "spacing": rec.clean.spacing,
+        "cleaning": {"removed": rec.clean.removed, "kept": len(rec.clean.index), "spacing": rec.clean.spacing,
                      "thinning_voxel": rec.clean.voxel},
         "frame_origin": [float(v) for v in rec.origin],
         "noise_estimate": {**rec.noise.estimate._asdict(), "thickness_per_diagonal": rec.noise.estimate.thickness_per_diagonal,
@@ -244,7 +244,7 @@ def build_report(src: Source, points: np.ndarray, width: float, seed: int, cfg: 
         "distance": None if dist is None else {
             "mode": dist.mode, "rmse": dist.rmse, "hausdorff": dist.hausdorff, "coverage": dist.coverage,
             "gt_to_rec": dist.gt_to_rec._asdict(), "rec_to_gt": dist.rec_to_gt._asdict()},
-        "mesh": {"vertices": int(len(rec.mesh.vertices)), "faces": int(len(rec.mesh.faces)), "colored": rec.mesh_colors is not None},
+        "mesh": {"vertices": len(rec.mesh.vertices), "faces": len(rec.mesh.faces), "colored": rec.mesh_colors is not None},
         "stage_seconds": st.times, "cached_stages": sorted(set(cache.hits)),
         "wall_seconds": round(time.perf_counter() - t_start, 2), "output_dir": str(run),
     }
@@ -307,7 +307,11 @@ def write_outputs(run: Path, rec: Reconstruction, report: dict, args) -> None:
 
 @cli_main
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipelines.reconstruct", description=__doc__.splitlines()[0])
+    ap = make_parser("python -m pipelines.reconstruct", __doc__, script="adafit-reconstruct", examples=[
+        "python -m pipelines.reconstruct --shape netsuke --noise med      # a benchmark shape, scored against its truth",
+        "python -m pipelines.reconstruct --shape scan.pcd --out out/scan  # your scan: mesh.ply, report.md, pictures",
+        "python -m pipelines.reconstruct --shape room.ply --viewpoint 0 0 1.5 --set poisson.depth=10",
+    ])
     add_common_args(ap)
     ap.add_argument("--denoise", dest="denoise", action="store_true", default=None, help="denoise before reconstructing")
     ap.add_argument("--no-denoise", dest="denoise", action="store_false")

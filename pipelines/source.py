@@ -50,7 +50,7 @@ class Source:
     def has_truth(self) -> bool:
         return self.mesh is not None or self.reference is not None
 
-    def translated(self, offset) -> "Source":
+    def translated(self, offset) -> Source:
         """The same source with every coordinate (points, truth, viewpoint) moved by ``offset`` (3,)."""
         off = np.asarray(offset, dtype=np.float64)
         mesh = None if self.mesh is None else (np.asarray(self.mesh[0], dtype=np.float64) + off, self.mesh[1])
@@ -58,7 +58,7 @@ class Source:
                        reference=None if self.reference is None else self.reference + off,
                        viewpoint=None if self.viewpoint is None else self.viewpoint + off)
 
-    def with_viewpoint(self, viewpoint) -> "Source":
+    def with_viewpoint(self, viewpoint) -> Source:
         """A copy whose sensor position is ``viewpoint``: three finite numbers (``--viewpoint x y z``)."""
         vals = list(viewpoint)
         try:

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -110,12 +111,12 @@ def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray, nc
     for r in range(cfg.rounds):
         if cfg.k_wide:
             key = fingerprint(p, n, cfg.k, cfg.iterations, cfg.k_wide, scale, cfg.max_disagreement)
-            p = cache.get("denoise", key, lambda: {"p": feature_safe_update(
+            p = cache.get("denoise", key, lambda p=p, n=n: {"p": feature_safe_update(
                 p, n, k=cfg.k, k_wide=cfg.k_wide, iterations=cfg.iterations, scale=scale,
                 max_disagreement=cfg.max_disagreement)})["p"]
         else:
             key = fingerprint(p, n, cfg.k, cfg.iterations)
-            p = cache.get("denoise", key, lambda: {"p": normal_guided_update(p, n, k=cfg.k, iterations=cfg.iterations)})["p"]
+            p = cache.get("denoise", key, lambda p=p, n=n: {"p": normal_guided_update(p, n, k=cfg.k, iterations=cfg.iterations)})["p"]
         if ncfg.method != "gt":
             n = stage_normals(cache, p, ncfg, progress=progress)
     return p, n

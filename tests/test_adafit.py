@@ -99,7 +99,7 @@ def test_rotation_equivariance_and_determinism(tmp_path, rng):
 
 def test_checkpoint_round_trip(tmp_path):
     path = _checkpoint(tmp_path)
-    net, cfg, extra = load_model(path)
+    net, cfg, _extra = load_model(path)
     p = paraboloid_patches(4, 48, 0.05, seed=3)
     torch.manual_seed(0)
     ref = randomise_head(AdaFitNet(TINY)).eval()

@@ -39,14 +39,14 @@ def test_sample_surface_uniform_by_area(rng):
     # two triangles, one with three times the area of the other
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [3, 0, 1], [0, 2, 1]], float)
     f = np.array([[0, 1, 2], [3, 4, 5]])
-    pts, nrm, face = sample_surface(v, f, 40000, rng)
+    _pts, nrm, face = sample_surface(v, f, 40000, rng)
     assert abs((face == 1).mean() - 3 / 3.5) < 0.01
     assert np.allclose(nrm, [0, 0, 1])
 
 
 def test_sphere_points_on_surface_with_face_normals(tiny):
     s = tiny.load("ball", "none", with_mesh=True)
-    closest, dist, tri = trimesh.proximity.closest_point(s.mesh, s.points[:500])
+    _closest, dist, tri = trimesh.proximity.closest_point(s.mesh, s.points[:500])
     assert dist.max() < 1e-6
     cos = (s.mesh.face_normals[tri] * s.normals[:500]).sum(1)
     assert cos.min() > 1 - 1e-6

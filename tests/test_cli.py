@@ -13,7 +13,7 @@ def test_estimate_cli_writes_normals(tmp_path, capsys):
     write_cloud(tmp_path / "s.ply", pts)
     rc = estimate_main([str(tmp_path / "s.ply"), "--method", "jet", "--k", "20", "--quiet"])
     assert rc == 0
-    p2, n2 = read_cloud(tmp_path / "s_normals.ply")
+    _p2, n2 = read_cloud(tmp_path / "s_normals.ply")
     assert np.abs((n2 * nrm).sum(1)).min() > 0.999
 
 
@@ -37,7 +37,7 @@ def test_evaluate_cli_bad_shape(capsys, shared_root):
 
 
 def test_error_tail_cli_bad_input(tmp_path, capsys):
-    from evaluation.error_tail import main as tail_main
+    from evaluation.studies.error_tail import main as tail_main
 
     for args, msg in (
         (["--threshold", "95"], "degrees in [0, 90)"),
@@ -48,3 +48,35 @@ def test_error_tail_cli_bad_input(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert rc == 2 and err.startswith("error:") and msg in err and len(err.splitlines()) == 1, err
     assert not list(tmp_path.iterdir())
+
+
+def test_cli_exit_status_and_version(tmp_path, capsys):
+    """Usage errors and bad input exit 2, failures while running exit 1, each as one line; --version names the package."""
+    import pytest
+
+    from adafit import __version__
+    from adafit.cli import cli_main, k_argument
+    from pipelines.reconstruct import main as reconstruct_main
+
+    @cli_main
+    def failing(argv):
+        raise RuntimeError("poisson: solver diverged")
+
+    assert failing([]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == "failed: RuntimeError: poisson: solver diverged"
+    with pytest.raises(SystemExit) as stop:
+        reconstruct_main(["--version"])
+    assert stop.value.code == 0 and __version__ in capsys.readouterr().out
+    with pytest.raises(SystemExit) as stop:
+        estimate_main([str(tmp_path / "x.ply"), "--k", "zero"])
+    assert stop.value.code == 2 and "positive integer or 'auto'" in capsys.readouterr().err
+    assert k_argument("auto") == "auto" and k_argument("24") == 24
+
+
+def test_estimate_cli_auto_k(tmp_path):
+    pts, nrm = fibonacci_sphere(2000)
+    write_cloud(tmp_path / "s.ply", pts)
+    assert estimate_main([str(tmp_path / "s.ply"), "--method", "pca", "--k", "auto", "--quiet"]) == 0
+    _p, n = read_cloud(tmp_path / "s_normals.ply")
+    assert np.abs((n * nrm).sum(1)).min() > 0.99

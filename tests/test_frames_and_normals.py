@@ -39,7 +39,7 @@ def test_pca_frame_of_plane_and_naive_eigh(rng):
     assert angle_errors(n, np.repeat(rot[:, 2][None], 4, 0)).max() < 1e-6
     # against numpy on the covariance
     for b in range(4):
-        w, v = np.linalg.eigh(np.cov(t[b].numpy().T, bias=True))
+        w, _v = np.linalg.eigh(np.cov(t[b].numpy().T, bias=True))
         np.testing.assert_allclose(frame.eigenvalues[b].numpy(), w, atol=1e-10)
     assert np.allclose(torch.det(frame.axes).numpy(), 1.0)
 

@@ -93,8 +93,8 @@ def test_gradcheck_points_and_weights(rng):
     pts = torch.from_numpy(rng.normal(size=(2, 20, 3))).requires_grad_(True)
     w = torch.from_numpy(rng.uniform(0.2, 1.0, size=(2, 20))).requires_grad_(True)
     for order in (1, 3):
-        assert torch.autograd.gradcheck(lambda p, ww: fit_jet(p, ww, order=order).normals, (pts, w))
-        assert torch.autograd.gradcheck(lambda p, ww: fit_jet(p, ww, order=order).coeffs, (pts, w))
+        assert torch.autograd.gradcheck(lambda p, ww, order=order: fit_jet(p, ww, order=order).normals, (pts, w))
+        assert torch.autograd.gradcheck(lambda p, ww, order=order: fit_jet(p, ww, order=order).coeffs, (pts, w))
 
 
 def test_too_few_points_and_degenerate_raise():

@@ -178,7 +178,7 @@ def test_run_names_tell_variants_apart():
 
 
 def test_pipeline_tuning_rejects_a_bad_override(tmp_path, capsys):
-    from evaluation.pipeline_tuning import main as tuning_main
+    from evaluation.studies.pipeline_tuning import main as tuning_main
 
     rc = tuning_main(["--shapes", "torus", "--noise", "none", "--variants", "no denoise", "--out", str(tmp_path),
                       "--set", "orient.min_grid_agreemnt=0"])

@@ -200,7 +200,7 @@ def test_far_from_the_origin_gives_the_same_mesh_up_to_the_shift():
     from pipelines.reconstruct import Stages, reconstruct
     from pipelines.source import Source
 
-    pts, nrm = fibonacci_sphere(5000, rng=np.random.default_rng(5))
+    pts, _nrm = fibonacci_sphere(5000, rng=np.random.default_rng(5))
     cfg = PipelineConfig().override(["normals.method=pca", "normals.k=16", "poisson.depth=6", "eval.samples=5000"])
     shift = np.array([5e5, 5e6, 0.0])
     meshes = []

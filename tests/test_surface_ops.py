@@ -170,7 +170,7 @@ def test_vote_consistency_against_a_naive_count(rng):
 
 def test_orientation_falls_back_to_mst_where_votes_disagree(rng, monkeypatch):
     """An open surface whose exterior votes are noise (the flood fill leaked inside) is oriented by MST."""
-    import adafit.geometry.orientation as orientation
+    from adafit.geometry import orientation
 
     pts, nrm = fibonacci_sphere(6000, rng=rng)
     keep = pts[:, 2] < 0.5  # a sphere with a wide hole at the top
@@ -230,9 +230,9 @@ def test_far_probes_across_a_narrow_gap_are_not_used(rng):
 
 
 def test_decided_by_step_matches_a_naive_walk_over_the_probe_pairs(rng):
-    """evaluation.probe_reliability: the step that decides a point is the first whose own pair tells the sides apart."""
+    """evaluation.studies.probe_reliability: the step that decides a point is the first whose own pair tells the sides apart."""
     from adafit.geometry.orientation import grid_exterior_votes
-    from evaluation.probe_reliability import decided_by_step
+    from evaluation.studies.probe_reliability import decided_by_step
 
     plate, n_plate = box_surface((0, 0, 0), (30, 30, 2), 2, rng)
     block, n_block = box_surface((-5, -5, 4), (35, 35, 20), 2, rng)
@@ -274,7 +274,7 @@ def test_grid_agreement_against_a_naive_count(rng):
 def test_a_fine_grid_voting_at_chance_is_not_used(rng, monkeypatch):
     """A sphere whose finest grid leaked (votes at chance level, with the largest weight): with the
     grid-agreement rule the orientation follows the sound coarse grid; trusting every grid, it does not."""
-    import adafit.geometry.orientation as orientation
+    from adafit.geometry import orientation
 
     pts, nrm = fibonacci_sphere(4000, rng=rng)
     flips = rng.choice([-1.0, 1.0], size=len(nrm))
@@ -282,7 +282,7 @@ def test_a_fine_grid_voting_at_chance_is_not_used(rng, monkeypatch):
     sound = flips.copy()  # +1 where the unoriented normal points outward
     leaked = rng.choice([-1.0, 1.0], size=len(pts))
     monkeypatch.setattr(orientation, "grid_exterior_votes", lambda p, n, factors, **kw: np.stack([leaked, sound]))
-    kw = dict(method="exterior", voxel_factors=(1.0, 3.0), voxel_weights=(3.0, 1.0), min_vote_consistency=0.0)
+    kw = {"method": "exterior", "voxel_factors": (1.0, 3.0), "voxel_weights": (3.0, 1.0), "min_vote_consistency": 0.0}
     used = orient_normals(pts, unoriented, **kw).normals
     assert ((used * nrm).sum(1) > 0).mean() > 0.999
     every = orient_normals(pts, unoriented, min_grid_agreement=0.0, **kw).normals
@@ -301,15 +301,15 @@ def test_feature_safe_update_keeps_a_thin_slab_apart_and_smooths_a_single_sheet(
     noise = rng.uniform(-0.02, 0.02, size=8000)
     slab = np.column_stack([xy, side + noise])
     nz = np.tile([0.0, 0.0, 1.0], (8000, 1))
-    gap = lambda p: p[:4000, 2].mean() - p[4000:, 2].mean()  # noqa: E731
-    kw = dict(k=15, iterations=15)
+    gap = lambda p: p[:4000, 2].mean() - p[4000:, 2].mean()
+    kw = {"k": 15, "iterations": 15}
     narrow = normal_guided_update(slab, nz, **kw)
     wide = normal_guided_update(slab, nz, k=120, iterations=15)
     safe = feature_safe_update(slab, nz, k_wide=120, scale=0.012, max_disagreement=1.5, **kw)
     assert gap(wide) < 0.08 < gap(narrow)  # the wide neighbourhood reaches across the slab
     assert abs(gap(safe) - gap(narrow)) < 0.005
     sheet = np.column_stack([xy, noise])
-    err = lambda p: np.abs(p[:, 2]).mean()  # noqa: E731
+    err = lambda p: np.abs(p[:, 2]).mean()
     safe_sheet = feature_safe_update(sheet, nz, k_wide=120, scale=0.012, max_disagreement=1.5, **kw)
     assert err(safe_sheet) == pytest.approx(err(normal_guided_update(sheet, nz, k=120, iterations=15)), rel=0.05)
     assert err(safe_sheet) < err(normal_guided_update(sheet, nz, **kw))

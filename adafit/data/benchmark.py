@@ -30,7 +30,6 @@ Generated once into ``<cache>/benchmark/<hash of the config>/`` and reused.
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import logging
@@ -44,7 +43,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from adafit.cli import cli_main
+from adafit.cli import cli_main, make_parser
 from adafit.constants import TABLE_COLUMNS
 from adafit.data.io import atomic_path, read_mesh
 from adafit.data.root import PROJECT_ROOT, cache_root, data_root
@@ -85,7 +84,7 @@ class BenchmarkConfig:
     """Names of the meshes to subdivide."""
 
     @classmethod
-    def from_yaml(cls, path: str | Path = PROJECT_ROOT / "configs" / "benchmark.yaml") -> "BenchmarkConfig":
+    def from_yaml(cls, path: str | Path = PROJECT_ROOT / "configs" / "benchmark.yaml") -> BenchmarkConfig:
         raw = yaml.safe_load(Path(path).read_text()) or {}
         known = set(cls.__dataclass_fields__)
         extra = set(raw) - known
@@ -208,10 +207,9 @@ class Benchmark:
                 keep = density_keep_mask(pts, variant, vrng, min_keep=cfg.density_min_keep, stripes=cfg.stripes)
                 v_pts, v_nrm = pts[keep], nrm[keep]
                 v_idx = np.sort(vrng.choice(len(v_pts), size=min(cfg.n_test, len(v_pts)), replace=False))
-            with atomic_path(out / f"{variant}.npz") as tmp:
-                with open(tmp, "wb") as fh:
-                    np.savez(fh, points=v_pts.astype(np.float32), normals=v_nrm.astype(np.float32), test_idx=v_idx)
-        info = {"name": name, "split": split, "faces": int(len(mesh.faces)), "loop_subdivisions": subdivided,
+            with atomic_path(out / f"{variant}.npz") as tmp, open(tmp, "wb") as fh:
+                np.savez(fh, points=v_pts.astype(np.float32), normals=v_nrm.astype(np.float32), test_idx=v_idx)
+        info = {"name": name, "split": split, "faces": len(mesh.faces), "loop_subdivisions": subdivided,
                 "seconds": round(time.perf_counter() - t0, 2)}
         with atomic_path(out / "done.json") as tmp:
             tmp.write_text(json.dumps(info, indent=1))
@@ -239,7 +237,8 @@ class Benchmark:
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
-    ap = argparse.ArgumentParser(prog="python -m adafit.data.benchmark", description="Generate the mesh benchmark (cached).")
+    ap = make_parser("python -m adafit.data.benchmark", "Generate the mesh benchmark (cached).", examples=[
+        "python -m adafit.data.benchmark --split test --report results/benchmark.md"])
     ap.add_argument("--split", choices=(*SPLITS, "all"), default="all")
     ap.add_argument("--report", type=Path, default=None, help="write a Markdown summary (per-shape facts and timing)")
     args = ap.parse_args(argv)

@@ -9,14 +9,13 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import socket
 import sys
 import tempfile
 import urllib.error
 import urllib.request
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from adafit.cli import cli_main
 
@@ -53,7 +52,7 @@ def download_pcpnet(
                         progress(done, total)
         except urllib.error.HTTPError as exc:
             raise ValueError(f"PCPNet download: {url} answered HTTP {exc.code} ({exc.reason})") from None
-        except (urllib.error.URLError, socket.timeout, TimeoutError, ConnectionError, OSError) as exc:
+        except (urllib.error.URLError, TimeoutError, ConnectionError, OSError) as exc:
             reason = getattr(exc, "reason", exc)
             raise ValueError(
                 f"PCPNet download: could not reach {url} ({reason}); are you offline? "

@@ -207,7 +207,7 @@ def read_mesh(path):
         raise ValueError(f"{path}: expected an existing mesh file, got no such file")
     try:
         mesh = trimesh.load(path, force="mesh", process=True)
-    except Exception as exc:  # trimesh raises many types for malformed files
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many types for malformed files
         raise ValueError(f"{path}: expected a readable mesh, trimesh could not load it ({type(exc).__name__}: {exc})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ValueError(f"{path}: expected a triangle mesh with faces, got none")
@@ -242,14 +242,13 @@ def write_ply(path, points: np.ndarray, *, normals: np.ndarray | None = None, co
         f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         head += [f"element face {len(f)}", "property list uchar int vertex_indices"]
     head.append("end_header")
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            fh.write(("\n".join(head) + "\n").encode("ascii"))
-            fh.write(rec.tobytes())
-            if faces is not None:
-                frec = np.empty(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
-                frec["n"], frec["i"] = 3, f
-                fh.write(frec.tobytes())
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(("\n".join(head) + "\n").encode("ascii"))
+        fh.write(rec.tobytes())
+        if faces is not None:
+            frec = np.empty(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+            frec["n"], frec["i"] = 3, f
+            fh.write(frec.tobytes())
 
 
 def write_cloud(path, points: np.ndarray, normals: np.ndarray | None = None, colors: np.ndarray | None = None) -> None:

@@ -11,7 +11,7 @@ is fitted by weighted least squares and its normal at the origin is
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from typing import NamedTuple
 
 import torch
@@ -19,7 +19,7 @@ import torch
 from adafit.constants import JET_RCOND
 
 
-@lru_cache(maxsize=None)
+@cache
 def monomial_exponents(order: int) -> tuple[tuple[int, int], ...]:
     """Exponents (i, j) of x^i y^j for a jet of ``order``, by total degree: 1, x, y, x^2, xy, y^2, ..."""
     if order not in (1, 2, 3, 4):

@@ -51,10 +51,10 @@ def knn_graph(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 #: Distances, in voxels, of the exterior test's probe pairs, nearest first. A third pair at 4 voxels
 #: decided 49-64% of its points rightly on the clean closed train meshes (GT normals; that far out
-#: the probes cross narrow gaps into other parts of the solid, ``results/probe_reliability.md``) and
+#: the probes cross narrow gaps into other parts of the solid, ``docs/studies/probe_reliability.md``) and
 #: turned concave strips of thin CAD parts inward; without it clean train orientation is the same or
 #: better on 12 of 14 meshes (``results/orientation.md``). On raw noisy clouds it is more reliable
-#: (``results/probe_reliability_med.md``); the pipelines orient those after denoising.
+#: (``docs/studies/probe_reliability_med.md``); the pipelines orient those after denoising.
 EXTERIOR_PROBE_STEPS = (1.5, 2.5)
 
 
@@ -200,7 +200,7 @@ MIN_VOTE_CONSISTENCY = 0.85
 #: A finer grid whose votes agree with the coarsest grid's on fewer of the points both decide is
 #: not used on that component. Measured with PCA normals: leaked fine grids on a denoised noisy
 #: CAD part (adis16480) agreed on 0.49-0.50; sound ones on closed train meshes on 0.96-1.0,
-#: except tray_bottom's thin walls (0.74, where the fine grid is the right one); results/grid_leaks.md.
+#: except tray_bottom's thin walls (0.74, where the fine grid is the right one); docs/studies/grid_leaks.md.
 MIN_GRID_AGREEMENT = 0.65
 
 

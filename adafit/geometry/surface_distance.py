@@ -24,7 +24,7 @@ class DistanceStats(NamedTuple):
     max: float
 
     @classmethod
-    def of(cls, d: np.ndarray, diag: float) -> "DistanceStats":
+    def of(cls, d: np.ndarray, diag: float) -> DistanceStats:
         d = np.asarray(d) / diag
         return cls(float(np.sqrt(np.mean(d**2))), float(d.mean()), float(np.quantile(d, 0.95)), float(d.max()))
 

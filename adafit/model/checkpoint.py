@@ -32,7 +32,7 @@ def read_checkpoint(path: str | Path) -> dict:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, OSError, ValueError) as exc:
         raise ValueError(f"checkpoint {path}: expected a torch checkpoint, could not read it (truncated or corrupt: {exc})") from None
-    except Exception as exc:  # the unpickler raises arbitrary types on foreign files
+    except Exception as exc:  # noqa: BLE001 - the unpickler raises arbitrary types on foreign files
         raise ValueError(f"checkpoint {path}: expected a torch checkpoint, could not read it ({type(exc).__name__}: {exc})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ValueError(f"checkpoint {path}: expected format {FORMAT!r}, got {payload.get('format') if isinstance(payload, dict) else type(payload).__name__!r}")

@@ -119,15 +119,15 @@ class AdaFitConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, raw: dict, *, where: str = "config") -> "AdaFitConfig":
+    def from_dict(cls, raw: dict, *, where: str = "config") -> AdaFitConfig:
         return _build(cls, raw or {}, where)
 
     @classmethod
-    def from_yaml(cls, path: str | Path) -> "AdaFitConfig":
+    def from_yaml(cls, path: str | Path) -> AdaFitConfig:
         path = resolve_config(path)
         return cls.from_dict(yaml.safe_load(path.read_text()) or {}, where=str(path))
 
-    def override(self, assignments: list[str]) -> "AdaFitConfig":
+    def override(self, assignments: list[str]) -> AdaFitConfig:
         """A copy with dotted ``key=value`` overrides applied, e.g. ``train.epochs=5``."""
         return AdaFitConfig.from_dict(apply_assignments(self.to_dict(), assignments), where="overrides")
 

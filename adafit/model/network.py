@@ -6,6 +6,7 @@ The module only predicts; frames, the jet fit and normals are the pure functions
 
 from __future__ import annotations
 
+import itertools
 from typing import NamedTuple
 
 import torch
@@ -25,7 +26,7 @@ class SharedMLP(nn.Module):
         super().__init__()
         self.context = nn.Linear(context_dim, dims[1], bias=False) if context_dim else None
         layers = []
-        for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+        for i, (a, b) in enumerate(itertools.pairwise(dims)):
             last = i == len(dims) - 2
             layers.append(nn.Linear(a, b))
             if not last or last_activation:
@@ -33,7 +34,7 @@ class SharedMLP(nn.Module):
         self.layers = nn.ModuleList(layers)
 
     @torch.no_grad()
-    def fuse_batchnorm_(self) -> "SharedMLP":
+    def fuse_batchnorm_(self) -> SharedMLP:
         """Fold every (eval-mode) BatchNorm into the Linear before it, in place; same outputs, faster."""
         layers = list(self.layers)
         for i, layer in enumerate(layers):
@@ -151,7 +152,7 @@ class AdaFitNet(nn.Module):
         nn.init.zeros_(self.head.layers[-1].weight)
         nn.init.zeros_(self.head.layers[-1].bias)
 
-    def fuse_batchnorm_(self) -> "AdaFitNet":
+    def fuse_batchnorm_(self) -> AdaFitNet:
         """Fold all BatchNorms into their Linear layers for inference (eval mode only), in place."""
         if self.training:
             raise ValueError("fuse_batchnorm_: expected a model in eval mode, got training mode")

@@ -1,11 +1,11 @@
 """The measurements behind ``orient.min_grid_agreement`` and ``denoise.max_disagreement``:
-``python -m evaluation.grid_leaks`` (train meshes, PCA normals k = 128, or 32 on clean clouds).
+``python -m evaluation.studies.grid_leaks`` (train meshes, PCA normals k = 128, or 32 on clean clouds).
 
 1. adis16480 at medium noise, denoised 2 rounds with K = 30: each exterior grid's agreement with GT
    on the points it decides, and the orientation with and without the grid-agreement rule.
 2. Each finer grid's sign agreement with the coarsest grid, on train meshes at no and medium noise.
 3. How far the K = 30 update lands from the K = 15 one (first round), in noise thicknesses.
-Writes ``results/grid_leaks.md``.
+Writes ``docs/studies/grid_leaks.md``.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def _cross(grids: np.ndarray) -> list[float]:
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     md = ["# Exterior-grid leaks and wide-neighbourhood displacement (train meshes)", "",
-          "Command: `python -m evaluation.grid_leaks`  ", f"Machine: {machine_line()}", ""]
+          "Command: `python -m evaluation.studies.grid_leaks`  ", f"Machine: {machine_line()}", ""]
     src, p, n = _cloud("adis16480", "med")
     for _ in range(2):
         p = normal_guided_update(p, n, k=30)
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         _, q, m = _cloud(shape, "med")
         d = np.linalg.norm(normal_guided_update(q, m, k=30) - normal_guided_update(q, m, k=15), axis=1) / estimate_noise(q).thickness
         md.append(f"| {shape} | " + " | ".join(f"{x:.2f}" for x in np.quantile(d, [0.5, 0.9, 0.95, 0.99])) + " |")
-    with atomic_path(PROJECT_ROOT / "results" / "grid_leaks.md") as tmp:
+    with atomic_path(PROJECT_ROOT / "docs" / "studies" / "grid_leaks.md") as tmp:
         tmp.write_text("\n".join(md + [""]))
     print("\n".join(md))
     return 0

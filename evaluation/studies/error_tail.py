@@ -1,9 +1,9 @@
-"""Where the RMS angle error comes from: ``python -m evaluation.error_tail [--models adafit-lite ...]``.
+"""Where the RMS angle error comes from: ``python -m evaluation.studies.error_tail [--models adafit-lite ...]``.
 
 For every model and benchmark column, the test points of all test shapes pooled: the share of
 points whose unoriented error exceeds ``--threshold`` degrees and their share of the summed
 squared error (the quantity RMS averages). Normals come from the same cache as the tables.
-Writes ``results/<name>.md``.
+Writes ``docs/studies/<name>.md``.
 """
 
 from __future__ import annotations
@@ -42,11 +42,11 @@ def parse_method(spec: str) -> tuple[str, int | None]:
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
-    ap = argparse.ArgumentParser(prog="python -m evaluation.error_tail", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m evaluation.studies.error_tail", description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+", default=["adafit-lite", "jet:450"],
                     help="shipped model names, checkpoint paths, or classical methods as METHOD:K")
     ap.add_argument("--threshold", type=float, default=45.0, help="error threshold in degrees")
-    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "docs" / "studies")
     ap.add_argument("--name", default="error_tail")
     args = ap.parse_args(argv)
     if not 0 <= args.threshold < 90:
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     bar.close()
     t = f"{args.threshold:g}°"
     md = [f"# Share of the squared angle error above {t} (test split)", "",
-          f"Command: `python -m evaluation.error_tail {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Command: `python -m evaluation.studies.error_tail {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
           f"Machine: {machine_line()}  ",
           f"{time.perf_counter() - t0:.0f} s (cached normals reused). Each cell pools the 5,000 test points of all "
           f"{len(shapes)} test shapes: the share of points with an unoriented error above {t}, then their share of "

@@ -1,12 +1,12 @@
 """How often each probe distance of the exterior test decides a point's side rightly:
-``python -m evaluation.probe_reliability [--split train] [--noise none] [--steps 1.5 2.5 4.0]``.
+``python -m evaluation.studies.probe_reliability [--split train] [--noise none] [--steps 1.5 2.5 4.0]``.
 
 For every closed mesh of the split (on open ones the flood fill leaks inside, and the open-surface
 check hands them to MST), with its GT normals (so only the exterior test is measured, not a
 normal estimator) and the default voxel grids: the points each probe pair decides (the nearest pair
 that tells the two sides apart decides, :func:`adafit.geometry.orientation.exterior_votes`) and
 the share of them decided rightly, pooled over the meshes and for the worst mesh. Writes
-``results/probe_reliability.md``; the default probe distances (``orient.probe_steps``) come from it.
+``docs/studies/probe_reliability.md``; the default probe distances (``orient.probe_steps``) come from it.
 """
 
 from __future__ import annotations
@@ -43,11 +43,11 @@ def decided_by_step(points: np.ndarray, normals: np.ndarray, steps: tuple, facto
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
-    ap = argparse.ArgumentParser(prog="python -m evaluation.probe_reliability", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m evaluation.studies.probe_reliability", description=__doc__.splitlines()[0])
     ap.add_argument("--split", default="train", choices=["train", "test"])
     ap.add_argument("--noise", default="none", choices=["none", "low", "med", "high"])
     ap.add_argument("--steps", type=float, nargs="+", default=[1.5, 2.5, 4.0], help="probe distances in voxels, increasing")
-    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "docs" / "studies")
     ap.add_argument("--name", default="probe_reliability")
     args = ap.parse_args(argv)
     steps = tuple(args.steps)
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
                          "-" if worst is None else f"{100 * share[worst]:.1f}% ({names[worst]}, {int(n_dec[worst]):,} points)"])
     minutes = (time.perf_counter() - t0) / 60
     md = ["# Exterior-test probe pairs: how often each decides rightly", "",
-          f"Command: `python -m evaluation.probe_reliability {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Command: `python -m evaluation.studies.probe_reliability {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
           f"Machine: {machine_line()}  ",
           f"One run, {minutes:.1f} min. Split {args.split}, noise {args.noise}, GT normals, the {len(names)} closed meshes "
           f"(left out as open: {', '.join(opened) or 'none'}); voxel "

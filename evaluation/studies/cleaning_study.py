@@ -1,4 +1,4 @@
-"""How the outlier test's setting was chosen: ``python -m evaluation.cleaning_study``.
+"""How the outlier test's setting was chosen: ``python -m evaluation.studies.cleaning_study``.
 
 Train-split clouds (clean and medium noise, and the stripes density variant) get 1% extra points drawn
 uniformly in their bounding box grown by 10%; the outlier test (:func:`adafit.geometry.cleaning.outlier_mask`,
@@ -7,7 +7,7 @@ deviations, the usual recipe), are scored by the share of injected points they r
 share of genuine points they remove (false removals). Then the share of each real scan's cleaned points
 each setting removes (no truth there: a lidar terrain or a room has few true outliers), and how many
 near duplicates each merge tolerance merges. Writes
-``results/cleaning.md``.
+``docs/studies/cleaning.md``.
 """
 
 from __future__ import annotations
@@ -53,8 +53,8 @@ def methods() -> dict:
 
 @cli_main
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m evaluation.cleaning_study", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results" / "cleaning.md")
+    ap = argparse.ArgumentParser(prog="python -m evaluation.studies.cleaning_study", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "docs" / "studies" / "cleaning.md")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     bench = Benchmark()
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
                 out = fn(cloud)
                 stats[v][name].append((out[injected].mean(), out[~injected].mean()))
     md = ["# The outlier test's setting", "",
-          f"Command: `python -m evaluation.cleaning_study` ({{minutes}} min). Machine: {machine_line()}.", "",
+          f"Command: `python -m evaluation.studies.cleaning_study` ({{minutes}} min). Machine: {machine_line()}.", "",
           __doc__.split("\n\n", 1)[1].split("Writes")[0].strip(), "",
           "## Injected outliers (14 train meshes; mean over shapes)", ""]
     rows = []

@@ -1,11 +1,11 @@
 """The open-surface check on the clouds the reconstruction chain orients:
-``python -m evaluation.open_surface_check [--shapes beetle ...] [--noise med] [--set KEY=VALUE ...]``.
+``python -m evaluation.studies.open_surface_check [--shapes beetle ...] [--noise med] [--set KEY=VALUE ...]``.
 
 For each shape, the cloud the chain hands to orientation (noisy, then denoised as the config says)
 with its normals: the vote consistency the open-surface check thresholds (``orient.min_vote_consistency``,
 below it a component is oriented by MST), whether the mesh is watertight, and the share of points the
 chain's orientation (``orient.*``: ``exterior`` in the preset) and plain ``mst`` get right against GT. One row per ``--set`` variant (the preset
-alone first). Writes ``results/{--name}.md``.
+alone first). Writes ``docs/studies/{--name}.md``.
 """
 
 from __future__ import annotations
@@ -33,12 +33,12 @@ from pipelines.stages import noise_decision, stage_denoise, stage_normals, stage
 
 @cli_main
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m evaluation.open_surface_check", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m evaluation.studies.open_surface_check", description=__doc__.splitlines()[0])
     ap.add_argument("--shapes", nargs="+", default=["beetle", "bunny", "camelhead"], help="benchmark meshes (with GT normals)")
     ap.add_argument("--noise", default="med", choices=["none", "low", "med", "high"])
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", action="append",
                     help="a variant's overrides of the preset (repeat --set for several variants)")
-    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "docs" / "studies")
     ap.add_argument("--name", default="open_surface_check")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
             rows.append([shape, closed, " ".join(over) or "preset", f"{largest_component_consistency(points, normals, cfg.orient.k):.4f}",
                          f"{100 * score['chain']:.2f}", f"{100 * score['mst']:.2f}"])
     md = ["# The open-surface check on the chain's clouds", "",
-          f"Command: `python -m evaluation.open_surface_check {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Command: `python -m evaluation.studies.open_surface_check {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
           f"Machine: {machine_line()}  ",
           f"One run, {(time.perf_counter() - t0) / 60:.1f} min. Noise {args.noise} (seed 0), normals and denoising as "
           f"configs/pipelines.yaml with the variant's overrides. A component whose vote consistency is under "

@@ -1,9 +1,9 @@
 """How ``k="auto"`` was chosen: the classical methods' error against k and the cloud's measured noise,
-``python -m evaluation.auto_k [--split train]``.
+``python -m evaluation.studies.auto_k [--split train]``.
 
 For every cloud of the split (all six variants) and each k of a grid, the RMS angle error of PCA and
 jet at the 5,000 test points, beside the noise test's scale-free figure (``estimate_noise(points).relative``:
-median thickness of 16-neighbourhoods over their radius). Writes ``results/auto_k.{md,json}``: the
+median thickness of 16-neighbourhoods over their radius). Writes ``docs/studies/auto_k.{md,json}``: the
 best k per cloud against its noise figure, which is what :data:`adafit.normals.AUTO_K_RULE` is read from.
 """
 
@@ -34,11 +34,11 @@ K_GRID = (16, 32, 64, 128, 256, 512)
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
-    ap = argparse.ArgumentParser(prog="python -m evaluation.auto_k", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m evaluation.studies.auto_k", description=__doc__.splitlines()[0])
     ap.add_argument("--split", default="train", choices=("train", "extra_train"))
     ap.add_argument("--methods", nargs="+", default=["pca", "jet"])
     ap.add_argument("--ks", nargs="+", type=int, default=list(K_GRID))
-    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results" / "auto_k.md")
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "docs" / "studies" / "auto_k.md")
     args = ap.parse_args(argv)
     bench = Benchmark()
     shapes = bench.names(args.split)
@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
                 row[m] = {str(k): rms(angle_errors(cached_normals(bench, s, m, k), gt)) for k in args.ks}
             rows.append(row)
     md = ["# Choosing k from the measured noise (train split)", "",
-          f"Command: `python -m evaluation.auto_k --split {args.split}` ({(time.perf_counter() - t0) / 60:.1f} min). "
+          f"Command: `python -m evaluation.studies.auto_k --split {args.split}` ({(time.perf_counter() - t0) / 60:.1f} min). "
           f"Machine: {machine_line()}.", "",
           "Per benchmark variant: the range of the noise figure (`estimate_noise(points).relative`) over the split's "
           "shapes, and each method's mean RMS angle error (°) at each k; **bold** the best k.", ""]

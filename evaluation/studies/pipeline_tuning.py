@@ -1,11 +1,11 @@
 """How the pipeline defaults were chosen, on the benchmark's train split:
-``python -m evaluation.pipeline_tuning [--normals pca] [--shapes ...]``.
+``python -m evaluation.studies.pipeline_tuning [--normals pca] [--shapes ...]``.
 
 Each variant is ``configs/pipelines.yaml`` with a few overrides; every variant reconstructs every
 chosen train shape at each noise level with the same normal source, and the tables give the
 symmetric and the one-way surface-distance RMSEs / diagonal averaged over the shapes
 (and the number of shapes on which the variant is the best). Also lists the noise estimate that drives ``denoise.mode: auto``.
-Writes ``results/pipeline_tuning.{md,json}``.
+Writes ``docs/studies/pipeline_tuning.{md,json}``.
 """
 
 from __future__ import annotations
@@ -64,14 +64,14 @@ def variant_overrides(label: str) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
-    ap = argparse.ArgumentParser(prog="python -m evaluation.pipeline_tuning", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m evaluation.studies.pipeline_tuning", description=__doc__.splitlines()[0])
     ap.add_argument("--normals", default="pca", help="normal source of every variant")
     ap.add_argument("--shapes", nargs="+", default=None, help="train shapes (default: the whole train split)")
     ap.add_argument("--noise", nargs="+", default=["none", "low", "med"], choices=["none", "low", "med", "high"])
     ap.add_argument("--samples", type=int, default=100_000, help="surface samples of each distance evaluation")
     ap.add_argument("--variants", nargs="+", default=None, help=f"some of: {', '.join(VARIANTS)}")
     ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
-    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "docs" / "studies")
     ap.add_argument("--name", default="pipeline_tuning")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                     help="overrides of --config under every variant, e.g. orient.min_grid_agreement=0")
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     bar.close()
     minutes = (time.perf_counter() - t0) / 60
     md = ["# Pipeline defaults, tuned on the train split", "",
-          f"Command: `python -m evaluation.pipeline_tuning {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Command: `python -m evaluation.studies.pipeline_tuning {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
           f"Machine: {machine_line()}  ",
           f"One run, {minutes:.0f} min. Normals: {args.normals} (k = {base.normals.k} where classical), re-estimated after "
           f"each denoising round; orientation {base.orient.method}. Shapes ({len(shapes)}): {', '.join(shapes)}.", "",
