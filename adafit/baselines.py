@@ -7,7 +7,7 @@ import numpy as np
 import torch
 
 from adafit.geometry.frames import height_field_rotation, pca_frames, to_height_field_frame
-from adafit.geometry.jet import fit_jet
+from adafit.geometry.jet import fit_jet_robust
 
 
 def pca_patch_normals(patches: torch.Tensor) -> torch.Tensor:
@@ -15,14 +15,16 @@ def pca_patch_normals(patches: torch.Tensor) -> torch.Tensor:
     return pca_frames(patches).axes[..., 0]
 
 
-def jet_patch_normals(patches: torch.Tensor, *, order: int = 3, weights: torch.Tensor | None = None) -> torch.Tensor:
+def jet_patch_normals(patches: torch.Tensor, *, order: int = 3, weights: torch.Tensor | None = None,
+                      refit: int = 0) -> torch.Tensor:
     """n-jet normals of patches (B, N, 3) centred on their query point -> (B, 3) in the same frame.
 
-    The jet is fitted in the patch's PCA height-field frame and its normal at the query rotated back.
+    The jet is fitted in the patch's PCA height-field frame and its normal at the query rotated back;
+    ``refit`` > 0: that many robust re-weighted re-fits (:func:`adafit.geometry.jet.fit_jet_robust`).
     """
     frame = pca_frames(patches)
     local = to_height_field_frame(patches, frame.axes)
-    fit = fit_jet(local, weights, order=order)
+    fit = fit_jet_robust(local, weights, order=order, iterations=refit)
     return torch.einsum("bij,bj->bi", height_field_rotation(frame.axes), fit.normals)
 
 

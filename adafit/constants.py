@@ -8,6 +8,10 @@ DEGENERATE_EIG_RATIO = 1e-10
 #: below which the least-squares solve is reported as failed.
 JET_RCOND = 1e-9
 
+#: Cauchy tuning constant of the robust jet re-fit (in robust scales, the median absolute residual):
+#: 2.385 is the usual 95%-efficiency choice for Gaussian residuals.
+ROBUST_TUNING = 2.385
+
 #: Distance (relative to the bounding-box diagonal) under which two points count as duplicates.
 DUPLICATE_REL_TOL = 0.0
 

@@ -43,7 +43,7 @@ ADAFIT_BATCH = 128
 
 
 def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, batch_size: int = ADAFIT_BATCH,
-                            device: str = "auto", progress=None) -> np.ndarray:
+                            device: str = "auto", progress=None, refit: int = 0) -> np.ndarray:
     """AdaFit normals: (n, 3) points -> (m, 3) unit normals at ``query`` (all points if None).
 
     The cloud needs at least as many points as the model's input patch (``scales[0]``).
@@ -63,7 +63,7 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
         for s in range(0, len(idx), batch_size):
             sl = slice(s, s + batch_size)
             p = extract_patches(pts, idx[sl], k, tree=tree, dtype=torch.float32).points.to(dev)
-            res = adafit_forward(net, p, check=True, neighbour_normals=False)
+            res = adafit_forward(net, p, check=True, neighbour_normals=False, refit=refit)
             out[sl] = res.normals.double().cpu().numpy()
             if progress is not None:
                 progress(len(idx[sl]))

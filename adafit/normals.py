@@ -61,6 +61,7 @@ def estimate_normals(
     batch_size: int | None = None,
     device: str = "auto",
     progress: Progress | None = None,
+    refit: int = 0,
 ) -> np.ndarray:
     """Unoriented unit normals of a point cloud.
 
@@ -76,6 +77,7 @@ def estimate_normals(
     batch_size : patches per batch (default: 2048 for the classical methods, ``ADAFIT_BATCH`` for AdaFit)
     device : torch device for AdaFit models (``auto``: CUDA when present)
     progress : called with the number of normals finished since the last call
+    refit : robust re-weighted re-fits of the jet (``jet`` and AdaFit models; 0: plain least squares)
 
     Returns
     -------
@@ -87,7 +89,11 @@ def estimate_normals(
         from adafit.inference import ADAFIT_BATCH, estimate_normals_adafit
 
         return estimate_normals_adafit(points, method, query=query, batch_size=batch_size or ADAFIT_BATCH, device=device,
-                                       progress=progress)
+                                       progress=progress, refit=refit)
+    if refit and method != "jet":
+        raise ValueError(f"estimate_normals: refit applies to jet and AdaFit models, got method {method!r}")
+    if not isinstance(refit, (int, np.integer)) or refit < 0:
+        raise ValueError(f"estimate_normals: expected refit >= 0, got {refit!r}")
     batch_size = batch_size or 2048
     k = DEFAULT_K[method] if k is None else k
     if isinstance(k, str) and k == "auto":
@@ -99,7 +105,7 @@ def estimate_normals(
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
     tree = cKDTree(pts)
     if method in ("pca", "jet"):
-        out = _over_patches(pts, idx, int(k), tree, batch_size, progress, method=method, order=order)
+        out = _over_patches(pts, idx, int(k), tree, batch_size, progress, method=method, order=order, refit=refit)
     else:
         # Whole-cloud libraries return arbitrary vectors on degenerate neighbourhoods: check ours first.
         _over_patches(pts, idx, int(k), tree, batch_size, None, method="pca", order=order)
@@ -113,7 +119,7 @@ def estimate_normals(
     return out
 
 
-def _over_patches(pts, idx, k, tree, batch_size, progress, *, method: str, order: int) -> np.ndarray:
+def _over_patches(pts, idx, k, tree, batch_size, progress, *, method: str, order: int, refit: int = 0) -> np.ndarray:
     out = np.empty((len(idx), 3))
     for start in range(0, len(idx), batch_size):
         sl = slice(start, start + batch_size)
@@ -121,7 +127,7 @@ def _over_patches(pts, idx, k, tree, batch_size, progress, *, method: str, order
         if method == "pca":
             nrm = pca_patch_normals(patches.points)
         else:
-            nrm = jet_patch_normals(patches.points, order=order)
+            nrm = jet_patch_normals(patches.points, order=order, refit=refit)
         out[sl] = nrm.numpy()
         if progress is not None:
             progress(len(idx[sl]))

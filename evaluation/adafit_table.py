@@ -34,7 +34,7 @@ def model_card(model: str) -> str:
     hist = ck.get("history") or [{}]
     return (f"`{model}` ({path.name}): scales {m['scales']}, offsets {'on' if m['use_offsets'] else 'off'}, "
             f"CSA {'on' if m['use_csa'] else 'off'}{', fine branch on' if m.get('use_fine_branch') else ''}, normal loss {loss}, epoch {ck.get('epoch')} of {t['epochs']}, "
-            f"{ck.get('wall_seconds', 0) / 60:.0f} min of training, validation RMS {hist[-1].get('val_rms_deg', {}).get('all', float('nan')):.2f}°")
+            f"{ck.get('wall_seconds', 0) / 60:.0f} min of training, validation mean of per-variant RMS {hist[-1].get('val_rms_deg', {}).get('mean', float('nan')):.2f}°")
 
 
 def split_section(split: str, models: list[str], classical: list, oracle_ks: list[int], bench: Benchmark, bar):

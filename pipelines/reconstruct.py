@@ -11,6 +11,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 from typing import NamedTuple
@@ -218,9 +219,8 @@ def run_reconstruct(args) -> dict:
         points = noisy_points(src.points, width, args.seed)
     rec = reconstruct(src, points, cfg, cache, st)
     run = args.out or PROJECT_ROOT / "outputs" / "reconstruct" / run_name(src.name, args, cfg, preset, denoised=rec.noise.denoise)
-    report = build_report(src, points, width, args.seed, cfg, rec, st, cache, t_start, run)
-    write_outputs(run, rec, report, args)
-    return report
+    return write_outputs(run, rec, src.name, args, st,
+                         lambda: build_report(src, points, width, args.seed, cfg, rec, st, cache, t_start, run))
 
 
 def build_report(src: Source, points: np.ndarray, width: float, seed: int, cfg: PipelineConfig, rec: Reconstruction,
@@ -280,29 +280,31 @@ def report_markdown(report: dict) -> list[str]:
     return md
 
 
-def write_outputs(run: Path, rec: Reconstruction, report: dict, args) -> None:
-    """Mesh, oriented cloud, report and picture, in the input's coordinates; written beside ``run`` first
-    and moved in only once every file is complete."""
+def write_outputs(run: Path, rec: Reconstruction, name: str, args, st: Stages, make_report: Callable[[], dict]) -> dict:
+    """Mesh, oriented cloud, picture (stage ``write``), then the report ``make_report()`` returns, in the
+    input's coordinates; written beside ``run`` first and moved in only once every file is complete."""
     names = ("mesh.ply", "points_with_normals.ply", "report.json", "report.md", "render.png")
     inp = Path(args.shape).resolve() if Path(args.shape).exists() else None
     if inp is not None and inp in [(run / n).resolve() for n in names]:
         raise ValueError(f"--out: the outputs would overwrite the input {inp}; choose another directory")
     with staged_dir(run) as tmp:
-        write_ply(tmp / names[0], rec.mesh.vertices, faces=rec.mesh.faces, colors=rec.mesh_colors)
-        write_ply(tmp / names[1], rec.points, normals=rec.normals, colors=rec.colors)
+        with st.stage("write"):
+            write_ply(tmp / names[0], rec.mesh.vertices, faces=rec.mesh.faces, colors=rec.mesh_colors)
+            write_ply(tmp / names[1], rec.points, normals=rec.normals, colors=rec.colors)
+            if rec.per_vertex is not None:
+                values, label = rec.per_vertex, "distance to the truth / diagonal"
+                title = f"{name}: distance to the truth (RMSE {rec.distance.rmse:.4f} of the diagonal)"
+                vmax = None
+            else:
+                values, label = rec.support.mesh_to_data, "distance to the nearest scanned point (spacings)"
+                title = (f"{name}: mesh to scan (invented area {100 * rec.support.invented_area:.2f}%, "
+                         f"coverage {100 * rec.support.data_coverage:.1f}%)")
+                vmax = 5.0
+            render_mesh(rec.mesh.vertices, rec.mesh.faces, values, tmp / names[4], title=title, label=label, vmax=vmax)
+        report = make_report()
         (tmp / names[2]).write_text(json.dumps(report, indent=1))
         (tmp / names[3]).write_text("\n".join(report_markdown(report)))
-        d = report["distance"]
-        if rec.per_vertex is not None:
-            values, label = rec.per_vertex, "distance to the truth / diagonal"
-            title = f"{report['shape']}: distance to the truth (RMSE {d['rmse']:.4f} of the diagonal)"
-            vmax = None
-        else:
-            values, label = rec.support.mesh_to_data, "distance to the nearest scanned point (spacings)"
-            title = (f"{report['shape']}: mesh to scan (invented area {100 * report['support']['invented_area']:.2f}%, "
-                     f"coverage {100 * report['support']['data_coverage']:.1f}%)")
-            vmax = 5.0
-        render_mesh(rec.mesh.vertices, rec.mesh.faces, values, tmp / names[4], title=title, label=label, vmax=vmax)
+    return report
 
 
 @cli_main

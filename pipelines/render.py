@@ -21,15 +21,8 @@ def render_mesh(vertices: np.ndarray, faces: np.ndarray, values: np.ndarray, pat
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
     values = np.asarray(values, dtype=np.float64)
-    if len(f) > max_faces:  # quadric decimation for drawing; values follow the nearest original vertex
-        import open3d as o3d
-        from scipy.spatial import cKDTree
-
-        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32)))
-        m = m.simplify_quadric_decimation(target_number_of_triangles=max_faces)
-        dv = np.asarray(m.vertices)
-        values = values[cKDTree(v).query(dv)[1]]
-        v, f = dv, np.asarray(m.triangles)
+    if len(f) > max_faces:  # vertex clustering for drawing; values follow the nearest original vertex
+        v, f, values = _decimate(v, f, values, max_faces)
     vals = values[f].mean(1)
     vmax = float(np.quantile(vals, 0.98)) if vmax is None else vmax
     vmax = vmax if vmax > 0 else 1.0
@@ -55,3 +48,20 @@ def render_mesh(vertices: np.ndarray, faces: np.ndarray, values: np.ndarray, pat
     fig.colorbar(sm, ax=axes, shrink=0.8, label=label)
     fig.suptitle(title, fontsize=10)
     save_figure(fig, path)
+
+
+def _decimate(v: np.ndarray, f: np.ndarray, values: np.ndarray, max_faces: int):
+    """About ``max_faces`` faces of a mesh for drawing, by vertex clustering (linear time: quadric
+    decimation of a 1M-face Poisson mesh took 130 s); ``values`` follow the nearest original vertex."""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32)))
+    voxel = np.sqrt(2.0 * m.get_surface_area() / max_faces)  # a closed surface meshed at voxel size has ~2 area / voxel^2 faces
+    for _ in range(3):
+        d = m.simplify_vertex_clustering(voxel_size=voxel, contraction=o3d.geometry.SimplificationContraction.Average)
+        if len(d.triangles) <= 1.5 * max_faces:
+            break
+        voxel *= np.sqrt(len(d.triangles) / max_faces)
+    dv = np.asarray(d.vertices)
+    return dv, np.asarray(d.triangles), values[cKDTree(v).query(dv, workers=-1)[1]]

@@ -255,3 +255,22 @@ def test_batch_size_changes_speed_only():
     assert np.abs(a - b).max() < 1e-5
     with pytest.raises(ValueError, match="positive batch_size"):
         estimate_normals_adafit(pts, "adafit-lite", batch_size=0)
+
+
+def test_variant_rms_loss_against_a_loop():
+    """The per-variant RMS of the sine, averaged over the variants present, by hand; masked patches left out."""
+    from adafit.training.loss import variant_rms
+
+    g = torch.Generator().manual_seed(0)
+    sine = torch.rand(40, generator=g, dtype=torch.float64)
+    groups = torch.randint(0, 4, (40,), generator=g)
+    groups[groups == 2] = 3  # group 2 absent
+    mask = (torch.rand(40, generator=g) > 0.2).to(torch.float64)
+    want = []
+    for c in range(4):
+        sel = [i for i in range(40) if groups[i] == c and mask[i] > 0]
+        if sel:
+            want.append(torch.sqrt(torch.stack([sine[i] ** 2 for i in sel]).mean() + 1e-8))
+    assert torch.allclose(variant_rms(sine, groups, mask), torch.stack(want).mean())
+    with pytest.raises(ValueError, match="expected groups of shape"):
+        variant_rms(sine, None, mask)

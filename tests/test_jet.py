@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 import torch
 
-from adafit.geometry.jet import fit_jet, jet_normals_at, monomial_exponents, n_coefficients, vandermonde
+from adafit.geometry.jet import (
+    fit_jet,
+    fit_jet_robust,
+    jet_normals_at,
+    jet_residuals,
+    monomial_exponents,
+    n_coefficients,
+    vandermonde,
+)
 
 TOL_DEG = 1e-4
 
@@ -115,3 +123,45 @@ def test_too_few_points_and_degenerate_raise():
         fit_jet(p, torch.ones(1, 49, dtype=torch.float64), order=3)
     # check=False returns the result and its (tiny) rcond for the caller to handle
     assert fit_jet(line, order=2, check=False).rcond.item() < 1e-9
+
+
+def _angle_deg(n: torch.Tensor) -> float:
+    """Angle of (1, 3) normals to +z."""
+    return float(torch.rad2deg(torch.acos(n[0, 2].clamp(-1, 1))))
+
+
+@pytest.mark.parametrize("order", [1, 2, 3])
+def test_robust_fit_equals_plain_fit_on_exact_jets(order, rng):
+    """Where the jet fits every point exactly, re-weighting changes nothing."""
+    xy = torch.from_numpy(rng.uniform(-1, 1, size=(3, 60, 2)))
+    beta = torch.from_numpy(rng.normal(size=(3, n_coefficients(order))))
+    z = torch.einsum("bnm,bm->bn", vandermonde(xy, order), beta)
+    pts = torch.cat([xy, z[..., None]], -1)
+    plain, robust = fit_jet(pts, order=order), fit_jet_robust(pts, order=order, iterations=4)
+    assert torch.allclose(robust.coeffs, plain.coeffs, atol=1e-8)
+    assert torch.allclose(robust.coeffs, beta, atol=1e-8)
+    assert jet_residuals(pts, robust.coeffs, order).abs().max() < 1e-9
+
+
+@pytest.mark.parametrize("order", [1, 3])
+def test_robust_fit_rejects_off_surface_points(order):
+    """A noisy plane z = 0 with 8 points 0.6 above it on one side: least squares tilts, the re-fit does not."""
+    g = torch.Generator().manual_seed(1)
+    xy = torch.rand(1, 200, 2, generator=g, dtype=torch.float64) * 2 - 1
+    z = 0.01 * torch.randn(1, 200, generator=g, dtype=torch.float64)
+    off = (xy[..., 0] > 0.6) & (torch.arange(200) < 40)
+    assert int(off.sum()) == 8
+    pts = torch.cat([xy, torch.where(off, z + 0.6, z)[..., None]], -1)
+    assert _angle_deg(fit_jet(pts, order=order).normals) > 3.0
+    assert _angle_deg(fit_jet_robust(pts, order=order, iterations=5).normals) < 0.5
+    assert fit_jet_robust(pts, order=order, iterations=0).coeffs.allclose(fit_jet(pts, order=order).coeffs)
+
+
+def test_robust_fit_gradcheck_and_bad_arguments(rng):
+    pts = torch.from_numpy(rng.normal(size=(2, 20, 3))).requires_grad_(True)
+    w = torch.from_numpy(rng.uniform(0.2, 1.0, size=(2, 20))).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda p, ww: fit_jet_robust(p, ww, order=1, iterations=2).normals, (pts, w))
+    with pytest.raises(ValueError, match="iterations >= 0"):
+        fit_jet_robust(pts.detach(), iterations=-1)
+    with pytest.raises(ValueError, match="positive tuning"):
+        fit_jet_robust(pts.detach(), tuning=0.0)

@@ -35,7 +35,9 @@ def test_train_writes_outputs_and_resumes_exactly(tmp_path, tiny_bench):
     straight = train(tiny_cfg(2), tmp_path / "a", bench=tiny_bench)
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["best.pt", "last.pt", "log.jsonl", "val.png"]
     log = [json.loads(line) for line in (tmp_path / "a" / "log.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in log] == [1, 2] and set(log[0]["val_rms_deg"]) == {"all", "none", "high"}
+    assert [r["epoch"] for r in log] == [1, 2] and set(log[0]["val_rms_deg"]) == {"all", "mean", "none", "high"}
+    v = log[0]["val_rms_deg"]
+    assert v["mean"] == pytest.approx((v["none"] + v["high"]) / 2)
     def interrupt(result):  # the session ends after the first epoch
         if result.epoch == 1:
             raise KeyboardInterrupt
@@ -62,3 +64,23 @@ def test_resume_errors(tmp_path, tiny_bench):
     other.loss.normal = "sine_squared"
     with pytest.raises(ValueError, match="was trained with loss"):
         train(other, tmp_path / "c", bench=tiny_bench, resume=True)
+
+
+def test_init_from_and_variant_rms_training(tmp_path, tiny_bench):
+    """A fine-tune starts from the given weights (the first step's loss equals that model's), with the
+    per-variant loss; a checkpoint of another architecture is refused."""
+    train(tiny_cfg(1), tmp_path / "base", bench=tiny_bench)
+    cfg = tiny_cfg(1)
+    cfg.loss.normal = "variant_rms"
+    cfg.train.init_from = str(tmp_path / "base" / "last.pt")
+    cfg.train.lr = cfg.train.lr_min = 1e-12  # no step moves the weights: the fine-tune must equal its start
+    train(cfg, tmp_path / "ft", bench=tiny_bench)
+    a, b = read_checkpoint(tmp_path / "base" / "last.pt"), read_checkpoint(tmp_path / "ft" / "last.pt")
+    for k in a["state_dict"]:
+        if a["state_dict"][k].is_floating_point() and "running" not in k:
+            assert torch.allclose(a["state_dict"][k], b["state_dict"][k], atol=1e-6), k
+    other = tiny_cfg(1)
+    other.model.csa_dim = 16
+    other.train.init_from = str(tmp_path / "base" / "last.pt")
+    with pytest.raises(ValueError, match="another model config"):
+        train(other, tmp_path / "bad", bench=tiny_bench)

@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 import torch
 
-from adafit.constants import JET_RCOND
+from adafit.constants import JET_RCOND, ROBUST_TUNING
 
 
 @cache
@@ -121,3 +121,34 @@ def jet_normals_at(coeffs: torch.Tensor, xy: torch.Tensor, order: int) -> torch.
             fy = fy + beta * j * x**i * y ** (j - 1)
     n = torch.stack([-fx, -fy, torch.ones_like(fx)], dim=-1)
     return n / n.norm(dim=-1, keepdim=True)
+
+
+def jet_residuals(points: torch.Tensor, coeffs: torch.Tensor, order: int) -> torch.Tensor:
+    """Height residuals z - J(x, y) of (B, N, 3) points against fitted jets (B, M): (B, N)."""
+    return points[..., 2] - torch.einsum("bnm,bm->bn", vandermonde(points[..., :2], order), coeffs)
+
+
+def fit_jet_robust(points: torch.Tensor, weights: torch.Tensor | None = None, *, order: int = 3, iterations: int = 3,
+                   tuning: float = ROBUST_TUNING, check: bool = True) -> JetFit:
+    """Iteratively re-weighted least-squares jet: after each fit every point's weight is its given
+    weight times the Cauchy weight 1 / (1 + (r / (tuning * s))^2) of its residual r, with s the
+    patch's median absolute residual (robust scale); ``iterations`` re-fits follow the first fit.
+
+    points : (B, N, 3) and weights : (B, N) as in :func:`fit_jet`. Points across a sharp edge or
+    off the surface lose weight, so the fit follows the side the query lies on. On points the jet
+    fits exactly (r = 0 everywhere) the result equals :func:`fit_jet`'s.
+    """
+    if iterations < 0:
+        raise ValueError(f"fit_jet_robust: expected iterations >= 0, got {iterations}")
+    if tuning <= 0:
+        raise ValueError(f"fit_jet_robust: expected a positive tuning constant, got {tuning}")
+    base = points.new_ones(points.shape[:2]) if weights is None else weights
+    fit = fit_jet(points, base, order=order, check=check)
+    for _ in range(iterations):
+        r = jet_residuals(points, fit.coeffs, order)
+        scale = r.abs().median(dim=1, keepdim=True).values
+        # exact fits have residuals at rounding level: a floor relative to the patch keeps their weights
+        floor = 1e-9 * points.detach()[..., :2].abs().amax(dim=(1, 2)).clamp_min(1e-30)[:, None]
+        scale = torch.maximum(scale, floor)
+        fit = fit_jet(points, base / (1 + (r / (tuning * scale)) ** 2), order=order, check=check)
+    return fit

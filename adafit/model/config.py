@@ -43,7 +43,7 @@ class ModelConfig:
     """Added to the sigmoid weights so that no weight is exactly zero."""
 
 
-NORMAL_LOSSES = ("sine", "sine_squared")
+NORMAL_LOSSES = ("sine", "sine_squared", "variant_rms")
 """Choices of :attr:`LossConfig.normal`."""
 
 
@@ -53,7 +53,10 @@ class LossConfig:
 
     normal: str = "sine"
     """Per-patch normal term: ``sine`` (DeepFit's |n x n_gt|) or ``sine_squared`` (|n x n_gt|^2,
-    the square the benchmark's RMS angle error averages, so large errors weigh more)."""
+    the square the benchmark's RMS angle error averages, so large errors weigh more) or ``variant_rms``
+    (the batch's RMS sine per noise variant, averaged over the variants: the benchmark's figure is the
+    mean of per-column RMS errors, so a clean patch's error counts as much, relative to its column's,
+    as a noisy one's; with ``sine_squared`` the high-noise patches dominate the gradient)."""
     consistency: float = 0.25
     """Weighted sine error of the jet's normals at the fitted points against their GT normals."""
     weight_reg: float = 0.05
@@ -90,6 +93,8 @@ class TrainConfig:
     val_per_cloud: int = 40
     """Validation patches per validation cloud, centred on its benchmark test indices (never drawn
     for training)."""
+    init_from: str = ""
+    """Start from this checkpoint's weights (same model config; a fine-tune), not from random ones."""
     max_minutes: float = 0.0
     """Stop after this wall time (minutes) at an epoch boundary; 0 for no limit."""
     threads: int = 2

@@ -10,7 +10,7 @@ from typing import NamedTuple
 import torch
 
 from adafit.geometry.frames import orient_axes_by_first_moment, pca_frames
-from adafit.geometry.jet import fit_jet, jet_normals_at
+from adafit.geometry.jet import fit_jet_robust, jet_normals_at
 from adafit.model.network import AdaFitNet
 
 
@@ -41,13 +41,14 @@ def patch_frame(patches: torch.Tensor) -> torch.Tensor:
 
 
 def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True,
-                   neighbour_normals: bool = True) -> AdaFitOutput:
+                   neighbour_normals: bool = True, refit: int = 0) -> AdaFitOutput:
     """Normals of (B, K, 3) patches (centred on the query, unit radius, nearest first).
 
     The patch is rotated into its PCA frame with z the PCA normal; the network predicts weights
     and offsets of the ``scales[-1]`` nearest points; a weighted ``jet_order``-jet is fitted to the
     moved points and its normal at the origin rotated back. With ``check`` an ill-conditioned
     solve raises ``ValueError``. Without ``neighbour_normals`` (inference) that output is None.
+    ``refit`` > 0: that many robust re-fits on top of the predicted weights (:func:`fit_jet_robust`).
     """
     frame = patch_frame(patches)
     # height-field order (major, mid, normal) as x, y, z
@@ -58,7 +59,7 @@ def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True,
     rot = pred.rotation
     # points seen by the head live in the transformer's frame: the jet is fitted there
     fitted = local[:, :s] @ rot + pred.offsets
-    fit = fit_jet(fitted, pred.weights, order=net.cfg.jet_order, check=check)
+    fit = fit_jet_robust(fitted, pred.weights, order=net.cfg.jet_order, iterations=refit, check=check)
     to_world = hf @ rot  # world = to_world @ jet-frame vector
     normals = torch.einsum("bij,bj->bi", to_world, fit.normals)
     nn_world = None

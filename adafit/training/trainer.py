@@ -64,7 +64,15 @@ def validate(net: AdaFitNet, val: PatchBatch, variants: list[str], batch_size: i
     var = np.asarray(variants)[val.cloud]
     for v in dict.fromkeys(variants):
         res[v] = float(np.sqrt(np.mean(err[var == v] ** 2)))
+    res["mean"] = selection_figure(res)
     return res
+
+
+def selection_figure(res: dict) -> float:
+    """What checkpoints are selected on: the mean of the per-variant RMS errors (the benchmark's own
+    average over its columns), not the RMS over all patches, which the high-noise ones dominate."""
+    per_variant = [v for k, v in res.items() if k not in ("all", "mean")]
+    return float(np.mean(per_variant))
 
 
 def train(
@@ -91,6 +99,12 @@ def train(
     net = AdaFitNet(cfg.model)
     opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     start_epoch, best, history, wall = 0, math.inf, [], 0.0
+    if tc.init_from and not resume:
+        init = read_checkpoint(tc.init_from)
+        if init["config"]["model"] != cfg.to_dict()["model"]:
+            raise ValueError(f"train.init_from: {tc.init_from} was trained with another model config than {cfg.name}'s")
+        net.load_state_dict(init["state_dict"])
+        log.info("initialised from %s", tc.init_from)
     if resume:
         last = out / "last.pt"
         ck = read_checkpoint(last)
@@ -102,11 +116,14 @@ def train(
                              "loss settings (e.g. --set loss.normal=...) or use a new output directory")
         net.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optimizer"])
-        start_epoch, best, history, wall = ck["epoch"], ck["best"], ck["history"], ck.get("wall_seconds", 0.0)
+        start_epoch, history, wall = ck["epoch"], ck["history"], ck.get("wall_seconds", 0.0)
+        best = min((selection_figure(h["val_rms_deg"]) for h in history), default=math.inf)
         torch.set_rng_state(ck["torch_rng"])
         log.info("resumed %s at epoch %d", last, start_epoch)
     shapes = training_shapes(cfg, bench)
     variants = [s.meta["variant"] for s in shapes]
+    variant_ids = {v: i for i, v in enumerate(dict.fromkeys(variants))}
+    cloud_group = torch.tensor([variant_ids[v] for v in variants])
     sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed)
     if tc.val_splits:
         val_shapes = training_shapes(cfg, bench, splits=tc.val_splits)
@@ -137,7 +154,7 @@ def train(
             failed += int((~ok).sum())
             s = o.weights.shape[1]
             terms = adafit_loss(o.normals, batch.normals, o.neighbour_normals, batch.neighbour_normals[:, :s],
-                                o.weights, o.offsets, cfg.loss, mask=ok)
+                                o.weights, o.offsets, cfg.loss, mask=ok, groups=cloud_group[batch.cloud])
             if not torch.isfinite(terms.total):
                 raise FloatingPointError(f"training diverged at epoch {epoch + 1}, batch {bi + 1} (loss {terms.total.item()})")
             opt.zero_grad(set_to_none=True)
@@ -156,10 +173,10 @@ def train(
         wall += dt
         res = EpochResult(epoch + 1, dt, tot / n_batches, nl / n_batches, vres, failed)
         history.append(res.__dict__)
-        extra = {"epoch": epoch + 1, "best": min(best, vres["all"]), "history": history, "wall_seconds": wall,
+        extra = {"epoch": epoch + 1, "best": min(best, vres["mean"]), "history": history, "wall_seconds": wall,
                  "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state()}
-        if vres["all"] < best:
-            best = vres["all"]
+        if vres["mean"] < best:
+            best = vres["mean"]
             save_checkpoint(out / "best.pt", net, cfg, extra={k: extra[k] for k in ("epoch", "history", "wall_seconds")})
         save_checkpoint(out / "last.pt", net, cfg, extra=extra)
         with open(out / "log.jsonl", "a") as fh:
