@@ -33,13 +33,19 @@ def resolve_device(device: str) -> torch.device:
 @lru_cache(maxsize=4)
 def _cached_model(path: str, mtime: float, device: str):
     net, cfg, extra = load_model(path, device=device)
-    return net.fuse_batchnorm_(), cfg, extra
+    net.fuse_batchnorm_()
+    if not net.use_fused_kernels_():
+        log.info("%s: oneDNN fused kernels unavailable or not equal here; plain layers", path)
+    return net, cfg, extra
 
 
 #: Patches per forward pass. Small batches keep the per-point features in the CPU's caches (20,000 normals,
 #: one thread: 14 s at 128 against 25 s at 1,024, ``benchmarks/batch_size.py``, beside other jobs); the
 #: outputs do not depend on it (tested).
 ADAFIT_BATCH = 128
+
+#: Queries per kNN search in inference (their float32 patches: 4096 x 512 x 3 x 4 bytes = 25 MB).
+KNN_CHUNK = 4096
 
 
 def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, batch_size: int = ADAFIT_BATCH,
@@ -59,14 +65,18 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
     tree = cKDTree(pts)
     out = np.empty((len(idx), 3))
+    # the kNN search runs over many queries at once (one call per KNN_CHUNK: thread start-up per call is
+    # what made it slow), the network over ``batch_size`` patches at a time
+    chunk = max(batch_size, KNN_CHUNK // batch_size * batch_size)
     with torch.inference_mode():
-        for s in range(0, len(idx), batch_size):
-            sl = slice(s, s + batch_size)
-            p = extract_patches(pts, idx[sl], k, tree=tree, dtype=torch.float32).points.to(dev)
-            res = adafit_forward(net, p, check=True, neighbour_normals=False, refit=refit)
-            out[sl] = res.normals.double().cpu().numpy()
-            if progress is not None:
-                progress(len(idx[sl]))
+        for c in range(0, len(idx), chunk):
+            patches = extract_patches(pts, idx[c:c + chunk], k, tree=tree, dtype=torch.float32).points
+            for s in range(0, len(patches), batch_size):
+                p = patches[s:s + batch_size].to(dev)
+                res = adafit_forward(net, p, check=True, neighbour_normals=False, refit=refit)
+                out[c + s:c + s + len(p)] = res.normals.double().cpu().numpy()
+                if progress is not None:
+                    progress(len(p))
     out /= np.linalg.norm(out, axis=1, keepdims=True)
     if not np.isfinite(out).all():
         raise ValueError(f"estimate_normals: {model} produced non-finite normals")

@@ -14,8 +14,12 @@ from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
 
 log = logging.getLogger(__name__)
 
-#: Neighbourhood sizes used when ``k`` is not given (chosen on the train split, see results/baselines.md).
-DEFAULT_K = {"pca": 450, "jet": 450, "open3d": 450, "cgal-jet": 450, "cgal-pca": 450, "cgal-vcm": 112}
+#: Neighbourhood sizes used when ``k`` is not given. ``auto`` (k from the cloud's measured noise,
+#: :func:`auto_k`) for PCA, jet and Open3D's PCA: on the val split's shapes, never used to choose it,
+#: PCA averages 8.33° with it against 9.58° at the best single k (512) and the jet 8.57° (results/adafit.md,
+#: docs/experiments.md 2026-12-15). The CGAL estimators keep the fixed k chosen on the train split
+#: (results/baselines.md), where ``auto`` was not measured.
+DEFAULT_K = {"pca": "auto", "jet": "auto", "open3d": "auto", "cgal-jet": 450, "cgal-pca": 450, "cgal-vcm": 112}
 
 CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from adafit.cli import cli_main
+from adafit.cli import cli_main, k_argument
 from adafit.constants import TABLE_COLUMNS
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
@@ -96,16 +96,6 @@ def machine_line() -> str:
             f"Python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} threads)")
 
 
-def k_arg(text: str) -> int | str:
-    """A ``--k`` value: an integer or ``auto``."""
-    if text == "auto":
-        return text
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer or auto, got {text!r}") from None
-
-
 def parse_methods(methods: list[str], ks: list[int] | None) -> list[tuple[str, int | None]]:
     out = []
     for m in methods:
@@ -124,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m evaluation.normals", description=__doc__.splitlines()[0])
     ap.add_argument("--method", nargs="+", default=["pca"], help="pca jet open3d cgal-jet ... or a trained model")
-    ap.add_argument("--k", nargs="+", type=k_arg, default=None, help="neighbourhood size(s) of the classical methods, or auto")
+    ap.add_argument("--k", nargs="+", type=k_argument, default=None, help="neighbourhood size(s) of the classical methods, or auto")
     ap.add_argument("--split", choices=("train", "test", "val", "extra_train"), default="test")
     ap.add_argument("--variants", nargs="+", choices=TABLE_COLUMNS, default=list(TABLE_COLUMNS))
     ap.add_argument("--shapes", nargs="+", default=None, help="restrict to these benchmark shapes")

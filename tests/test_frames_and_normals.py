@@ -175,3 +175,22 @@ def test_auto_k_small_when_clean_large_when_noisy_and_better_than_either_extreme
     assert np.mean(err["auto"]) < min(np.mean(err[16]), np.mean(err[512]))
     with pytest.raises(ValueError, match="or 'auto'"):
         estimate_normals(pts, "pca", k="many")
+
+
+def test_open3d_and_trimesh_clouds_are_accepted():
+    """estimate_normals and clean_cloud take Open3D and trimesh clouds as they come, with the array's result."""
+    import open3d as o3d
+    import trimesh
+
+    from adafit import clean_cloud
+    from adafit.normals import estimate_normals
+    from tests.conftest import fibonacci_sphere
+
+    pts, _ = fibonacci_sphere(800)
+    want = estimate_normals(pts, "pca", k=16)
+    o3d_cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    for cloud in (o3d_cloud, trimesh.PointCloud(pts), trimesh.Trimesh(vertices=pts, faces=np.zeros((0, 3), int), process=False)):
+        assert np.allclose(estimate_normals(cloud, "pca", k=16), want)
+        assert np.allclose(clean_cloud(cloud).points, pts)
+    with pytest.raises(ValueError, match=r"expected an \(N, 3\) array of numbers"):
+        estimate_normals({"points": 1}, "pca")

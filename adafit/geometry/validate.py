@@ -13,7 +13,8 @@ def as_points(points, *, name: str = "points", min_points: int = 1, finite: bool
 
     Parameters
     ----------
-    points : (n, 3) array-like of float
+    points : (n, 3) array-like of float, or a cloud object: an Open3D ``PointCloud`` (its ``points``),
+        a trimesh ``PointCloud`` or ``Trimesh`` (its ``vertices``)
     name : what to call the array in error messages
     min_points : smallest acceptable n
     finite : require every coordinate to be finite (off: a raw scan, NaN rows allowed)
@@ -22,6 +23,7 @@ def as_points(points, *, name: str = "points", min_points: int = 1, finite: bool
     -------
     (n, 3) float64 ndarray
     """
+    points = cloud_coordinates(points)
     try:
         arr = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -38,6 +40,17 @@ def as_points(points, *, name: str = "points", min_points: int = 1, finite: bool
         raise ValueError(f"{name}: expected finite coordinates, got {int(bad.sum())} non-finite rows (first at index {first}); "
                          "adafit.clean_cloud(points) drops them")
     return np.ascontiguousarray(arr)
+
+
+def cloud_coordinates(cloud):
+    """The coordinate array of an Open3D ``PointCloud`` (``points``) or a trimesh ``PointCloud`` /
+    ``Trimesh`` (``vertices``); anything else is returned as it came."""
+    if isinstance(cloud, np.ndarray):
+        return cloud
+    for attr in ("points", "vertices"):
+        if hasattr(cloud, attr) and not isinstance(cloud, (list, tuple, dict)):
+            return np.asarray(getattr(cloud, attr))
+    return cloud
 
 
 def as_normals(normals, n_points: int, *, name: str = "normals") -> np.ndarray:

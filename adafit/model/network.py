@@ -49,7 +49,21 @@ class SharedMLP(nn.Module):
         self.layers = nn.ModuleList(layers)
         return self
 
+    def fused_plan(self) -> list[tuple[nn.Linear, bool]] | None:
+        """(Linear, followed by ReLU) pairs once every BatchNorm is folded (:meth:`fuse_batchnorm_`), else None."""
+        plan, layers = [], [m for m in self.layers if not isinstance(m, nn.Identity)]
+        for m in layers:
+            if isinstance(m, nn.Linear):
+                plan.append((m, False))
+            elif isinstance(m, nn.ReLU) and plan and not plan[-1][1]:
+                plan[-1] = (plan[-1][0], True)
+            else:
+                return None
+        return plan
+
     def forward(self, x: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        if getattr(self, "_fused", None) is not None:
+            return self._forward_fused(x, context)
         shape = x.shape
         x = self.layers[0](x)
         if self.context is not None:
@@ -57,6 +71,18 @@ class SharedMLP(nn.Module):
         x = x.reshape(-1, x.shape[-1])
         for layer in self.layers[1:]:
             x = layer(x)
+        return x.reshape(*shape[:-1], x.shape[-1])
+
+    def _forward_fused(self, x: torch.Tensor, context: torch.Tensor | None) -> torch.Tensor:
+        """The same layers as oneDNN linear + ReLU kernels (one pass over the features instead of three)."""
+        shape = x.shape
+        x = x.reshape(-1, shape[-1])
+        for i, (lin, relu) in enumerate(self._fused):
+            if i == 0 and self.context is not None:
+                x = (lin(x).view(*shape[:-1], -1) + self.context(context).unsqueeze(-2)).view(-1, lin.out_features)
+                x = torch.relu_(x) if relu else x
+            else:
+                x = torch.ops.mkldnn._linear_pointwise(x, lin.weight, lin.bias, "relu" if relu else "none", [], "")
         return x.reshape(*shape[:-1], x.shape[-1])
 
 
@@ -160,6 +186,33 @@ class AdaFitNet(nn.Module):
             if isinstance(m, SharedMLP):
                 m.fuse_batchnorm_()
         return self
+
+    @torch.no_grad()
+    def use_fused_kernels_(self, *, tol: float = 1e-5) -> bool:
+        """Run the folded layers (after :meth:`fuse_batchnorm_`) as oneDNN linear + ReLU kernels on CPU, in place.
+
+        Switched on only where the kernel exists and, on a random batch, gives the plain layers' outputs
+        within ``tol``; returns whether it was. Outputs are unchanged; inference is faster (``results/speed.md``).
+        """
+        mlps = [m for m in self.modules() if isinstance(m, SharedMLP)]
+        plans = [m.fused_plan() for m in mlps]
+        if self.training or any(p is None for p in plans) or not torch.backends.mkldnn.is_available() \
+                or not hasattr(torch.ops.mkldnn, "_linear_pointwise") or next(self.parameters()).device.type != "cpu" \
+                or next(self.parameters()).dtype != torch.float32:
+            return False
+        x = torch.randn(4, self.cfg.scales[0], 3, generator=torch.Generator().manual_seed(0)) * 0.5
+        want = self(x)
+        for m, plan in zip(mlps, plans):
+            m._fused = plan
+        try:
+            got = self(x)
+        except RuntimeError:  # a build without the kernel's CPU implementation
+            got = None
+        same = got is not None and all(torch.allclose(a, b, atol=tol, rtol=0) for a, b in zip(want[:3], got[:3]))
+        if not same:
+            for m in mlps:
+                m._fused = None
+        return same
 
     def forward(self, x: torch.Tensor) -> Prediction:
         """x : (B, K, 3) patches in their PCA frame, nearest first, K = ``scales[0]``."""

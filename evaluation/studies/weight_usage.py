@@ -1,0 +1,90 @@
+"""Which neighbours AdaFit's fit actually uses: ``python -m evaluation.studies.weight_usage [--models ...] [--split val]``.
+
+For each model and benchmark variant, over the scored points of the split's shapes: the effective
+number of fitted points, (sum w)^2 / sum w^2 of the predicted weights (128 when the weights are equal,
+1 when one point carries them all), the share of the total weight on the nearest 16, 32 and 64 of
+the 128 fitted points (16 / 32 / 64 of 128 when the weights are equal), and the mean offset length
+in units of the patch radius. Writes ``docs/studies/weight_usage.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from adafit.cli import cli_main
+from adafit.constants import TABLE_COLUMNS
+from adafit.data.benchmark import Benchmark
+from adafit.data.io import atomic_path
+from adafit.data.root import PROJECT_ROOT
+from adafit.geometry.patches import extract_patches
+from adafit.model.checkpoint import load_model
+from adafit.model.fit import adafit_forward
+from adafit.model.registry import resolve_checkpoint
+from evaluation.normals import machine_line
+
+NEAREST = (16, 32, 64)
+
+
+def weight_usage(model: str, split: str, variant: str, bench: Benchmark) -> dict:
+    """The figures of one model on one split and variant (means over the scored points)."""
+    net, cfg, _ = load_model(resolve_checkpoint(model), device="cpu")
+    net.eval()
+    k = cfg.model.scales[0]
+    eff, near, offs = [], {n: [] for n in NEAREST}, []
+    with torch.inference_mode():
+        for shape in bench.names(split):
+            s = bench.load(shape, variant)
+            tree = cKDTree(s.points)
+            for st in range(0, len(s.test_idx), 256):
+                p = extract_patches(s.points, s.test_idx[st:st + 256], k, tree=tree, dtype=torch.float32).points
+                out = adafit_forward(net, p, check=False, neighbour_normals=False)
+                w = out.weights.double()
+                eff.append((w.sum(1) ** 2 / (w**2).sum(1)).numpy())
+                for n in NEAREST:
+                    near[n].append((w[:, :n].sum(1) / w.sum(1)).numpy())
+                offs.append(out.offsets.double().norm(dim=-1)[:, 1:].mean(1).numpy())
+    return {"fitted": int(w.shape[1]), "effective": float(np.concatenate(eff).mean()),
+            **{f"nearest_{n}": float(np.concatenate(v).mean()) for n, v in near.items()},
+            "offset": float(np.concatenate(offs).mean())}
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m evaluation.studies.weight_usage", description=__doc__.splitlines()[0])
+    ap.add_argument("--models", nargs="+", default=["adafit-lite", "runs/adafit-lite-sq-fine-no-csa/best.pt",
+                                                     "runs/adafit-lite-sq-fine-no-offsets/best.pt"])
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "docs" / "studies" / "weight_usage.md")
+    args = ap.parse_args(argv)
+    bench = Benchmark()
+    t0 = time.perf_counter()
+    md = ["# Which neighbours the fit uses", "",
+          f"Command: `python -m evaluation.studies.weight_usage {' '.join(argv if argv is not None else sys.argv[1:])}`",
+          "", __doc__.split("\n\n", 1)[1].split("Writes")[0].strip(), ""]
+    for model in args.models:
+        rows = {v: weight_usage(model, args.split, v, bench) for v in TABLE_COLUMNS}
+        fitted = next(iter(rows.values()))["fitted"]
+        md += [f"## `{model}` ({args.split} split, {fitted} fitted points)", "",
+               "| variant | effective points | weight on nearest 16 | nearest 32 | nearest 64 | mean offset |",
+               "|---|---|---|---|---|---|"]
+        for v, r in rows.items():
+            md.append(f"| {v} | {r['effective']:.1f} | {100 * r['nearest_16']:.1f}% | {100 * r['nearest_32']:.1f}% | "
+                      f"{100 * r['nearest_64']:.1f}% | {r['offset']:.4f} |")
+        md.append("")
+        print(f"{model}: " + ", ".join(f"{v} {r['effective']:.1f}" for v, r in rows.items()), file=sys.stderr, flush=True)
+    md.insert(3, f"Machine: {machine_line()}; {(time.perf_counter() - t0) / 60:.1f} min.")
+    with atomic_path(args.out) as tmp:
+        tmp.write_text("\n".join(md) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
