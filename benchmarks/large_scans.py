@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from adafit.data.benchmark import Benchmark
-from adafit.data.io import atomic_path, write_ply
+from adafit.data.io import write_lines, write_ply
 from adafit.geometry.surface_distance import mesh_distance, sample_surface
 
 #: Runs the pipeline's CLI and prints the process's own peak resident memory last on stderr.
@@ -107,9 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                   " | ".join(f"{r['stage_seconds'].get(s, 0):.0f} s" for s in stages) +
                   f" | {r['wall']:.0f} s | {r['peak_rss_gb']:.2f} GB | {r['rmse']:.5f} | {100 * r['invented_area']:.2f}% | "
                   f"{100 * r['data_coverage']:.2f}% |")
-    with atomic_path(args.out) as tmp:
-        tmp.write_text("\n".join(md) + "\n")
-    print(f"wrote {args.out}")
+    print(f"wrote {write_lines(args.out, md)}")
     return 0
 
 

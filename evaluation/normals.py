@@ -34,7 +34,9 @@ def method_label(method: str, k: int | None) -> str:
 
 def _method_key(method: str, k: int | None) -> str:
     if method in CLASSICAL:
-        return f"{method}-k{k}"
+        from adafit.normals import DEFAULT_K
+
+        return f"{method}-k{DEFAULT_K[method] if k is None else k}"  # the default k is named: it has changed
     from adafit.model.registry import checkpoint_digest, resolve_checkpoint
 
     return f"{resolve_checkpoint(method).stem}-{checkpoint_digest(method)[:10]}"

@@ -123,3 +123,13 @@ def plot_error_map(points: np.ndarray, errors: np.ndarray, path: Path, *, title:
     fig.colorbar(sc, ax=axes, shrink=0.8, label="angle error (°)")
     fig.suptitle(title, fontsize=10)
     save_figure(fig, path)
+
+
+def report_header(title: str, prog: str, argv: list[str] | None, doc: str) -> list[str]:
+    """The first lines of a Markdown report: its title, the exact command (``prog`` and the arguments it was
+    run with) and the body of the module docstring ``doc`` up to its ``Writes`` sentence."""
+    import sys
+
+    args = " ".join(argv if argv is not None else sys.argv[1:])
+    return [f"# {title}", "", f"Command: `{prog} {args}`".rstrip("` ") + "`", "",
+            doc.split("\n\n", 1)[1].split("Writes")[0].strip(), ""]

@@ -214,6 +214,17 @@ def test_fused_batchnorm_gives_the_same_outputs():
     assert torch.allclose(ref.weights, fused.weights, atol=1e-5)
     assert torch.allclose(ref.offsets, fused.offsets, atol=1e-5)
     assert not any(isinstance(m, torch.nn.BatchNorm1d) for m in net.modules())
+    # the oneDNN fused kernels: switched on where available, same outputs as the plain folded layers
+    on = net.use_fused_kernels_()
+    assert on == (torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise"))
+    with torch.no_grad():
+        kernels = net(p)
+    assert torch.allclose(fused.weights, kernels.weights, atol=1e-5)
+    assert torch.allclose(fused.offsets, kernels.offsets, atol=1e-5)
+    if on:
+        mlp = net.mlp2
+        assert mlp._fused is not None and [relu for _, relu in mlp._fused] == [True]
+        assert [relu for _, relu in net.head._fused] == [True] * len(net.cfg.head_dims) + [False]
 
 
 def test_fine_branch_sees_the_fitted_points_at_unit_radius():

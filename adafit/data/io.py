@@ -31,6 +31,13 @@ def atomic_path(path: str | os.PathLike):
             os.unlink(tmp)
 
 
+def write_lines(path: str | os.PathLike, lines: list[str]) -> Path:
+    """Write text lines (a Markdown report) to ``path`` atomically; returns the path."""
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text("\n".join(lines) + "\n")
+    return Path(path)
+
+
 @contextlib.contextmanager
 def staged_dir(path: str | os.PathLike):
     """Yield a temporary folder beside ``path``; on success its files are moved into ``path`` (created),

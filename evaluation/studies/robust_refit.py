@@ -20,11 +20,12 @@ import numpy as np
 from adafit.cli import cli_main
 from adafit.constants import TABLE_COLUMNS
 from adafit.data.benchmark import Benchmark
-from adafit.data.io import atomic_path
+from adafit.data.io import write_lines
 from adafit.data.root import PROJECT_ROOT
 from adafit.normals import estimate_normals
 from evaluation.metrics import angle_errors, rms
 from evaluation.normals import machine_line
+from evaluation.report import report_header
 
 
 @cli_main
@@ -37,9 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     bench = Benchmark()
     t0 = time.perf_counter()
-    md = ["# Robust re-fits of the jet", "",
-          f"Command: `python -m evaluation.studies.robust_refit {' '.join(argv if argv is not None else sys.argv[1:])}`",
-          "", __doc__.split("\n\n", 1)[1].split("Writes")[0].strip(), ""]
+    md = report_header("Robust re-fits of the jet", "python -m evaluation.studies.robust_refit", argv, __doc__)
     for split in args.splits:
         shapes = bench.names(split)
         table = {}
@@ -63,9 +62,7 @@ def main(argv: list[str] | None = None) -> int:
                       f" | {np.mean(list(row.values())):.2f} |")
         md.append("")
     md.insert(3, f"Machine: {machine_line()}; {(time.perf_counter() - t0) / 60:.1f} min.")
-    with atomic_path(args.out) as tmp:
-        tmp.write_text("\n".join(md) + "\n")
-    print(f"wrote {args.out}")
+    print(f"wrote {write_lines(args.out, md)}")
     return 0
 
 

@@ -21,13 +21,14 @@ from scipy.spatial import cKDTree
 from adafit.cli import cli_main
 from adafit.constants import TABLE_COLUMNS
 from adafit.data.benchmark import Benchmark
-from adafit.data.io import atomic_path
+from adafit.data.io import write_lines
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.patches import extract_patches
 from adafit.model.checkpoint import load_model
 from adafit.model.fit import adafit_forward
 from adafit.model.registry import resolve_checkpoint
 from evaluation.normals import machine_line
+from evaluation.report import report_header
 
 NEAREST = (16, 32, 64)
 
@@ -65,9 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     bench = Benchmark()
     t0 = time.perf_counter()
-    md = ["# Which neighbours the fit uses", "",
-          f"Command: `python -m evaluation.studies.weight_usage {' '.join(argv if argv is not None else sys.argv[1:])}`",
-          "", __doc__.split("\n\n", 1)[1].split("Writes")[0].strip(), ""]
+    md = report_header("Which neighbours the fit uses", "python -m evaluation.studies.weight_usage", argv, __doc__)
     for model in args.models:
         rows = {v: weight_usage(model, args.split, v, bench) for v in TABLE_COLUMNS}
         fitted = next(iter(rows.values()))["fitted"]
@@ -80,9 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         md.append("")
         print(f"{model}: " + ", ".join(f"{v} {r['effective']:.1f}" for v, r in rows.items()), file=sys.stderr, flush=True)
     md.insert(3, f"Machine: {machine_line()}; {(time.perf_counter() - t0) / 60:.1f} min.")
-    with atomic_path(args.out) as tmp:
-        tmp.write_text("\n".join(md) + "\n")
-    print(f"wrote {args.out}")
+    print(f"wrote {write_lines(args.out, md)}")
     return 0
 
 
