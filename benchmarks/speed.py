@@ -38,6 +38,57 @@ print(json.dumps({"seconds": dt, "normals": n, "normals_per_s": n / dt, "peak_rs
 """
 
 
+#: Where adafit-lite's time goes, on spread queries of the same cloud: each part timed on its own.
+BREAKDOWN = r"""
+import json, sys, time
+import numpy as np
+import torch
+torch.set_num_threads(int(sys.argv[1]))
+from scipy.spatial import cKDTree
+from adafit.data.benchmark import Benchmark
+from adafit.geometry.jet import fit_jet
+from adafit.geometry.patches import extract_patches
+from adafit.inference import ADAFIT_BATCH, KNN_CHUNK, _cached_model
+from adafit.model.fit import patch_frame
+from adafit.model.network import SharedMLP
+from adafit.model.registry import resolve_checkpoint
+pts = Benchmark().load("cow", "none").points
+n = int(sys.argv[2])
+idx = np.linspace(0, len(pts) - 1, n).astype(int)
+path = resolve_checkpoint("adafit-lite")
+net, cfg, _ = _cached_model(str(path), path.stat().st_mtime, "cpu")
+fused = {m: m._fused for m in net.modules() if isinstance(m, SharedMLP)}
+t = {"kNN search and patches": 0.0, "PCA frames": 0.0, "network (fused kernels)": 0.0, "network (plain layers)": 0.0, "jet fit": 0.0}
+tree = cKDTree(pts)
+with torch.inference_mode():
+    for c in range(0, n, KNN_CHUNK):
+        t0 = time.perf_counter()
+        patches = extract_patches(pts, idx[c:c + KNN_CHUNK], 512, tree=tree, dtype=torch.float32).points
+        t["kNN search and patches"] += time.perf_counter() - t0
+        for s in range(0, len(patches), ADAFIT_BATCH):
+            p = patches[s:s + ADAFIT_BATCH]
+            t0 = time.perf_counter()
+            frame = patch_frame(p)
+            local = p @ torch.stack([frame[..., 2], frame[..., 1], frame[..., 0]], dim=-1)
+            t1 = time.perf_counter()
+            pred = net(local)
+            t2 = time.perf_counter()
+            for m in fused:
+                m._fused = None
+            net(local)
+            for m, f in fused.items():
+                m._fused = f
+            t3 = time.perf_counter()
+            fit_jet(local[:, :pred.weights.shape[1]] @ pred.rotation + pred.offsets, pred.weights, order=3)
+            t4 = time.perf_counter()
+            t["PCA frames"] += t1 - t0
+            t["network (fused kernels)"] += t2 - t1
+            t["network (plain layers)"] += t3 - t2
+            t["jet fit"] += t4 - t3
+print(json.dumps({k: v * 100000 / n for k, v in t.items()}))
+"""
+
+
 def untrained_checkpoint(preset: str, path: Path) -> Path:
     from adafit.model.checkpoint import save_checkpoint
     from adafit.model.config import AdaFitConfig
@@ -58,6 +109,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "speed.md")
     ap.add_argument("--adafit-queries", type=int, default=5000,
                     help="normals timed for the paper-size 'adafit' preset (all 100,000 take long on a CPU)")
+    ap.add_argument("--breakdown-queries", type=int, default=20000, help="queries of the time breakdown")
     args = ap.parse_args()
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     rows = []
@@ -84,6 +136,21 @@ def main() -> int:
           "| method | normals | seconds | normals / s | peak RSS (MB) | note |", "|---|---|---|---|---|---|"]
     md += [f"| {r['method']} | {r['normals']} | {r['seconds']:.1f} | {r['normals_per_s']:.0f} | {r['peak_rss_mb']:.0f} | {r['note']} |"
            for r in rows]
+    res = subprocess.run([sys.executable, "-c", BREAKDOWN, str(args.threads), str(args.breakdown_queries)],
+                         capture_output=True, text=True, env=env, cwd=ROOT, check=False)
+    if res.returncode != 0:
+        print(res.stderr, file=sys.stderr)
+        return 1
+    parts = json.loads(res.stdout.strip().splitlines()[-1])
+    used = sum(v for k, v in parts.items() if k != "network (plain layers)")
+    md += ["", "## Where adafit-lite's time goes", "",
+           f"Each part timed on its own over {args.breakdown_queries:,} spread queries of the same cloud, scaled to 100,000 "
+           "normals. The plain-layer network is the same model without the oneDNN fused linear + ReLU kernels "
+           "(same outputs), timed for comparison and not counted in the total.", "",
+           "| part | seconds per 100,000 normals | share |", "|---|---|---|"]
+    md += [f"| {k} | {v:.1f} | {'' if k == 'network (plain layers)' else f'{100 * v / used:.0f}%'} |" for k, v in parts.items()]
+    md += ["", "What limits it: the network's per-point layers over the 512-point input patch, then the 512-neighbour "
+           "search; the frames and the jet solves are small."]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(md) + "\n")
     print("\n".join(md))

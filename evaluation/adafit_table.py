@@ -25,6 +25,14 @@ from adafit.model.registry import resolve_checkpoint
 from evaluation.normals import evaluate, machine_line
 
 
+def _selection(epoch: dict) -> float:
+    """The selection figure of one logged epoch (older logs have only the per-variant values)."""
+    from adafit.training.trainer import selection_figure
+
+    val = epoch.get("val_rms_deg")
+    return selection_figure(val) if val else float("nan")
+
+
 def model_card(model: str) -> str:
     """One line on how a checkpoint was trained (from its own metadata)."""
     path = resolve_checkpoint(model)
@@ -34,7 +42,7 @@ def model_card(model: str) -> str:
     hist = ck.get("history") or [{}]
     return (f"`{model}` ({path.name}): scales {m['scales']}, offsets {'on' if m['use_offsets'] else 'off'}, "
             f"CSA {'on' if m['use_csa'] else 'off'}{', fine branch on' if m.get('use_fine_branch') else ''}, normal loss {loss}, epoch {ck.get('epoch')} of {t['epochs']}, "
-            f"{ck.get('wall_seconds', 0) / 60:.0f} min of training, validation mean of per-variant RMS {hist[-1].get('val_rms_deg', {}).get('mean', float('nan')):.2f}°")
+            f"{ck.get('wall_seconds', 0) / 60:.0f} min of training, validation mean of per-variant RMS {_selection(hist[-1]):.2f}° at its last epoch")
 
 
 def split_section(split: str, models: list[str], classical: list, oracle_ks: list[int], bench: Benchmark, bar):
