@@ -32,7 +32,7 @@ results-baselines: setup        # results/baselines.{md,json}: the classical met
 
 results-normals: setup          # results/adafit.{md,json}: AdaFit against the classical bar, test and val
 	$(PY) -m evaluation.adafit_table --splits test val --models adafit-lite \
-		runs/adafit-lite-sq-fine-no-offsets/best.pt runs/adafit-lite-sq-fine-no-csa/best.pt runs/adafit-lite-xtrain/best.pt
+		runs/adafit-lite-sq-fine-no-offsets/best.pt runs/adafit-lite-sq-fine-no-csa/best.pt
 
 results-orientation: setup      # results/orientation.md, results/orientation_med.md
 	$(PY) -m evaluation.orientation
