@@ -130,6 +130,5 @@ def report_header(title: str, prog: str, argv: list[str] | None, doc: str) -> li
     run with) and the body of the module docstring ``doc`` up to its ``Writes`` sentence."""
     import sys
 
-    args = " ".join(argv if argv is not None else sys.argv[1:])
-    return [f"# {title}", "", f"Command: `{prog} {args}`".rstrip("` ") + "`", "",
-            doc.split("\n\n", 1)[1].split("Writes")[0].strip(), ""]
+    command = " ".join([prog, *(argv if argv is not None else sys.argv[1:])])
+    return [f"# {title}", "", f"Command: `{command}`", "", doc.split("\n\n", 1)[1].split("Writes")[0].strip(), ""]

@@ -50,3 +50,18 @@ def test_table_averages_shapes_then_columns():
     md = t.to_markdown()
     assert "| m | **3.00** | **10.00** | **6.50** |" in md
     assert t.to_json()["methods"]["m"]["per_shape"]["none"] == {"a": 2.0, "b": 4.0}
+
+
+def test_report_header_and_write_lines(tmp_path):
+    """A report starts with its title, the exact command and the docstring's body up to its Writes sentence."""
+    from adafit.data.io import write_lines
+    from evaluation.report import report_header
+
+    doc = "One line.\n\nWhat it measures, over two\nlines. Writes ``x.md``."
+    head = report_header("Title", "python -m evaluation.studies.x", ["--split", "val"], doc)
+    assert head == ["# Title", "", "Command: `python -m evaluation.studies.x --split val`", "",
+                    "What it measures, over two\nlines.", ""]
+    assert report_header("T", "python -m y", [], doc)[2] == "Command: `python -m y`"
+    out = write_lines(tmp_path / "sub" / "r.md", head)
+    assert out.read_text() == "\n".join(head) + "\n"
+    assert [p.name for p in (tmp_path / "sub").iterdir()] == ["r.md"]  # no temporary file left beside it
