@@ -260,20 +260,21 @@ def write_report(bench: Benchmark, names: list[str], spent: float, path: Path) -
     """Markdown table of the generated shapes: faces after subdivision, points per variant, seconds."""
     import platform
 
-    rows = []
+    rows, generated = [], 0.0
     for n in names:
         info = json.loads((bench._shape_dir(n) / "done.json").read_text())
+        generated += float(info["seconds"])
         counts = []
         for v in ("stripes", "gradient"):
             with np.load(bench._shape_dir(n) / f"{v}.npz") as z:
                 counts.append(len(z["points"]))
         rows.append(f"| {info['split']} | {n} | {info['faces']} | {info['loop_subdivisions']} | {counts[0]} | {counts[1]} | {info['seconds']} |")
     md = ["# The mesh benchmark", "",
-          f"Command: `python -m adafit.data.benchmark --split all --report {path}` with an empty cache "
-          f"(`ADAFIT_CACHE` pointing to a new directory)  ",
+          f"Command: `python -m adafit.data.benchmark --split all --report {path}`  ",
           f"Machine: {platform.node()}, {os.cpu_count()} cores, Python {platform.python_version()}  ",
           f"Config digest {bench.config.digest()} (configs/benchmark.yaml); the protocol is documented in adafit/data/benchmark.py.",
-          "", f"Whole generation: **{spent:.1f} s** for {len(names)} meshes (each: 100,000 points, 6 variants).", "",
+          "", f"Generation: **{generated:.1f} s** for {len(names)} meshes (each: 100,000 points, 6 variants), the sum of the "
+          f"times recorded when each was generated (the seconds column); this call took {spent:.1f} s, cached clouds reused.", "",
           "Coarse organic and smooth meshes (listed under `subdivide` in the config) are Loop-subdivided until they "
           f"have at least {bench.config.subdivide_min_faces} faces: their face normals jump by several degrees from "
           "face to face, so exact face normals of the raw mesh would make the ground truth itself faceted and charge a "
