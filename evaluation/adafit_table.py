@@ -45,6 +45,23 @@ def model_card(model: str) -> str:
             f"{ck.get('wall_seconds', 0) / 60:.0f} min of training, validation mean of per-variant RMS {_selection(hist[-1]):.2f}° at its last epoch")
 
 
+def update_cards(models: list[str], tables: dict, source: str) -> None:
+    """Write each shipped model's figures (per split: RMS angle error per column and their mean) into its card
+    ``adafit/checkpoints/<name>.json``; checkpoints given by path have no card and are left alone."""
+    from adafit.model.registry import CHECKPOINT_DIR
+
+    for model in models:
+        card_path = CHECKPOINT_DIR / f"{model}.json"
+        if not card_path.is_file():
+            continue
+        card = json.loads(card_path.read_text())
+        card["benchmark"] = {"source": source, **{
+            sp: {**{c: round(t.value(model, c), 2) for c in t.columns}, "mean": round(t.average(model), 2)}
+            for sp, t in tables.items()}}
+        with atomic_path(card_path) as tmp:
+            tmp.write_text(json.dumps(card, indent=1))
+
+
 def split_section(split: str, models: list[str], classical: list, oracle_ks: list[int], bench: Benchmark, bar):
     """The table of one split, the oracle row (PCA at its best k per column, read off ``oracle_ks``) and the
     comparison lines; returns Markdown lines, the JSON-able results and the table."""
@@ -121,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         tmp.write_text("\n".join(md))
     with atomic_path(args.out / f"{args.name}.json") as tmp:
         tmp.write_text(json.dumps({"machine": machine_line(), "models": cards, **data}, indent=1))
+    update_cards(args.models, tables, f"results/{args.name}.md")
     from evaluation.report import plot_pgp
 
     plot_pgp(tables[args.splits[0]], args.out / f"{args.name}_pgp.png")
