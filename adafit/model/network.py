@@ -32,6 +32,8 @@ class SharedMLP(nn.Module):
             if not last or last_activation:
                 layers += [nn.BatchNorm1d(b), nn.ReLU(inplace=True)]
         self.layers = nn.ModuleList(layers)
+        #: (Linear, ReLU follows) pairs run as fused kernels, set by AdaFitNet.use_fused_kernels_; None: plain layers
+        self._fused: list[tuple[nn.Linear, bool]] | None = None
 
     @torch.no_grad()
     def fuse_batchnorm_(self) -> SharedMLP:
@@ -62,7 +64,7 @@ class SharedMLP(nn.Module):
         return plan
 
     def forward(self, x: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
-        if getattr(self, "_fused", None) is not None:
+        if self._fused is not None:
             return self._forward_fused(x, context)
         shape = x.shape
         x = self.layers[0](x)
