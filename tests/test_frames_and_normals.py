@@ -173,6 +173,8 @@ def test_auto_k_small_when_clean_large_when_noisy_and_better_than_either_extreme
     err = {k: [rms(angle_errors(estimate_normals(c, "pca", k=k, query=q), nrm[q])) for c in (cube, noisy_cube)]
            for k in ("auto", 16, 512)}
     assert np.mean(err["auto"]) < min(np.mean(err[16]), np.mean(err[512]))
+    # k="auto" is the default of the classical methods
+    assert np.array_equal(estimate_normals(cube, "pca", query=q), estimate_normals(cube, "pca", k="auto", query=q))
     with pytest.raises(ValueError, match="or 'auto'"):
         estimate_normals(pts, "pca", k="many")
 
