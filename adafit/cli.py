@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import logging
 import sys
 from collections.abc import Callable
 
@@ -46,7 +45,7 @@ def make_parser(prog: str, doc: str | None, *, examples: list[str] = (), script:
         lines += ["examples:", *(f"  {e}" for e in examples)]
     if script:
         lines += ["", f"`{script}` is the same command ({prog} ...)."]
-    ap = argparse.ArgumentParser(prog=prog, description=(doc or "").strip().splitlines()[0] if doc else None,
+    ap = argparse.ArgumentParser(prog=prog, description=doc.strip().splitlines()[0] if doc else None,
                                  epilog="\n".join(lines) or None, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--version", action="version", version=f"%(prog)s (adafit-normals {__version__})")
     return ap
@@ -64,7 +63,3 @@ def k_argument(text: str) -> int | str:
         raise argparse.ArgumentTypeError(f"expected a positive integer or 'auto', got {k}")
     return k
 
-
-def setup_logging(quiet: bool = False) -> None:
-    """Route the library's ``logging`` records to stderr (warnings only with ``quiet``)."""
-    logging.basicConfig(level=logging.WARNING if quiet else logging.INFO, format="%(levelname)s %(name)s: %(message)s")

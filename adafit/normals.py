@@ -32,15 +32,15 @@ AUTO_K_RULE = {"pca": ((0.1, 16), (0.29, 64), (float("inf"), 512)),
 _AUTO_RULE_OF = {"pca": "pca", "open3d": "pca", "cgal-pca": "pca", "cgal-vcm": "pca", "jet": "jet", "cgal-jet": "jet"}
 
 
-def auto_k(points, method: str = "pca") -> int:
+def auto_k(points, method: str = "pca", *, tree: cKDTree | None = None) -> int:
     """The neighbourhood size ``k="auto"`` picks for ``method`` on an (n, 3) cloud (:data:`AUTO_K_RULE`),
-    at most n."""
+    at most n; ``tree``: a KD-tree already built on ``points``."""
     from adafit.geometry.noise import estimate_noise
 
     if method not in _AUTO_RULE_OF:
         raise ValueError(f"auto_k: expected a classical method {CLASSICAL}, got {method!r}")
     pts = as_points(points, min_points=16)
-    figure = estimate_noise(pts).relative
+    figure = estimate_noise(pts, tree=tree).relative
     k = next(k for bound, k in AUTO_K_RULE[_AUTO_RULE_OF[method]] if figure <= bound)
     return int(min(k, len(pts)))
 
@@ -89,6 +89,8 @@ def estimate_normals(
     """
     if not isinstance(method, str):
         raise ValueError(f"estimate_normals: expected a method name, got {type(method).__name__}")
+    if not isinstance(refit, (int, np.integer)) or refit < 0:
+        raise ValueError(f"estimate_normals: expected refit >= 0, got {refit!r}")
     if method not in CLASSICAL:
         from adafit.inference import ADAFIT_BATCH, estimate_normals_adafit
 
@@ -96,18 +98,17 @@ def estimate_normals(
                                        progress=progress, refit=refit)
     if refit and method != "jet":
         raise ValueError(f"estimate_normals: refit applies to jet and AdaFit models, got method {method!r}")
-    if not isinstance(refit, (int, np.integer)) or refit < 0:
-        raise ValueError(f"estimate_normals: expected refit >= 0, got {refit!r}")
     batch_size = batch_size or 2048
     k = DEFAULT_K[method] if k is None else k
-    if isinstance(k, str) and k == "auto":
-        k = auto_k(points, method)
-    if not isinstance(k, (int, np.integer)) or k < 3:
+    auto = isinstance(k, str) and k == "auto"
+    if not auto and (not isinstance(k, (int, np.integer)) or k < 3):
         raise ValueError(f"estimate_normals: expected an integer neighbourhood size k >= 3 or 'auto', got {k!r}")
-    pts = as_points(points, min_points=k)
+    pts = as_points(points, min_points=16 if auto else k)
     check_no_duplicates(pts)
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
-    tree = cKDTree(pts)
+    tree = cKDTree(pts)  # one tree for the noise figure of k="auto" and the neighbourhoods
+    if auto:
+        k = auto_k(pts, method, tree=tree)
     if method in ("pca", "jet"):
         out = _over_patches(pts, idx, int(k), tree, batch_size, progress, method=method, order=order, refit=refit)
     else:

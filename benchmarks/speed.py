@@ -48,15 +48,16 @@ from scipy.spatial import cKDTree
 from adafit.data.benchmark import Benchmark
 from adafit.geometry.jet import fit_jet
 from adafit.geometry.patches import extract_patches
-from adafit.inference import ADAFIT_BATCH, KNN_CHUNK, _cached_model
-from adafit.model.fit import patch_frame
+from adafit.inference import ADAFIT_BATCH, KNN_CHUNK
+from adafit.model.checkpoint import load_model
+from adafit.model.fit import height_field_patches
 from adafit.model.network import SharedMLP
 from adafit.model.registry import resolve_checkpoint
 pts = Benchmark().load("cow", "none").points
 n = int(sys.argv[2])
 idx = np.linspace(0, len(pts) - 1, n).astype(int)
-path = resolve_checkpoint("adafit-lite")
-net, cfg, _ = _cached_model(str(path), path.stat().st_mtime, "cpu")
+net, cfg, _ = load_model(resolve_checkpoint("adafit-lite"))
+net.fuse_batchnorm_().use_fused_kernels_()
 fused = {m: m._fused for m in net.modules() if isinstance(m, SharedMLP)}
 t = {"kNN search and patches": 0.0, "PCA frames": 0.0, "network (fused kernels)": 0.0, "network (plain layers)": 0.0, "jet fit": 0.0}
 tree = cKDTree(pts)
@@ -68,8 +69,7 @@ with torch.inference_mode():
         for s in range(0, len(patches), ADAFIT_BATCH):
             p = patches[s:s + ADAFIT_BATCH]
             t0 = time.perf_counter()
-            frame = patch_frame(p)
-            local = p @ torch.stack([frame[..., 2], frame[..., 1], frame[..., 0]], dim=-1)
+            local, _ = height_field_patches(p)
             t1 = time.perf_counter()
             pred = net(local)
             t2 = time.perf_counter()

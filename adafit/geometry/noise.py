@@ -31,17 +31,19 @@ class NoiseEstimate(NamedTuple):
         return self.thickness / self.diagonal
 
 
-def estimate_noise(points: np.ndarray, *, k: int = 16, samples: int = 5000, seed: int = 0) -> NoiseEstimate:
+def estimate_noise(points: np.ndarray, *, k: int = 16, samples: int = 5000, seed: int = 0,
+                   tree: cKDTree | None = None) -> NoiseEstimate:
     """The relative thickness of the cloud's k-neighbourhoods, at ``samples`` random points.
 
     points : (n, 3) float, n >= k. A clean sample of a surface with curvature radius R gives
     a relative thickness of order radius / R (tiny when sampling is dense); noise of standard
     deviation sigma normal to the surface gives about sigma / radius once sigma dominates.
+    tree : a KD-tree already built on ``points``
     """
     pts = as_points(points, name="estimate_noise: points", min_points=k)
     rng = np.random.default_rng(seed)
     sel = rng.choice(len(pts), min(samples, len(pts)), replace=False)
-    dists, idx = cKDTree(pts).query(pts[sel], k=k, workers=-1)
+    dists, idx = (cKDTree(pts) if tree is None else tree).query(pts[sel], k=k, workers=-1)
     nb = pts[idx]  # (m, k, 3)
     nb = nb - nb.mean(axis=1, keepdims=True)
     cov = np.einsum("mki,mkj->mij", nb, nb) / k

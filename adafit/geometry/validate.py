@@ -48,7 +48,7 @@ def cloud_coordinates(cloud):
     if isinstance(cloud, np.ndarray):
         return cloud
     for attr in ("points", "vertices"):
-        if hasattr(cloud, attr) and not isinstance(cloud, (list, tuple, dict)):
+        if hasattr(cloud, attr):
             return np.asarray(getattr(cloud, attr))
     return cloud
 

@@ -40,6 +40,14 @@ def patch_frame(patches: torch.Tensor) -> torch.Tensor:
     return orient_axes_by_first_moment(patches, frame)
 
 
+def height_field_patches(patches: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, K, 3) patches -> (B, K, 3) the same points in their PCA height-field frame (x major, y mid,
+    z the PCA normal) and that frame (B, 3, 3), with ``local = patches @ frame``."""
+    frame = patch_frame(patches)
+    hf = torch.stack([frame[..., 2], frame[..., 1], frame[..., 0]], dim=-1)
+    return patches @ hf, hf
+
+
 def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True,
                    neighbour_normals: bool = True, refit: int = 0) -> AdaFitOutput:
     """Normals of (B, K, 3) patches (centred on the query, unit radius, nearest first).
@@ -50,10 +58,7 @@ def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True,
     solve raises ``ValueError``. Without ``neighbour_normals`` (inference) that output is None.
     ``refit`` > 0: that many robust re-fits on top of the predicted weights (:func:`fit_jet_robust`).
     """
-    frame = patch_frame(patches)
-    # height-field order (major, mid, normal) as x, y, z
-    hf = torch.stack([frame[..., 2], frame[..., 1], frame[..., 0]], dim=-1)
-    local = patches @ hf
+    local, hf = height_field_patches(patches)
     pred = net(local)
     s = pred.weights.shape[1]
     rot = pred.rotation
