@@ -31,15 +31,15 @@ results-baselines: setup        # results/baselines.{md,json}: the classical met
 	$(PY) -m evaluation.baselines
 
 results-normals: setup          # results/adafit.{md,json}: AdaFit against the classical bar, test and val
-	$(PY) -m evaluation.adafit_table --splits test val --models adafit-lite \
-		runs/adafit-lite-sq-fine-no-offsets/best.pt runs/adafit-lite-sq-fine-no-csa/best.pt
+	$(PY) -m evaluation.adafit_table --splits test val --models adafit-lite runs/adafit-lite-no-offsets/last.pt \
+		runs/adafit-lite-no-csa/last.pt runs/adafit-lite-wr0/last.pt adafit-lite-v1
 
 results-orientation: setup      # results/orientation.md, results/orientation_med.md
 	$(PY) -m evaluation.orientation
 	$(PY) -m evaluation.orientation --noise med --name orientation_med
 
 results-reconstruction: setup   # results/reconstruction_default.{md,json,png}: reconstruction and denoising
-	$(PY) -m evaluation.reconstruction --workers 2 --sources adafit-lite --denoisers lu:adafit-lite \
+	$(PY) -m evaluation.reconstruction --workers 2 --sources adafit-lite-v1 --denoisers lu:adafit-lite-v1 \
 		--name reconstruction_default --compare docs/studies/reconstruction_before_support_trim.json
 
 results-real-scans: setup       # results/real_scans.{md,json,png}

@@ -7,7 +7,7 @@ clean:
   outlier_k: 16
   max_points: 500000      # voxel-thin above (results/large_scans.md)
 normals:
-  method: adafit-lite
+  method: adafit-lite-v1  # the model the pipeline reports were made with; adafit-lite (2026-12-16) is not yet rerun through them
   k: 128
 denoise:
   mode: auto              # always / never / auto (denoise when thickness / diagonal > auto_threshold)

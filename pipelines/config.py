@@ -40,8 +40,10 @@ class CleanConfig:
 
 @dataclass
 class NormalsConfig:
-    method: str = "adafit-lite"
-    """Normal source: adafit-lite, adafit, pca, jet, open3d, cgal-jet, ... or gt."""
+    method: str = "adafit-lite-v1"
+    """Normal source: adafit-lite, adafit-lite-v1, adafit, pca, jet, open3d, cgal-jet, ... or gt. The
+    pipelines' defaults and reports were measured with ``adafit-lite-v1``; ``adafit-lite`` (shipped
+    2026-12-16) is better on the normals tables but not yet run through the pipelines' reports."""
     k: int = 128
     """Neighbourhood size of the classical methods."""
 

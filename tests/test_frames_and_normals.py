@@ -9,6 +9,7 @@ from adafit import estimate_normals
 from adafit.baselines import cgal_available
 from adafit.geometry.frames import orient_axes_by_first_moment, pca_frames, to_height_field_frame
 from adafit.geometry.knn import knn_points
+from adafit.geometry.patches import extract_patches
 from evaluation.metrics import angle_errors
 from tests.conftest import fibonacci_sphere, random_rotation
 
@@ -28,6 +29,24 @@ def test_knn_matches_brute_force(rng):
     np.testing.assert_array_equal(idx, idx_ref)
     with pytest.raises(ValueError, match="k <= number of points"):
         knn_points(pts, q, 301)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_patches_match_a_loop_over_queries(rng, dtype):
+    # far from the origin, as a scan in UTM coordinates: centring happens before scaling, in float64
+    pts = (rng.normal(size=(400, 3)) + [5e5, 4e6, 10.0]).astype(dtype)
+    query = rng.choice(len(pts), size=25, replace=False)
+    got = extract_patches(pts, query, 9)
+    assert got.points.dtype == torch.float64 and got.points.shape == (25, 9, 3)
+    for row, qi in enumerate(query):
+        p = pts.astype(np.float64)
+        d = np.linalg.norm(p - p[qi], axis=1)
+        nearest = np.argsort(d, kind="stable")[:9]
+        np.testing.assert_array_equal(got.idx[row], nearest)
+        np.testing.assert_allclose(got.radius[row].item(), d[nearest[-1]], rtol=1e-12)
+        np.testing.assert_allclose(got.points[row].numpy(), (p[nearest] - p[qi]) / d[nearest[-1]], atol=1e-12)
+    assert np.allclose(got.points[:, 0].numpy(), 0.0)
+    assert extract_patches(pts, query, 9, dtype=torch.float32).points.dtype == torch.float32
 
 
 def test_pca_frame_of_plane_and_naive_eigh(rng):

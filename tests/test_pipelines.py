@@ -172,9 +172,10 @@ def test_run_names_tell_variants_apart():
     assert plain == "netsuke-med-pca-denoised-exterior"
     k45 = run_name("netsuke", args, preset.override(["denoise.k=45"]), preset, denoised=True)
     k20 = run_name("netsuke", args, preset.override(["denoise.k=20"]), preset, denoised=True)
-    assert k45.startswith("netsuke-med-adafit-lite-denoised-exterior-cfg") and k45 != k20
+    method = preset.normals.method
+    assert k45.startswith(f"netsuke-med-{method}-denoised-exterior-cfg") and k45 != k20
     assert run_name("netsuke", SimpleNamespace(noise=None, seed=3), preset, preset, denoised=False) == \
-        "netsuke-clean-adafit-lite-exterior-seed3"
+        f"netsuke-clean-{method}-exterior-seed3"
 
 
 def test_pipeline_tuning_rejects_a_bad_override(tmp_path, capsys):

@@ -43,7 +43,10 @@ def extract_patches(
     dtype : dtype of the returned tensors
     """
     knn = knn_points(points, points[query], k, tree=tree)
-    centred = points[knn.idx] - points[query][:, None, :]
     radius = np.maximum(knn.dists[:, -1], np.finfo(np.float64).tiny)
-    pts = torch.from_numpy(centred / radius[:, None, None]).to(dtype)
+    # (m, k, 3) float64, a new array: centred and scaled in place (the same values, fewer passes)
+    local = points[knn.idx].astype(np.float64, copy=False)
+    local -= points[query][:, None, :]
+    local /= radius[:, None, None]
+    pts = torch.from_numpy(local).to(dtype)
     return Patches(pts, knn.idx, torch.from_numpy(radius).to(dtype))

@@ -81,8 +81,10 @@ class SharedMLP(nn.Module):
         x = x.reshape(-1, shape[-1])
         for i, (lin, relu) in enumerate(self._fused):
             if i == 0 and self.context is not None:
-                x = (lin(x).view(*shape[:-1], -1) + self.context(context).unsqueeze(-2)).view(-1, lin.out_features)
-                x = torch.relu_(x) if relu else x
+                # the per-patch context is added in place (bit-identical to the plain layers, a pass fewer)
+                y = torch.ops.mkldnn._linear_pointwise(x, lin.weight, lin.bias, "none", [], "")
+                y.view(*shape[:-1], -1).add_(self.context(context).unsqueeze(-2))
+                x = torch.relu_(y) if relu else y
             else:
                 x = torch.ops.mkldnn._linear_pointwise(x, lin.weight, lin.bias, "relu" if relu else "none", [], "")
         return x.reshape(*shape[:-1], x.shape[-1])
