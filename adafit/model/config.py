@@ -61,8 +61,8 @@ class LossConfig:
     """Weighted sine error of the jet's normals at the fitted points against their GT normals."""
     weight_reg: float = 0.05
     """Regulariser -log(w) averaged over the fitted points (DeepFit's). It is smallest when every weight
-    is 1, so it pulls the fit toward uniform weights: at 0.05 the shipped model's weights saturated
-    (126-128 effective points of 128), and with 0 they adapt (about 10 on clean clouds,
+    is 1, so it pulls the fit toward uniform weights: at 0.05 ``adafit-lite-v1``'s weights saturated
+    (126-128 effective points of 128), and with 0 they adapt (about 15 on clean clouds,
     ``docs/studies/weight_usage.md``); ``adafit-lite`` trains with 0."""
     offset_reg: float = 0.1
     """Mean squared offset length (in units of the patch radius)."""
