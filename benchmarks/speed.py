@@ -109,13 +109,18 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "speed.md")
     ap.add_argument("--adafit-queries", type=int, default=5000,
                     help="normals timed for the paper-size 'adafit' preset (all 100,000 take long on a CPU)")
+    ap.add_argument("--repeats", type=int, default=3, help="runs of each shipped AdaFit model, alternating (median reported)")
     ap.add_argument("--breakdown-queries", type=int, default=20000, help="queries of the time breakdown")
     args = ap.parse_args()
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     rows = []
+    # The shipped model and the one before it alternate, so that a drift of the machine's speed hits both alike.
+    plan = [(m, 0) for _ in range(args.repeats) for m in ("adafit-lite", "adafit-lite-v1")]
+    plan += [("adafit", 0), ("pca", 0), ("jet", 0), ("open3d", 0)]
+    times: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for method, batch in (("adafit-lite", 0), ("adafit-lite", 2048), ("adafit", 0), ("pca", 0), ("jet", 0), ("open3d", 0)):
-            ckpt, note = "-", "" if not batch else f"batches of {batch} patches (the default before 2026-12-15)"
+        for method, batch in plan:
+            ckpt, note = "-", ""
             if method.startswith("adafit") and method not in available_models():
                 ckpt, note = str(untrained_checkpoint(method, Path(tmp) / f"{method}.pt")), "untrained weights"
             nq = args.adafit_queries if method == "adafit" else 0
@@ -126,13 +131,22 @@ def main() -> int:
                 return 1
             r = json.loads(res.stdout.strip().splitlines()[-1])
             r.update(method=method if method.startswith("adafit") else f"{method} (k={args.k})", note=note)
-            rows.append(r)
             print(f"{r['method']}: {r['seconds']:.1f} s, {r['normals_per_s']:.0f} normals/s, peak {r['peak_rss_mb']:.0f} MB", flush=True)
+            times.setdefault(r["method"], []).append(r["seconds"])
+            if len(times[r["method"]]) == 1:
+                rows.append(r)
+    for r in rows:
+        ts = sorted(times[r["method"]])
+        if len(ts) > 1:
+            r["seconds"] = ts[len(ts) // 2]
+            r["normals_per_s"] = r["normals"] / r["seconds"]
+            r["note"] = (r["note"] + "; " if r["note"] else "") + f"median of {len(ts)} runs, " + " / ".join(f"{t:.1f}" for t in ts) + " s"
     md = ["# Speed: normals of a 100,000-point cloud (benchmark shape cow, clean)", "",
-          f"Command: `python benchmarks/speed.py --threads {args.threads}`  ", f"Machine: {machine_line()}, "
+          f"Command: `python benchmarks/speed.py --threads {args.threads} --repeats {args.repeats}`  ", f"Machine: {machine_line()}, "
           f"{args.threads} threads", "",
           "Each method in a fresh process; the time includes the kNN search and input checks. The classical "
-          "methods and adafit-lite estimate all 100,000 normals; the paper-size preset a spread subset.", "",
+          "methods and the shipped models (adafit-lite and the one before it, adafit-lite-v1) estimate all 100,000 "
+          "normals; the paper-size preset a spread subset. Peak RSS is that of the first run.", "",
           "| method | normals | seconds | normals / s | peak RSS (MB) | note |", "|---|---|---|---|---|---|"]
     md += [f"| {r['method']} | {r['normals']} | {r['seconds']:.1f} | {r['normals_per_s']:.0f} | {r['peak_rss_mb']:.0f} | {r['note']} |"
            for r in rows]

@@ -84,3 +84,63 @@ def test_init_from_and_variant_rms_training(tmp_path, tiny_bench):
     other.train.init_from = str(tmp_path / "base" / "last.pt")
     with pytest.raises(ValueError, match="another model config"):
         train(other, tmp_path / "bad", bench=tiny_bench)
+
+
+def test_nearest_clean_labels_relabel_only_noisy_clouds(tiny_bench):
+    """With ``labels="nearest_clean"`` a noisy cloud's normals are the clean cloud's at its nearest
+    clean point (a brute-force search here); clean clouds and validation keep the sample's own."""
+    import numpy as np
+
+    from adafit.training.trainer import training_shapes
+
+    cfg = tiny_cfg(1)
+    plain = training_shapes(cfg, tiny_bench)
+    relabelled = training_shapes(cfg, tiny_bench, labels="nearest_clean")
+    by_name = {s.name: s for s in plain}
+    for s in relabelled:
+        base = by_name[s.name]
+        np.testing.assert_array_equal(s.points, base.points)
+        if s.meta["variant"] == "none":
+            np.testing.assert_array_equal(s.normals, base.normals)
+            continue
+        clean = by_name[s.name.replace("/high", "/none")]
+        probe = np.arange(0, len(s.points), 97)
+        nearest = [np.argmin(((clean.points - p) ** 2).sum(1)) for p in s.points[probe]]
+        np.testing.assert_allclose(s.normals[probe], clean.normals[nearest], atol=1e-12)
+        assert not np.array_equal(s.normals, base.normals)  # 10% noise moves many points across the box's edges
+
+
+def test_hard_patches_come_from_where_the_normals_vary(tiny_bench):
+    """On the box, hard centres lie within three point spacings of its edges far more often than
+    uniform ones (a band of a quarter of the points); all stay off the held-out test points."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from adafit.training.sampler import PatchSampler
+
+    box = tiny_bench.load("brick", "none")
+    spacing = np.median(cKDTree(box.points).query(box.points, k=2)[0][:, 1])
+    lo, hi = box.points.min(0), box.points.max(0)
+    to_faces = np.sort(np.minimum(box.points - lo, hi - box.points), axis=1)
+    near_edge = to_faces[:, 1] < 3 * spacing  # close to two faces at once
+    share = {}
+    for f in (0.0, 0.5, 1.0):
+        sampler = PatchSampler([box], 16, seed=3, hard_fraction=f)
+        picked = []
+        gather = sampler._gather
+        sampler._gather = lambda cloud, centre, picked=picked, gather=gather: picked.append(centre.copy()) or gather(cloud, centre)
+        for _ in range(20):
+            assert sampler.batch(64).patches.shape == (64, 16, 3)
+        picked = np.concatenate(picked)
+        assert not np.isin(picked, box.test_idx).any()
+        share[f] = near_edge[picked].mean()
+    assert share[0.0] < share[0.5] < share[1.0] and share[1.0] > 2 * share[0.0]
+    with pytest.raises(ValueError, match="hard_fraction"):
+        PatchSampler([box], 16, hard_fraction=1.5)
+
+
+def test_label_and_hard_patch_settings_are_validated():
+    with pytest.raises(ValueError, match="train.labels"):
+        TrainConfig(labels="chamfer")
+    with pytest.raises(ValueError, match="train.hard_fraction"):
+        TrainConfig(hard_fraction=-0.1)

@@ -96,6 +96,15 @@ class TrainConfig:
     val_per_cloud: int = 40
     """Validation patches per validation cloud, centred on its benchmark test indices (never drawn
     for training)."""
+    labels: str = "sample"
+    """Training labels of noisy clouds: ``sample``, the normal of the sample each point was moved
+    from (what the benchmark scores), or ``nearest_clean``, the normal of the clean sample nearest
+    to the noisy point (CMG-Net's Chamfer normal). Validation always uses ``sample``."""
+    hard_fraction: float = 0.0
+    """Share of the training centres drawn by the GT normals' variation around them (sharp
+    features, thin parts) instead of uniformly."""
+    hard_k: int = 32
+    """Neighbours over which that variation is measured."""
     init_from: str = ""
     """Start from this checkpoint's weights (same model config; a fine-tune), not from random ones."""
     max_minutes: float = 0.0
@@ -108,6 +117,12 @@ class TrainConfig:
         bad = [s for s in self.splits if s not in ("train", "extra_train")]
         if bad or not self.splits:
             raise ValueError(f"train.splits: expected some of ('train', 'extra_train'), got {list(self.splits)}")
+        if self.labels not in ("sample", "nearest_clean"):
+            raise ValueError(f"train.labels: expected 'sample' or 'nearest_clean', got {self.labels!r}")
+        if not 0.0 <= self.hard_fraction <= 1.0:
+            raise ValueError(f"train.hard_fraction: expected a share in [0, 1], got {self.hard_fraction}")
+        if self.hard_k < 1:
+            raise ValueError(f"train.hard_k: expected at least 1 neighbour, got {self.hard_k}")
         bad = [s for s in self.val_splits if s not in ("val", "extra_train") or s in self.splits]
         if bad:
             raise ValueError(f"train.val_splits: expected splits that are not trained on, 'val' or 'extra_train', "

@@ -9,6 +9,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from adafit.data.shape import Shape
+from adafit.geometry.labels import normal_variation
 
 
 class PatchBatch(NamedTuple):
@@ -30,10 +31,13 @@ class PatchSampler:
     """Draws kNN patches of ``k`` points from a list of shapes with GT normals.
 
     Each shape's ``test_idx`` is held out: training centres never come from it, validation
-    patches (:meth:`validation`) only from it.
+    patches (:meth:`validation`) only from it. With ``hard_fraction`` > 0 that share of the
+    centres is drawn with probability proportional to the GT normals' variation over the centre's
+    ``hard_k`` nearest points (:func:`~adafit.geometry.labels.normal_variation`): near sharp
+    features, thin parts and, on noisy clouds, where surfaces mix.
     """
 
-    def __init__(self, shapes: list[Shape], k: int, *, seed: int = 0):
+    def __init__(self, shapes: list[Shape], k: int, *, seed: int = 0, hard_fraction: float = 0.0, hard_k: int = 32):
         if not shapes:
             raise ValueError("PatchSampler: expected at least one training shape, got none")
         for s in shapes:
@@ -41,8 +45,11 @@ class PatchSampler:
                 raise ValueError(f"PatchSampler: shape {s.name} has no GT normals")
             if len(s.points) < k:
                 raise ValueError(f"PatchSampler: shape {s.name} has {len(s.points)} points, fewer than k={k}")
+        if not 0.0 <= hard_fraction <= 1.0:
+            raise ValueError(f"PatchSampler: expected 0 <= hard_fraction <= 1, got {hard_fraction}")
         self.shapes = shapes
         self.k = k
+        self.hard_fraction = hard_fraction
         self.trees = [cKDTree(s.points) for s in shapes]
         self.train_idx = []
         for s in shapes:
@@ -50,6 +57,14 @@ class PatchSampler:
             if s.test_idx is not None:
                 allowed[s.test_idx] = False
             self.train_idx.append(np.flatnonzero(allowed))
+        self.hard_cdf = []
+        if hard_fraction > 0:
+            for s, tree, idx in zip(shapes, self.trees, self.train_idx):
+                v = normal_variation(s.points, s.normals, k=hard_k, tree=tree)[idx]
+                cdf = np.cumsum(v)
+                if cdf[-1] <= 0:  # a plane: nothing is harder than the rest
+                    cdf = np.arange(1, len(idx) + 1, dtype=np.float64)
+                self.hard_cdf.append(cdf / cdf[-1])
         self.rng = np.random.default_rng(seed)
 
     def _gather(self, cloud: np.ndarray, centre: np.ndarray) -> PatchBatch:
@@ -69,9 +84,17 @@ class PatchSampler:
         return PatchBatch(torch.from_numpy(pts), torch.from_numpy(qn), torch.from_numpy(nrm), cloud)
 
     def batch(self, size: int) -> PatchBatch:
-        """``size`` random patches, clouds drawn uniformly, centres uniformly among training points."""
+        """``size`` random patches, clouds drawn uniformly, centres uniformly among training points
+        (or, for a ``hard_fraction`` of them, by normal variation)."""
         cloud = self.rng.integers(len(self.shapes), size=size)
         centre = np.array([self.train_idx[c][self.rng.integers(len(self.train_idx[c]))] for c in cloud])
+        if self.hard_fraction > 0:
+            hard = self.rng.random(size) < self.hard_fraction
+            u = self.rng.random(size)
+            for i in np.flatnonzero(hard):
+                c = cloud[i]
+                j = min(int(np.searchsorted(self.hard_cdf[c], u[i], side="right")), len(self.train_idx[c]) - 1)
+                centre[i] = self.train_idx[c][j]
         return self._gather(cloud, centre)
 
     def validation(self, per_cloud: int, *, seed: int = 12345) -> PatchBatch:

@@ -13,10 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from adafit.constants import JET_RCOND
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import save_figure
+from adafit.geometry.labels import nearest_reference_normals
 from adafit.model.checkpoint import read_checkpoint, save_checkpoint
 from adafit.model.config import AdaFitConfig
 from adafit.model.fit import adafit_forward
@@ -42,11 +44,26 @@ def seed_everything(seed: int) -> None:
     np.random.seed(seed)
 
 
-def training_shapes(cfg: AdaFitConfig, bench: Benchmark | None = None, *, splits: tuple | None = None):
-    """The benchmark's clouds of ``splits`` (default ``cfg.train.splits``) at the configured variants."""
+def training_shapes(cfg: AdaFitConfig, bench: Benchmark | None = None, *, splits: tuple | None = None,
+                    labels: str = "sample"):
+    """The benchmark's clouds of ``splits`` (default ``cfg.train.splits``) at the configured variants.
+
+    ``labels="nearest_clean"`` gives every noisy cloud the normals of the clean cloud's nearest
+    points (:func:`~adafit.geometry.labels.nearest_reference_normals`)."""
     bench = bench or Benchmark()
     splits = cfg.train.splits if splits is None else splits
-    return [bench.load(n, v) for sp in splits for n in bench.names(sp) for v in cfg.train.variants]
+    shapes = []
+    for sp in splits:
+        for n in bench.names(sp):
+            clean = bench.load(n, "none") if labels == "nearest_clean" else None
+            tree = cKDTree(clean.points) if clean is not None else None
+            for v in cfg.train.variants:
+                s = bench.load(n, v)
+                if clean is not None and v in bench.config.noise:
+                    s.normals = nearest_reference_normals(s.points, clean.points, clean.normals, tree=tree)
+                    s.meta["labels"] = "nearest_clean"
+                shapes.append(s)
+    return shapes
 
 
 def validate(net: AdaFitNet, val: PatchBatch, variants: list[str], batch_size: int = 512) -> dict:
@@ -120,11 +137,11 @@ def train(
         best = min((selection_figure(h["val_rms_deg"]) for h in history), default=math.inf)
         torch.set_rng_state(ck["torch_rng"])
         log.info("resumed %s at epoch %d", last, start_epoch)
-    shapes = training_shapes(cfg, bench)
+    shapes = training_shapes(cfg, bench, labels=tc.labels)
     variants = [s.meta["variant"] for s in shapes]
     variant_ids = {v: i for i, v in enumerate(dict.fromkeys(variants))}
     cloud_group = torch.tensor([variant_ids[v] for v in variants])
-    sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed)
+    sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed, hard_fraction=tc.hard_fraction, hard_k=tc.hard_k)
     if tc.val_splits:
         val_shapes = training_shapes(cfg, bench, splits=tc.val_splits)
         val = PatchSampler(val_shapes, cfg.model.scales[0], seed=tc.seed).validation(tc.val_per_cloud)
