@@ -17,7 +17,7 @@ import numpy as np
 
 from adafit.cli import cli_main, k_argument
 from adafit.constants import TABLE_COLUMNS
-from adafit.data.benchmark import Benchmark
+from adafit.data.benchmark import LABELS, Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT, cache_root
 from adafit.data.shape import Shape
@@ -63,8 +63,10 @@ def evaluate(
     bench: Benchmark | None = None,
     on_job=None,
     error_map_dir: Path | None = None,
+    labels: str = "sample",
 ) -> NormalTable:
-    """The table of every (method, k) over the split's shapes and ``variants``.
+    """The table of every (method, k) over the split's shapes and ``variants``, scored against the
+    GT normals named by ``labels`` (:data:`adafit.data.benchmark.LABELS`; the benchmark's own: ``sample``).
 
     ``on_job(label, shape, variant, seconds)`` is called after each cloud.
     """
@@ -76,7 +78,7 @@ def evaluate(
         for shape in shapes:
             for v in variants:
                 t0 = time.perf_counter()
-                s = bench.load(shape, v)
+                s = bench.load(shape, v, labels=labels)
                 n = cached_normals(bench, s, method, k)
                 err = angle_errors(n, s.normals[s.test_idx])
                 table.add(label, v, shape, rms(err), err)
@@ -120,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--split", choices=("train", "test", "val", "extra_train"), default="test")
     ap.add_argument("--variants", nargs="+", choices=TABLE_COLUMNS, default=list(TABLE_COLUMNS))
     ap.add_argument("--shapes", nargs="+", default=None, help="restrict to these benchmark shapes")
+    ap.add_argument("--labels", choices=LABELS, default="sample",
+                    help="score against each sample's own normal (the benchmark) or, on noisy clouds, the nearest clean sample's")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "outputs" / "normals")
     ap.add_argument("--name", default=None, help="file stem of the report (default from the methods)")
     ap.add_argument("--error-maps", action="store_true", help="write a per-point error PNG per cloud")
@@ -141,12 +145,13 @@ def main(argv: list[str] | None = None) -> int:
 
     t0 = time.perf_counter()
     table = evaluate(methods, args.split, variants=tuple(args.variants), shapes=shapes, bench=bench, on_job=on_job,
-                     error_map_dir=(args.out / "error_maps") if args.error_maps else None)
+                     error_map_dir=(args.out / "error_maps") if args.error_maps else None, labels=args.labels)
     bar.close()
-    name = args.name or "_".join(m for m, _ in methods) + f"_{args.split}"
+    name = args.name or "_".join(m for m, _ in methods) + f"_{args.split}" + ("" if args.labels == "sample" else f"_{args.labels}")
     pre = (f"Command: `python -m evaluation.normals {' '.join(argv if argv is not None else sys.argv[1:])}`  \n"
            f"Machine: {machine_line()}  \nBenchmark: {bench.config.digest()}, split {args.split}, "
-           f"{len(shapes)} shapes; RMS unoriented angle error (°) over 5,000 test points per shape, averaged over shapes. "
+           f"{len(shapes)} shapes; RMS unoriented angle error (°) over 5,000 test points per shape, averaged over shapes"
+           + ("" if args.labels == "sample" else ", against the nearest clean sample's normal on noisy clouds") + ". "
            f"Wall time {time.perf_counter() - t0:.0f} s (cached normals are reused).\n\n")
     files = table.write(args.out, name, title=f"Normal estimation, {args.split} split", preamble=pre)
     print(table.to_markdown())

@@ -113,6 +113,8 @@ def test_bad_names(tiny):
         tiny.load("nope")
     with pytest.raises(ValueError, match="variant"):
         tiny.load("ball", "extreme")
+    with pytest.raises(ValueError, match="labels: expected one of"):
+        tiny.load("ball", "high", labels="chamfer")
 
 
 def test_config_rejects_unknown_keys(tmp_path):

@@ -48,6 +48,7 @@ from adafit.constants import TABLE_COLUMNS
 from adafit.data.io import atomic_path, read_mesh
 from adafit.data.root import PROJECT_ROOT, cache_root, data_root
 from adafit.data.shape import Shape
+from adafit.geometry.labels import nearest_reference_normals
 from adafit.geometry.surface_distance import sample_surface
 
 log = logging.getLogger(__name__)
@@ -60,6 +61,9 @@ SPLITS = ("train", "test", "extra_train", "val")
 OPTIONAL_SPLITS = ("extra_train", "val")
 VARIANTS = TABLE_COLUMNS
 NOISE_VARIANTS = ("none", "low", "med", "high")
+LABELS = ("sample", "nearest_clean")
+"""GT normals a cloud can be loaded with: each point's own sample's, or, on the noisy variants,
+the normal of the clean sample nearest to the noisy point (CMG-Net's Chamfer normal)."""
 
 
 @dataclass(frozen=True)
@@ -215,17 +219,23 @@ class Benchmark:
             tmp.write_text(json.dumps(info, indent=1))
         return info["seconds"]
 
-    def load(self, name: str, variant: str = "none", *, with_mesh: bool = False) -> Shape:
-        """One benchmark cloud as a :class:`Shape` (generated on first use)."""
+    def load(self, name: str, variant: str = "none", *, with_mesh: bool = False, labels: str = "sample") -> Shape:
+        """One benchmark cloud as a :class:`Shape` (generated on first use), with the GT normals
+        named by ``labels`` (one of :data:`LABELS`; the benchmark scores ``sample``)."""
         if variant not in VARIANTS:
             raise ValueError(f"benchmark variant: expected one of {VARIANTS}, got {variant!r}")
+        if labels not in LABELS:
+            raise ValueError(f"benchmark labels: expected one of {LABELS}, got {labels!r}")
         self.generate(name)
         d = self._shape_dir(name)
         with np.load(d / f"{variant}.npz") as z:
             pts, nrm, idx = z["points"].astype(np.float64), z["normals"].astype(np.float64), z["test_idx"]
+        if labels == "nearest_clean" and variant in self.config.noise:
+            with np.load(d / "none.npz") as z:
+                nrm = nearest_reference_normals(pts, z["points"].astype(np.float64), z["normals"].astype(np.float64))
         mesh = read_mesh(d / "mesh.ply") if with_mesh else None
         return Shape(f"{name}/{variant}", pts, nrm, idx, mesh=mesh,
-                     meta={"benchmark": self.config.digest(), "shape": name, "variant": variant})
+                     meta={"benchmark": self.config.digest(), "shape": name, "variant": variant, "labels": labels})
 
     def mesh(self, name: str):
         """The normalised (and, where configured, subdivided) GT mesh of a shape."""

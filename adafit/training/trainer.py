@@ -13,12 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
 from adafit.constants import JET_RCOND
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import save_figure
-from adafit.geometry.labels import nearest_reference_normals
 from adafit.model.checkpoint import read_checkpoint, save_checkpoint
 from adafit.model.config import AdaFitConfig
 from adafit.model.fit import adafit_forward
@@ -46,24 +44,11 @@ def seed_everything(seed: int) -> None:
 
 def training_shapes(cfg: AdaFitConfig, bench: Benchmark | None = None, *, splits: tuple | None = None,
                     labels: str = "sample"):
-    """The benchmark's clouds of ``splits`` (default ``cfg.train.splits``) at the configured variants.
-
-    ``labels="nearest_clean"`` gives every noisy cloud the normals of the clean cloud's nearest
-    points (:func:`~adafit.geometry.labels.nearest_reference_normals`)."""
+    """The benchmark's clouds of ``splits`` (default ``cfg.train.splits``) at the configured variants,
+    with the GT normals named by ``labels`` (:data:`adafit.data.benchmark.LABELS`)."""
     bench = bench or Benchmark()
     splits = cfg.train.splits if splits is None else splits
-    shapes = []
-    for sp in splits:
-        for n in bench.names(sp):
-            clean = bench.load(n, "none") if labels == "nearest_clean" else None
-            tree = cKDTree(clean.points) if clean is not None else None
-            for v in cfg.train.variants:
-                s = bench.load(n, v)
-                if clean is not None and v in bench.config.noise:
-                    s.normals = nearest_reference_normals(s.points, clean.points, clean.normals, tree=tree)
-                    s.meta["labels"] = "nearest_clean"
-                shapes.append(s)
-    return shapes
+    return [bench.load(n, v, labels=labels) for sp in splits for n in bench.names(sp) for v in cfg.train.variants]
 
 
 def validate(net: AdaFitNet, val: PatchBatch, variants: list[str], batch_size: int = 512) -> dict:
