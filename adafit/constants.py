@@ -27,6 +27,9 @@ NOISE_LEVELS = {"none": 0.0, "low": 0.01, "med": 0.05, "high": 0.1}
 
 #: The six columns of the paper's Table 1, in order.
 TABLE_COLUMNS = ("none", "low", "med", "high", "stripes", "gradient")
+LABELS = ("sample", "nearest_clean")
+"""GT normals a benchmark cloud can be loaded with: each point's own sample's, or, on the noisy variants,
+the normal of the clean sample nearest to the noisy point (CMG-Net's Chamfer normal)."""
 
 #: Paper's names of the six columns.
 TABLE_COLUMN_TITLES = {

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from adafit.cli import cli_main, k_argument
-from adafit.constants import TABLE_COLUMNS
-from adafit.data.benchmark import LABELS, Benchmark
+from adafit.constants import LABELS, TABLE_COLUMNS
+from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT, cache_root
 from adafit.data.shape import Shape
@@ -66,7 +66,7 @@ def evaluate(
     labels: str = "sample",
 ) -> NormalTable:
     """The table of every (method, k) over the split's shapes and ``variants``, scored against the
-    GT normals named by ``labels`` (:data:`adafit.data.benchmark.LABELS`; the benchmark's own: ``sample``).
+    GT normals named by ``labels`` (:data:`adafit.constants.LABELS`; the benchmark's own: ``sample``).
 
     ``on_job(label, shape, variant, seconds)`` is called after each cloud.
     """

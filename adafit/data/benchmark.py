@@ -44,7 +44,7 @@ import numpy as np
 import yaml
 
 from adafit.cli import cli_main, make_parser
-from adafit.constants import TABLE_COLUMNS
+from adafit.constants import LABELS, TABLE_COLUMNS
 from adafit.data.io import atomic_path, read_mesh
 from adafit.data.root import PROJECT_ROOT, cache_root, data_root
 from adafit.data.shape import Shape
@@ -61,9 +61,6 @@ SPLITS = ("train", "test", "extra_train", "val")
 OPTIONAL_SPLITS = ("extra_train", "val")
 VARIANTS = TABLE_COLUMNS
 NOISE_VARIANTS = ("none", "low", "med", "high")
-LABELS = ("sample", "nearest_clean")
-"""GT normals a cloud can be loaded with: each point's own sample's, or, on the noisy variants,
-the normal of the clean sample nearest to the noisy point (CMG-Net's Chamfer normal)."""
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from typing import Any
 
 import yaml
 
+from adafit.constants import LABELS
 from adafit.data.root import PROJECT_ROOT
 
 
@@ -117,8 +118,8 @@ class TrainConfig:
         bad = [s for s in self.splits if s not in ("train", "extra_train")]
         if bad or not self.splits:
             raise ValueError(f"train.splits: expected some of ('train', 'extra_train'), got {list(self.splits)}")
-        if self.labels not in ("sample", "nearest_clean"):
-            raise ValueError(f"train.labels: expected 'sample' or 'nearest_clean', got {self.labels!r}")
+        if self.labels not in LABELS:
+            raise ValueError(f"train.labels: expected one of {LABELS}, got {self.labels!r}")
         if not 0.0 <= self.hard_fraction <= 1.0:
             raise ValueError(f"train.hard_fraction: expected a share in [0, 1], got {self.hard_fraction}")
         if self.hard_k < 1:

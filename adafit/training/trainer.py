@@ -45,7 +45,7 @@ def seed_everything(seed: int) -> None:
 def training_shapes(cfg: AdaFitConfig, bench: Benchmark | None = None, *, splits: tuple | None = None,
                     labels: str = "sample"):
     """The benchmark's clouds of ``splits`` (default ``cfg.train.splits``) at the configured variants,
-    with the GT normals named by ``labels`` (:data:`adafit.data.benchmark.LABELS`)."""
+    with the GT normals named by ``labels`` (:data:`adafit.constants.LABELS`)."""
     bench = bench or Benchmark()
     splits = cfg.train.splits if splits is None else splits
     return [bench.load(n, v, labels=labels) for sp in splits for n in bench.names(sp) for v in cfg.train.variants]
