@@ -1,4 +1,4 @@
-"""Angle errors, RMS, PGP curves and the table layout against hand-computed values."""
+"""Angle errors, RMS, PGP curves, the table layout and the studies' helpers against hand-computed values."""
 
 import numpy as np
 import pytest
@@ -65,3 +65,16 @@ def test_report_header_and_write_lines(tmp_path):
     out = write_lines(tmp_path / "sub" / "r.md", head)
     assert out.read_text() == "\n".join(head) + "\n"
     assert [p.name for p in (tmp_path / "sub").iterdir()] == ["r.md"]  # no temporary file left beside it
+
+
+def test_weight_usage_derangement_has_no_fixed_point():
+    from evaluation.studies.weight_usage import derangement
+
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 7, 256):
+        for _ in range(20):
+            perm = derangement(n, rng)
+            assert sorted(perm.tolist()) == list(range(n))
+            assert np.all(perm != np.arange(n))
+    with pytest.raises(ValueError, match="n >= 2"):
+        derangement(1, rng)

@@ -185,3 +185,10 @@ def test_pipeline_tuning_rejects_a_bad_override(tmp_path, capsys):
                       "--set", "orient.min_grid_agreemnt=0"])
     assert rc == 2 and "unknown setting 'orient.min_grid_agreemnt'" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_the_yaml_preset_states_the_dataclass_defaults():
+    # configs/pipelines.yaml documents the defaults for users; it must not drift from PipelineConfig's
+    from pipelines.config import PipelineConfig
+
+    assert PipelineConfig.from_yaml().to_dict() == PipelineConfig().to_dict()

@@ -37,6 +37,22 @@ from evaluation.report import report_header
 NEAREST = (16, 32, 64)
 
 
+def derangement(n: int, rng: np.random.Generator) -> np.ndarray:
+    """A random permutation of ``range(n)`` with no fixed point (n >= 2): one random cycle.
+
+    Returns
+    -------
+    perm : (n,) int
+        ``perm[i] != i`` for every i.
+    """
+    if n < 2:
+        raise ValueError(f"a derangement needs n >= 2, got n={n}")
+    order = rng.permutation(n)
+    perm = np.empty(n, dtype=np.int64)
+    perm[order] = np.roll(order, -1)
+    return perm
+
+
 def weight_usage(model: str, split: str, variant: str, bench: Benchmark) -> dict:
     """The figures of one model on one split and variant (means over the scored points)."""
     net, cfg, _ = load_model(resolve_checkpoint(model), device="cpu")
@@ -62,8 +78,8 @@ def weight_usage(model: str, split: str, variant: str, bench: Benchmark) -> dict
                 swap["perm"] = None
                 out = adafit_forward(net, p, check=False, neighbour_normals=False)
                 err.append(angle_errors(out.normals.double().numpy(), s.normals[q]))
-                if hooks:
-                    swap["perm"] = torch.from_numpy(np.roll(rng.permutation(len(q)), 1))
+                if hooks and len(q) > 1:
+                    swap["perm"] = torch.from_numpy(derangement(len(q), rng))
                     swapped = adafit_forward(net, p, check=False, neighbour_normals=False)
                     err_swapped.append(angle_errors(swapped.normals.double().numpy(), s.normals[q]))
                 w = out.weights.double()
