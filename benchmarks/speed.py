@@ -145,7 +145,7 @@ def main() -> int:
           f"Command: `python benchmarks/speed.py --threads {args.threads} --repeats {args.repeats}`  ", f"Machine: {machine_line()}, "
           f"{args.threads} threads", "",
           "Each method in a fresh process; the time includes the kNN search and input checks. The classical "
-          "methods and the shipped models (adafit-lite and the one before it, adafit-lite-v1) estimate all 100,000 "
+          "methods and the shipped models (adafit-lite and adafit-lite-v1, the pipelines' default) estimate all 100,000 "
           "normals; the paper-size preset a spread subset. Peak RSS is that of the first run.", "",
           "| method | normals | seconds | normals / s | peak RSS (MB) | note |", "|---|---|---|---|---|---|"]
     md += [f"| {r['method']} | {r['normals']} | {r['seconds']:.1f} | {r['normals_per_s']:.0f} | {r['peak_rss_mb']:.0f} | {r['note']} |"

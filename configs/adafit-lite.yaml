@@ -1,6 +1,6 @@
 # AdaFit sized for a 2-core CPU: the paper's input scale kept large (CSA), narrow layers.
-# `python -m adafit.train --config adafit-lite --out runs/adafit-lite-wr0-pd64` trained the shipped model
-# (docs/experiments.md, 2026-12-16).
+# `python -m adafit.train --config adafit-lite --out runs/adafit-lite-density300` trained the shipped model
+# (docs/experiments.md, 2026-12-16, "density variants").
 name: adafit-lite
 model:
   scales: [512, 256, 128]
@@ -25,7 +25,7 @@ train:
   lr: 5.0e-4
   lr_min: 2.0e-5
   seed: 0
-  variants: [none, low, med, high]
+  variants: [none, low, med, high, stripes, gradient]  # the density variants too: val 8.34 against 8.44 without (docs/experiments.md)
   splits: [train, extra_train]
   val_splits: [val]
   val_per_cloud: 200

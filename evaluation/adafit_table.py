@@ -45,6 +45,11 @@ def model_card(model: str) -> str:
             f"{ck.get('wall_seconds', 0) / 60:.0f} min of training, validation mean of per-variant RMS {_selection(hist[-1]):.2f}° at its last epoch")
 
 
+def _columns(names: list[str], total: int) -> str:
+    """``"2 of 6 columns (none, stripes)"``; no list when empty (``none`` is also a column's name)."""
+    return f"{len(names)} of {total} columns" + (f" ({', '.join(names)})" if names else "")
+
+
 def update_cards(models: list[str], tables: dict, source: str) -> None:
     """Write each shipped model's figures (per split: RMS angle error per column and their mean) into its card
     ``adafit/checkpoints/<name>.json``; checkpoints given by path have no card and are left alone."""
@@ -86,9 +91,8 @@ def split_section(split: str, models: list[str], classical: list, oracle_ks: lis
         below_oracle = [c for c in table.columns if table.value(lab, c) < oracle[c]]
         lines.append(f"- **{lab}**: average {table.average(lab):.2f}° = {ratio:.3f} x the best classical average "
                      f"({best_label}, {avg[best_label]:.2f}°), {table.average(lab) / grid.average(single):.3f} x PCA at the best "
-                     f"single k; lower than every classical row in {len(cols)} of {len(table.columns)} columns "
-                     f"({', '.join(cols) or 'none'}); lower than the oracle in {len(below_oracle)} "
-                     f"({', '.join(below_oracle) or 'none'}).")
+                     f"single k; lower than every classical row in {_columns(cols, len(table.columns))}; "
+                     f"lower than the oracle in {_columns(below_oracle, len(table.columns))}.")
     n_shapes = len(bench.names(split))
     md = [f"## {split} split ({n_shapes} shapes)", "", table.to_markdown(), "", *lines, ""]
     return md, {"table": table.to_json(), "oracle": oracle, "oracle_k": oracle_k, "best_single_k": single,

@@ -97,7 +97,7 @@ def machine_line() -> str:
     import torch
 
     return (f"{platform.node() or 'machine'}: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-            f"Python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} threads)")
+            f"Python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} thread{'s' if torch.get_num_threads() != 1 else ''})")
 
 
 def parse_methods(methods: list[str], ks: list[int] | None) -> list[tuple[str, int | None]]:

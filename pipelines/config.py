@@ -41,9 +41,9 @@ class CleanConfig:
 @dataclass
 class NormalsConfig:
     method: str = "adafit-lite-v1"
-    """Normal source: adafit-lite, adafit-lite-v1, adafit, pca, jet, open3d, cgal-jet, ... or gt. The
-    pipelines' defaults and reports were measured with ``adafit-lite-v1``; ``adafit-lite`` (shipped
-    2026-12-16) is better on the normals tables but not yet run through the pipelines' reports."""
+    """Normal source: adafit-lite, adafit-lite-v2, adafit-lite-v1, adafit, pca, jet, open3d, cgal-jet, ... or gt.
+    The pipelines' defaults and reports were measured with ``adafit-lite-v1``; the later models are better on
+    the normals tables (``results/adafit.md``) but not yet run through the pipelines' reports."""
     k: int = 128
     """Neighbourhood size of the classical methods."""
 

@@ -78,3 +78,10 @@ def test_weight_usage_derangement_has_no_fixed_point():
             assert np.all(perm != np.arange(n))
     with pytest.raises(ValueError, match="n >= 2"):
         derangement(1, rng)
+
+
+def test_column_lists_do_not_confuse_no_columns_with_the_none_column():
+    from evaluation.adafit_table import _columns
+
+    assert _columns([], 6) == "0 of 6 columns"
+    assert _columns(["none", "high"], 6) == "2 of 6 columns (none, high)"
