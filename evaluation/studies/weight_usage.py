@@ -101,8 +101,8 @@ def weight_usage(model: str, split: str, variant: str, bench: Benchmark) -> dict
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m evaluation.studies.weight_usage", description=__doc__.splitlines()[0])
-    ap.add_argument("--models", nargs="+", default=["adafit-lite", "runs/adafit-lite-no-csa/last.pt",
-                                                     "runs/adafit-lite-wr0/last.pt", "adafit-lite-v1"])
+    ap.add_argument("--models", nargs="+", default=["adafit-lite", "runs/adafit-lite-density300-no-csa/last.pt",
+                                                     "adafit-lite-v2", "adafit-lite-v1"])
     ap.add_argument("--split", default="val")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "docs" / "studies" / "weight_usage.md")
     args = ap.parse_args(argv)
