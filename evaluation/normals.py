@@ -96,8 +96,9 @@ def machine_line() -> str:
 
     import torch
 
+    n = torch.get_num_threads()
     return (f"{platform.node() or 'machine'}: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-            f"Python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} thread{'s' if torch.get_num_threads() != 1 else ''})")
+            f"Python {platform.python_version()}, torch {torch.__version__} ({n} thread{'' if n == 1 else 's'})")
 
 
 def parse_methods(methods: list[str], ks: list[int] | None) -> list[tuple[str, int | None]]:
