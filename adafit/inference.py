@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from adafit.geometry.ordering import spatial_order
 from adafit.geometry.patches import extract_patches
 from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
 from adafit.model.checkpoint import load_model
@@ -65,16 +66,19 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
     tree = cKDTree(pts)
     out = np.empty((len(idx), 3))
-    # the kNN search runs over many queries at once (one call per KNN_CHUNK: thread start-up per call is
-    # what made it slow), the network over ``batch_size`` patches at a time
+    # queries in Z-order, so that each search's tree nodes and gathered points stay in the caches; the kNN
+    # search runs over many queries at once (one call per KNN_CHUNK: thread start-up per call is what made
+    # it slow), the network over ``batch_size`` patches at a time
+    order = spatial_order(pts[idx])
     chunk = max(batch_size, KNN_CHUNK // batch_size * batch_size)
     with torch.inference_mode():
         for c in range(0, len(idx), chunk):
-            patches = extract_patches(pts, idx[c:c + chunk], k, tree=tree, dtype=torch.float32).points
+            rows = order[c:c + chunk]
+            patches = extract_patches(pts, idx[rows], k, tree=tree, dtype=torch.float32).points
             for s in range(0, len(patches), batch_size):
                 p = patches[s:s + batch_size].to(dev)
                 res = adafit_forward(net, p, check=True, neighbour_normals=False, refit=refit)
-                out[c + s:c + s + len(p)] = res.normals.double().cpu().numpy()
+                out[rows[s:s + len(p)]] = res.normals.double().cpu().numpy()
                 if progress is not None:
                     progress(len(p))
     out /= np.linalg.norm(out, axis=1, keepdims=True)

@@ -47,6 +47,7 @@ torch.set_num_threads(int(sys.argv[1]))
 from scipy.spatial import cKDTree
 from adafit.data.benchmark import Benchmark
 from adafit.geometry.jet import fit_jet
+from adafit.geometry.ordering import spatial_order
 from adafit.geometry.patches import extract_patches
 from adafit.inference import ADAFIT_BATCH, KNN_CHUNK
 from adafit.model.checkpoint import load_model
@@ -56,6 +57,7 @@ from adafit.model.registry import resolve_checkpoint
 pts = Benchmark().load("cow", "none").points
 n = int(sys.argv[2])
 idx = np.linspace(0, len(pts) - 1, n).astype(int)
+idx = idx[spatial_order(pts[idx])]  # the order inference searches them in
 net, cfg, _ = load_model(resolve_checkpoint("adafit-lite"))
 net.fuse_batchnorm_().use_fused_kernels_()
 fused = {m: m._fused for m in net.modules() if isinstance(m, SharedMLP)}
@@ -163,8 +165,10 @@ def main() -> int:
            "(same outputs), timed for comparison and not counted in the total.", "",
            "| part | seconds per 100,000 normals | share |", "|---|---|---|"]
     md += [f"| {k} | {v:.1f} | {'' if k == 'network (plain layers)' else f'{100 * v / used:.0f}%'} |" for k, v in parts.items()]
-    md += ["", "What limits it: the network's per-point layers over the 512-point input patch, then the 512-neighbour "
-           "search; the frames and the jet solves are small."]
+    ranked = sorted((k for k in parts if k != "network (plain layers)"), key=parts.get, reverse=True)
+    md += ["", f"What limits it, largest first: {', '.join(f'{k} ({100 * parts[k] / used:.0f}%)' for k in ranked)}. "
+           "The network's cost is its per-point layers, most over the 512-point input patch; the kNN search is "
+           "exact, over 512 neighbours."]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(md) + "\n")
     print("\n".join(md))

@@ -240,8 +240,8 @@ def test_fine_branch_sees_the_fitted_points_at_unit_radius():
         q = p.clone()
         q[:, :s] *= 0.5
         net(q)
-    (x0, f0), (x1, f1) = seen
-    radius = x0.norm(dim=-1).amax(dim=1)
+    (x0, f0), (x1, f1) = seen  # point-major (S, B, 3) inputs
+    radius = x0.norm(dim=-1).amax(dim=0)
     assert torch.allclose(radius, torch.ones(4), atol=1e-6), radius
     assert torch.allclose(x0, x1, atol=1e-6) and torch.allclose(f0, f1, atol=1e-5)
 
@@ -285,3 +285,72 @@ def test_variant_rms_loss_against_a_loop():
     assert torch.allclose(variant_rms(sine, groups, mask), torch.stack(want).mean())
     with pytest.raises(ValueError, match="expected groups of shape"):
         variant_rms(sine, None, mask)
+
+
+def _naive_mlp(mlp, x, context=None):
+    """A SharedMLP applied point by point, the context concatenated to every point's input (batch-major)."""
+    layers = list(mlp.layers)
+    first = layers[0]
+    if context is None:
+        y = x @ first.weight.T + first.bias
+    else:
+        w = torch.cat([first.weight, mlp.context.weight], dim=1)
+        y = torch.cat([x, context[:, None].expand(-1, x.shape[1], -1)], dim=-1) @ w.T + first.bias
+    for layer in layers[1:]:
+        if isinstance(layer, torch.nn.Linear):
+            y = y @ layer.weight.T + layer.bias
+        elif isinstance(layer, torch.nn.BatchNorm1d):
+            y = (y - layer.running_mean) / torch.sqrt(layer.running_var + layer.eps) * layer.weight + layer.bias
+        else:
+            y = torch.relu(y)
+    return y
+
+
+def _naive_forward(net, x):
+    """AdaFitNet's forward written out plainly over (B, N, C) features, as the paper describes it."""
+    cfg = net.cfg
+    f = _naive_mlp(net.mlp2, _naive_mlp(net.mlp1, x))
+    pooled = []
+    for i, (pool, point) in enumerate(zip(net.csa_pool, net.csa_point)):
+        pooled.append(_naive_mlp(pool, f.max(dim=1).values))
+        f = _naive_mlp(point, f[:, : cfg.scales[i + 1]], torch.cat(pooled, dim=-1))
+    s = f.shape[1]
+    fine = x[:, :s] / x[:, s - 1].norm(dim=-1)[:, None, None]
+    f = torch.cat([f, _naive_mlp(net.fine_mlp, fine)], dim=-1)
+    g = _naive_mlp(net.global_mlp, f.max(dim=1).values)
+    out = _naive_mlp(net.head, f, torch.cat([g] + pooled, dim=-1))
+    offsets = out[..., 1:4].clone()
+    offsets[:, 0] = 0.0
+    return torch.sigmoid(out[..., 0]) + cfg.weight_eps, offsets
+
+
+@pytest.mark.parametrize("fold", [False, True])
+def test_network_equals_a_naive_batch_major_forward(fold):
+    """The point-major layout, the un-materialised context and (folded) the fused kernels change no output."""
+    torch.manual_seed(0)
+    net = randomise_head(AdaFitNet(ModelConfig(**{**TINY.__dict__, "use_fine_branch": True})))
+    net.train()
+    with torch.no_grad():  # non-trivial BatchNorm statistics
+        for _ in range(3):
+            net(paraboloid_patches(16, 48, 0.1, seed=8))
+    net.eval()
+    p = paraboloid_patches(6, 48, 0.05, seed=9)
+    with torch.no_grad():
+        want_w, want_o = _naive_forward(net, p)
+        if fold:
+            net.fuse_batchnorm_().use_fused_kernels_()
+        got = net(p)
+    assert got.weights.shape == (6, TINY.scales[-1]) and got.offsets.shape == (6, TINY.scales[-1], 3)
+    assert torch.allclose(got.weights, want_w, atol=1e-5, rtol=0)
+    assert torch.allclose(got.offsets, want_o, atol=1e-5, rtol=0)
+    assert got.offsets.is_contiguous()
+
+
+def test_normals_land_on_their_own_rows(rng):
+    """Queries are processed in Z-order; each normal still comes back at its query's row."""
+    pts, _ = fibonacci_sphere(1500, rng=np.random.default_rng(3))
+    pts = pts[rng.permutation(len(pts))]
+    every = estimate_normals_adafit(pts, "adafit-lite")
+    q = rng.permutation(len(pts))[:300]
+    assert np.abs(estimate_normals_adafit(pts, "adafit-lite", query=q) - every[q]).max() < 1e-6
+    assert np.abs(estimate_normals_adafit(pts, "adafit-lite", query=q[:1]) - every[q[:1]]).max() < 1e-6

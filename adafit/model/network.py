@@ -16,10 +16,12 @@ from adafit.model.config import ModelConfig
 
 
 class SharedMLP(nn.Module):
-    """Linear + BatchNorm + ReLU layers applied to the last dimension of (B, N, C) features.
+    """Linear + BatchNorm + ReLU layers applied to the last dimension of (..., C) features.
 
-    With ``context_dim`` the first layer also takes a per-patch vector (B, context_dim), exactly as
-    if it were concatenated to every point's features, but without materialising the concatenation.
+    With ``context_dim`` the first layer also takes a per-patch vector, exactly as if it were
+    concatenated to every point's features, but without materialising the concatenation. The context
+    broadcasts against the features' leading dimensions: (B, context_dim) for point-major (N, B, C)
+    features, as :class:`AdaFitNet` keeps them.
     """
 
     def __init__(self, dims: tuple, *, last_activation: bool = True, context_dim: int = 0):
@@ -69,7 +71,7 @@ class SharedMLP(nn.Module):
         shape = x.shape
         x = self.layers[0](x)
         if self.context is not None:
-            x = x + self.context(context).unsqueeze(-2)
+            x = x + self.context(context)
         x = x.reshape(-1, x.shape[-1])
         for layer in self.layers[1:]:
             x = layer(x)
@@ -83,7 +85,7 @@ class SharedMLP(nn.Module):
             if i == 0 and self.context is not None:
                 # the per-patch context is added in place (bit-identical to the plain layers, a pass fewer)
                 y = torch.ops.mkldnn._linear_pointwise(x, lin.weight, lin.bias, "none", [], "")
-                y.view(*shape[:-1], -1).add_(self.context(context).unsqueeze(-2))
+                y.view(*shape[:-1], -1).add_(self.context(context))
                 x = torch.relu_(y) if relu else y
             else:
                 x = torch.ops.mkldnn._linear_pointwise(x, lin.weight, lin.bias, "relu" if relu else "none", [], "")
@@ -230,28 +232,30 @@ class AdaFitNet(nn.Module):
         if self.point_stn is not None:
             rot = self.point_stn(x)
             x = x @ rot
-        f = self.mlp1(x)
+        # Features are point-major, (N, B, C): the nearest points of a smaller scale are then a contiguous
+        # prefix and the max over points a reduction over the leading dimension (no copies; same values).
+        xp = x.transpose(0, 1).contiguous()
+        f = self.mlp1(xp)
         ft = None
         if self.feature_stn is not None:
-            ft = self.feature_stn(f)
-            f = f @ ft
+            ft = self.feature_stn(f.transpose(0, 1))
+            f = torch.einsum("nbc,bcd->nbd", f, ft)
         f = self.mlp2(f)
         pooled = []
         for i, (pool, point) in enumerate(zip(self.csa_pool, self.csa_point)):
-            g = pool(f.amax(dim=1))  # (B, d): the current scale, pooled
+            g = pool(f.amax(dim=0))  # (B, d): the current scale, pooled
             pooled.append(g)
-            s_next = cfg.scales[i + 1]
-            f = point(f[:, :s_next], torch.cat(pooled, dim=-1))
-        s = f.shape[1]
+            f = point(f[: cfg.scales[i + 1]], torch.cat(pooled, dim=-1))
+        s = f.shape[0]
         if self.fine_mlp is not None:
-            fine = x[:, :s]
-            radius = fine[:, -1].norm(dim=-1).clamp_min(torch.finfo(x.dtype).tiny)  # nearest first: the last is the farthest
-            f = torch.cat([f, self.fine_mlp(fine / radius[:, None, None])], dim=-1)
-        g = self.global_mlp(f.amax(dim=1))
-        out = self.head(f, torch.cat([g] + pooled, dim=-1))
+            fine = xp[:s]
+            radius = fine[-1].norm(dim=-1).clamp_min(torch.finfo(x.dtype).tiny)  # nearest first: the last is the farthest
+            f = torch.cat([f, self.fine_mlp(fine / radius[None, :, None])], dim=-1)
+        g = self.global_mlp(f.amax(dim=0))
+        out = self.head(f, torch.cat([g] + pooled, dim=-1)).transpose(0, 1)  # (B, S, 4 or 1)
         weights = torch.sigmoid(out[..., 0]) + cfg.weight_eps
         if cfg.use_offsets:
-            offsets = out[..., 1:4].clone()
+            offsets = out[..., 1:4].clone(memory_format=torch.contiguous_format)
             offsets[:, 0] = 0.0
         else:
             offsets = torch.zeros(b, s, 3, dtype=x.dtype, device=x.device)
