@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import numpy as np
@@ -53,7 +54,9 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
                             device: str = "auto", progress=None, refit: int = 0) -> np.ndarray:
     """AdaFit normals: (n, 3) points -> (m, 3) unit normals at ``query`` (all points if None).
 
-    The cloud needs at least as many points as the model's input patch (``scales[0]``).
+    The cloud needs at least as many points as the model's input patch (``scales[0]``). On a CPU the
+    chunks of queries run on ``torch.get_num_threads()`` threads, one each; for the call's duration torch's
+    own thread count is set to 1 (and then restored), and ``progress`` may be called from those threads.
     """
     path = resolve_checkpoint(model)
     dev = resolve_device(device)
@@ -66,21 +69,38 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
     tree = cKDTree(pts)
     out = np.empty((len(idx), 3))
-    # queries in Z-order, so that each search's tree nodes and gathered points stay in the caches; the kNN
+    # Queries in Z-order, so that each search's tree nodes and gathered points stay in the caches. The kNN
     # search runs over many queries at once (one call per KNN_CHUNK: thread start-up per call is what made
-    # it slow), the network over ``batch_size`` patches at a time
+    # it slow), the network over ``batch_size`` patches at a time.
     order = spatial_order(pts[idx])
     chunk = max(batch_size, KNN_CHUNK // batch_size * batch_size)
-    with torch.inference_mode():
-        for c in range(0, len(idx), chunk):
-            rows = order[c:c + chunk]
-            patches = extract_patches(pts, idx[rows], k, tree=tree, dtype=torch.float32).points
-            for s in range(0, len(patches), batch_size):
-                p = patches[s:s + batch_size].to(dev)
-                res = adafit_forward(net, p, check=True, neighbour_normals=False, refit=refit)
-                out[rows[s:s + len(p)]] = res.normals.double().cpu().numpy()
-                if progress is not None:
-                    progress(len(p))
+    starts = list(range(0, len(idx), chunk))
+
+    def run(my_starts, knn_workers):
+        with torch.inference_mode():
+            for c in my_starts:
+                rows = order[c:c + chunk]
+                patches = extract_patches(pts, idx[rows], k, tree=tree, dtype=torch.float32, workers=knn_workers).points
+                for s in range(0, len(patches), batch_size):
+                    p = patches[s:s + batch_size].to(dev)
+                    res = adafit_forward(net, p, check=True, neighbour_normals=False, refit=refit)
+                    out[rows[s:s + len(p)]] = res.normals.double().cpu().numpy()
+                    if progress is not None:
+                        progress(len(p))
+
+    threads = torch.get_num_threads()
+    if dev.type != "cpu" or threads == 1 or len(starts) == 1:
+        run(starts, -1)
+    else:
+        # On a CPU, one chunk per thread, each single-threaded: the network's many small operations then
+        # run without the thread pool's hand-overs (0.85x the time of 100k normals on 2 cores, docs/experiments.md)
+        torch.set_num_threads(1)
+        try:
+            with ThreadPoolExecutor(threads) as pool:
+                for done in [pool.submit(run, starts[i::threads], 1) for i in range(threads)]:
+                    done.result()
+        finally:
+            torch.set_num_threads(threads)
     out /= np.linalg.norm(out, axis=1, keepdims=True)
     if not np.isfinite(out).all():
         raise ValueError(f"estimate_normals: {model} produced non-finite normals")

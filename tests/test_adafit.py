@@ -354,3 +354,23 @@ def test_normals_land_on_their_own_rows(rng):
     q = rng.permutation(len(pts))[:300]
     assert np.abs(estimate_normals_adafit(pts, "adafit-lite", query=q) - every[q]).max() < 1e-6
     assert np.abs(estimate_normals_adafit(pts, "adafit-lite", query=q[:1]) - every[q[:1]]).max() < 1e-6
+
+
+def test_chunks_on_threads_change_nothing(monkeypatch):
+    """Chunks spread over threads give the one-thread normals, and torch's thread count is restored."""
+    from adafit import inference
+
+    pts, _ = fibonacci_sphere(1500, rng=np.random.default_rng(4))
+    monkeypatch.setattr(inference, "KNN_CHUNK", 256)  # six chunks
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = estimate_normals_adafit(pts, "adafit-lite")
+        torch.set_num_threads(2)
+        seen = []
+        two = estimate_normals_adafit(pts, "adafit-lite", progress=seen.append)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    assert np.abs(one - two).max() < 1e-6
+    assert sum(seen) == len(pts)

@@ -31,6 +31,7 @@ def extract_patches(
     *,
     tree: cKDTree | None = None,
     dtype: torch.dtype = torch.float64,
+    workers: int = -1,
 ) -> Patches:
     """The ``k``-nearest-neighbour patch of every query index.
 
@@ -41,8 +42,9 @@ def extract_patches(
     k : neighbours per patch (the query point included)
     tree : KD-tree on ``points`` to reuse
     dtype : dtype of the returned tensors
+    workers : threads of the kNN search (-1: all)
     """
-    knn = knn_points(points, points[query], k, tree=tree)
+    knn = knn_points(points, points[query], k, tree=tree, workers=workers)
     radius = np.maximum(knn.dists[:, -1], np.finfo(np.float64).tiny)
     # (m, k, 3) float64, a new array: centred and scaled in place (the same values, fewer passes)
     local = points[knn.idx].astype(np.float64, copy=False)
