@@ -161,7 +161,8 @@ def main() -> int:
     used = sum(v for k, v in parts.items() if k != "network (plain layers)")
     md += ["", "## Where adafit-lite's time goes", "",
            f"Each part timed on its own over {args.breakdown_queries:,} spread queries of the same cloud, scaled to 100,000 "
-           "normals, in one thread of work on torch's two threads (the full run gives each thread its own chunks). "
+           f"normals, in one thread of work on torch's {args.threads} threads (the full run gives each thread its own "
+           "chunks). "
            "The plain-layer network is the same model without the oneDNN fused linear + ReLU kernels "
            "(same outputs), timed for comparison and not counted in the total.", "",
            "| part | seconds per 100,000 normals | share |", "|---|---|---|"]
