@@ -7,7 +7,7 @@ clean:
   outlier_k: 16
   max_points: 500000      # voxel-thin above (results/large_scans.md)
 normals:
-  method: adafit-lite-v1  # the model the pipeline reports were made with; adafit-lite (2026-12-16) is not yet rerun through them
+  method: adafit-lite-v1  # the model the pipeline reports were made with; adafit-lite is worse at noise here (docs/studies/reconstruction_lite_2026-12-16.md)
   k: 128
 denoise:
   mode: auto              # always / never / auto (denoise when thickness / diagonal > auto_threshold)

@@ -42,8 +42,9 @@ class CleanConfig:
 class NormalsConfig:
     method: str = "adafit-lite-v1"
     """Normal source: adafit-lite, adafit-lite-v2, adafit-lite-v1, adafit, pca, jet, open3d, cgal-jet, ... or gt.
-    The pipelines' defaults and reports were measured with ``adafit-lite-v1``; the later models are better on
-    the normals tables (``results/adafit.md``) but not yet run through the pipelines' reports."""
+    The pipelines' defaults and reports were measured with ``adafit-lite-v1``. The later models are better on
+    the normals tables (``results/adafit.md``); through the reconstruction chain ``adafit-lite`` is better on
+    clean clouds and worse at noise (``docs/studies/reconstruction_lite_2026-12-16.md``)."""
     k: int = 128
     """Neighbourhood size of the classical methods."""
 
