@@ -1,11 +1,13 @@
 """The mesh benchmark on small meshes with known geometry: normalisation, exact normals, noise
 model, density variants, determinism."""
 
+import zlib
+
 import numpy as np
 import pytest
 import trimesh
 
-from adafit.data.benchmark import Benchmark, BenchmarkConfig, density_keep_mask, sample_surface, uniform_noise
+from adafit.data.benchmark import Benchmark, BenchmarkConfig, density_keep_mask, draw_variant, sample_surface, uniform_noise
 from adafit.data.io import read_mesh
 
 
@@ -95,6 +97,39 @@ def test_density_variants(tiny, rng):
     keep = density_keep_mask(pts, "stripes", rng, min_keep=0.1, stripes=8)
     band = np.minimum((pts[:, 0] * 8).astype(int), 7)
     assert keep[band % 2 == 0].all() and abs(keep[band % 2 == 1].mean() - 0.1) < 0.01
+
+
+def test_redraw_is_a_new_realisation_of_the_same_model(tiny):
+    clean = tiny.load("ball", "none")
+    longest = (clean.points.max(0) - clean.points.min(0)).max()
+    for v, w in (("low", 0.01), ("high", 0.1)):
+        stored, r0, r0b, r1 = tiny.load("ball", v), tiny.redraw("ball", v, 0), tiny.redraw("ball", v, 0), tiny.redraw("ball", v, 1)
+        np.testing.assert_array_equal(r0.points, r0b.points)  # deterministic in the draw number
+        assert not np.allclose(r0.points, r1.points) and not np.allclose(r0.points, stored.points)
+        np.testing.assert_allclose(r1.normals, clean.normals, atol=1e-12)
+        np.testing.assert_array_equal(r1.test_idx, clean.test_idx)
+        d = r1.points - clean.points
+        assert np.abs(d).max() <= w * longest / 2 + 1e-9 and abs(d.std() - w * longest / np.sqrt(12)) < 0.05 * w * longest
+    for v in ("stripes", "gradient"):
+        stored, r = tiny.load("ball", v), tiny.redraw("ball", v, 3)
+        assert abs(len(r.points) - len(stored.points)) < 0.1 * len(stored.points)
+        assert len(r.test_idx) == len(stored.test_idx) and r.test_idx.max() < len(r.points)
+    np.testing.assert_array_equal(tiny.redraw("ball", "none", 5).points, clean.points)
+    with pytest.raises(ValueError, match="expected a draw number"):
+        tiny.redraw("ball", "low", -1)
+    with pytest.raises(ValueError, match="benchmark variant"):
+        tiny.redraw("ball", "blurry", 0)
+
+
+def test_stored_variants_are_draw_variant_under_the_benchmarks_seed(tiny):
+    clean = tiny.load("brick", "none")
+    for v in ("med", "gradient"):
+        rng = np.random.default_rng([tiny.config.seed, zlib.crc32(b"brick"), zlib.crc32(v.encode())])
+        pts, nrm, idx = draw_variant(clean.points, clean.normals, clean.test_idx, v, tiny.config, rng)
+        stored = tiny.load("brick", v)
+        np.testing.assert_allclose(stored.points, pts, atol=1e-6)  # stored as float32
+        np.testing.assert_allclose(stored.normals, nrm, atol=1e-6)
+        np.testing.assert_array_equal(stored.test_idx, idx)
 
 
 def test_deterministic_and_cached(tiny, tmp_path):

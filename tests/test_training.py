@@ -52,6 +52,35 @@ def test_train_writes_outputs_and_resumes_exactly(tmp_path, tiny_bench):
     assert straight.name == "best.pt"
 
 
+def test_fresh_noise_trains_on_new_draws_and_resumes_exactly(tmp_path, tiny_bench, monkeypatch):
+    cfg = tiny_cfg(2)
+    cfg.train.fresh_noise = True
+    draws = []
+    real = Benchmark.redraw
+
+    def spy(self, name, variant, draw, **kw):
+        draws.append((name, variant, draw))
+        return real(self, name, variant, draw, **kw)
+
+    monkeypatch.setattr(Benchmark, "redraw", spy)
+    train(cfg, tmp_path / "a", bench=tiny_bench)
+    assert sorted(set(draws)) == [(n, "high", e) for n in ("ball", "brick") for e in (0, 1)]
+
+    def interrupt(result):
+        if result.epoch == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, tmp_path / "b", bench=tiny_bench, on_epoch=interrupt)
+    train(cfg, tmp_path / "b", bench=tiny_bench, resume=True)
+    a, b = read_checkpoint(tmp_path / "a" / "last.pt"), read_checkpoint(tmp_path / "b" / "last.pt")
+    for k in a["state_dict"]:
+        assert torch.allclose(a["state_dict"][k].float(), b["state_dict"][k].float(), atol=1e-6), k
+    fixed = read_checkpoint(train(tiny_cfg(2), tmp_path / "c", bench=tiny_bench).parent / "last.pt")
+    assert any(not torch.allclose(a["state_dict"][k].float(), fixed["state_dict"][k].float())
+               for k in a["state_dict"] if a["state_dict"][k].is_floating_point())
+
+
 def test_resume_errors(tmp_path, tiny_bench):
     with pytest.raises(ValueError, match="expected an existing file"):
         train(tiny_cfg(1), tmp_path / "none", bench=tiny_bench, resume=True)

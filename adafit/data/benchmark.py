@@ -149,6 +149,26 @@ def density_keep_mask(points: np.ndarray, kind: str, rng: np.random.Generator, *
     return rng.random(len(points)) < keep_p
 
 
+def draw_variant(points: np.ndarray, normals: np.ndarray, test_idx: np.ndarray, variant: str,
+                 config: BenchmarkConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One realisation of ``variant`` from the clean cloud: ``(points, normals, test_idx)``.
+
+    points, normals : (n, 3) the clean samples and their GT normals; test_idx : (m,) int the clean
+    cloud's test indices. Noise variants keep the point order and ``test_idx``; density variants
+    keep a subset and draw their own ``min(n_test, kept)`` test indices from it.
+    """
+    if variant == "none":
+        return points, normals, test_idx
+    if variant in config.noise:
+        return uniform_noise(points, config.noise[variant], rng), normals, test_idx
+    if variant not in VARIANTS:
+        raise ValueError(f"benchmark variant: expected one of {VARIANTS}, got {variant!r}")
+    keep = density_keep_mask(points, variant, rng, min_keep=config.density_min_keep, stripes=config.stripes)
+    kept = int(keep.sum())
+    idx = np.sort(rng.choice(kept, size=min(config.n_test, kept), replace=False))
+    return points[keep], normals[keep], idx
+
+
 class Benchmark:
     """The generated benchmark under one config, with lazy generation and a cache."""
 
@@ -199,15 +219,7 @@ class Benchmark:
         with atomic_path(out / "mesh.ply") as tmp:
             mesh.export(tmp)
         for variant in VARIANTS:
-            vrng = _rng(cfg.seed, name, variant)
-            if variant == "none":
-                v_pts, v_nrm, v_idx = pts, nrm, test_idx
-            elif variant in cfg.noise:
-                v_pts, v_nrm, v_idx = uniform_noise(pts, cfg.noise[variant], vrng), nrm, test_idx
-            else:
-                keep = density_keep_mask(pts, variant, vrng, min_keep=cfg.density_min_keep, stripes=cfg.stripes)
-                v_pts, v_nrm = pts[keep], nrm[keep]
-                v_idx = np.sort(vrng.choice(len(v_pts), size=min(cfg.n_test, len(v_pts)), replace=False))
+            v_pts, v_nrm, v_idx = draw_variant(pts, nrm, test_idx, variant, cfg, _rng(cfg.seed, name, variant))
             with atomic_path(out / f"{variant}.npz") as tmp, open(tmp, "wb") as fh:
                 np.savez(fh, points=v_pts.astype(np.float32), normals=v_nrm.astype(np.float32), test_idx=v_idx)
         info = {"name": name, "split": split, "faces": len(mesh.faces), "loop_subdivisions": subdivided,
@@ -233,6 +245,25 @@ class Benchmark:
         mesh = read_mesh(d / "mesh.ply") if with_mesh else None
         return Shape(f"{name}/{variant}", pts, nrm, idx, mesh=mesh,
                      meta={"benchmark": self.config.digest(), "shape": name, "variant": variant, "labels": labels})
+
+    def redraw(self, name: str, variant: str, draw: int, *, labels: str = "sample") -> Shape:
+        """A fresh realisation of one cloud's ``variant`` (new noise or a new density mask, the same
+        clean samples), number ``draw``: deterministic in the config's seed, the name, the variant
+        and ``draw``. ``labels`` as in :meth:`load`. Training uses it to see new noise every epoch;
+        the benchmark itself scores only the stored realisation (:meth:`load`)."""
+        if variant not in VARIANTS:
+            raise ValueError(f"benchmark variant: expected one of {VARIANTS}, got {variant!r}")
+        if labels not in LABELS:
+            raise ValueError(f"benchmark labels: expected one of {LABELS}, got {labels!r}")
+        if draw < 0:
+            raise ValueError(f"benchmark redraw: expected a draw number >= 0, got {draw}")
+        clean = self.load(name, "none")
+        rng = _rng(self.config.seed, name, variant, f"redraw {draw}")  # never the stored realisation's stream
+        pts, nrm, idx = draw_variant(clean.points, clean.normals, clean.test_idx, variant, self.config, rng)
+        if labels == "nearest_clean" and variant in self.config.noise:
+            nrm = nearest_reference_normals(pts, clean.points, clean.normals)
+        return Shape(f"{name}/{variant}", pts, nrm, idx, meta={"benchmark": self.config.digest(), "shape": name,
+                     "variant": variant, "labels": labels, "draw": draw})
 
     def mesh(self, name: str):
         """The normalised (and, where configured, subdivided) GT mesh of a shape."""

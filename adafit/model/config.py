@@ -106,6 +106,10 @@ class TrainConfig:
     features, thin parts) instead of uniformly."""
     hard_k: int = 32
     """Neighbours over which that variation is measured."""
+    fresh_noise: bool = False
+    """Draw every noisy and density-varied training cloud anew each epoch (new noise, new density
+    mask, the same clean samples; :meth:`~adafit.data.benchmark.Benchmark.redraw`) instead of
+    training on the benchmark's one stored realisation of each."""
     init_from: str = ""
     """Start from this checkpoint's weights (same model config; a fine-tune), not from random ones."""
     max_minutes: float = 0.0

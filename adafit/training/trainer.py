@@ -43,12 +43,20 @@ def seed_everything(seed: int) -> None:
 
 
 def training_shapes(cfg: AdaFitConfig, bench: Benchmark | None = None, *, splits: tuple | None = None,
-                    labels: str = "sample"):
+                    labels: str = "sample", draw: int | None = None):
     """The benchmark's clouds of ``splits`` (default ``cfg.train.splits``) at the configured variants,
-    with the GT normals named by ``labels`` (:data:`adafit.constants.LABELS`)."""
+    with the GT normals named by ``labels`` (:data:`adafit.constants.LABELS`). With ``draw`` the
+    noisy and density-varied clouds are that fresh realisation (:meth:`Benchmark.redraw`), not the
+    stored one."""
     bench = bench or Benchmark()
     splits = cfg.train.splits if splits is None else splits
-    return [bench.load(n, v, labels=labels) for sp in splits for n in bench.names(sp) for v in cfg.train.variants]
+
+    def one(name: str, variant: str):
+        if draw is None or variant == "none":
+            return bench.load(name, variant, labels=labels)
+        return bench.redraw(name, variant, draw, labels=labels)
+
+    return [one(n, v) for sp in splits for n in bench.names(sp) for v in cfg.train.variants]
 
 
 def validate(net: AdaFitNet, val: PatchBatch, variants: list[str], batch_size: int = 512) -> dict:
@@ -122,6 +130,7 @@ def train(
         best = min((selection_figure(h["val_rms_deg"]) for h in history), default=math.inf)
         torch.set_rng_state(ck["torch_rng"])
         log.info("resumed %s at epoch %d", last, start_epoch)
+    bench = bench or Benchmark()
     shapes = training_shapes(cfg, bench, labels=tc.labels)
     variants = [s.meta["variant"] for s in shapes]
     variant_ids = {v: i for i, v in enumerate(dict.fromkeys(variants))}
@@ -146,6 +155,10 @@ def train(
     net.train()
     for epoch in range(start_epoch, tc.epochs):
         t0 = time.perf_counter()
+        if tc.fresh_noise:
+            shapes = training_shapes(cfg, bench, labels=tc.labels, draw=epoch)
+            sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed, hard_fraction=tc.hard_fraction,
+                                   hard_k=tc.hard_k)
         sampler.rng = np.random.default_rng([tc.seed, epoch])
         tot = nl = 0.0
         failed = 0
