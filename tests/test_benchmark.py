@@ -121,6 +121,21 @@ def test_redraw_is_a_new_realisation_of_the_same_model(tiny):
         tiny.redraw("ball", "blurry", 0)
 
 
+def test_stretched_redraws_are_new_shapes_with_exact_normals(tiny):
+    clean = tiny.load("ball", "none")
+    a, b = tiny.redraw("ball", "none", 0, stretch=0.3), tiny.redraw("ball", "none", 1, stretch=0.3)
+    assert not np.allclose(a.points, b.points) and len(a.points) == len(clean.points)
+    # the stretch is linear: recover it from the points; the normals are the clean ones mapped by its inverse transpose
+    m = np.linalg.lstsq(clean.points, a.points, rcond=None)[0].T
+    np.testing.assert_allclose(clean.points @ m.T, a.points, atol=1e-9)
+    np.testing.assert_allclose(m, m.T, atol=1e-9)
+    assert 1 / 1.3 - 1e-9 <= np.linalg.eigvalsh(m).min() and np.linalg.eigvalsh(m).max() <= 1.3 + 1e-9
+    mapped = clean.normals @ np.linalg.inv(m)
+    np.testing.assert_allclose(a.normals, mapped / np.linalg.norm(mapped, axis=1, keepdims=True), atol=1e-9)
+    noisy, stretched = tiny.redraw("ball", "med", 2, stretch=0.3), tiny.redraw("ball", "none", 2, stretch=0.3)
+    assert noisy.meta["stretch"] == 0.3 and not np.allclose(noisy.points, stretched.points)
+
+
 def test_stored_variants_are_draw_variant_under_the_benchmarks_seed(tiny):
     clean = tiny.load("brick", "none")
     for v in ("med", "gradient"):

@@ -173,3 +173,7 @@ def test_label_and_hard_patch_settings_are_validated():
         TrainConfig(labels="chamfer")
     with pytest.raises(ValueError, match="train.hard_fraction"):
         TrainConfig(hard_fraction=-0.1)
+    with pytest.raises(ValueError, match="train.stretch.*fresh_noise=False"):
+        TrainConfig(stretch=0.3)
+    with pytest.raises(ValueError, match="train.stretch"):
+        TrainConfig(stretch=-0.3, fresh_noise=True)

@@ -50,6 +50,7 @@ from adafit.data.root import PROJECT_ROOT, cache_root, data_root
 from adafit.data.shape import Shape
 from adafit.geometry.labels import nearest_reference_normals
 from adafit.geometry.surface_distance import sample_surface
+from adafit.geometry.transform import linear_map, random_stretch
 
 log = logging.getLogger(__name__)
 
@@ -246,11 +247,13 @@ class Benchmark:
         return Shape(f"{name}/{variant}", pts, nrm, idx, mesh=mesh,
                      meta={"benchmark": self.config.digest(), "shape": name, "variant": variant, "labels": labels})
 
-    def redraw(self, name: str, variant: str, draw: int, *, labels: str = "sample") -> Shape:
+    def redraw(self, name: str, variant: str, draw: int, *, labels: str = "sample", stretch: float = 0.0) -> Shape:
         """A fresh realisation of one cloud's ``variant`` (new noise or a new density mask, the same
         clean samples), number ``draw``: deterministic in the config's seed, the name, the variant
-        and ``draw``. ``labels`` as in :meth:`load`. Training uses it to see new noise every epoch;
-        the benchmark itself scores only the stored realisation (:meth:`load`)."""
+        and ``draw``. ``labels`` as in :meth:`load`. With ``stretch`` > 0 the clean samples are first
+        stretched along random orthogonal axes (:func:`~adafit.geometry.transform.random_stretch`,
+        normals mapped exactly), so each draw is also a new shape. Training uses it to see new noise
+        every epoch; the benchmark itself scores only the stored realisation (:meth:`load`)."""
         if variant not in VARIANTS:
             raise ValueError(f"benchmark variant: expected one of {VARIANTS}, got {variant!r}")
         if labels not in LABELS:
@@ -259,11 +262,14 @@ class Benchmark:
             raise ValueError(f"benchmark redraw: expected a draw number >= 0, got {draw}")
         clean = self.load(name, "none")
         rng = _rng(self.config.seed, name, variant, f"redraw {draw}")  # never the stored realisation's stream
-        pts, nrm, idx = draw_variant(clean.points, clean.normals, clean.test_idx, variant, self.config, rng)
+        c_pts, c_nrm = clean.points, clean.normals
+        if stretch > 0:
+            c_pts, c_nrm = linear_map(c_pts, c_nrm, random_stretch(rng, stretch))
+        pts, nrm, idx = draw_variant(c_pts, c_nrm, clean.test_idx, variant, self.config, rng)
         if labels == "nearest_clean" and variant in self.config.noise:
-            nrm = nearest_reference_normals(pts, clean.points, clean.normals)
+            nrm = nearest_reference_normals(pts, c_pts, c_nrm)
         return Shape(f"{name}/{variant}", pts, nrm, idx, meta={"benchmark": self.config.digest(), "shape": name,
-                     "variant": variant, "labels": labels, "draw": draw})
+                     "variant": variant, "labels": labels, "draw": draw, "stretch": stretch})
 
     def mesh(self, name: str):
         """The normalised (and, where configured, subdivided) GT mesh of a shape."""

@@ -110,6 +110,10 @@ class TrainConfig:
     """Draw every noisy and density-varied training cloud anew each epoch (new noise, new density
     mask, the same clean samples; :meth:`~adafit.data.benchmark.Benchmark.redraw`) instead of
     training on the benchmark's one stored realisation of each."""
+    stretch: float = 0.0
+    """With ``fresh_noise``: each epoch's clouds, clean ones included, are first stretched along
+    random orthogonal axes by factors in ``[1 / (1 + stretch), 1 + stretch]`` (normals mapped
+    exactly), so every epoch also sees new shapes. 0: the meshes as they are."""
     init_from: str = ""
     """Start from this checkpoint's weights (same model config; a fine-tune), not from random ones."""
     max_minutes: float = 0.0
@@ -126,6 +130,9 @@ class TrainConfig:
             raise ValueError(f"train.labels: expected one of {LABELS}, got {self.labels!r}")
         if not 0.0 <= self.hard_fraction <= 1.0:
             raise ValueError(f"train.hard_fraction: expected a share in [0, 1], got {self.hard_fraction}")
+        if self.stretch < 0 or (self.stretch > 0 and not self.fresh_noise):
+            raise ValueError(f"train.stretch: expected 0, or a factor > 0 with train.fresh_noise, got {self.stretch} "
+                             f"with fresh_noise={self.fresh_noise}")
         if self.hard_k < 1:
             raise ValueError(f"train.hard_k: expected at least 1 neighbour, got {self.hard_k}")
         bad = [s for s in self.val_splits if s not in ("val", "extra_train") or s in self.splits]

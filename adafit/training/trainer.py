@@ -43,18 +43,18 @@ def seed_everything(seed: int) -> None:
 
 
 def training_shapes(cfg: AdaFitConfig, bench: Benchmark | None = None, *, splits: tuple | None = None,
-                    labels: str = "sample", draw: int | None = None):
+                    labels: str = "sample", draw: int | None = None, stretch: float = 0.0):
     """The benchmark's clouds of ``splits`` (default ``cfg.train.splits``) at the configured variants,
     with the GT normals named by ``labels`` (:data:`adafit.constants.LABELS`). With ``draw`` the
     noisy and density-varied clouds are that fresh realisation (:meth:`Benchmark.redraw`), not the
-    stored one."""
+    stored one; ``stretch`` as in :meth:`Benchmark.redraw` (then the clean clouds are redrawn too)."""
     bench = bench or Benchmark()
     splits = cfg.train.splits if splits is None else splits
 
     def one(name: str, variant: str):
-        if draw is None or variant == "none":
+        if draw is None or (variant == "none" and not stretch):
             return bench.load(name, variant, labels=labels)
-        return bench.redraw(name, variant, draw, labels=labels)
+        return bench.redraw(name, variant, draw, labels=labels, stretch=stretch)
 
     return [one(n, v) for sp in splits for n in bench.names(sp) for v in cfg.train.variants]
 
@@ -156,7 +156,7 @@ def train(
     for epoch in range(start_epoch, tc.epochs):
         t0 = time.perf_counter()
         if tc.fresh_noise:
-            shapes = training_shapes(cfg, bench, labels=tc.labels, draw=epoch)
+            shapes = training_shapes(cfg, bench, labels=tc.labels, draw=epoch, stretch=tc.stretch)
             sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed, hard_fraction=tc.hard_fraction,
                                    hard_k=tc.hard_k)
         sampler.rng = np.random.default_rng([tc.seed, epoch])
