@@ -170,6 +170,13 @@ def draw_variant(points: np.ndarray, normals: np.ndarray, test_idx: np.ndarray, 
     return points[keep], normals[keep], idx
 
 
+def _check_variant_and_labels(variant: str, labels: str) -> None:
+    if variant not in VARIANTS:
+        raise ValueError(f"benchmark variant: expected one of {VARIANTS}, got {variant!r}")
+    if labels not in LABELS:
+        raise ValueError(f"benchmark labels: expected one of {LABELS}, got {labels!r}")
+
+
 class Benchmark:
     """The generated benchmark under one config, with lazy generation and a cache."""
 
@@ -232,10 +239,7 @@ class Benchmark:
     def load(self, name: str, variant: str = "none", *, with_mesh: bool = False, labels: str = "sample") -> Shape:
         """One benchmark cloud as a :class:`Shape` (generated on first use), with the GT normals
         named by ``labels`` (one of :data:`LABELS`; the benchmark scores ``sample``)."""
-        if variant not in VARIANTS:
-            raise ValueError(f"benchmark variant: expected one of {VARIANTS}, got {variant!r}")
-        if labels not in LABELS:
-            raise ValueError(f"benchmark labels: expected one of {LABELS}, got {labels!r}")
+        _check_variant_and_labels(variant, labels)
         self.generate(name)
         d = self._shape_dir(name)
         with np.load(d / f"{variant}.npz") as z:
@@ -254,10 +258,7 @@ class Benchmark:
         stretched along random orthogonal axes (:func:`~adafit.geometry.transform.random_stretch`,
         normals mapped exactly), so each draw is also a new shape. Training uses it to see new noise
         every epoch; the benchmark itself scores only the stored realisation (:meth:`load`)."""
-        if variant not in VARIANTS:
-            raise ValueError(f"benchmark variant: expected one of {VARIANTS}, got {variant!r}")
-        if labels not in LABELS:
-            raise ValueError(f"benchmark labels: expected one of {LABELS}, got {labels!r}")
+        _check_variant_and_labels(variant, labels)
         if draw < 0:
             raise ValueError(f"benchmark redraw: expected a draw number >= 0, got {draw}")
         clean = self.load(name, "none")
