@@ -8,6 +8,14 @@ DEGENERATE_EIG_RATIO = 1e-10
 #: below which the least-squares solve is reported as failed.
 JET_RCOND = 1e-9
 
+#: Ridge penalty of an untrained AdaFit ridge head (``ModelConfig.adaptive_ridge``), relative to each
+#: curved column's own energy: mild enough that the first fits are nearly the plain jet, large enough
+#: that its log-space gradient is not vanishing.
+RIDGE_INIT = 0.05
+
+#: Bounds of the predicted log ridge penalty: from practically the plain jet to practically the lower-order fit.
+RIDGE_LOG_RANGE = (-12.0, 8.0)
+
 #: Cauchy tuning constant of the robust jet re-fit (in robust scales, the median absolute residual):
 #: 2.385 is the usual 95%-efficiency choice for Gaussian residuals.
 ROBUST_TUNING = 2.385

@@ -81,7 +81,8 @@ with torch.inference_mode():
             for m, f in fused.items():
                 m._fused = f
             t3 = time.perf_counter()
-            fit_jet(local[:, :pred.weights.shape[1]] @ pred.rotation + pred.offsets, pred.weights, order=3)
+            fit_jet(local[:, :pred.weights.shape[1]] @ pred.rotation + pred.offsets, pred.weights, order=net.cfg.jet_order,
+                    ridge=pred.ridge)
             t4 = time.perf_counter()
             t["PCA frames"] += t1 - t0
             t["network (fused kernels)"] += t2 - t1

@@ -6,10 +6,12 @@ import pytest
 import torch
 
 from adafit.baselines import jet_patch_normals
+from adafit.constants import RIDGE_INIT
+from adafit.geometry.jet import fit_jet
 from adafit.inference import estimate_normals_adafit
 from adafit.model.checkpoint import load_model, save_checkpoint
 from adafit.model.config import AdaFitConfig, LossConfig, ModelConfig
-from adafit.model.fit import adafit_forward
+from adafit.model.fit import adafit_forward, height_field_patches
 from adafit.model.network import AdaFitNet
 from adafit.training.loss import adafit_loss, sine_error
 from evaluation.metrics import angle_errors
@@ -158,7 +160,8 @@ def test_ablation_switches_change_the_network():
     p = paraboloid_patches(3, 48, 0.05, seed=4)
     for cfg in (ModelConfig(**{**TINY.__dict__, "use_offsets": False}), ModelConfig(**{**TINY.__dict__, "use_csa": False}),
                 ModelConfig(**{**TINY.__dict__, "use_point_stn": True, "use_feature_stn": True}),
-                ModelConfig(**{**TINY.__dict__, "use_fine_branch": True})):
+                ModelConfig(**{**TINY.__dict__, "use_fine_branch": True}),
+                ModelConfig(**{**TINY.__dict__, "adaptive_ridge": True})):
         net = randomise_head(AdaFitNet(cfg)).eval()
         with torch.no_grad():
             out = adafit_forward(net, p, check=False)
@@ -166,6 +169,27 @@ def test_ablation_switches_change_the_network():
         if not cfg.use_offsets:
             assert out.offsets.abs().max() == 0
         assert out.weights.shape == (3, 16)
+        assert (out.ridge is None) == (not cfg.adaptive_ridge)
+
+
+def test_adaptive_ridge_fit_is_the_geometry_ridge_fit():
+    """A fresh ridge head predicts RIDGE_INIT everywhere; the model's normal is then fit_jet's with that ridge
+    on the same frame, and it moves away from the plain jet's on noisy patches."""
+    cfg = ModelConfig(scales=(40,), point_dims=(8, 8), csa_dim=8, head_dims=(8,), adaptive_ridge=True)
+    net = AdaFitNet(cfg).double().eval()
+    p = paraboloid_patches(6, 40, 0.05, seed=5).double()
+    with torch.no_grad():
+        ours = adafit_forward(net, p)
+    assert torch.allclose(ours.ridge, torch.full((6, 2), RIDGE_INIT, dtype=torch.float64))
+    local, hf = height_field_patches(p)
+    ref = fit_jet(local, torch.full((6, 40), ours.weights[0, 0].item(), dtype=torch.float64), order=3,
+                  ridge=ours.ridge)
+    assert angle_errors(ours.normals.numpy(), torch.einsum("bij,bj->bi", hf, ref.normals).numpy()).max() < 1e-6
+    plain = jet_patch_normals(p, order=3)
+    assert angle_errors(ours.normals.numpy(), plain.numpy()).max() > 1e-3
+    with pytest.raises(ValueError, match="order >= 2"):
+        AdaFitNet(ModelConfig(scales=(40,), point_dims=(8, 8), csa_dim=8, head_dims=(8,), jet_order=1,
+                              adaptive_ridge=True))
 
 
 def test_sine_error():

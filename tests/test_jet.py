@@ -165,3 +165,71 @@ def test_robust_fit_gradcheck_and_bad_arguments(rng):
         fit_jet_robust(pts.detach(), iterations=-1)
     with pytest.raises(ValueError, match="positive tuning"):
         fit_jet_robust(pts.detach(), tuning=0.0)
+
+
+def _ridge_reference(pts, w, order, ridge):
+    """Normal equations (A^T W A + L) beta = A^T W z with L_kk = ridge_d(k) (A^T W A)_kk on the curved terms."""
+    out = []
+    degrees = [i + j for i, j in monomial_exponents(order)]
+    for b in range(pts.shape[0]):
+        a = vandermonde(pts[b : b + 1, :, :2], order)[0].numpy()
+        ww = w[b].numpy()
+        ata = a.T @ (a * ww[:, None])
+        pen = np.diag([ridge[b, d - 2].item() * ata[k, k] if d >= 2 else 0.0 for k, d in enumerate(degrees)])
+        out.append(np.linalg.solve(ata + pen, a.T @ (ww * pts[b, :, 2].numpy())))
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("order", [2, 3])
+def test_ridge_fit_against_normal_equations(order, rng):
+    pts = torch.from_numpy(rng.normal(size=(3, 40, 3)))
+    w = torch.from_numpy(rng.uniform(0.1, 1.0, size=(3, 40)))
+    ridge = torch.from_numpy(rng.uniform(0.0, 3.0, size=(3, order - 1)))
+    fit = fit_jet(pts, w, order=order, ridge=ridge)
+    np.testing.assert_allclose(fit.coeffs.numpy(), _ridge_reference(pts, w, order, ridge), rtol=1e-8, atol=1e-10)
+
+
+def test_ridge_limits_plain_fit_and_plane_fit(rng):
+    """ridge 0 is the plain 3-jet; a huge ridge on both curved degrees is the order-1 (plane) fit of the same points."""
+    pts = torch.from_numpy(rng.normal(size=(2, 50, 3)))
+    w = torch.from_numpy(rng.uniform(0.1, 1.0, size=(2, 50)))
+    plain = fit_jet(pts, w, order=3)
+    zero = fit_jet(pts, w, order=3, ridge=torch.zeros(2, 2, dtype=torch.float64))
+    assert torch.allclose(zero.coeffs, plain.coeffs, atol=1e-10)
+    plane = fit_jet(pts, w, order=1)
+    stiff = fit_jet(pts, w, order=3, ridge=torch.full((2, 2), 1e12, dtype=torch.float64))
+    assert angle_deg(stiff.normals, plane.normals).max() < 1e-4
+    assert stiff.coeffs[:, 3:].abs().max() < 1e-5
+    # stiff on the cubic terms only: the 2-jet
+    quad = fit_jet(pts, w, order=3, ridge=torch.tensor([[0.0, 1e12]] * 2, dtype=torch.float64))
+    assert angle_deg(quad.normals, fit_jet(pts, w, order=2).normals).max() < 1e-4
+
+
+def test_ridge_trades_curvature_for_noise():
+    """On a noisy plane a ridge lowers the 3-jet's normal error; on an exact paraboloid it costs accuracy."""
+    g = torch.Generator().manual_seed(3)
+    xy = torch.rand(64, 100, 2, generator=g, dtype=torch.float64) * 2 - 1
+    noisy = torch.cat([xy, 0.05 * torch.randn(64, 100, 1, generator=g, dtype=torch.float64)], -1)
+    up = torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)
+    ridge = torch.full((64, 2), 10.0, dtype=torch.float64)
+    rms = lambda n: float(angle_deg(n, up).square().mean().sqrt())
+    assert rms(fit_jet(noisy, order=3, ridge=ridge).normals) < 0.5 * rms(fit_jet(noisy, order=3).normals)
+    bowl = surface_patch(lambda x, y: 0.2 * x + 1.5 * x**2 + 0.8 * y**2 + x * y * y)
+    exact = torch.tensor([[-0.2, 0.0, 1.0]], dtype=torch.float64)
+    assert angle_deg(fit_jet(bowl, order=3).normals, exact).max() < TOL_DEG
+    assert angle_deg(fit_jet(bowl, order=3, ridge=torch.full((1, 2), 10.0, dtype=torch.float64)).normals, exact).max() > 0.1
+
+
+def test_ridge_gradcheck_and_bad_ridge(rng):
+    pts = torch.from_numpy(rng.normal(size=(2, 20, 3))).requires_grad_(True)
+    w = torch.from_numpy(rng.uniform(0.2, 1.0, size=(2, 20))).requires_grad_(True)
+    ridge = torch.from_numpy(rng.uniform(0.1, 2.0, size=(2, 2))).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda p, ww, r: fit_jet(p, ww, order=3, ridge=r).normals, (pts, w, ridge))
+    assert torch.autograd.gradcheck(lambda p, ww, r: fit_jet_robust(p, ww, order=3, iterations=1, ridge=r).normals,
+                                    (pts, w, ridge))
+    with pytest.raises(ValueError, match=r"ridge of shape \(2, 2\)"):
+        fit_jet(pts.detach(), order=3, ridge=torch.ones(2, 3, dtype=torch.float64))
+    with pytest.raises(ValueError, match="non-negative ridge"):
+        fit_jet(pts.detach(), order=3, ridge=-torch.ones(2, 2, dtype=torch.float64))
+    with pytest.raises(ValueError, match="non-negative ridge"):
+        fit_jet(pts.detach(), order=3, ridge=torch.full((2, 2), float("nan"), dtype=torch.float64))

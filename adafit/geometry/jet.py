@@ -56,19 +56,30 @@ class JetFit(NamedTuple):
     rcond: torch.Tensor
 
 
-def fit_jet(points: torch.Tensor, weights: torch.Tensor | None = None, *, order: int = 3, check: bool = True) -> JetFit:
-    """Weighted least-squares n-jet of each patch.
+def monomial_degrees(order: int) -> tuple[int, ...]:
+    """Total degree i + j of each jet coefficient, in :func:`monomial_exponents` order."""
+    return tuple(i + j for i, j in monomial_exponents(order))
+
+
+def fit_jet(points: torch.Tensor, weights: torch.Tensor | None = None, *, order: int = 3,
+            ridge: torch.Tensor | None = None, check: bool = True) -> JetFit:
+    """Weighted least-squares n-jet of each patch, optionally with a ridge on its curved terms.
 
     Parameters
     ----------
     points : (B, N, 3) patches in a height-field frame, query at the origin
     weights : (B, N) non-negative per-point weights, or None for unit weights
     order : jet order, 1 to 4
+    ridge : (B, order - 1) non-negative penalties on the coefficients of degree 2, ..., order, or None.
+        The fit minimises ``sum_n w_n r_n^2 + sum_k ridge_d(k) (sum_n w_n A_nk^2) beta_k^2``: each
+        penalty is relative to its column's own weighted energy, so it does not depend on the
+        patch's scale, point count or weight sum. 0 is the plain fit; as it grows the fit tends to
+        the lower-order one (all of them large: the weighted plane fit of order 1).
     check : raise ``ValueError`` where the solve is ill-conditioned (fewer effective points
         than coefficients, or points that do not determine the jet) instead of returning it
 
     The solve is a QR factorisation of sqrt(W) A with equilibrated columns, so its accuracy
-    follows cond(A) rather than cond(A)^2; it is differentiable in ``points`` and ``weights``.
+    follows cond(A) rather than cond(A)^2; it is differentiable in ``points``, ``weights`` and ``ridge``.
     """
     if points.ndim != 3 or points.shape[-1] != 3:
         raise ValueError(f"fit_jet: expected points of shape (B, N, 3), got {tuple(points.shape)}")
@@ -86,6 +97,21 @@ def fit_jet(points: torch.Tensor, weights: torch.Tensor | None = None, *, order:
     zw = points[..., 2] * sw
     col = aw.detach().abs().amax(dim=1).clamp_min(torch.finfo(points.dtype).tiny)  # (B, M)
     aw = aw / col[:, None, :]
+    if ridge is not None:
+        if ridge.shape != (b, order - 1):
+            raise ValueError(f"fit_jet: expected ridge of shape {(b, order - 1)} (one penalty per degree 2..{order}), "
+                             f"got {tuple(ridge.shape)}")
+        if bool((ridge.detach() < 0).any()) or not bool(torch.isfinite(ridge.detach()).all()):
+            raise ValueError("fit_jet: expected finite non-negative ridge penalties")
+        curved = [k for k, d in enumerate(monomial_degrees(order)) if d >= 2]
+        if curved:
+            # the penalty as extra rows sqrt(ridge_d) * ||column k|| e_k with zero targets, so QR still solves it
+            degree = torch.tensor([monomial_degrees(order)[k] - 2 for k in curved], device=points.device)
+            scale = ridge[:, degree].sqrt() * aw[:, :, curved].norm(dim=1)  # (B, C)
+            rows = torch.zeros(b, len(curved), m, dtype=aw.dtype, device=aw.device)
+            rows[:, torch.arange(len(curved)), curved] = scale
+            aw = torch.cat([aw, rows], dim=1)
+            zw = torch.cat([zw, zw.new_zeros(b, len(curved))], dim=1)
     q, r = torch.linalg.qr(aw, mode="reduced")
     with torch.no_grad():
         sv = torch.linalg.svdvals(r)
@@ -129,12 +155,12 @@ def jet_residuals(points: torch.Tensor, coeffs: torch.Tensor, order: int) -> tor
 
 
 def fit_jet_robust(points: torch.Tensor, weights: torch.Tensor | None = None, *, order: int = 3, iterations: int = 3,
-                   tuning: float = ROBUST_TUNING, check: bool = True) -> JetFit:
+                   tuning: float = ROBUST_TUNING, ridge: torch.Tensor | None = None, check: bool = True) -> JetFit:
     """Iteratively re-weighted least-squares jet: after each fit every point's weight is its given
     weight times the Cauchy weight 1 / (1 + (r / (tuning * s))^2) of its residual r, with s the
     patch's median absolute residual (robust scale); ``iterations`` re-fits follow the first fit.
 
-    points : (B, N, 3) and weights : (B, N) as in :func:`fit_jet`. Points across a sharp edge or
+    points : (B, N, 3), weights : (B, N) and ridge : (B, order - 1) as in :func:`fit_jet`. Points across a sharp edge or
     off the surface lose weight, so the fit follows the side the query lies on. On points the jet
     fits exactly (r = 0 everywhere) the result equals :func:`fit_jet`'s.
     """
@@ -143,12 +169,12 @@ def fit_jet_robust(points: torch.Tensor, weights: torch.Tensor | None = None, *,
     if tuning <= 0:
         raise ValueError(f"fit_jet_robust: expected a positive tuning constant, got {tuning}")
     base = points.new_ones(points.shape[:2]) if weights is None else weights
-    fit = fit_jet(points, base, order=order, check=check)
+    fit = fit_jet(points, base, order=order, ridge=ridge, check=check)
     for _ in range(iterations):
         r = jet_residuals(points, fit.coeffs, order)
         scale = r.abs().median(dim=1, keepdim=True).values
         # exact fits have residuals at rounding level: a floor relative to the patch keeps their weights
         floor = 1e-9 * points.detach()[..., :2].abs().amax(dim=(1, 2)).clamp_min(1e-30)[:, None]
         scale = torch.maximum(scale, floor)
-        fit = fit_jet(points, base / (1 + (r / (tuning * scale)) ** 2), order=order, check=check)
+        fit = fit_jet(points, base / (1 + (r / (tuning * scale)) ** 2), order=order, ridge=ridge, check=check)
     return fit

@@ -36,6 +36,10 @@ class ModelConfig:
     """A second per-point MLP on the fitted (last-scale) points rescaled to their own unit radius,
     its features joined to the cascade's before the head, so that fine detail is not seen only at
     the resolution of the largest patch. Off: the paper's network."""
+    adaptive_ridge: bool = False
+    """Predict, per patch, a ridge penalty for each curved degree of the jet (2, ..., ``jet_order``;
+    :func:`adafit.geometry.jet.fit_jet`'s ``ridge``), so that one fit can be a full 3-jet at a sharp
+    feature and near a plane fit where the patch is smooth and noisy. Off: the plain jet (the paper)."""
     use_point_stn: bool = False
     """Quaternion spatial transformer on the input points."""
     use_feature_stn: bool = False

@@ -23,6 +23,7 @@ class AdaFitOutput(NamedTuple):
     fitted : (B, S, 3) the moved points the jet was fitted to, in the PCA frame
     neighbour_normals : (B, S, 3) the jet's analytic normals at the fitted points, world frame, or None
     rcond : (B,) reciprocal condition numbers of the solves
+    ridge : (B, jet_order - 1) the predicted ridge penalties of the fit, or None
     """
 
     normals: torch.Tensor
@@ -31,6 +32,7 @@ class AdaFitOutput(NamedTuple):
     fitted: torch.Tensor
     neighbour_normals: torch.Tensor
     rcond: torch.Tensor
+    ridge: torch.Tensor | None = None
 
 
 def patch_frame(patches: torch.Tensor) -> torch.Tensor:
@@ -53,8 +55,8 @@ def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True,
     """Normals of (B, K, 3) patches (centred on the query, unit radius, nearest first).
 
     The patch is rotated into its PCA frame with z the PCA normal; the network predicts weights
-    and offsets of the ``scales[-1]`` nearest points; a weighted ``jet_order``-jet is fitted to the
-    moved points and its normal at the origin rotated back. With ``check`` an ill-conditioned
+    and offsets of the ``scales[-1]`` nearest points (and, with ``adaptive_ridge``, the jet's ridge
+    penalties); a weighted ``jet_order``-jet is fitted to the moved points and its normal at the origin rotated back. With ``check`` an ill-conditioned
     solve raises ``ValueError``. Without ``neighbour_normals`` (inference) that output is None.
     ``refit`` > 0: that many robust re-fits on top of the predicted weights (:func:`fit_jet_robust`).
     """
@@ -64,11 +66,11 @@ def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True,
     rot = pred.rotation
     # points seen by the head live in the transformer's frame: the jet is fitted there
     fitted = local[:, :s] @ rot + pred.offsets
-    fit = fit_jet_robust(fitted, pred.weights, order=net.cfg.jet_order, iterations=refit, check=check)
+    fit = fit_jet_robust(fitted, pred.weights, order=net.cfg.jet_order, iterations=refit, ridge=pred.ridge, check=check)
     to_world = hf @ rot  # world = to_world @ jet-frame vector
     normals = torch.einsum("bij,bj->bi", to_world, fit.normals)
     nn_world = None
     if neighbour_normals:
         nn_local = jet_normals_at(fit.coeffs, fitted[..., :2], net.cfg.jet_order)
         nn_world = torch.einsum("bij,bsj->bsi", to_world, nn_local)
-    return AdaFitOutput(normals, pred.weights, pred.offsets, fitted, nn_world, fit.rcond)
+    return AdaFitOutput(normals, pred.weights, pred.offsets, fitted, nn_world, fit.rcond, pred.ridge)

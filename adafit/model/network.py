@@ -1,4 +1,5 @@
-"""The AdaFit network: per-neighbour weights and offsets from a multi-scale patch.
+"""The AdaFit network: per-neighbour weights and offsets (and, optionally, the jet's ridge penalties)
+from a multi-scale patch.
 
 The module only predicts; frames, the jet fit and normals are the pure functions of
 :mod:`adafit.geometry`, composed in :mod:`adafit.model.fit`.
@@ -7,11 +8,13 @@ The module only predicts; frames, the jet fit and normals are the pure functions
 from __future__ import annotations
 
 import itertools
+import math
 from typing import NamedTuple
 
 import torch
 from torch import nn
 
+from adafit.constants import RIDGE_INIT, RIDGE_LOG_RANGE
 from adafit.model.config import ModelConfig
 
 
@@ -145,12 +148,14 @@ class Prediction(NamedTuple):
     offsets : (B, S, 3) offsets of those points (row 0, the query point, is zero)
     rotation : (B, 3, 3) the input transformer's rotation (identity when it is off)
     feature_transform : (B, C, C) or None
+    ridge : (B, jet_order - 1) the jet's ridge penalties per curved degree, or None (``adaptive_ridge`` off)
     """
 
     weights: torch.Tensor
     offsets: torch.Tensor
     rotation: torch.Tensor
     feature_transform: torch.Tensor | None
+    ridge: torch.Tensor | None = None
 
 
 class AdaFitNet(nn.Module):
@@ -183,6 +188,13 @@ class AdaFitNet(nn.Module):
         )
         nn.init.zeros_(self.head.layers[-1].weight)
         nn.init.zeros_(self.head.layers[-1].bias)
+        self.ridge_head = None
+        if cfg.adaptive_ridge:
+            if cfg.jet_order < 2:
+                raise ValueError(f"model.adaptive_ridge: expected a jet of order >= 2 to regularise, got {cfg.jet_order}")
+            self.ridge_head = nn.Linear(d * (1 + n_csa), cfg.jet_order - 1)
+            nn.init.zeros_(self.ridge_head.weight)
+            nn.init.constant_(self.ridge_head.bias, math.log(RIDGE_INIT))
 
     def fuse_batchnorm_(self) -> AdaFitNet:
         """Fold all BatchNorms into their Linear layers for inference (eval mode only), in place."""
@@ -252,11 +264,15 @@ class AdaFitNet(nn.Module):
             radius = fine[-1].norm(dim=-1).clamp_min(torch.finfo(x.dtype).tiny)  # nearest first: the last is the farthest
             f = torch.cat([f, self.fine_mlp(fine / radius[None, :, None])], dim=-1)
         g = self.global_mlp(f.amax(dim=0))
-        out = self.head(f, torch.cat([g] + pooled, dim=-1)).transpose(0, 1)  # (B, S, 4 or 1)
+        context = torch.cat([g] + pooled, dim=-1)
+        out = self.head(f, context).transpose(0, 1)  # (B, S, 4 or 1)
         weights = torch.sigmoid(out[..., 0]) + cfg.weight_eps
         if cfg.use_offsets:
             offsets = out[..., 1:4].clone(memory_format=torch.contiguous_format)
             offsets[:, 0] = 0.0
         else:
             offsets = torch.zeros(b, s, 3, dtype=x.dtype, device=x.device)
-        return Prediction(weights, offsets, rot, ft)
+        ridge = None
+        if self.ridge_head is not None:
+            ridge = self.ridge_head(context).clamp(*RIDGE_LOG_RANGE).exp()
+        return Prediction(weights, offsets, rot, ft, ridge)
