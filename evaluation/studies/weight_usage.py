@@ -4,7 +4,9 @@ For each model and benchmark variant, over the scored points of the split's shap
 number of fitted points, (sum w)^2 / sum w^2 of the predicted weights (128 when the weights are equal,
 1 when one point carries them all), the share of the total weight on the nearest 16, 32 and 64 of
 the 128 fitted points (16 / 32 / 64 of 128 when the weights are equal), and the mean offset length
-in units of the patch radius. Then the RMS angle error (degrees, mean over shapes) as the model runs,
+in units of the patch radius; for a model with ``adaptive_ridge``, the geometric mean of the predicted
+ridge penalties of the jet's quadratic and cubic terms (0 is the plain jet, 1 weighs a term's penalty
+like its own data, much above 1 drops the term). Then the RMS angle error (degrees, mean over shapes) as the model runs,
 and with every patch's Cascaded Scale Aggregation context (the pooled features of the larger scales)
 replaced by that of another patch of the same cloud: the difference is how much the fit relies on
 the large scales. Writes ``docs/studies/weight_usage.md``.
@@ -58,7 +60,7 @@ def weight_usage(model: str, split: str, variant: str, bench: Benchmark) -> dict
     net, cfg, _ = load_model(resolve_checkpoint(model), device="cpu")
     net.eval()
     k = cfg.model.scales[0]
-    eff, near, offs = [], {n: [] for n in NEAREST}, []
+    eff, near, offs, ridges = [], {n: [] for n in NEAREST}, [], []
     rms_shape, rms_swapped = [], []
     swap = {"perm": None}
 
@@ -87,6 +89,8 @@ def weight_usage(model: str, split: str, variant: str, bench: Benchmark) -> dict
                 for n in NEAREST:
                     near[n].append((w[:, :n].sum(1) / w.sum(1)).numpy())
                 offs.append(out.offsets.double().norm(dim=-1)[:, 1:].mean(1).numpy())
+                if out.ridge is not None:
+                    ridges.append(out.ridge.double().log().numpy())
             rms_shape.append(rms(np.concatenate(err)))
             if err_swapped:
                 rms_swapped.append(rms(np.concatenate(err_swapped)))
@@ -95,6 +99,7 @@ def weight_usage(model: str, split: str, variant: str, bench: Benchmark) -> dict
     return {"fitted": int(w.shape[1]), "effective": float(np.concatenate(eff).mean()),
             **{f"nearest_{n}": float(np.concatenate(v).mean()) for n, v in near.items()},
             "offset": float(np.concatenate(offs).mean()), "rms": float(np.mean(rms_shape)),
+            "ridge": np.exp(np.concatenate(ridges).mean(0)).tolist() if ridges else None,
             "rms_swapped": float(np.mean(rms_swapped)) if rms_swapped else None}
 
 
@@ -112,13 +117,15 @@ def main(argv: list[str] | None = None) -> int:
     for model in args.models:
         rows = {v: weight_usage(model, args.split, v, bench) for v in TABLE_COLUMNS}
         fitted = next(iter(rows.values()))["fitted"]
+        has_ridge = next(iter(rows.values()))["ridge"] is not None
         md += [f"## `{model}` ({args.split} split, {fitted} fitted points)", "",
                "| variant | effective points | weight on nearest 16 | nearest 32 | nearest 64 | mean offset "
-               "| RMS° | RMS°, another patch's CSA context |",
-               "|---|---|---|---|---|---|---|---|"]
+               + ("| ridge, quadratic / cubic " if has_ridge else "") + "| RMS° | RMS°, another patch's CSA context |",
+               "|---|---|---|---|---|---|---|---|" + ("---|" if has_ridge else "")]
         for v, r in rows.items():
+            ridge = f"{' / '.join(f'{x:.3g}' for x in r['ridge'])} | " if has_ridge else ""
             md.append(f"| {v} | {r['effective']:.1f} | {100 * r['nearest_16']:.1f}% | {100 * r['nearest_32']:.1f}% | "
-                      f"{100 * r['nearest_64']:.1f}% | {r['offset']:.4f} | {r['rms']:.2f} | "
+                      f"{100 * r['nearest_64']:.1f}% | {r['offset']:.4f} | {ridge}{r['rms']:.2f} | "
                       + ("no CSA |" if r["rms_swapped"] is None else f"{r['rms_swapped']:.2f} |"))
         md.append("")
         print(f"{model}: " + ", ".join(f"{v} {r['effective']:.1f}" for v, r in rows.items()), file=sys.stderr, flush=True)
