@@ -103,10 +103,11 @@ def fit_jet(points: torch.Tensor, weights: torch.Tensor | None = None, *, order:
                              f"got {tuple(ridge.shape)}")
         if bool((ridge.detach() < 0).any()) or not bool(torch.isfinite(ridge.detach()).all()):
             raise ValueError("fit_jet: expected finite non-negative ridge penalties")
-        curved = [k for k, d in enumerate(monomial_degrees(order)) if d >= 2]
+        degrees = monomial_degrees(order)
+        curved = [k for k, d in enumerate(degrees) if d >= 2]
         if curved:
             # the penalty as extra rows sqrt(ridge_d) * ||column k|| e_k with zero targets, so QR still solves it
-            degree = torch.tensor([monomial_degrees(order)[k] - 2 for k in curved], device=points.device)
+            degree = torch.tensor([degrees[k] - 2 for k in curved], device=points.device)
             scale = ridge[:, degree].sqrt() * aw[:, :, curved].norm(dim=1)  # (B, C)
             rows = torch.zeros(b, len(curved), m, dtype=aw.dtype, device=aw.device)
             rows[:, torch.arange(len(curved)), curved] = scale

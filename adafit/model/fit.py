@@ -56,8 +56,9 @@ def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True,
 
     The patch is rotated into its PCA frame with z the PCA normal; the network predicts weights
     and offsets of the ``scales[-1]`` nearest points (and, with ``adaptive_ridge``, the jet's ridge
-    penalties); a weighted ``jet_order``-jet is fitted to the moved points and its normal at the origin rotated back. With ``check`` an ill-conditioned
-    solve raises ``ValueError``. Without ``neighbour_normals`` (inference) that output is None.
+    penalties); a weighted ``jet_order``-jet is fitted to the moved points and its normal at the
+    origin rotated back. With ``check`` an ill-conditioned solve raises ``ValueError``. Without
+    ``neighbour_normals`` (inference) that output is None.
     ``refit`` > 0: that many robust re-fits on top of the predicted weights (:func:`fit_jet_robust`).
     """
     local, hf = height_field_patches(patches)
