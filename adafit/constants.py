@@ -48,3 +48,15 @@ TABLE_COLUMN_TITLES = {
     "stripes": "Stripes",
     "gradient": "Gradient",
 }
+
+#: ``smooth="auto"`` in :func:`adafit.normals.estimate_normals`: the normals are filtered
+#: (:func:`adafit.geometry.normal_filter.filter_normals`, this many neighbours and this angular scale in
+#: radians) where the cloud's noise figure at SMOOTH_NOISE_K neighbours (``estimate_noise(points,
+#: k=256).relative``) exceeds SMOOTH_NOISE_GATE. All read off the train split: the gate lies between the
+#: highest figure of its clean and low-noise clouds (0.184) and the lowest at medium noise (0.257)
+#: (docs/studies/smooth_gate.md); the filter is the cheaper of the near-best settings on 4 train shapes'
+#: medium and high noise (docs/studies/normal_filter_train.md, normal_filter_train_noisy.md).
+SMOOTH_K = 256
+SMOOTH_SIGMA = 1.2
+SMOOTH_NOISE_K = 256
+SMOOTH_NOISE_GATE = 0.22

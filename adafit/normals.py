@@ -9,6 +9,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from adafit.baselines import cgal_available, cgal_normals, jet_patch_normals, open3d_normals, pca_patch_normals
+from adafit.constants import SMOOTH_K, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
 from adafit.geometry.patches import extract_patches
 from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
 
@@ -66,6 +67,7 @@ def estimate_normals(
     device: str = "auto",
     progress: Progress | None = None,
     refit: int = 0,
+    smooth: str | None = None,
 ) -> np.ndarray:
     """Unoriented unit normals of a point cloud.
 
@@ -82,6 +84,9 @@ def estimate_normals(
     device : torch device for AdaFit models (``auto``: CUDA when present)
     progress : called with the number of normals finished since the last call
     refit : robust re-weighted re-fits of the jet (``jet`` and AdaFit models; 0: plain least squares)
+    smooth : ``None`` (the estimator's own normals), ``"auto"``: on a noisy cloud (:func:`smoothing_applies`)
+        each normal is re-estimated from the estimator's normals of its ``SMOOTH_K`` nearest points
+        (:func:`adafit.geometry.normal_filter.filter_normals`), or ``"always"``: so on every cloud
 
     Returns
     -------
@@ -89,6 +94,13 @@ def estimate_normals(
     """
     if not isinstance(method, str):
         raise ValueError(f"estimate_normals: expected a method name, got {type(method).__name__}")
+    if smooth not in SMOOTH_CHOICES:
+        raise ValueError(f"estimate_normals: expected smooth in {SMOOTH_CHOICES}, got {smooth!r}")
+    if smooth is not None:
+        pts = as_points(points, min_points=16)
+        if smooth == "always" or smoothing_applies(pts):
+            return _smoothed(pts, method, query=query, progress=progress,
+                             k=k, order=order, batch_size=batch_size, device=device, refit=refit)
     if not isinstance(refit, (int, np.integer)) or refit < 0:
         raise ValueError(f"estimate_normals: expected refit >= 0, got {refit!r}")
     if method not in CLASSICAL:
@@ -122,6 +134,48 @@ def estimate_normals(
             progress(len(idx))
     _check_result(out, method)
     return out
+
+
+SMOOTH_CHOICES = (None, "auto", "always")
+
+
+def smoothing_applies(points, *, tree: cKDTree | None = None) -> bool:
+    """Whether ``smooth="auto"`` filters the normals of an (n, 3) cloud: its noise figure at ``SMOOTH_NOISE_K``
+    neighbours is above :data:`adafit.constants.SMOOTH_NOISE_GATE` (clouds of fewer points are never filtered)."""
+    from adafit.geometry.noise import estimate_noise
+
+    pts = as_points(points, min_points=1)
+    if len(pts) < SMOOTH_NOISE_K:
+        return False
+    return estimate_noise(pts, k=SMOOTH_NOISE_K, tree=tree).relative > SMOOTH_NOISE_GATE
+
+
+def _smoothed(pts: np.ndarray, method: str, *, query, progress, **options) -> np.ndarray:
+    """``estimate_normals(..., smooth="always")``: the method's normals at the query points' ``SMOOTH_K``
+    nearest points, then filtered at the query points. The filter reads only those neighbours, so it runs on
+    the sub-cloud they form, whose neighbourhoods of the query points are the same as the whole cloud's."""
+    from adafit.geometry.knn import knn_points
+    from adafit.geometry.normal_filter import filter_normals
+
+    check_no_duplicates(pts)
+    k = min(SMOOTH_K, len(pts))
+    tree = cKDTree(pts)
+    if query is None:
+        first = estimate_normals(pts, method, progress=progress, **options)
+        return _checked(filter_normals(pts, first, k=k, sigma_angle=SMOOTH_SIGMA, mode="average", tree=tree), method)
+    idx = as_indices(query, len(pts))
+    needed = np.unique(knn_points(pts, pts[idx], k, tree=tree).idx)
+    first = estimate_normals(pts, method, query=needed, **options)
+    out = filter_normals(pts[needed], first, k=k, sigma_angle=SMOOTH_SIGMA, mode="average",
+                         query=np.searchsorted(needed, idx))
+    if progress is not None:
+        progress(len(idx))
+    return _checked(out, method)
+
+
+def _checked(normals: np.ndarray, method: str) -> np.ndarray:
+    _check_result(normals, f"{method} (smoothed)")
+    return normals
 
 
 def _over_patches(pts, idx, k, tree, batch_size, progress, *, method: str, order: int, refit: int = 0) -> np.ndarray:

@@ -22,7 +22,7 @@ from adafit.data.root import PROJECT_ROOT
 from adafit.model.checkpoint import read_checkpoint
 from adafit.model.config import AdaFitConfig
 from adafit.model.registry import resolve_checkpoint
-from evaluation.normals import evaluate, machine_line
+from evaluation.normals import evaluate, machine_line, split_smooth
 
 
 def _selection(epoch: dict) -> float:
@@ -35,6 +35,9 @@ def _selection(epoch: dict) -> float:
 
 def model_card(model: str) -> str:
     """One line on how a checkpoint was trained (from its own metadata)."""
+    base, smooth = split_smooth(model)
+    if smooth:
+        return f"`{model}`: `{base}` with its normals filtered on noisy clouds (`smooth=\"auto\"`, adafit.normals)"
     path = resolve_checkpoint(model)
     ck = read_checkpoint(path)
     m, t = ck["config"]["model"], ck["config"]["train"]
@@ -115,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.baselines.is_file():
         raise ValueError(f"{args.baselines}: expected the baseline result, run `python -m evaluation.baselines` first")
     chosen = json.loads(args.baselines.read_text())["chosen_k"]
-    classical = [("pca", chosen["pca"]), ("jet", chosen["jet"]), ("pca", "auto"), ("jet", "auto")]
+    classical = [("pca", chosen["pca"]), ("jet", chosen["jet"]), ("pca", "auto"), ("jet", "auto"), ("pca+smooth", "auto")]
     if cgal_available():
         classical += [("cgal-jet", chosen["jet"])]
     cards = [model_card(m) for m in args.models]

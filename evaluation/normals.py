@@ -28,11 +28,30 @@ from evaluation.report import NormalTable, plot_error_map
 log = logging.getLogger(__name__)
 
 
+#: A method name ending in this is the method with ``estimate_normals(..., smooth="auto")``: ``pca+smooth``.
+SMOOTH_SUFFIX = "+smooth"
+
+
+def split_smooth(method: str) -> tuple[str, str | None]:
+    """``"pca+smooth"`` -> ``("pca", "auto")``; a name without :data:`SMOOTH_SUFFIX` -> ``(name, None)``."""
+    if method.endswith(SMOOTH_SUFFIX):
+        return method[: -len(SMOOTH_SUFFIX)], "auto"
+    return method, None
+
+
 def method_label(method: str, k: int | None) -> str:
-    return method if k is None else f"{method} (k={k})"
+    base, smooth = split_smooth(method)
+    label = base if k is None else f"{base} (k={k})"
+    return label + (", smoothed" if smooth else "")
 
 
 def _method_key(method: str, k: int | None) -> str:
+    base, smooth = split_smooth(method)
+    if smooth:
+        from adafit.constants import SMOOTH_K, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
+
+        # the settings are named: a changed constant must not reuse normals filtered with the old one
+        return f"{_method_key(base, k)}-smooth{SMOOTH_K}-{SMOOTH_SIGMA:g}-{SMOOTH_NOISE_K}-{SMOOTH_NOISE_GATE:g}"
     if method in CLASSICAL:
         from adafit.normals import DEFAULT_K
 
@@ -42,13 +61,17 @@ def _method_key(method: str, k: int | None) -> str:
     return f"{resolve_checkpoint(method).stem}-{checkpoint_digest(method)[:10]}"
 
 
-def cached_normals(bench: Benchmark, s: Shape, method: str, k: int | None, *, progress=None) -> np.ndarray:
-    """Normals at the test indices of one benchmark cloud ``s`` (from ``bench.load``), computed once and cached."""
+def cached_normals(bench: Benchmark, s: Shape, method: str, k: int | None, *, progress=None,
+                   everywhere: bool = False) -> np.ndarray:
+    """Normals at the test indices of one benchmark cloud ``s`` (from ``bench.load``), or at all its points
+    with ``everywhere``, computed once and cached."""
     shape, variant = s.meta["shape"], s.meta["variant"]
-    path = cache_root() / "normals" / bench.config.digest() / _method_key(method, k) / shape / f"{variant}.npy"
+    kind = "normals_all" if everywhere else "normals"
+    path = cache_root() / kind / bench.config.digest() / _method_key(method, k) / shape / f"{variant}.npy"
     if path.is_file():
         return np.load(path)
-    n = estimate_normals(s.points, method, k=k, query=s.test_idx, progress=progress)
+    base, smooth = split_smooth(method)
+    n = estimate_normals(s.points, base, k=k, query=None if everywhere else s.test_idx, progress=progress, smooth=smooth)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.save(fh, n.astype(np.float32))
     return n
@@ -104,10 +127,10 @@ def machine_line() -> str:
 def parse_methods(methods: list[str], ks: list[int] | None) -> list[tuple[str, int | None]]:
     out = []
     for m in methods:
-        if m in CLASSICAL:
+        if split_smooth(m)[0] in CLASSICAL:
             from adafit.normals import DEFAULT_K
 
-            out += [(m, k) for k in (ks or [DEFAULT_K[m]])]
+            out += [(m, k) for k in (ks or [DEFAULT_K[split_smooth(m)[0]]])]
         else:
             out.append((m, None))
     return out

@@ -80,3 +80,17 @@ def test_estimate_cli_auto_k(tmp_path):
     assert estimate_main([str(tmp_path / "s.ply"), "--method", "pca", "--k", "auto", "--quiet"]) == 0
     _p, n = read_cloud(tmp_path / "s_normals.ply")
     assert np.abs((n * nrm).sum(1)).min() > 0.99
+
+
+def test_estimate_cli_smooth_choices(tmp_path):
+    pts, nrm = fibonacci_sphere(3000)
+    noisy = pts + np.random.default_rng(0).normal(scale=0.03, size=pts.shape)
+    write_cloud(tmp_path / "s.ply", noisy)
+    errors = {}
+    for choice in ("off", "always"):
+        out = tmp_path / f"{choice}.ply"
+        assert estimate_main([str(tmp_path / "s.ply"), "--method", "pca", "--k", "16", "--smooth", choice,
+                              "--out", str(out), "--quiet"]) == 0
+        n = read_cloud(out)[1]
+        errors[choice] = np.sqrt(np.mean(np.arccos(np.clip(np.abs((n * nrm).sum(1)), 0, 1)) ** 2))
+    assert errors["always"] < 0.7 * errors["off"]

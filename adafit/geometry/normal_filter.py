@@ -1,0 +1,96 @@
+"""Feature-preserving smoothing of estimated normals over a wider neighbourhood than they were fitted on."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from adafit.constants import SMOOTH_K, SMOOTH_SIGMA
+from adafit.geometry.knn import knn_points
+from adafit.geometry.validate import as_indices, as_normals, as_points
+
+#: ``"average"``: the weighted mean of the sign-aligned neighbour normals (a bilateral normal filter);
+#: ``"pca"``: the least-variance axis of the neighbour positions, weighted the same way (a plane fit over
+#: the wider support that leaves out the points of other surfaces).
+FILTER_MODES = ("average", "pca")
+
+
+def filter_weights(normals: np.ndarray, centres: np.ndarray, idx: np.ndarray, dists: np.ndarray,
+                   sigma_angle: float) -> np.ndarray:
+    """Bilateral weights of each centre's neighbours: a spatial Gaussian (scale: the distance to the farthest
+    neighbour) times a range Gaussian in the unoriented angle between the neighbour's normal and the centre's.
+
+    Parameters
+    ----------
+    normals : (n, 3) float unit normals of the cloud
+    centres : (m,) int indices of the points being filtered
+    idx : (m, k) int neighbours of each centre; dists : (m, k) float their distances
+
+    Returns
+    -------
+    weights : (m, k) float64, positive, the centre's own weight (distance 0, angle 0) being 1
+    """
+    radius = np.maximum(dists[:, -1:], np.finfo(float).tiny)
+    cos = np.abs(np.einsum("mkd,md->mk", normals[idx], normals[centres]))
+    angle = np.arccos(np.clip(cos, 0.0, 1.0))
+    return np.exp(-((dists / radius) ** 2) - (angle / sigma_angle) ** 2)
+
+
+def filter_normals(points, normals, *, k: int = SMOOTH_K, sigma_angle: float = SMOOTH_SIGMA, mode: str = "average", query=None,
+                   tree: cKDTree | None = None, batch_size: int = 4096) -> np.ndarray:
+    """Normals re-estimated from the ``k`` nearest points, each weighted by how near it lies and how close
+    its given normal is to the point's own (:func:`filter_weights`).
+
+    The given normals (any estimator's) decide which neighbours belong to the point's surface; the wider
+    support then averages their noise out, while neighbours across a sharp edge, whose normals differ by
+    more than ``sigma_angle``, are left out.
+
+    Parameters
+    ----------
+    points : (n, 3) float, finite
+    normals : (n, 3) float unit normals of ``points`` (sign ignored)
+    k : neighbours per point, 2 <= k <= n
+    sigma_angle : range-kernel scale in radians, > 0
+    mode : one of :data:`FILTER_MODES`
+    query : (m,) int indices of the points to filter; all points when None
+    tree : a KD-tree already built on ``points``
+
+    Returns
+    -------
+    (m, 3) float64 unit normals, each sign-aligned with its input normal
+    """
+    pts = as_points(points, name="filter_normals: points", min_points=2)
+    nrm = as_normals(normals, len(pts), name="filter_normals: normals")
+    if not isinstance(k, (int, np.integer)) or not 2 <= k <= len(pts):
+        raise ValueError(f"filter_normals: expected an integer k with 2 <= k <= {len(pts)}, got {k!r}")
+    if not (isinstance(sigma_angle, (int, float)) and np.isfinite(sigma_angle) and sigma_angle > 0):
+        raise ValueError(f"filter_normals: expected sigma_angle > 0 (radians), got {sigma_angle!r}")
+    if mode not in FILTER_MODES:
+        raise ValueError(f"filter_normals: expected mode in {FILTER_MODES}, got {mode!r}")
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    centres_all = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
+    tree = cKDTree(pts) if tree is None else tree
+    out = np.empty((len(centres_all), 3))
+    for start in range(0, len(centres_all), batch_size):
+        centres = centres_all[start:start + batch_size]
+        nn = knn_points(pts, pts[centres], int(k), tree=tree)
+        w = filter_weights(nrm, centres, nn.idx, nn.dists, float(sigma_angle))
+        own = nrm[centres]
+        if mode == "average":
+            nb = nrm[nn.idx]
+            signs = np.sign(np.einsum("mkd,md->mk", nb, own))
+            signs[signs == 0] = 1.0
+            new = np.einsum("mk,mkd->md", w * signs, nb)
+        else:
+            local = pts[nn.idx]
+            mean = np.einsum("mk,mkd->md", w, local) / w.sum(axis=1, keepdims=True)
+            centred = local - mean[:, None, :]
+            cov = np.einsum("mk,mki,mkj->mij", w, centred, centred)
+            new = np.linalg.eigh(cov)[1][:, :, 0]
+        # "average": the centre votes for itself with weight 1 and every vote is sign-aligned with it, so the
+        # sum is never zero; "pca": eigenvectors are unit vectors already.
+        new /= np.linalg.norm(new, axis=1, keepdims=True)
+        flip = np.einsum("md,md->m", new, own) < 0
+        new[flip] *= -1
+        out[start:start + len(centres)] = new
+    return out
