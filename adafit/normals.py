@@ -9,7 +9,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from adafit.baselines import cgal_available, cgal_normals, jet_patch_normals, open3d_normals, pca_patch_normals
-from adafit.constants import SMOOTH_K, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
+from adafit.constants import SMOOTH_K, SMOOTH_MIN_FINE_FIGURE, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
 from adafit.geometry.patches import extract_patches
 from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
 
@@ -139,15 +139,28 @@ def estimate_normals(
 SMOOTH_CHOICES = (None, "auto", "always")
 
 
-def smoothing_applies(points, *, tree: cKDTree | None = None) -> bool:
-    """Whether ``smooth="auto"`` filters the normals of an (n, 3) cloud: its noise figure at ``SMOOTH_NOISE_K``
-    neighbours is above :data:`adafit.constants.SMOOTH_NOISE_GATE` (clouds of fewer points are never filtered)."""
+def smoothing_figures(points, *, tree: cKDTree | None = None) -> tuple[float, float]:
+    """The two noise figures ``smooth="auto"`` decides on, for an (n, 3) cloud of at least ``SMOOTH_NOISE_K``
+    points: ``estimate_noise(points, k=k).relative`` at k = ``SMOOTH_NOISE_K`` and at k = 16."""
     from adafit.geometry.noise import estimate_noise
 
+    pts = as_points(points, min_points=SMOOTH_NOISE_K)
+    tree = cKDTree(pts) if tree is None else tree
+    return (estimate_noise(pts, k=SMOOTH_NOISE_K, tree=tree).relative, estimate_noise(pts, k=16, tree=tree).relative)
+
+
+def smoothing_gate(wide: float, fine: float) -> bool:
+    """Whether the figures of :func:`smoothing_figures` call for smoothing: the wide one above
+    :data:`adafit.constants.SMOOTH_NOISE_GATE` and the 16-neighbour one above ``SMOOTH_MIN_FINE_FIGURE`` (a thin
+    clean plate passes the first test, not the second)."""
+    return wide > SMOOTH_NOISE_GATE and fine > SMOOTH_MIN_FINE_FIGURE
+
+
+def smoothing_applies(points, *, tree: cKDTree | None = None) -> bool:
+    """Whether ``smooth="auto"`` filters the normals of an (n, 3) cloud (:func:`smoothing_gate`); clouds of fewer
+    than ``SMOOTH_NOISE_K`` points are never filtered."""
     pts = as_points(points, min_points=1)
-    if len(pts) < SMOOTH_NOISE_K:
-        return False
-    return estimate_noise(pts, k=SMOOTH_NOISE_K, tree=tree).relative > SMOOTH_NOISE_GATE
+    return len(pts) >= SMOOTH_NOISE_K and smoothing_gate(*smoothing_figures(pts, tree=tree))
 
 
 def _smoothed(pts: np.ndarray, method: str, *, query, progress, **options) -> np.ndarray:

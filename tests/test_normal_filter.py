@@ -124,3 +124,18 @@ def test_smooth_rejects_an_unknown_choice():
     pts, _ = noisy_sphere(500)
     with pytest.raises(ValueError, match="smooth"):
         estimate_normals(pts, "pca", k=16, smooth="on")
+
+
+def test_smooth_auto_leaves_a_thin_clean_plate_alone():
+    from adafit.geometry.noise import estimate_noise
+    from adafit.normals import smoothing_applies
+
+    rng = np.random.default_rng(0)
+    n = 20000
+    faces = [np.c_[rng.random((n, 2)), np.full(n, z)] for z in (0.0, 0.03)]  # a plate 0.03 thick, 4x the spacing
+    plate = np.r_[faces[0], faces[1]]
+    # its 256-neighbourhoods span both faces and look as thick as a noisy surface's
+    assert estimate_noise(plate, k=256).relative > 0.22
+    assert not smoothing_applies(plate)
+    noisy = plate + rng.normal(scale=0.01, size=plate.shape)
+    assert smoothing_applies(noisy)
