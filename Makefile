@@ -31,8 +31,9 @@ results-baselines: setup        # results/baselines.{md,json}: the classical met
 	$(PY) -m evaluation.baselines
 
 results-normals: setup          # results/adafit.{md,json}: AdaFit against the classical bar, test and val
-	$(PY) -m evaluation.adafit_table --splits test val --models adafit-lite \
-		runs/adafit-lite-density300-no-offsets/last.pt runs/adafit-lite-density300-no-csa/last.pt adafit-lite-v2 adafit-lite-v1
+	$(PY) -m evaluation.adafit_table --splits test val --oracle-ks 16 32 64 128 256 512 1024 2048 \
+		--models adafit-lite adafit-lite+smooth runs/adafit-lite-density300-no-offsets/last.pt \
+		runs/adafit-lite-density300-no-csa/last.pt adafit-lite-v2 adafit-lite-v1
 
 results-orientation: setup      # results/orientation.md, results/orientation_med.md
 	$(PY) -m evaluation.orientation
