@@ -165,8 +165,9 @@ def smoothing_applies(points, *, tree: cKDTree | None = None) -> bool:
 
 def _smoothed(pts: np.ndarray, method: str, *, query, progress, **options) -> np.ndarray:
     """The smoothed path of :func:`estimate_normals` (``smooth="always"``, or ``"auto"`` once the gate passes):
-    the method's normals at the query points' ``SMOOTH_K`` nearest points, then filtered at the query points. The filter reads only those neighbours, so it runs on
-    the sub-cloud they form, whose neighbourhoods of the query points are the same as the whole cloud's."""
+    the method's normals at the query points' ``SMOOTH_K`` nearest points, then filtered at the query points.
+    The filter reads only those neighbours, so it runs on the sub-cloud they form, whose neighbourhoods of the
+    query points are the same as the whole cloud's."""
     from adafit.geometry.knn import knn_points
     from adafit.geometry.normal_filter import filter_normals
 
