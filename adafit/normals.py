@@ -30,7 +30,8 @@ CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 #: variant, clean 0.000-0.074, low noise 0.19-0.29, medium and high 0.296-0.312).
 AUTO_K_RULE = {"pca": ((0.1, 16), (0.29, 64), (float("inf"), 512)),
                "jet": ((0.1, 64), (0.29, 256), (float("inf"), 512))}
-_AUTO_RULE_OF = {"pca": "pca", "open3d": "pca", "cgal-pca": "pca", "cgal-vcm": "pca", "jet": "jet", "cgal-jet": "jet"}
+#: Which rule of :data:`AUTO_K_RULE` each classical method resolves ``k="auto"`` by.
+AUTO_RULE_OF = {"pca": "pca", "open3d": "pca", "cgal-pca": "pca", "cgal-vcm": "pca", "jet": "jet", "cgal-jet": "jet"}
 
 
 def auto_k(points, method: str = "pca", *, tree: cKDTree | None = None) -> int:
@@ -38,11 +39,11 @@ def auto_k(points, method: str = "pca", *, tree: cKDTree | None = None) -> int:
     at most n; ``tree``: a KD-tree already built on ``points``."""
     from adafit.geometry.noise import estimate_noise
 
-    if method not in _AUTO_RULE_OF:
+    if method not in AUTO_RULE_OF:
         raise ValueError(f"auto_k: expected a classical method {CLASSICAL}, got {method!r}")
     pts = as_points(points, min_points=16)
     figure = estimate_noise(pts, tree=tree).relative
-    k = next(k for bound, k in AUTO_K_RULE[_AUTO_RULE_OF[method]] if figure <= bound)
+    k = next(k for bound, k in AUTO_K_RULE[AUTO_RULE_OF[method]] if figure <= bound)
     return int(min(k, len(pts)))
 
 Progress = Callable[[int], None]

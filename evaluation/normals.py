@@ -54,9 +54,15 @@ def _method_key(method: str, k: int | None) -> str:
         return (f"{_method_key(base, k)}-smooth{SMOOTH_K}-{SMOOTH_SIGMA:g}-{SMOOTH_NOISE_K}-{SMOOTH_NOISE_GATE:g}"
                 f"-{SMOOTH_MIN_FINE_FIGURE:g}")
     if method in CLASSICAL:
-        from adafit.normals import DEFAULT_K
+        import hashlib
 
-        return f"{method}-k{DEFAULT_K[method] if k is None else k}"  # the default k is named: it has changed
+        from adafit.normals import AUTO_K_RULE, AUTO_RULE_OF, DEFAULT_K
+
+        k = DEFAULT_K[method] if k is None else k  # the default k is named: it has changed
+        if k == "auto":  # so is the rule it resolves by, which may change too
+            rule = AUTO_K_RULE[AUTO_RULE_OF[method]]
+            return f"{method}-kauto-{hashlib.sha1(repr(rule).encode()).hexdigest()[:8]}"
+        return f"{method}-k{k}"
     from adafit.model.registry import checkpoint_digest, resolve_checkpoint
 
     return f"{resolve_checkpoint(method).stem}-{checkpoint_digest(method)[:10]}"

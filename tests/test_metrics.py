@@ -85,3 +85,17 @@ def test_column_lists_do_not_confuse_no_columns_with_the_none_column():
 
     assert _columns([], 6) == "0 of 6 columns"
     assert _columns(["none", "high"], 6) == "2 of 6 columns (none, high)"
+
+
+def test_cache_key_of_auto_k_follows_its_rule_and_the_smoothing_settings(monkeypatch):
+    import adafit.constants
+    import adafit.normals
+    from evaluation.normals import _method_key
+
+    before = {m: _method_key(m, "auto") for m in ("pca", "jet", "pca+smooth")}
+    assert before["pca"] != before["jet"] and before["pca+smooth"].startswith(before["pca"] + "-smooth")
+    assert _method_key("pca", 450) == "pca-k450"
+    monkeypatch.setitem(adafit.normals.AUTO_K_RULE, "pca", ((0.1, 16), (float("inf"), 1024)))
+    assert _method_key("pca", "auto") != before["pca"] and _method_key("jet", "auto") == before["jet"]
+    monkeypatch.setattr(adafit.constants, "SMOOTH_NOISE_GATE", 0.3)
+    assert _method_key("jet+smooth", "auto") != before["jet"] + "-smooth256-1.2-256-0.22-0.1"
