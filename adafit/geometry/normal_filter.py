@@ -30,9 +30,13 @@ def filter_weights(normals: np.ndarray, centres: np.ndarray, idx: np.ndarray, di
     -------
     weights : (m, k) float64, positive, the centre's own weight (distance 0, angle 0) being 1
     """
+    return _kernel(np.einsum("mkd,md->mk", normals[idx], normals[centres]), dists, sigma_angle)
+
+
+def _kernel(dots: np.ndarray, dists: np.ndarray, sigma_angle: float) -> np.ndarray:
+    """:func:`filter_weights` from the (m, k) dot products of neighbour and centre normals."""
     radius = np.maximum(dists[:, -1:], np.finfo(float).tiny)
-    cos = np.abs(np.einsum("mkd,md->mk", normals[idx], normals[centres]))
-    angle = np.arccos(np.clip(cos, 0.0, 1.0))
+    angle = np.arccos(np.clip(np.abs(dots), 0.0, 1.0))
     return np.exp(-((dists / radius) ** 2) - (angle / sigma_angle) ** 2)
 
 
@@ -74,13 +78,11 @@ def filter_normals(points, normals, *, k: int = SMOOTH_K, sigma_angle: float = S
     for start in range(0, len(centres_all), batch_size):
         centres = centres_all[start:start + batch_size]
         nn = knn_points(pts, pts[centres], int(k), tree=tree)
-        w = filter_weights(nrm, centres, nn.idx, nn.dists, float(sigma_angle))
-        own = nrm[centres]
+        own, nb = nrm[centres], nrm[nn.idx]
+        dots = np.einsum("mkd,md->mk", nb, own)
+        w = _kernel(dots, nn.dists, float(sigma_angle))  # = filter_weights(nrm, centres, nn.idx, nn.dists, sigma)
         if mode == "average":
-            nb = nrm[nn.idx]
-            signs = np.sign(np.einsum("mkd,md->mk", nb, own))
-            signs[signs == 0] = 1.0
-            new = np.einsum("mk,mkd->md", w * signs, nb)
+            new = np.einsum("mk,mkd->md", np.where(dots < 0, -w, w), nb)
         else:
             local = pts[nn.idx]
             mean = np.einsum("mk,mkd->md", w, local) / w.sum(axis=1, keepdims=True)
