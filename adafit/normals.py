@@ -172,25 +172,21 @@ def _smoothed(pts: np.ndarray, method: str, *, query, progress, **options) -> np
     from adafit.geometry.knn import knn_points
     from adafit.geometry.normal_filter import filter_normals
 
-    check_no_duplicates(pts)
     k = min(SMOOTH_K, len(pts))
     tree = cKDTree(pts)
     if query is None:
-        first = estimate_normals(pts, method, progress=progress, **options)
-        return _checked(filter_normals(pts, first, k=k, sigma_angle=SMOOTH_SIGMA, mode="average", tree=tree), method)
-    idx = as_indices(query, len(pts))
-    needed = np.unique(knn_points(pts, pts[idx], k, tree=tree).idx)
-    first = estimate_normals(pts, method, query=needed, **options)
-    out = filter_normals(pts[needed], first, k=k, sigma_angle=SMOOTH_SIGMA, mode="average",
-                         query=np.searchsorted(needed, idx))
-    if progress is not None:
-        progress(len(idx))
-    return _checked(out, method)
-
-
-def _checked(normals: np.ndarray, method: str) -> np.ndarray:
-    _check_result(normals, f"{method} (smoothed)")
-    return normals
+        first = estimate_normals(pts, method, progress=progress, **options)  # validates the cloud
+        out = filter_normals(pts, first, k=k, sigma_angle=SMOOTH_SIGMA, mode="average", tree=tree)
+    else:
+        idx = as_indices(query, len(pts))
+        needed = np.unique(knn_points(pts, pts[idx], k, tree=tree).idx)
+        first = estimate_normals(pts, method, query=needed, **options)  # validates the cloud
+        out = filter_normals(pts[needed], first, k=k, sigma_angle=SMOOTH_SIGMA, mode="average",
+                             query=np.searchsorted(needed, idx))
+        if progress is not None:
+            progress(len(idx))
+    _check_result(out, f"{method} (smoothed)")
+    return out
 
 
 def _over_patches(pts, idx, k, tree, batch_size, progress, *, method: str, order: int, refit: int = 0) -> np.ndarray:

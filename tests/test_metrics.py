@@ -97,5 +97,6 @@ def test_cache_key_of_auto_k_follows_its_rule_and_the_smoothing_settings(monkeyp
     assert _method_key("pca", 450) == "pca-k450"
     monkeypatch.setitem(adafit.normals.AUTO_K_RULE, "pca", ((0.1, 16), (float("inf"), 1024)))
     assert _method_key("pca", "auto") != before["pca"] and _method_key("jet", "auto") == before["jet"]
+    jet_smoothed = _method_key("jet+smooth", "auto")
     monkeypatch.setattr(adafit.constants, "SMOOTH_NOISE_GATE", 0.3)
-    assert _method_key("jet+smooth", "auto") != before["jet"] + "-smooth256-1.2-256-0.22-0.1"
+    assert _method_key("jet+smooth", "auto") != jet_smoothed

@@ -124,6 +124,10 @@ def test_smooth_rejects_an_unknown_choice():
     pts, _ = noisy_sphere(500)
     with pytest.raises(ValueError, match="smooth"):
         estimate_normals(pts, "pca", k=16, smooth="on")
+    doubled = np.r_[pts, pts[:5]]
+    for query in (None, [0, 3]):  # the smoothed path keeps the plain path's duplicate check
+        with pytest.raises(ValueError, match="clean_cloud"):
+            estimate_normals(doubled, "pca", k=16, smooth="always", query=query)
 
 
 def test_smooth_auto_leaves_a_thin_clean_plate_alone():

@@ -15,26 +15,20 @@ from adafit.geometry.validate import as_indices, as_normals, as_points
 FILTER_MODES = ("average", "pca")
 
 
-def filter_weights(normals: np.ndarray, centres: np.ndarray, idx: np.ndarray, dists: np.ndarray,
-                   sigma_angle: float) -> np.ndarray:
+def filter_weights(dots: np.ndarray, dists: np.ndarray, sigma_angle: float) -> np.ndarray:
     """Bilateral weights of each centre's neighbours: a spatial Gaussian (scale: the distance to the farthest
     neighbour) times a range Gaussian in the unoriented angle between the neighbour's normal and the centre's.
 
     Parameters
     ----------
-    normals : (n, 3) float unit normals of the cloud
-    centres : (m,) int indices of the points being filtered
-    idx : (m, k) int neighbours of each centre; dists : (m, k) float their distances
+    dots : (m, k) float dot products of each centre's unit normal with those of its k neighbours
+    dists : (m, k) float distances of the neighbours, ascending
+    sigma_angle : range-kernel scale in radians
 
     Returns
     -------
     weights : (m, k) float64, positive, the centre's own weight (distance 0, angle 0) being 1
     """
-    return _kernel(np.einsum("mkd,md->mk", normals[idx], normals[centres]), dists, sigma_angle)
-
-
-def _kernel(dots: np.ndarray, dists: np.ndarray, sigma_angle: float) -> np.ndarray:
-    """:func:`filter_weights` from the (m, k) dot products of neighbour and centre normals."""
     radius = np.maximum(dists[:, -1:], np.finfo(float).tiny)
     angle = np.arccos(np.clip(np.abs(dots), 0.0, 1.0))
     return np.exp(-((dists / radius) ** 2) - (angle / sigma_angle) ** 2)
@@ -80,7 +74,7 @@ def filter_normals(points, normals, *, k: int = SMOOTH_K, sigma_angle: float = S
         nn = knn_points(pts, pts[centres], int(k), tree=tree)
         own, nb = nrm[centres], nrm[nn.idx]
         dots = np.einsum("mkd,md->mk", nb, own)
-        w = _kernel(dots, nn.dists, float(sigma_angle))  # = filter_weights(nrm, centres, nn.idx, nn.dists, sigma)
+        w = filter_weights(dots, nn.dists, float(sigma_angle))
         if mode == "average":
             new = np.einsum("mk,mkd->md", np.where(dots < 0, -w, w), nb)
         else:

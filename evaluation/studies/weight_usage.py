@@ -7,9 +7,9 @@ the 128 fitted points (16 / 32 / 64 of 128 when the weights are equal), and the 
 in units of the patch radius; for a model with ``adaptive_ridge``, the geometric mean of the predicted
 ridge penalties of the jet's quadratic and cubic terms (0 is the plain jet, 1 weighs a term's penalty
 like its own data, much above 1 drops the term). Then the RMS angle error (degrees, mean over shapes)
-as the model runs, and with every patch's Cascaded Scale Aggregation context (the pooled features of the larger scales)
-replaced by that of another patch of the same cloud: the difference is how much the fit relies on
-the large scales. Writes ``docs/studies/weight_usage.md``.
+as the model runs, and with every patch's Cascaded Scale Aggregation context (the pooled features of the
+larger scales) replaced by that of another patch of the same cloud: the difference is how much the fit
+relies on the large scales. Writes ``docs/studies/weight_usage.md``.
 """
 
 from __future__ import annotations
