@@ -9,7 +9,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from adafit.baselines import cgal_available, cgal_normals, jet_patch_normals, open3d_normals, pca_patch_normals
-from adafit.constants import SMOOTH_K, SMOOTH_MIN_FINE_FIGURE, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
+from adafit.constants import (
+    SMOOTH_K,
+    SMOOTH_MIN_FINE_FIGURE,
+    SMOOTH_NOISE_GATE,
+    SMOOTH_NOISE_K,
+    SMOOTH_SIGMA,
+)
 from adafit.geometry.patches import extract_patches
 from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
 
@@ -24,12 +30,17 @@ DEFAULT_K = {"pca": "auto", "jet": "auto", "open3d": "auto", "cgal-jet": 450, "c
 
 CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
-#: ``k="auto"``: k from the cloud's noise figure (``estimate_noise(points).relative``, 16-neighbourhood
-#: thickness over radius: near 0 on clean surfaces, about 0.3 once the noise exceeds the spacing), as
-#: (upper bound of the figure, k) steps; read off the train split (``docs/studies/auto_k.md``: best k per
-#: variant, clean 0.000-0.074, low noise 0.19-0.29, medium and high 0.296-0.312).
-AUTO_K_RULE = {"pca": ((0.1, 16), (0.29, 64), (float("inf"), 512)),
-               "jet": ((0.1, 64), (0.29, 256), (float("inf"), 512))}
+#: ``k="auto"``: k from the cloud's noise figures (``estimate_noise(points, k=m).relative``: the median thickness
+#: of m-neighbourhoods over their radius; near 0 on clean surfaces, about 0.3 once the noise fills them), as
+#: (m, upper bound of the figure at m, k) steps taken in order, the first whose figure is within its bound
+#: choosing k; figures are measured only as far as the steps go. Read off the train split: the 16-neighbour
+#: steps from ``docs/studies/auto_k.md`` (best k per variant: clean 0.000-0.074, low noise 0.19-0.29,
+#: medium and high 0.296-0.312); the 256-neighbour steps, which tell medium noise from high, from
+#: ``docs/studies/auto_k_wide.md`` (each bound the centre of the thresholds within 0.05° of the best two-step
+#: rule there; the jet's medium-noise clouds gain from 1,024 as well). On a smaller cloud the same noise fills
+#: less of a 256-neighbourhood, so those steps widen k only where the cloud is dense enough for it.
+AUTO_K_RULE = {"pca": ((16, 0.1, 16), (16, 0.29, 64), (256, 0.33, 512), (256, float("inf"), 1024)),
+               "jet": ((16, 0.1, 64), (16, 0.29, 256), (256, 0.36, 1024), (256, float("inf"), 2048))}
 #: Which rule of :data:`AUTO_K_RULE` each classical method resolves ``k="auto"`` by.
 AUTO_RULE_OF = {"pca": "pca", "open3d": "pca", "cgal-pca": "pca", "cgal-vcm": "pca", "jet": "jet", "cgal-jet": "jet"}
 
@@ -42,9 +53,16 @@ def auto_k(points, method: str = "pca", *, tree: cKDTree | None = None) -> int:
     if method not in AUTO_RULE_OF:
         raise ValueError(f"auto_k: expected a classical method {CLASSICAL}, got {method!r}")
     pts = as_points(points, min_points=16)
-    figure = estimate_noise(pts, tree=tree).relative
-    k = next(k for bound, k in AUTO_K_RULE[AUTO_RULE_OF[method]] if figure <= bound)
-    return int(min(k, len(pts)))
+    tree = cKDTree(pts) if tree is None else tree
+    figures: dict[int, float] = {}
+    for m, bound, k in AUTO_K_RULE[AUTO_RULE_OF[method]]:
+        m = min(m, len(pts))
+        if m not in figures:
+            figures[m] = estimate_noise(pts, k=m, tree=tree).relative
+        if figures[m] <= bound:
+            return int(min(k, len(pts)))
+    raise AssertionError("AUTO_K_RULE: every rule ends with an unbounded step")
+
 
 Progress = Callable[[int], None]
 
@@ -99,8 +117,10 @@ def estimate_normals(
         raise ValueError(f"estimate_normals: expected smooth in {SMOOTH_CHOICES}, got {smooth!r}")
     if smooth is not None:
         pts = as_points(points, min_points=16)
-        if smooth == "always" or smoothing_applies(pts):
-            return _smoothed(pts, method, query=query, progress=progress,
+        tree = cKDTree(pts)
+        figures = smoothing_figures(pts, tree=tree) if len(pts) >= SMOOTH_NOISE_K else None
+        if smooth == "always" or (figures is not None and smoothing_gate(*figures)):
+            return _smoothed(pts, method, query=query, progress=progress, tree=tree,
                              k=k, order=order, batch_size=batch_size, device=device, refit=refit)
     if not isinstance(refit, (int, np.integer)) or refit < 0:
         raise ValueError(f"estimate_normals: expected refit >= 0, got {refit!r}")
@@ -164,16 +184,15 @@ def smoothing_applies(points, *, tree: cKDTree | None = None) -> bool:
     return len(pts) >= SMOOTH_NOISE_K and smoothing_gate(*smoothing_figures(pts, tree=tree))
 
 
-def _smoothed(pts: np.ndarray, method: str, *, query, progress, **options) -> np.ndarray:
+def _smoothed(pts: np.ndarray, method: str, *, query, progress, tree: cKDTree, **options) -> np.ndarray:
     """The smoothed path of :func:`estimate_normals` (``smooth="always"``, or ``"auto"`` once the gate passes):
     the method's normals at the query points' ``SMOOTH_K`` nearest points, then filtered at the query points.
     The filter reads only those neighbours, so it runs on the sub-cloud they form, whose neighbourhoods of the
-    query points are the same as the whole cloud's."""
+    query points are the same as the whole cloud's. ``tree``: built on ``pts``."""
     from adafit.geometry.knn import knn_points
     from adafit.geometry.normal_filter import filter_normals
 
     k = min(SMOOTH_K, len(pts))
-    tree = cKDTree(pts)
     if query is None:
         first = estimate_normals(pts, method, progress=progress, **options)  # validates the cloud
         out = filter_normals(pts, first, k=k, sigma_angle=SMOOTH_SIGMA, mode="average", tree=tree)

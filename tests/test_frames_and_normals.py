@@ -198,6 +198,22 @@ def test_auto_k_small_when_clean_large_when_noisy_and_better_than_either_extreme
         estimate_normals(pts, "pca", k="many")
 
 
+def test_auto_k_widens_where_noise_fills_256_neighbourhoods_which_depends_on_density():
+    """The 256-neighbour step of k="auto": the same noise (10% of the radius) fills a 256-neighbourhood of a
+    dense sphere, where k grows to 1024 and beats 512, and not of a sparser one, which keeps 512."""
+    from adafit.normals import auto_k
+    from evaluation.metrics import angle_errors, rms
+
+    for n, want in ((100_000, 1024), (20_000, 512)):
+        pts, nrm = fibonacci_sphere(n, rng=np.random.default_rng(0))
+        noisy = pts + np.random.default_rng(1).uniform(-0.1, 0.1, size=pts.shape)
+        assert auto_k(noisy, "pca") == want
+        if want == 1024:
+            q = np.arange(0, n, 100)
+            err = {k: rms(angle_errors(estimate_normals(noisy, "pca", k=k, query=q), nrm[q])) for k in ("auto", 512)}
+            assert err["auto"] < err[512] - 0.5
+
+
 def test_open3d_and_trimesh_clouds_are_accepted():
     """estimate_normals and clean_cloud take Open3D and trimesh clouds as they come, with the array's result."""
     import open3d as o3d

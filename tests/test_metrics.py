@@ -95,8 +95,26 @@ def test_cache_key_of_auto_k_follows_its_rule_and_the_smoothing_settings(monkeyp
     before = {m: _method_key(m, "auto") for m in ("pca", "jet", "pca+smooth")}
     assert before["pca"] != before["jet"] and before["pca+smooth"].startswith(before["pca"] + "-smooth")
     assert _method_key("pca", 450) == "pca-k450"
-    monkeypatch.setitem(adafit.normals.AUTO_K_RULE, "pca", ((0.1, 16), (float("inf"), 1024)))
+    monkeypatch.setitem(adafit.normals.AUTO_K_RULE, "pca", ((16, 0.1, 16), (16, float("inf"), 1024)))
     assert _method_key("pca", "auto") != before["pca"] and _method_key("jet", "auto") == before["jet"]
     jet_smoothed = _method_key("jet+smooth", "auto")
     monkeypatch.setattr(adafit.constants, "SMOOTH_NOISE_GATE", 0.3)
     assert _method_key("jet+smooth", "auto") != jet_smoothed
+
+
+def test_two_step_threshold_against_a_brute_force_over_every_split():
+    """threshold_row's best threshold and mean equal those of trying every way to split the sorted clouds."""
+    from evaluation.studies.two_step import threshold_row
+
+    rng = np.random.default_rng(0)
+    rows = [{"relative": float(f), "m": {"a": float(ea), "b": float(eb)}}
+            for f, ea, eb in zip(rng.random(9), rng.random(9) * 10, rng.random(9) * 10)]
+    figs = sorted(r["relative"] for r in rows)
+    # split i: the i clouds of lowest figure take "a", the rest "b"
+    means = [np.mean([r["m"]["a" if r["relative"] in figs[:i] else "b"] for r in rows]) for i in range(10)]
+    i = int(np.argmin(means))
+    cells = threshold_row(rows, "m", "a", "b")
+    assert cells[:2] == ["a", "b"] and float(cells[3]) == pytest.approx(means[i], abs=0.006)
+    t = float(cells[2])
+    assert sum(f <= t for f in figs) == i
+    assert float(cells[5]) == pytest.approx(means[9], abs=0.006)

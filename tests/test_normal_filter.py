@@ -27,15 +27,18 @@ def crease(n=3000, noise=0.003, seed=0):
     return np.r_[a, b] + rng.normal(scale=noise, size=(2 * n, 3)), truth
 
 
-def naive_filter(points, normals, i, k, sigma, mode):
-    d = np.linalg.norm(points - points[i], axis=1)
-    nb = np.argsort(d, kind="stable")[:k]
-    radius = d[nb].max()
+def naive_filter(points, normals, i, k, sigma, mode, sources=None):
+    """The filter of point i, written out; ``sources``: the indices its neighbours are drawn from."""
+    pool = np.arange(len(points)) if sources is None else np.asarray(sources)
+    d_all = np.linalg.norm(points[pool] - points[i], axis=1)
+    order = np.argsort(d_all, kind="stable")[:k]
+    nb, d = pool[order], d_all[order]
+    radius = d.max()
     angle = np.arccos(np.clip(np.abs(normals[nb] @ normals[i]), 0, 1))
-    w = np.exp(-(d[nb] / radius) ** 2 - (angle / sigma) ** 2)
+    w = np.exp(-(d / radius) ** 2 - (angle / sigma) ** 2)
     if mode == "average":
         s = np.where(normals[nb] @ normals[i] < 0, -1.0, 1.0)
-        v = (w * s) @ normals[nb]
+        v = (w * s) @ normals[nb] + (0.0 if i in nb else 1.0) * normals[i]
     else:
         mean = w @ points[nb] / w.sum()
         c = points[nb] - mean
@@ -54,6 +57,31 @@ def test_filter_matches_a_naive_loop(mode):
     want = np.array([naive_filter(pts, n0, i, 40, 0.3, mode) for i in query])
     np.testing.assert_allclose(got, want, atol=1e-9)
     assert np.all((got * n0[query]).sum(1) > 0)
+
+
+@pytest.mark.parametrize("mode", ["average", "pca"])
+def test_filter_over_sources_matches_a_naive_loop_and_widens_the_support(mode):
+    """Neighbours drawn from a random quarter of the cloud; queries inside and outside the sources."""
+    from adafit.geometry.normal_filter import random_sources
+
+    pts, truth = noisy_sphere(3000, noise=0.03)
+    n0 = estimate_normals(pts, "pca", k=16)
+    n0[::3] *= -1
+    src = random_sources(len(pts), 0.25, seed=4)
+    assert len(src) == 750 and np.all(np.diff(src) > 0)
+    query = np.arange(0, 3000, 97)
+    assert 0 < np.isin(query, src).sum() < len(query)
+    got = filter_normals(pts, n0, k=30, sigma_angle=0.5, mode=mode, query=query, sources=src, batch_size=5)
+    want = np.array([naive_filter(pts, n0, i, 30, 0.5, mode, sources=src) for i in query])
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    if mode == "average":  # 30 neighbours from a quarter span what 120 do: fewer votes over the same support
+        rms = {(s is None, k): np.sqrt(np.mean(angles_deg(filter_normals(pts, n0, k=k, sources=s), truth) ** 2))
+               for s, k in ((src, 30), (None, 30), (None, 120))}
+        assert rms[(True, 120)] < rms[(False, 30)] < rms[(True, 30)]
+    with pytest.raises(ValueError, match="the sources"):
+        filter_normals(pts, n0, k=751, sources=src)
+    with pytest.raises(ValueError, match="fraction"):
+        random_sources(10, 0.0)
 
 
 @pytest.mark.parametrize("mode", ["average", "pca"])
@@ -143,3 +171,4 @@ def test_smooth_auto_leaves_a_thin_clean_plate_alone():
     assert not smoothing_applies(plate)
     noisy = plate + rng.normal(scale=0.01, size=plate.shape)
     assert smoothing_applies(noisy)
+
