@@ -24,9 +24,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--k", type=k_argument, default=None, help="neighbourhood size of the classical methods, or auto")
     ap.add_argument("--device", default="auto")
     ap.add_argument("--batch-size", type=int, default=None, help="patches per batch (default: per method)")
-    ap.add_argument("--smooth", choices=("auto", "always", "off"), default="auto",
+    ap.add_argument("--smooth", choices=("auto", "always", "never"), default="auto",
                     help="filter the normals over 256 neighbours: auto (default) only on a cloud whose noise "
-                         "dominates such a neighbourhood, always, or off")
+                         "dominates such a neighbourhood, always, or never")
     ap.add_argument("--out", type=Path, default=None, help="output .ply/.pcd/.xyz (default: <input>_normals.ply)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     with tqdm(total=len(points), unit="pt", unit_scale=True, disable=args.quiet, desc=args.method) as bar:
         normals = estimate_normals(points, args.method, k=args.k, device=args.device,
                                    batch_size=args.batch_size, progress=bar.update,
-                                   smooth=None if args.smooth == "off" else args.smooth)
+                                   smooth=None if args.smooth == "never" else args.smooth)
     write_cloud(out, points, normals)
     if not args.quiet:
         print(f"wrote {len(points)} points with {args.method} normals to {out}")

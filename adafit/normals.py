@@ -23,8 +23,8 @@ log = logging.getLogger(__name__)
 
 #: Neighbourhood sizes used when ``k`` is not given. ``auto`` (k from the cloud's measured noise,
 #: :func:`auto_k`) for PCA, jet and Open3D's PCA: on the val split's shapes, never used to choose it,
-#: PCA averages 8.33° with it against 9.58° at the best single k (512) and the jet 8.57° (results/adafit.md,
-#: docs/experiments.md 2026-12-15). The CGAL estimators keep the fixed k chosen on the train split
+#: PCA averages 7.26° with it against 9.25° at the best single k (1,024) and the jet 6.75° (results/adafit.md,
+#: docs/experiments.md 2026-12-17, session 17). The CGAL estimators keep the fixed k chosen on the train split
 #: (results/baselines.md), where ``auto`` was not measured.
 DEFAULT_K = {"pca": "auto", "jet": "auto", "open3d": "auto", "cgal-jet": 450, "cgal-pca": 450, "cgal-vcm": 112}
 

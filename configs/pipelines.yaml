@@ -9,6 +9,7 @@ clean:
 normals:
   method: adafit-lite-v1  # the model the pipeline reports were made with; adafit-lite is worse at noise here (docs/studies/reconstruction_lite_2026-12-16.md)
   k: 128
+  smooth: never           # never / auto / always; auto raised the train med-noise RMSE by 3% (docs/studies/pipeline_smooth_auto_2026-12-17.md)
 denoise:
   mode: auto              # always / never / auto (denoise when thickness / diagonal > auto_threshold)
   auto_threshold: 0.00225

@@ -23,7 +23,7 @@ from adafit.data.root import PROJECT_ROOT, cache_root
 from adafit.data.shape import Shape
 from adafit.normals import CLASSICAL, estimate_normals
 from evaluation.metrics import angle_errors, rms
-from evaluation.report import NormalTable, plot_error_map
+from evaluation.report import NormalTable, command_line, plot_error_map
 
 log = logging.getLogger(__name__)
 
@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
                      error_map_dir=(args.out / "error_maps") if args.error_maps else None, labels=args.labels)
     bar.close()
     name = args.name or "_".join(m for m, _ in methods) + f"_{args.split}" + ("" if args.labels == "sample" else f"_{args.labels}")
-    pre = (f"Command: `python -m evaluation.normals {' '.join(argv if argv is not None else sys.argv[1:])}`  \n"
+    pre = (f"Command: `{command_line('python -m evaluation.normals', argv)}`  \n"
            f"Machine: {machine_line()}  \nBenchmark: {bench.config.digest()}, split {args.split}, "
            f"{len(shapes)} shapes; RMS unoriented angle error (°) over 5,000 test points per shape, averaged over shapes"
            + ("" if args.labels == "sample" else ", against the nearest clean sample's normal on noisy clouds") + ". "

@@ -36,6 +36,7 @@ from adafit.geometry.orientation import (
 from adafit.normals import estimate_normals
 from evaluation.normals import machine_line
 from evaluation.reconstruction import markdown_table
+from evaluation.report import command_line
 
 #: label -> orient_normals keyword arguments (voxel factors x spacing, their vote weights)
 SETTINGS = {
@@ -109,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         summary.append(f"- {lb}: >= 99% on {sum(v >= 0.99 for v in vals)} of {len(closed)} closed meshes, "
                        f"worst {100 * min(vals):.2f}% ({closed[int(np.argmin(vals))]}), mean {100 * np.mean(vals):.2f}%")
     md = ["# Orientation without GT, by voxel size of the exterior test", "",
-          f"Command: `python -m evaluation.orientation {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Command: `{command_line('python -m evaluation.orientation', argv)}`  ",
           f"Machine: {machine_line()}  ",
           f"One run, {minutes:.1f} min. Split: {args.split}, noise {args.noise}; normals {args.normals}"
           f"{'' if args.normals.startswith('adafit') else f' (k = {args.k})'}. The pipelines use the default "

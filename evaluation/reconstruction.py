@@ -26,6 +26,7 @@ from adafit.data.io import atomic_path, save_figure
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.surface_distance import points_distance
 from evaluation.normals import machine_line
+from evaluation.report import command_line
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
 from pipelines.denoise import denoise_with, surface_distance
@@ -224,7 +225,7 @@ def render_markdown(args, argv, cfg, results, denoising, validation, shapes, den
     first = args.sources[0]
     rows_all = args.sources + ["reference"]
     md = ["# Surface reconstruction and denoising against the truth", "",
-          f"Command: `python -m evaluation.reconstruction {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Command: `{command_line('python -m evaluation.reconstruction', argv)}`  ",
           f"Machine: {machine_line()}  ",
           f"All cells from the same run ({minutes:.0f} min; cached stages reused). Chain: configs/pipelines.yaml "
           f"(denoise {cfg.denoise.mode}, threshold {cfg.denoise.auto_threshold} of the diagonal, {cfg.denoise.rounds} rounds; "

@@ -125,10 +125,16 @@ def plot_error_map(points: np.ndarray, errors: np.ndarray, path: Path, *, title:
     save_figure(fig, path)
 
 
+def command_line(prog: str, argv: list[str] | None) -> str:
+    """The command a report was made with, as a shell would take it back: ``prog`` (e.g. ``python -m
+    evaluation.normals``) and its arguments (``argv``; the process's own when None), each quoted where needed."""
+    import shlex
+    import sys
+
+    return " ".join([prog, shlex.join(argv if argv is not None else sys.argv[1:])]).rstrip()
+
+
 def report_header(title: str, prog: str, argv: list[str] | None, doc: str) -> list[str]:
     """The first lines of a Markdown report: its title, the exact command (``prog`` and the arguments it was
     run with) and the body of the module docstring ``doc`` up to its ``Writes`` sentence."""
-    import sys
-
-    command = " ".join([prog, *(argv if argv is not None else sys.argv[1:])])
-    return [f"# {title}", "", f"Command: `{command}`", "", doc.split("\n\n", 1)[1].split("Writes")[0].strip(), ""]
+    return [f"# {title}", "", f"Command: `{command_line(prog, argv)}`", "", doc.split("\n\n", 1)[1].split("Writes")[0].strip(), ""]

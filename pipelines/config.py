@@ -47,6 +47,11 @@ class NormalsConfig:
     clean clouds and worse at noise (``docs/studies/reconstruction_lite_2026-12-16.md``)."""
     k: int = 128
     """Neighbourhood size of the classical methods."""
+    smooth: str = "never"
+    """never, auto or always: ``smooth`` of :func:`adafit.normals.estimate_normals` (``auto``: the normals of a
+    cloud whose noise fills its 256-neighbourhoods are filtered over them). ``auto`` raised the symmetric RMSE
+    of the 14 train meshes at medium noise from 0.00232 to 0.00239 of the diagonal, lower on 4 of them
+    (``docs/studies/pipeline_smooth_{off,auto}_2026-12-17.md``), so the pipelines do not smooth."""
 
 
 @dataclass

@@ -71,6 +71,10 @@ def stage_clean(cache: StageCache, points: np.ndarray, cfg: CleanConfig) -> Clea
     return CleanedCloud(np.asarray(points, dtype=np.float64)[idx], idx, removed, float(out["spacing"]), float(out["voxel"]))
 
 
+#: ``normals.smooth`` of the pipeline configs, as :func:`adafit.normals.estimate_normals` takes it.
+SMOOTH_OPTIONS = {"never": None, "auto": "auto", "always": "always"}
+
+
 def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, gt: np.ndarray | None = None,
                   progress: Progress = None) -> np.ndarray:
     """Unoriented normals (n, 3) of ``points`` by ``cfg.method`` (``gt``: the given GT normals)."""
@@ -78,9 +82,14 @@ def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, 
         if gt is None:
             raise ValueError("--normals gt: this shape has no ground-truth normals")
         return as_normals(gt, len(points), name="GT normals")
-    key = fingerprint(points, cfg.method, cfg.k, _model_id(cfg.method))
+    if cfg.smooth not in SMOOTH_OPTIONS:
+        raise ValueError(f"normals.smooth: expected one of {tuple(SMOOTH_OPTIONS)}, got {cfg.smooth!r}")
+    smooth = SMOOTH_OPTIONS[cfg.smooth]
+    # unsmoothed normals keep the key they had before the option existed
+    key = fingerprint(points, cfg.method, cfg.k, _model_id(cfg.method), *([cfg.smooth] if smooth else []))
     k = None if cfg.method.startswith("adafit") else cfg.k
-    return cache.get("normals", key, lambda: {"n": estimate_normals(points, cfg.method, k=k, progress=progress)})["n"]
+    return cache.get("normals", key, lambda: {"n": estimate_normals(points, cfg.method, k=k, progress=progress,
+                                                                   smooth=smooth)})["n"]
 
 
 class NoiseDecision(NamedTuple):

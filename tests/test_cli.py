@@ -87,10 +87,10 @@ def test_estimate_cli_smooth_choices(tmp_path):
     noisy = pts + np.random.default_rng(0).normal(scale=0.03, size=pts.shape)
     write_cloud(tmp_path / "s.ply", noisy)
     errors = {}
-    for choice in ("off", "always"):
+    for choice in ("never", "always"):
         out = tmp_path / f"{choice}.ply"
         assert estimate_main([str(tmp_path / "s.ply"), "--method", "pca", "--k", "16", "--smooth", choice,
                               "--out", str(out), "--quiet"]) == 0
         n = read_cloud(out)[1]
         errors[choice] = np.sqrt(np.mean(np.arccos(np.clip(np.abs((n * nrm).sum(1)), 0, 1)) ** 2))
-    assert errors["always"] < 0.7 * errors["off"]
+    assert errors["always"] < 0.7 * errors["never"]

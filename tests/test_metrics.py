@@ -62,6 +62,11 @@ def test_report_header_and_write_lines(tmp_path):
     assert head == ["# Title", "", "Command: `python -m evaluation.studies.x --split val`", "",
                     "What it measures, over two\nlines.", ""]
     assert report_header("T", "python -m y", [], doc)[2] == "Command: `python -m y`"
+    # an argument with spaces stays one argument when the command is pasted back into a shell
+    import shlex
+
+    quoted = report_header("T", "python -m y", ["--variants", "1 round, K 20", "med"], doc)[2]
+    assert shlex.split(quoted[len("Command: `"):-1]) == ["python", "-m", "y", "--variants", "1 round, K 20", "med"]
     out = write_lines(tmp_path / "sub" / "r.md", head)
     assert out.read_text() == "\n".join(head) + "\n"
     assert [p.name for p in (tmp_path / "sub").iterdir()] == ["r.md"]  # no temporary file left beside it

@@ -136,6 +136,24 @@ def test_pipeline_config_override_and_bad_mode():
         noise_decision(np.random.default_rng(0).normal(size=(100, 3)), PipelineConfig().override(["denoise.mode=sometimes"]).denoise)
 
 
+def test_normals_stage_smooths_as_estimate_normals_does_and_keys_it():
+    from adafit.normals import estimate_normals
+    from pipelines.cache import StageCache
+    from pipelines.config import NormalsConfig
+    from pipelines.stages import stage_normals
+
+    pts, _ = fibonacci_sphere(3000, rng=np.random.default_rng(0))
+    pts = pts + np.random.default_rng(1).normal(scale=0.03, size=pts.shape)
+    cache = StageCache(enabled=False)
+    plain = stage_normals(cache, pts, NormalsConfig(method="pca", k=24))
+    smoothed = stage_normals(cache, pts, NormalsConfig(method="pca", k=24, smooth="always"))
+    np.testing.assert_array_equal(plain, estimate_normals(pts, "pca", k=24))
+    np.testing.assert_array_equal(smoothed, estimate_normals(pts, "pca", k=24, smooth="always"))
+    assert np.abs(plain - smoothed).max() > 1e-3
+    with pytest.raises(ValueError, match="normals.smooth: expected one of"):
+        stage_normals(cache, pts, NormalsConfig(method="pca", k=24, smooth=False))
+
+
 def test_denoise_never_overwrites_its_input(tmp_path, capsys):
     pts, _ = fibonacci_sphere(3000, radius=1.0, rng=np.random.default_rng(0))
     inp = tmp_path / "denoised.ply"

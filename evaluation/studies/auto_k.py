@@ -29,6 +29,7 @@ from adafit.geometry.noise import estimate_noise
 from evaluation.metrics import angle_errors, rms
 from evaluation.normals import cached_normals, machine_line
 from evaluation.reconstruction import markdown_table
+from evaluation.report import command_line
 from evaluation.studies.two_step import threshold_row
 
 K_GRID = (16, 32, 64, 128, 256, 512)
@@ -60,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             for m in args.methods:
                 row[m] = {str(k): rms(angle_errors(cached_normals(bench, s, m, k), gt)) for k in args.ks}
             rows.append(row)
-    command = " ".join(["python -m evaluation.studies.auto_k"] + (argv if argv is not None else sys.argv[1:]))
+    command = command_line("python -m evaluation.studies.auto_k", argv)
     md = [f"# Choosing k from the measured noise ({args.split} split)", "",
           f"Command: `{command}` ({(time.perf_counter() - t0) / 60:.1f} min). Machine: {machine_line()}.", "",
           f"Per benchmark variant: the range of the noise figure (`estimate_noise(points, k={args.figure_k}).relative`) "

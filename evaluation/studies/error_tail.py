@@ -24,6 +24,7 @@ from adafit.normals import CLASSICAL
 from evaluation.metrics import angle_errors, error_tail
 from evaluation.normals import cached_normals, machine_line, method_label
 from evaluation.reconstruction import markdown_table
+from evaluation.report import command_line
 
 
 def parse_method(spec: str) -> tuple[str, int | None]:
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     bar.close()
     t = f"{args.threshold:g}°"
     md = [f"# Share of the squared angle error above {t} (test split)", "",
-          f"Command: `python -m evaluation.studies.error_tail {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Command: `{command_line('python -m evaluation.studies.error_tail', argv)}`  ",
           f"Machine: {machine_line()}  ",
           f"{time.perf_counter() - t0:.0f} s (cached normals reused). Each cell pools the 5,000 test points of all "
           f"{len(shapes)} test shapes: the share of points with an unoriented error above {t}, then their share of "

@@ -25,6 +25,7 @@ from adafit.geometry.orientation import orient_normals
 from evaluation.normals import machine_line
 from evaluation.orientation import largest_component_consistency
 from evaluation.reconstruction import markdown_table
+from evaluation.report import command_line
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
 from pipelines.source import noisy_points, resolve_shape
@@ -64,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             rows.append([shape, closed, " ".join(over) or "preset", f"{largest_component_consistency(points, normals, cfg.orient.k):.4f}",
                          f"{100 * score['chain']:.2f}", f"{100 * score['mst']:.2f}"])
     md = ["# The open-surface check on the chain's clouds", "",
-          f"Command: `python -m evaluation.studies.open_surface_check {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Command: `{command_line('python -m evaluation.studies.open_surface_check', argv)}`  ",
           f"Machine: {machine_line()}  ",
           f"One run, {(time.perf_counter() - t0) / 60:.1f} min. Noise {args.noise} (seed 0), normals and denoising as "
           f"configs/pipelines.yaml with the variant's overrides. A component whose vote consistency is under "

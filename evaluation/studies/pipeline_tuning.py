@@ -24,6 +24,7 @@ from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
 from evaluation.normals import machine_line
 from evaluation.reconstruction import markdown_table, run_cell
+from evaluation.report import command_line
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
 from pipelines.source import resolve_shape
@@ -103,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     bar.close()
     minutes = (time.perf_counter() - t0) / 60
     md = ["# Pipeline defaults, tuned on the train split", "",
-          f"Command: `python -m evaluation.studies.pipeline_tuning {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Command: `{command_line('python -m evaluation.studies.pipeline_tuning', argv)}`  ",
           f"Machine: {machine_line()}  ",
           f"One run, {minutes:.0f} min. Normals: {args.normals} (k = {base.normals.k} where classical), re-estimated after "
           f"each denoising round; orientation {base.orient.method}. Shapes ({len(shapes)}): {', '.join(shapes)}.", "",

@@ -25,6 +25,7 @@ from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.orientation import EXTERIOR_PROBE_STEPS, EXTERIOR_VOXEL_FACTORS, grid_exterior_votes
 from evaluation.normals import machine_line
 from evaluation.reconstruction import markdown_table
+from evaluation.report import command_line
 
 
 def decided_by_step(points: np.ndarray, normals: np.ndarray, steps: tuple, factors=EXTERIOR_VOXEL_FACTORS):
@@ -76,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
                          "-" if worst is None else f"{100 * share[worst]:.1f}% ({names[worst]}, {int(n_dec[worst]):,} points)"])
     minutes = (time.perf_counter() - t0) / 60
     md = ["# Exterior-test probe pairs: how often each decides rightly", "",
-          f"Command: `python -m evaluation.studies.probe_reliability {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Command: `{command_line('python -m evaluation.studies.probe_reliability', argv)}`  ",
           f"Machine: {machine_line()}  ",
           f"One run, {minutes:.1f} min. Split {args.split}, noise {args.noise}, GT normals, the {len(names)} closed meshes "
           f"(left out as open: {', '.join(opened) or 'none'}); voxel "
