@@ -9,13 +9,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from adafit.baselines import cgal_available, cgal_normals, jet_patch_normals, open3d_normals, pca_patch_normals
-from adafit.constants import (
-    SMOOTH_K,
-    SMOOTH_MIN_FINE_FIGURE,
-    SMOOTH_NOISE_GATE,
-    SMOOTH_NOISE_K,
-    SMOOTH_SIGMA,
-)
+from adafit.constants import SMOOTH_K, SMOOTH_MIN_FINE_FIGURE, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
 from adafit.geometry.patches import extract_patches
 from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
 

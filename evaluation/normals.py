@@ -48,11 +48,11 @@ def method_label(method: str, k: int | None) -> str:
 def _method_key(method: str, k: int | None) -> str:
     base, smooth = split_smooth(method)
     if smooth:
-        from adafit import constants as c
+        from adafit.constants import SMOOTH_K, SMOOTH_MIN_FINE_FIGURE, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
 
         # the settings are named: a changed constant must not reuse normals filtered with the old one
-        return (f"{_method_key(base, k)}-smooth{c.SMOOTH_K}-{c.SMOOTH_SIGMA:g}-{c.SMOOTH_NOISE_K}-{c.SMOOTH_NOISE_GATE:g}"
-                f"-{c.SMOOTH_MIN_FINE_FIGURE:g}")
+        return (f"{_method_key(base, k)}-smooth{SMOOTH_K}-{SMOOTH_SIGMA:g}-{SMOOTH_NOISE_K}-{SMOOTH_NOISE_GATE:g}"
+                f"-{SMOOTH_MIN_FINE_FIGURE:g}")
     if method in CLASSICAL:
         import hashlib
 
