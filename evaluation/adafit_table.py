@@ -23,6 +23,7 @@ from adafit.model.checkpoint import read_checkpoint
 from adafit.model.config import AdaFitConfig
 from adafit.model.registry import resolve_checkpoint
 from evaluation.normals import evaluate, machine_line, split_smooth
+from evaluation.report import command_line
 
 
 def _selection(epoch: dict) -> float:
@@ -118,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.baselines.is_file():
         raise ValueError(f"{args.baselines}: expected the baseline result, run `python -m evaluation.baselines` first")
     chosen = json.loads(args.baselines.read_text())["chosen_k"]
-    classical = [("pca", chosen["pca"]), ("jet", chosen["jet"]), ("pca", "auto"), ("jet", "auto"), ("pca+smooth", "auto")]
+    classical = [("pca", chosen["pca"]), ("jet", chosen["jet"]), ("pca", "auto"), ("jet", "auto"), ("pca+smooth", "auto"),
+                 ("jet+smooth", "auto")]
     if cgal_available():
         classical += [("cgal-jet", chosen["jet"])]
     cards = [model_card(m) for m in args.models]
@@ -131,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         sections += md
     bar.close()
     md = ["# AdaFit on the mesh benchmark: test and validation splits", "",
-          f"Command: `python -m evaluation.adafit_table {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+          f"Command: `{command_line('python -m evaluation.adafit_table', argv)}`  ",
           f"Machine: {machine_line()}  ",
           f"All rows from the same run ({(time.perf_counter() - t0) / 60:.1f} min; cached normals reused). Fixed classical "
           f"k chosen on the train split ({', '.join(f'{m} k={k}' for m, k in chosen.items())}, see baselines.md); "
