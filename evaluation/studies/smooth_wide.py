@@ -1,4 +1,5 @@
-"""How the wide step of ``smooth="auto"`` was chosen: ``python -m evaluation.studies.smooth_wide [--split train]``.
+"""Whether ``smooth="auto"`` should filter over a wider support on the noisiest clouds:
+``python -m evaluation.studies.smooth_wide [--split train]``.
 
 For every noisy cloud of the split (``--variants``, default medium and high noise), the method's normals are
 estimated at every point (cached) and filtered at the scored points as ``smooth="auto"`` does
@@ -6,8 +7,7 @@ estimated at every point (cached) and filtered at the scored points as ``smooth=
 neighbours drawn from each fraction of the cloud of the grid (:func:`adafit.geometry.normal_filter.random_sources`).
 Beside each cloud's 256-neighbour noise figure (:func:`adafit.normals.smoothing_figures`): the RMS angle error (°)
 per fraction, and for all points against each smaller fraction the threshold on the figure above which the
-smaller one does best. That is what :data:`adafit.constants.SMOOTH_WIDE_FIGURE` and ``SMOOTH_WIDE_FRACTION`` are
-read from.
+smaller one does best. On train the gain was too small to adopt (docs/experiments.md, 2026-12-17, session 17).
 """
 
 from __future__ import annotations
@@ -53,18 +53,19 @@ def main(argv: list[str] | None = None) -> int:
             s = bench.load(shape, v)
             truth = s.normals[s.test_idx]
             row = {"shape": shape, "variant": v, "relative": smoothing_figures(s.points)[0]}
+            sources = {f: None if f >= 1 else random_sources(len(s.points), f) for f in args.fractions}
+            trees = {f: cKDTree(s.points if src is None else s.points[src]) for f, src in sources.items()}
             for method in args.methods:
                 n = cached_normals(bench, s, method, "auto" if method == "pca" else None, everywhere=True)
                 row[method] = {}
                 for f in args.fractions:
-                    src = None if f >= 1 else random_sources(len(s.points), f)
-                    tree = cKDTree(s.points if src is None else s.points[src])
+                    src, tree = sources[f], trees[f]
                     est = filter_normals(s.points, n, k=SMOOTH_K, sigma_angle=SMOOTH_SIGMA, query=s.test_idx,
                                          sources=src, tree=tree)
                     row[method][f"{f:g}"] = rms(angle_errors(est, truth))
             rows.append(row)
             print(f"{shape} {v} done ({(time.perf_counter() - t0) / 60:.1f} min)", file=sys.stderr, flush=True)
-    md = report_header("The wide step of smooth=\"auto\"", "python -m evaluation.studies.smooth_wide", argv, __doc__)
+    md = report_header("A wider filter for smooth=\"auto\"", "python -m evaluation.studies.smooth_wide", argv, __doc__)
     md += [f"Machine: {machine_line()}; {(time.perf_counter() - t0) / 60:.1f} min.", "",
            f"## {args.split} split ({len(rows)} clouds)", ""]
     fr = [f"{f:g}" for f in args.fractions]
