@@ -32,7 +32,7 @@ results-baselines: setup        # results/baselines.{md,json}: the classical met
 
 results-normals: setup          # results/adafit.{md,json}: AdaFit against the classical bar, test and val
 	$(PY) -m evaluation.adafit_table --splits test val --oracle-ks 16 32 64 128 256 512 1024 2048 \
-		--models adafit-lite adafit-lite+smooth runs/adafit-lite-density300-no-offsets/last.pt \
+		--models adafit-lite adafit-lite+smooth adafit-lite@512 adafit-lite+smooth@512 runs/adafit-lite-density300-no-offsets/last.pt \
 		runs/adafit-lite-density300-no-csa/last.pt adafit-lite-v2 adafit-lite-v1
 
 results-orientation: setup      # results/orientation.md, results/orientation_med.md

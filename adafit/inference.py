@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from adafit.geometry.knn import random_sources
 from adafit.geometry.ordering import spatial_order
 from adafit.geometry.patches import extract_patches
 from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
@@ -51,12 +52,18 @@ KNN_CHUNK = 4096
 
 
 def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, batch_size: int = ADAFIT_BATCH,
-                            device: str = "auto", progress=None, refit: int = 0) -> np.ndarray:
+                            device: str = "auto", progress=None, refit: int = 0,
+                            support: int | str | None = None) -> np.ndarray:
     """AdaFit normals: (n, 3) points -> (m, 3) unit normals at ``query`` (all points if None).
 
     The cloud needs at least as many points as the model's input patch (``scales[0]``). On a CPU the
     chunks of queries run on ``torch.get_num_threads()`` threads, one each; for the call's duration torch's
     own thread count is set to 1 (and then restored), and ``progress`` may be called from those threads.
+
+    ``support``: how many of the nearest points a patch spans. None, or the patch size: the ``scales[0]`` nearest
+    points. More: the query and its nearest points among a random ``scales[0] / support`` of the cloud
+    (:func:`adafit.geometry.knn.random_sources`, the same for every call on the cloud), a wider patch
+    at the same cost. ``"auto"``: from the cloud's measured noise (:func:`adafit.normals.auto_k`).
     """
     path = resolve_checkpoint(model)
     dev = resolve_device(device)
@@ -68,6 +75,9 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
     check_no_duplicates(pts)
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
     tree = cKDTree(pts)
+    sources = patch_sources(pts, k, support, tree=tree)
+    if sources is not None:
+        tree = cKDTree(pts[sources])
     out = np.empty((len(idx), 3))
     # Queries in Z-order, so that each search's tree nodes and gathered points stay in the caches. The kNN
     # search runs over many queries at once (one call per KNN_CHUNK: thread start-up per call is what made
@@ -80,7 +90,8 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
         with torch.inference_mode():
             for c in my_starts:
                 rows = order[c:c + chunk]
-                patches = extract_patches(pts, idx[rows], k, tree=tree, dtype=torch.float32, workers=knn_workers).points
+                patches = extract_patches(pts, idx[rows], k, tree=tree, dtype=torch.float32, workers=knn_workers,
+                                          sources=sources).points
                 for s in range(0, len(patches), batch_size):
                     p = patches[s:s + batch_size].to(dev)
                     res = adafit_forward(net, p, check=True, neighbour_normals=False, refit=refit)
@@ -105,3 +116,21 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
     if not np.isfinite(out).all():
         raise ValueError(f"estimate_normals: {model} produced non-finite normals")
     return out
+
+
+def patch_sources(points: np.ndarray, patch: int, support: int | str | None, *,
+                  tree: cKDTree | None = None) -> np.ndarray | None:
+    """The points AdaFit's patches of ``patch`` points draw from to span ``support`` of an (n, 3) cloud
+    (:func:`estimate_normals_adafit`): ascending (m,) int indices, or None for all points. ``tree``: a KD-tree
+    already built on ``points``."""
+    from adafit.normals import auto_k
+
+    if isinstance(support, str) and support == "auto":
+        support = auto_k(points, "adafit", tree=tree)
+    elif support is None:
+        return None
+    elif not isinstance(support, (int, np.integer)) or isinstance(support, bool) or support < patch:
+        raise ValueError(f"support: expected None, 'auto' or an integer of at least the model's patch ({patch}), "
+                         f"got {support!r}")
+    support = min(int(support), len(points))
+    return None if support <= patch else random_sources(len(points), patch / support)

@@ -22,6 +22,10 @@ log = logging.getLogger(__name__)
 #: (results/baselines.md), where ``auto`` was not measured.
 DEFAULT_K = {"pca": "auto", "jet": "auto", "open3d": "auto", "cgal-jet": 450, "cgal-pca": 450, "cgal-vcm": 112}
 
+#: ``k`` of the AdaFit models when not given: their patch's support from the cloud's measured noise (the ``adafit``
+#: rule of :data:`AUTO_K_RULE`); on clouds whose noise does not fill a 256-neighbourhood, the trained patch.
+ADAFIT_DEFAULT_K = "auto"
+
 CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
 #: ``k="auto"``: k from the cloud's noise figures (``estimate_noise(points, k=m).relative``: the median thickness
@@ -32,20 +36,27 @@ CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 #: medium and high 0.296-0.312); the 256-neighbour steps, which tell medium noise from high, from
 #: ``docs/studies/auto_k_wide.md`` (each bound the centre of the thresholds within 0.05° of the best two-step
 #: rule there; the jet's medium-noise clouds gain from 1,024 as well). On a smaller cloud the same noise fills
-#: less of a 256-neighbourhood, so those steps widen k only where the cloud is dense enough for it.
+#: less of a 256-neighbourhood, so those steps widen k only where the cloud is dense enough for it. The ``adafit``
+#: rule (the support of ``adafit-lite``'s 512-point patch) from ``docs/studies/adafit_support_{train,val}.md``:
+#: each bound the centre of the thresholds within 0.05° of the best two-step rule on both splits (train holds the
+#: model's own training shapes, val none of them).
 AUTO_K_RULE = {"pca": ((16, 0.1, 16), (16, 0.29, 64), (256, 0.33, 512), (256, float("inf"), 1024)),
-               "jet": ((16, 0.1, 64), (16, 0.29, 256), (256, 0.36, 1024), (256, float("inf"), 2048))}
-#: Which rule of :data:`AUTO_K_RULE` each classical method resolves ``k="auto"`` by.
-AUTO_RULE_OF = {"pca": "pca", "open3d": "pca", "cgal-pca": "pca", "cgal-vcm": "pca", "jet": "jet", "cgal-jet": "jet"}
+               "jet": ((16, 0.1, 64), (16, 0.29, 256), (256, 0.36, 1024), (256, float("inf"), 2048)),
+               "adafit": ((16, 0.29, 512), (256, 0.30, 512), (256, 0.36, 1024), (256, float("inf"), 2048))}
+#: Which rule of :data:`AUTO_K_RULE` each method resolves ``k="auto"`` by; ``adafit`` (every trained model): the
+#: support of its patch (:func:`adafit.inference.estimate_normals_adafit`), never less than the patch itself.
+AUTO_RULE_OF = {"pca": "pca", "open3d": "pca", "cgal-pca": "pca", "cgal-vcm": "pca", "jet": "jet", "cgal-jet": "jet",
+                "adafit": "adafit"}
 
 
 def auto_k(points, method: str = "pca", *, tree: cKDTree | None = None) -> int:
-    """The neighbourhood size ``k="auto"`` picks for ``method`` on an (n, 3) cloud (:data:`AUTO_K_RULE`),
-    at most n; ``tree``: a KD-tree already built on ``points``."""
+    """The neighbourhood size ``k="auto"`` picks for ``method`` (a classical one, or ``adafit`` for the support of
+    any trained model) on an (n, 3) cloud (:data:`AUTO_K_RULE`), at most n; ``tree``: a KD-tree already built on
+    ``points``."""
     from adafit.geometry.noise import estimate_noise
 
     if method not in AUTO_RULE_OF:
-        raise ValueError(f"auto_k: expected a classical method {CLASSICAL}, got {method!r}")
+        raise ValueError(f"auto_k: expected a classical method {CLASSICAL} or 'adafit', got {method!r}")
     pts = as_points(points, min_points=16)
     tree = cKDTree(pts) if tree is None else tree
     figures: dict[int, float] = {}
@@ -56,6 +67,25 @@ def auto_k(points, method: str = "pca", *, tree: cKDTree | None = None) -> int:
         if figures[m] <= bound:
             return int(min(k, len(pts)))
     raise AssertionError("AUTO_K_RULE: every rule ends with an unbounded step")
+
+
+def k_setting(method: str, k: int | str | None) -> str:
+    """A name for the neighbourhood setting ``k`` of ``method`` in :func:`estimate_normals` that changes when the
+    normals it gives do: the default resolved (``k450``, ``kauto-<hash of the rule>``); ``""`` for an AdaFit model
+    whose patch spans only its own points (``k`` and ``ADAFIT_DEFAULT_K`` None)."""
+    import hashlib
+
+    if method in CLASSICAL:
+        k = DEFAULT_K[method] if k is None else k
+        rule = AUTO_RULE_OF[method]
+    else:
+        k = ADAFIT_DEFAULT_K if k is None else k
+        rule = "adafit"
+    if k is None:
+        return ""
+    if k == "auto":
+        return f"kauto-{hashlib.sha1(repr(AUTO_K_RULE[rule]).encode()).hexdigest()[:8]}"
+    return f"k{k}"
 
 
 Progress = Callable[[int], None]
@@ -90,7 +120,8 @@ def estimate_normals(
     method : ``pca``, ``jet``, ``open3d``, ``cgal-jet``, ``cgal-pca``, ``cgal-vcm``, a trained
         AdaFit model name (``adafit-lite``, ``adafit``) or a checkpoint path
     k : neighbourhood size of the classical methods, or ``"auto"`` (from the cloud's measured noise,
-        :func:`auto_k`); AdaFit models use their trained size
+        :func:`auto_k`); for AdaFit models the support of their fixed-size patch (``support`` of
+        :func:`adafit.inference.estimate_normals_adafit`): at least the patch size, or ``"auto"``
     query : (m,) int indices of the points whose normals are wanted; all points when None
     order : jet order for ``jet``
     batch_size : patches per batch (default: 2048 for the classical methods, ``ADAFIT_BATCH`` for AdaFit)
@@ -122,7 +153,7 @@ def estimate_normals(
         from adafit.inference import ADAFIT_BATCH, estimate_normals_adafit
 
         return estimate_normals_adafit(points, method, query=query, batch_size=batch_size or ADAFIT_BATCH, device=device,
-                                       progress=progress, refit=refit)
+                                       progress=progress, refit=refit, support=ADAFIT_DEFAULT_K if k is None else k)
     if refit and method != "jet":
         raise ValueError(f"estimate_normals: refit applies to jet and AdaFit models, got method {method!r}")
     batch_size = batch_size or 2048

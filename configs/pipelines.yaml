@@ -8,7 +8,8 @@ clean:
   max_points: 500000      # voxel-thin above (results/large_scans.md)
 normals:
   method: adafit-lite-v1  # the model the pipeline reports were made with; adafit-lite is worse at noise here (docs/studies/reconstruction_lite_2026-12-16.md)
-  k: 128
+  k: 128                  # classical methods
+  adafit_k: auto          # AdaFit: how many nearest points the patch spans (auto: wider on very noisy clouds)
   smooth: never           # never / auto / always; auto raised the train med-noise RMSE by 3% (docs/studies/pipeline_smooth_auto_2026-12-17.md)
 denoise:
   mode: auto              # always / never / auto (denoise when thickness / diagonal > auto_threshold)

@@ -34,8 +34,22 @@ def _selection(epoch: dict) -> float:
     return selection_figure(val) if val else float("nan")
 
 
+def model_spec(model: str) -> tuple[str, int | None]:
+    """``"adafit-lite@512"`` -> ``("adafit-lite", 512)`` (the support of the model's patch, ``k`` of
+    :func:`adafit.normals.estimate_normals`); a name without ``@`` -> ``(name, None)``, the model's default."""
+    name, at, k = model.rpartition("@")
+    if not at:
+        return model, None
+    if not k.isdigit():
+        raise ValueError(f"--models: expected NAME or NAME@SUPPORT with an integer support, got {model!r}")
+    return name, int(k)
+
+
 def model_card(model: str) -> str:
     """One line on how a checkpoint was trained (from its own metadata)."""
+    name, k = model_spec(model)
+    if k is not None:
+        return f"`{model}`: `{name}` with its patch spanning its {k} nearest points on every cloud"
     base, smooth = split_smooth(model)
     if smooth:
         return f"`{model}`: `{base}` with its normals filtered on noisy clouds (`smooth=\"auto\"`, adafit.normals)"
@@ -74,7 +88,7 @@ def update_cards(models: list[str], tables: dict, source: str) -> None:
 def split_section(split: str, models: list[str], classical: list, oracle_ks: list[int], bench: Benchmark, bar):
     """The table of one split, the oracle row (PCA at its best k per column, read off ``oracle_ks``) and the
     comparison lines; returns Markdown lines, the JSON-able results and the table."""
-    methods = [(m, None) for m in models] + classical
+    methods = [model_spec(m) for m in models] + classical
     table = evaluate(methods, split, bench=bench, on_job=lambda *a: bar.update(1))
     grid = evaluate([("pca", k) for k in oracle_ks], split, bench=bench, on_job=lambda *a: bar.update(1))
     oracle = {c: min(grid.value(lab, c) for lab in grid.cells) for c in table.columns}
@@ -137,7 +151,9 @@ def main(argv: list[str] | None = None) -> int:
           f"Machine: {machine_line()}  ",
           f"All rows from the same run ({(time.perf_counter() - t0) / 60:.1f} min; cached normals reused). Fixed classical "
           f"k chosen on the train split ({', '.join(f'{m} k={k}' for m, k in chosen.items())}, see baselines.md); "
-          "`k=auto` from each cloud's measured noise (rule read off the train split, docs/studies/auto_k.md). The val split "
+          "`k=auto` from each cloud's measured noise (rule read off the train split, docs/studies/auto_k.md). AdaFit rows "
+          "take their default support, `k=\"auto\"` (docs/studies/adafit_support_train.md, _val.md); `NAME@512` rows "
+          "the trained 512-point patch alone. The val split "
           "(meshes/val, other collections) is for model selection and never trained on. RMS unoriented angle error (°), "
           "5,000 test points per shape, averaged over the split's shapes.", "",
           "Models:", ""] + [f"- {c}" for c in cards] + [""] + sections + [

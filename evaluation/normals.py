@@ -53,19 +53,15 @@ def _method_key(method: str, k: int | None) -> str:
         # the settings are named: a changed constant must not reuse normals filtered with the old one
         return (f"{_method_key(base, k)}-smooth{SMOOTH_K}-{SMOOTH_SIGMA:g}-{SMOOTH_NOISE_K}-{SMOOTH_NOISE_GATE:g}"
                 f"-{SMOOTH_MIN_FINE_FIGURE:g}")
+    from adafit.normals import k_setting
+
+    # the default k is named (it has changed), and so is the rule "auto" resolves by, which may change too
+    setting = k_setting(method, k)
     if method in CLASSICAL:
-        import hashlib
-
-        from adafit.normals import AUTO_K_RULE, AUTO_RULE_OF, DEFAULT_K
-
-        k = DEFAULT_K[method] if k is None else k  # the default k is named: it has changed
-        if k == "auto":  # so is the rule it resolves by, which may change too
-            rule = AUTO_K_RULE[AUTO_RULE_OF[method]]
-            return f"{method}-kauto-{hashlib.sha1(repr(rule).encode()).hexdigest()[:8]}"
-        return f"{method}-k{k}"
+        return f"{method}-{setting}"
     from adafit.model.registry import checkpoint_digest, resolve_checkpoint
 
-    return f"{resolve_checkpoint(method).stem}-{checkpoint_digest(method)[:10]}"
+    return "-".join([f"{resolve_checkpoint(method).stem}-{checkpoint_digest(method)[:10]}"] + ([setting] if setting else []))
 
 
 def cached_normals(bench: Benchmark, s: Shape, method: str, k: int | None, *, progress=None,

@@ -47,6 +47,9 @@ class NormalsConfig:
     clean clouds and worse at noise (``docs/studies/reconstruction_lite_2026-12-16.md``)."""
     k: int = 128
     """Neighbourhood size of the classical methods."""
+    adafit_k: str = "auto"
+    """AdaFit models: how many nearest points their patch spans (``k`` of :func:`adafit.normals.estimate_normals`),
+    ``auto`` (wider on clouds whose noise fills 256-neighbourhoods) or an integer of at least the patch (512)."""
     smooth: str = "never"
     """never, auto or always: ``smooth`` of :func:`adafit.normals.estimate_normals` (``auto``: the normals of a
     cloud whose noise fills its 256-neighbourhoods are filtered over them). ``auto`` raised the symmetric RMSE

@@ -21,7 +21,7 @@ from adafit.geometry.surface_distance import (
     reference_surface_distance,
 )
 from adafit.geometry.validate import as_normals, as_points
-from adafit.normals import estimate_normals
+from adafit.normals import CLASSICAL, estimate_normals, k_setting
 from pipelines.cache import StageCache, fingerprint
 from pipelines.config import CleanConfig, DenoiseConfig, EvalConfig, NormalsConfig, OrientConfig, PoissonConfig
 from pipelines.source import Source
@@ -32,7 +32,6 @@ Progress = Callable[[int], None] | None
 def _model_id(method: str) -> str:
     """The method name, or for a trained model the hash of its checkpoint file."""
     from adafit.model.registry import checkpoint_digest
-    from adafit.normals import CLASSICAL
 
     if method in CLASSICAL or method == "gt":
         return method
@@ -85,11 +84,23 @@ def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, 
     if cfg.smooth not in SMOOTH_OPTIONS:
         raise ValueError(f"normals.smooth: expected one of {tuple(SMOOTH_OPTIONS)}, got {cfg.smooth!r}")
     smooth = SMOOTH_OPTIONS[cfg.smooth]
+    if cfg.method in CLASSICAL:
+        k, setting = cfg.k, []
+    else:
+        k = _adafit_k(cfg.adafit_k)
+        setting = [k_setting(cfg.method, k)]
     # unsmoothed normals keep the key they had before the option existed
-    key = fingerprint(points, cfg.method, cfg.k, _model_id(cfg.method), *([cfg.smooth] if smooth else []))
-    k = None if cfg.method.startswith("adafit") else cfg.k
+    key = fingerprint(points, cfg.method, cfg.k, _model_id(cfg.method), *setting, *([cfg.smooth] if smooth else []))
     return cache.get("normals", key, lambda: {"n": estimate_normals(points, cfg.method, k=k, progress=progress,
                                                                    smooth=smooth)})["n"]
+
+
+def _adafit_k(text: str) -> int | str:
+    """``normals.adafit_k`` as :func:`adafit.normals.estimate_normals` takes it: ``auto`` or an integer."""
+    text = str(text)
+    if text == "auto" or text.isdigit():
+        return text if text == "auto" else int(text)
+    raise ValueError(f"normals.adafit_k: expected 'auto' or an integer, got {text!r}")
 
 
 class NoiseDecision(NamedTuple):

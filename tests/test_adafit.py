@@ -14,7 +14,7 @@ from adafit.model.config import AdaFitConfig, LossConfig, ModelConfig
 from adafit.model.fit import adafit_forward, height_field_patches
 from adafit.model.network import AdaFitNet
 from adafit.training.loss import adafit_loss, sine_error
-from evaluation.metrics import angle_errors
+from evaluation.metrics import angle_errors, rms
 from tests.conftest import fibonacci_sphere, random_rotation
 
 TINY = ModelConfig(scales=(48, 32, 16), point_dims=(16, 16), csa_dim=16, head_dims=(16,))
@@ -398,3 +398,39 @@ def test_chunks_on_threads_change_nothing(monkeypatch):
         torch.set_num_threads(before)
     assert np.abs(one - two).max() < 1e-6
     assert sum(seen) == len(pts)
+
+
+def test_adafit_support_widens_on_dense_noisy_clouds_and_beats_the_trained_patch():
+    """``k`` of an AdaFit model is its patch's support: "auto" (the default) spans 1,024 points of a dense sphere
+    whose noise (10% of the radius) fills a 256-neighbourhood, and beats the plain 512-point patch there; a
+    sparser sphere with the same noise keeps the plain patch, as a clean one does."""
+    from adafit.normals import auto_k, estimate_normals
+
+    for n, want in ((100_000, 1024), (20_000, 512)):
+        pts, nrm = fibonacci_sphere(n, rng=np.random.default_rng(0))
+        noisy = pts + np.random.default_rng(1).uniform(-0.1, 0.1, size=pts.shape)
+        assert auto_k(noisy, "adafit") == want and auto_k(pts, "adafit") == 512
+        q = np.arange(0, n, 100)
+        err = {k: rms(angle_errors(estimate_normals(noisy, "adafit-lite", k=k, query=q), nrm[q]))
+               for k in (None, "auto", 512)}
+        assert err[None] == err["auto"]
+        if want == 1024:
+            assert err["auto"] < err[512] - 0.5
+        else:
+            assert err["auto"] == err[512]
+
+
+def test_adafit_support_of_the_patch_size_is_the_plain_patch_and_bad_supports_raise():
+    from adafit.inference import patch_sources
+
+    pts, _ = fibonacci_sphere(3000, rng=np.random.default_rng(4))
+    q = np.arange(0, 3000, 50)
+    plain = estimate_normals_adafit(pts, "adafit-lite", query=q)
+    np.testing.assert_array_equal(estimate_normals_adafit(pts, "adafit-lite", query=q, support=512), plain)
+    wide = estimate_normals_adafit(pts, "adafit-lite", query=q, support=1024)
+    assert not np.array_equal(wide, plain)
+    np.testing.assert_array_equal(estimate_normals_adafit(pts, "adafit-lite", query=q, support=1024), wide)
+    assert len(patch_sources(pts, 512, 1024)) == 1500 and len(patch_sources(pts, 512, 10**6)) == 512
+    for bad in (100, 511, 2.5, "wide", True):
+        with pytest.raises(ValueError, match="support: expected"):
+            estimate_normals_adafit(pts, "adafit-lite", query=q, support=bad)

@@ -49,6 +49,28 @@ def test_patches_match_a_loop_over_queries(rng, dtype):
     assert extract_patches(pts, query, 9, dtype=torch.float32).points.dtype == torch.float32
 
 
+def test_patches_from_sources_match_a_loop_over_queries(rng):
+    """With ``sources``: the query itself first, then its nearest sources other than itself, whether the
+    query is a source or not."""
+    pts = rng.normal(size=(400, 3)) + [5e5, 4e6, 10.0]
+    sources = np.sort(rng.choice(len(pts), size=120, replace=False))
+    inside = rng.choice(sources, size=10, replace=False)
+    outside = rng.choice(np.setdiff1d(np.arange(len(pts)), sources), size=10, replace=False)
+    query = np.concatenate([inside, outside])
+    got = extract_patches(pts, query, 9, sources=sources)
+    for row, qi in enumerate(query):
+        others = sources[sources != qi]
+        d = np.linalg.norm(pts[others] - pts[qi], axis=1)
+        nearest = np.concatenate([[qi], others[np.argsort(d, kind="stable")[:8]]])
+        np.testing.assert_array_equal(got.idx[row], nearest)
+        radius = np.linalg.norm(pts[nearest[-1]] - pts[qi])
+        np.testing.assert_allclose(got.radius[row].item(), radius, rtol=1e-12)
+        np.testing.assert_allclose(got.points[row].numpy(), (pts[nearest] - pts[qi]) / radius, atol=1e-12)
+    # every source: the same patches as without sources on the sub-cloud
+    sub = extract_patches(pts[sources], np.arange(len(sources)), 9)
+    np.testing.assert_array_equal(extract_patches(pts, sources, 9, sources=sources).idx, sources[sub.idx])
+
+
 def test_pca_frame_of_plane_and_naive_eigh(rng):
     pts = rng.normal(size=(4, 50, 3)) * np.array([3.0, 1.0, 0.0])
     rot = random_rotation(rng)

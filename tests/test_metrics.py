@@ -107,6 +107,20 @@ def test_cache_key_of_auto_k_follows_its_rule_and_the_smoothing_settings(monkeyp
     assert _method_key("jet+smooth", "auto") != jet_smoothed
 
 
+def test_cache_key_of_an_adafit_model_names_its_support_and_rule(monkeypatch):
+    """AdaFit's default support is "auto": its key follows the rule; a fixed support is named as it is."""
+    import adafit.normals
+    from evaluation.normals import _method_key
+
+    auto = _method_key("adafit-lite", None)
+    assert auto == _method_key("adafit-lite", "auto") and "-kauto-" in auto
+    assert _method_key("adafit-lite", 512).endswith("-k512") and _method_key("adafit-lite", 512) != auto
+    monkeypatch.setitem(adafit.normals.AUTO_K_RULE, "adafit", ((16, float("inf"), 512),))
+    assert _method_key("adafit-lite", None) != auto and _method_key("pca", "auto") == _method_key("pca", None)
+    monkeypatch.setattr(adafit.normals, "ADAFIT_DEFAULT_K", None)
+    assert _method_key("adafit-lite", None) == auto.split("-kauto-")[0]
+
+
 def test_two_step_threshold_against_a_brute_force_over_every_split():
     """threshold_row's best threshold and mean equal those of trying every way to split the sorted clouds."""
     from evaluation.studies.two_step import threshold_row

@@ -62,7 +62,7 @@ def test_filter_matches_a_naive_loop(mode):
 @pytest.mark.parametrize("mode", ["average", "pca"])
 def test_filter_over_sources_matches_a_naive_loop_and_widens_the_support(mode):
     """Neighbours drawn from a random quarter of the cloud; queries inside and outside the sources."""
-    from adafit.geometry.normal_filter import random_sources
+    from adafit.geometry.knn import random_sources
 
     pts, truth = noisy_sphere(3000, noise=0.03)
     n0 = estimate_normals(pts, "pca", k=16)

@@ -154,6 +154,23 @@ def test_normals_stage_smooths_as_estimate_normals_does_and_keys_it():
         stage_normals(cache, pts, NormalsConfig(method="pca", k=24, smooth=False))
 
 
+def test_normals_stage_passes_the_adafit_support_and_keys_it(tmp_path):
+    from adafit.normals import estimate_normals
+    from pipelines.cache import StageCache
+    from pipelines.config import NormalsConfig, PipelineConfig
+    from pipelines.stages import stage_normals
+
+    pts, _ = fibonacci_sphere(3000, rng=np.random.default_rng(0))
+    cache = StageCache(root=tmp_path)
+    wide = stage_normals(cache, pts, NormalsConfig(method="adafit-lite", adafit_k="1024"))
+    np.testing.assert_array_equal(wide, estimate_normals(pts, "adafit-lite", k=1024))
+    plain = stage_normals(cache, pts, PipelineConfig().override(["normals.method=adafit-lite", "normals.adafit_k=512"]).normals)
+    np.testing.assert_array_equal(plain, estimate_normals(pts, "adafit-lite", k=512))
+    assert not np.array_equal(plain, wide)  # a different key, not the cached wide normals
+    with pytest.raises(ValueError, match="normals.adafit_k: expected 'auto' or an integer"):
+        stage_normals(cache, pts, NormalsConfig(method="adafit-lite", adafit_k="wide"))
+
+
 def test_denoise_never_overwrites_its_input(tmp_path, capsys):
     pts, _ = fibonacci_sphere(3000, radius=1.0, rng=np.random.default_rng(0))
     inp = tmp_path / "denoised.ply"

@@ -15,15 +15,6 @@ from adafit.geometry.validate import as_indices, as_normals, as_points
 FILTER_MODES = ("average", "pca")
 
 
-def random_sources(n: int, fraction: float, *, seed: int = 0) -> np.ndarray:
-    """A reproducible random ``fraction`` of n points, as ascending (round(fraction * n),) int indices: the
-    ``sources`` of :func:`filter_normals` that widen its support without more neighbours."""
-    if not (isinstance(fraction, (int, float)) and 0 < fraction <= 1):
-        raise ValueError(f"random_sources: expected a fraction in (0, 1], got {fraction!r}")
-    m = max(1, round(fraction * n))
-    return np.sort(np.random.default_rng(seed).choice(n, m, replace=False))
-
-
 def filter_weights(dots: np.ndarray, dists: np.ndarray, sigma_angle: float) -> np.ndarray:
     """Bilateral weights of each centre's neighbours: a spatial Gaussian (scale: the distance to the farthest
     neighbour) times a range Gaussian in the unoriented angle between the neighbour's normal and the centre's.

@@ -32,23 +32,45 @@ def extract_patches(
     tree: cKDTree | None = None,
     dtype: torch.dtype = torch.float64,
     workers: int = -1,
+    sources: np.ndarray | None = None,
 ) -> Patches:
     """The ``k``-nearest-neighbour patch of every query index.
+
+    With ``sources`` the neighbours are drawn from those points only, which widens the patch at the same
+    ``k``: row 0 is still the query itself, followed by its ``k - 1`` nearest sources other than itself.
 
     Parameters
     ----------
     points : (n, 3) float cloud
     query : (m,) int indices of the query points
     k : neighbours per patch (the query point included)
-    tree : KD-tree on ``points`` to reuse
+    tree : KD-tree on ``points`` (on ``points[sources]`` with ``sources``) to reuse
     dtype : dtype of the returned tensors
     workers : threads of the kNN search (-1: all)
+    sources : (s,) distinct int indices of the points neighbours are drawn from, s >= k; None: all
     """
-    knn = knn_points(points, points[query], k, tree=tree, workers=workers)
-    radius = np.maximum(knn.dists[:, -1], np.finfo(np.float64).tiny)
+    if sources is None:
+        knn = knn_points(points, points[query], k, tree=tree, workers=workers)
+        idx, dists = knn.idx, knn.dists
+    else:
+        idx, dists = _source_neighbours(points, query, k, sources, tree, workers)
+    radius = np.maximum(dists[:, -1], np.finfo(np.float64).tiny)
     # (m, k, 3) float64, a new array: centred and scaled in place (the same values, fewer passes)
-    local = points[knn.idx].astype(np.float64, copy=False)
+    local = points[idx].astype(np.float64, copy=False)
     local -= points[query][:, None, :]
     local /= radius[:, None, None]
     pts = torch.from_numpy(local).to(dtype)
-    return Patches(pts, knn.idx, torch.from_numpy(radius).to(dtype))
+    return Patches(pts, idx, torch.from_numpy(radius).to(dtype))
+
+
+def _source_neighbours(points, query, k, sources, tree, workers) -> tuple[np.ndarray, np.ndarray]:
+    """(m, k) indices and distances of the query itself followed by its k - 1 nearest sources but itself."""
+    src = np.asarray(sources)
+    knn = knn_points(points[src], points[query], k, tree=tree, workers=workers)
+    idx = src[knn.idx]
+    own = idx[:, 0] == query
+    # a query among the sources finds itself first (the cloud has no duplicates): its k neighbours stand;
+    # any other is put in front of its k - 1 nearest sources
+    out_idx = np.where(own[:, None], idx, np.concatenate([query[:, None], idx[:, :-1]], axis=1))
+    out_d = np.where(own[:, None], knn.dists, np.concatenate([np.zeros((len(query), 1)), knn.dists[:, :-1]], axis=1))
+    return out_idx, out_d

@@ -22,7 +22,8 @@ from adafit.constants import TABLE_COLUMNS
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import write_lines
 from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.normal_filter import FILTER_MODES, filter_normals, random_sources
+from adafit.geometry.knn import random_sources
+from adafit.geometry.normal_filter import FILTER_MODES, filter_normals
 from evaluation.metrics import angle_errors, rms
 from evaluation.normals import cached_normals, machine_line
 from evaluation.report import report_header

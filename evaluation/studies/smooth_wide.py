@@ -4,7 +4,7 @@
 For every noisy cloud of the split (``--variants``, default medium and high noise), the method's normals are
 estimated at every point (cached) and filtered at the scored points as ``smooth="auto"`` does
 (:func:`adafit.geometry.normal_filter.filter_normals`, ``SMOOTH_K`` neighbours, ``SMOOTH_SIGMA``), their
-neighbours drawn from each fraction of the cloud of the grid (:func:`adafit.geometry.normal_filter.random_sources`).
+neighbours drawn from each fraction of the cloud of the grid (:func:`adafit.geometry.knn.random_sources`).
 Beside each cloud's 256-neighbour noise figure (:func:`adafit.normals.smoothing_figures`): the RMS angle error (°)
 per fraction, and for all points against each smaller fraction the threshold on the figure above which the
 smaller one does best. On train the gain was too small to adopt (docs/experiments.md, 2026-12-17, session 17).
@@ -26,7 +26,8 @@ from adafit.constants import SMOOTH_K, SMOOTH_SIGMA, TABLE_COLUMNS
 from adafit.data.benchmark import Benchmark
 from adafit.data.io import write_lines
 from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.normal_filter import filter_normals, random_sources
+from adafit.geometry.knn import random_sources
+from adafit.geometry.normal_filter import filter_normals
 from adafit.normals import smoothing_figures
 from evaluation.metrics import angle_errors, rms
 from evaluation.normals import cached_normals, machine_line
