@@ -9,7 +9,7 @@ clean:
 normals:
   method: adafit-lite-v1  # the model the pipeline reports were made with; adafit-lite is worse at noise here (docs/studies/reconstruction_lite_2026-12-16.md)
   k: 128                  # classical methods
-  adafit_k: auto          # AdaFit: how many nearest points the patch spans (auto: wider on very noisy clouds)
+  adafit_k: 512           # AdaFit: nearest points the patch spans; auto (wider if very noisy) raised the train med-noise RMSE by 3% (docs/studies/pipeline_adafit_k_auto_2026-12-17.md)
   smooth: never           # never / auto / always; auto raised the train med-noise RMSE by 3% (docs/studies/pipeline_smooth_auto_2026-12-17.md)
 denoise:
   mode: auto              # always / never / auto (denoise when thickness / diagonal > auto_threshold)

@@ -47,9 +47,12 @@ class NormalsConfig:
     clean clouds and worse at noise (``docs/studies/reconstruction_lite_2026-12-16.md``)."""
     k: int = 128
     """Neighbourhood size of the classical methods."""
-    adafit_k: str = "auto"
+    adafit_k: str = "512"
     """AdaFit models: how many nearest points their patch spans (``k`` of :func:`adafit.normals.estimate_normals`),
-    ``auto`` (wider on clouds whose noise fills 256-neighbourhoods) or an integer of at least the patch (512)."""
+    ``auto`` (wider on clouds whose noise fills 256-neighbourhoods) or an integer of at least the patch (512).
+    ``auto``, the estimator's default, raised the symmetric RMSE of the 14 train meshes at medium noise from
+    0.00232 to 0.00238 of the diagonal, lower on 2 and equal on 6 of them
+    (``docs/studies/pipeline_adafit_k_{512,auto}_2026-12-17.md``), so the pipelines keep the plain patch."""
     smooth: str = "never"
     """never, auto or always: ``smooth`` of :func:`adafit.normals.estimate_normals` (``auto``: the normals of a
     cloud whose noise fills its 256-neighbourhoods are filtered over them). ``auto`` raised the symmetric RMSE
