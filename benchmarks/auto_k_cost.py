@@ -36,6 +36,10 @@ def main() -> int:
             seconds = time.perf_counter() - t0
             k = auto_k(pts, m if m in AUTO_RULE_OF else "adafit")
             print(f"{args.shape}/{v} ({len(pts)} points), {m}: k = {k}, {seconds:.1f} s", flush=True)
+            if m not in AUTO_RULE_OF and k != 512:  # an AdaFit model with a wider patch: beside its plain one
+                t0 = time.perf_counter()
+                estimate_normals(pts, m, k=512)
+                print(f"{args.shape}/{v}, {m}: k = 512 (the plain patch), {time.perf_counter() - t0:.1f} s", flush=True)
     print(f"peak memory of the process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     return 0
 

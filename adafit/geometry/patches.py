@@ -68,9 +68,11 @@ def _source_neighbours(points, query, k, sources, tree, workers) -> tuple[np.nda
     src = np.asarray(sources)
     knn = knn_points(points[src], points[query], k, tree=tree, workers=workers)
     idx = src[knn.idx]
+    # a query that is not a source is put in front of its k - 1 nearest sources; one that is finds itself first
+    # (the cloud has no duplicates), and its k neighbours stand
+    out_idx, out_d = np.empty_like(idx), np.empty_like(knn.dists)
+    out_idx[:, 0], out_idx[:, 1:] = query, idx[:, :-1]
+    out_d[:, 0], out_d[:, 1:] = 0.0, knn.dists[:, :-1]
     own = idx[:, 0] == query
-    # a query among the sources finds itself first (the cloud has no duplicates): its k neighbours stand;
-    # any other is put in front of its k - 1 nearest sources
-    out_idx = np.where(own[:, None], idx, np.concatenate([query[:, None], idx[:, :-1]], axis=1))
-    out_d = np.where(own[:, None], knn.dists, np.concatenate([np.zeros((len(query), 1)), knn.dists[:, :-1]], axis=1))
+    out_idx[own], out_d[own] = idx[own], knn.dists[own]
     return out_idx, out_d
