@@ -94,3 +94,12 @@ def test_estimate_cli_smooth_choices(tmp_path):
         n = read_cloud(out)[1]
         errors[choice] = np.sqrt(np.mean(np.arccos(np.clip(np.abs((n * nrm).sum(1)), 0, 1)) ** 2))
     assert errors["always"] < 0.7 * errors["never"]
+
+
+def test_estimate_cli_adafit_support_below_the_patch_is_one_clear_error(tmp_path, capsys):
+    write_cloud(tmp_path / "s.ply", fibonacci_sphere(2000)[0])
+    out = tmp_path / "n.ply"
+    rc = estimate_main([str(tmp_path / "s.ply"), "--method", "adafit-lite", "--k", "100", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("error:") and "support: expected" in err and "(512)" in err, err
+    assert len(err.splitlines()) == 1 and not out.exists()
