@@ -36,13 +36,10 @@ def _selection(epoch: dict) -> float:
 
 def model_spec(model: str) -> tuple[str, int | None]:
     """``"adafit-lite@512"`` -> ``("adafit-lite", 512)`` (the support of the model's patch, ``k`` of
-    :func:`adafit.normals.estimate_normals`); a name without ``@`` -> ``(name, None)``, the model's default."""
+    :func:`adafit.normals.estimate_normals`); anything not ending in ``@`` and digits -> ``(model, None)``, the
+    model's default."""
     name, at, k = model.rpartition("@")
-    if not at:
-        return model, None
-    if not k.isdigit():
-        raise ValueError(f"--models: expected NAME or NAME@SUPPORT with an integer support, got {model!r}")
-    return name, int(k)
+    return (name, int(k)) if at and k.isdigit() else (model, None)
 
 
 def model_card(model: str) -> str:

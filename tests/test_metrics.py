@@ -85,6 +85,14 @@ def test_weight_usage_derangement_has_no_fixed_point():
         derangement(1, rng)
 
 
+def test_model_rows_name_their_support_after_an_at_sign():
+    from evaluation.adafit_table import model_spec
+
+    assert model_spec("adafit-lite@512") == ("adafit-lite", 512)
+    assert model_spec("adafit-lite+smooth@1024") == ("adafit-lite+smooth", 1024)
+    assert model_spec("runs/a@b/last.pt") == ("runs/a@b/last.pt", None) and model_spec("adafit-lite") == ("adafit-lite", None)
+
+
 def test_column_lists_do_not_confuse_no_columns_with_the_none_column():
     from evaluation.adafit_table import _columns
 
