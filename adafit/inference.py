@@ -63,7 +63,7 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
     ``support``: how many of the nearest points a patch spans. None, or the patch size: the ``scales[0]`` nearest
     points. More: the query and its nearest points among a random ``scales[0] / support`` of the cloud
     (:func:`adafit.geometry.knn.random_sources`, the same for every call on the cloud), a wider patch
-    at the same cost. ``"auto"``: from the cloud's measured noise (:func:`adafit.normals.auto_k`).
+    with the same number of points. ``"auto"``: from the cloud's measured noise (:func:`adafit.normals.auto_k`).
     """
     path = resolve_checkpoint(model)
     dev = resolve_device(device)

@@ -1,7 +1,7 @@
 """How wide AdaFit's patch should reach on noisy clouds: ``python -m evaluation.studies.adafit_support [--split train]``.
 
 The model's input patch has a fixed number of points (``scales[0]``, 512 for ``adafit-lite``). A patch can reach
-further at the same cost when its neighbours are drawn from a random fraction of the cloud: a support of s points
+further with the same number of points when its neighbours are drawn from a random fraction of the cloud: a support of s points
 is the query and its nearest points among a random ``scales[0] / s`` of the cloud (``support`` of
 :func:`adafit.inference.estimate_normals_adafit`). That is what the ``adafit`` rule of
 :data:`adafit.normals.AUTO_K_RULE` is read from.
