@@ -89,7 +89,7 @@ def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, 
     else:
         k = _adafit_k(cfg.adafit_k)
         setting = [k_setting(cfg.method, k)]
-    # unsmoothed normals keep the key they had before the option existed
+    # unsmoothed classical normals keep the key they had before these options existed
     key = fingerprint(points, cfg.method, cfg.k, _model_id(cfg.method), *setting, *([cfg.smooth] if smooth else []))
     return cache.get("normals", key, lambda: {"n": estimate_normals(points, cfg.method, k=k, progress=progress,
                                                                    smooth=smooth)})["n"]
