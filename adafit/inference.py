@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from adafit.auto_k import auto_k
 from adafit.geometry.knn import random_sources
 from adafit.geometry.ordering import spatial_order
 from adafit.geometry.patches import extract_patches
@@ -63,7 +64,7 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
     ``support``: how many of the nearest points a patch spans. None, or the patch size: the ``scales[0]`` nearest
     points. More: the query and its nearest points among a random ``scales[0] / support`` of the cloud
     (:func:`adafit.geometry.knn.random_sources`, the same for every call on the cloud), a wider patch
-    with the same number of points. ``"auto"``: from the cloud's measured noise (:func:`adafit.normals.auto_k`).
+    with the same number of points. ``"auto"``: from the cloud's measured noise (:func:`adafit.auto_k.auto_k`).
     """
     path = resolve_checkpoint(model)
     dev = resolve_device(device)
@@ -123,8 +124,6 @@ def patch_sources(points: np.ndarray, patch: int, support: int | str | None, *,
     """The points AdaFit's patches of ``patch`` points draw from to span ``support`` of an (n, 3) cloud
     (:func:`estimate_normals_adafit`): ascending (m,) int indices, or None for all points. ``tree``: a KD-tree
     already built on ``points``."""
-    from adafit.normals import auto_k
-
     if isinstance(support, str) and support == "auto":
         support = auto_k(points, "adafit", tree=tree)
     elif support is None:

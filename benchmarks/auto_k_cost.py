@@ -18,8 +18,9 @@ sys.path.insert(0, str(ROOT))
 
 
 def main() -> int:
+    from adafit.auto_k import AUTO_RULE_OF, auto_k
     from adafit.data.benchmark import Benchmark
-    from adafit.normals import AUTO_RULE_OF, auto_k, estimate_normals
+    from adafit.normals import estimate_normals
     from evaluation.normals import machine_line
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -404,7 +404,8 @@ def test_adafit_support_widens_on_dense_noisy_clouds_and_beats_the_trained_patch
     """``k`` of an AdaFit model is its patch's support: "auto" (the default) spans 1,024 points of a dense sphere
     whose noise (10% of the radius) fills a 256-neighbourhood, and beats the plain 512-point patch there; a
     sparser sphere with the same noise keeps the plain patch, as a clean one does."""
-    from adafit.normals import auto_k, estimate_normals
+    from adafit.auto_k import auto_k
+    from adafit.normals import estimate_normals
 
     for n, want in ((100_000, 1024), (20_000, 512)):
         pts, nrm = fibonacci_sphere(n, rng=np.random.default_rng(0))

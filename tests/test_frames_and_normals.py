@@ -200,7 +200,7 @@ def cube_surface(n: int, rng):
 
 
 def test_auto_k_small_when_clean_large_when_noisy_and_better_than_either_extreme():
-    from adafit.normals import auto_k
+    from adafit.auto_k import auto_k
     from evaluation.metrics import angle_errors, rms
 
     pts, _ = fibonacci_sphere(20000, rng=np.random.default_rng(0))
@@ -223,7 +223,7 @@ def test_auto_k_small_when_clean_large_when_noisy_and_better_than_either_extreme
 def test_auto_k_widens_where_noise_fills_256_neighbourhoods_which_depends_on_density():
     """The 256-neighbour step of k="auto": the same noise (10% of the radius) fills a 256-neighbourhood of a
     dense sphere, where k grows to 1024 and beats 512, and not of a sparser one, which keeps 512."""
-    from adafit.normals import auto_k
+    from adafit.auto_k import auto_k
     from evaluation.metrics import angle_errors, rms
 
     for n, want in ((100_000, 1024), (20_000, 512)):

@@ -101,6 +101,7 @@ def test_column_lists_do_not_confuse_no_columns_with_the_none_column():
 
 
 def test_cache_key_of_auto_k_follows_its_rule_and_the_smoothing_settings(monkeypatch):
+    import adafit.auto_k
     import adafit.constants
     import adafit.normals
     from evaluation.normals import _method_key
@@ -108,7 +109,7 @@ def test_cache_key_of_auto_k_follows_its_rule_and_the_smoothing_settings(monkeyp
     before = {m: _method_key(m, "auto") for m in ("pca", "jet", "pca+smooth")}
     assert before["pca"] != before["jet"] and before["pca+smooth"].startswith(before["pca"] + "-smooth")
     assert _method_key("pca", 450) == "pca-k450"
-    monkeypatch.setitem(adafit.normals.AUTO_K_RULE, "pca", ((16, 0.1, 16), (16, float("inf"), 1024)))
+    monkeypatch.setitem(adafit.auto_k.AUTO_K_RULE, "pca", ((16, 0.1, 16), (16, float("inf"), 1024)))
     assert _method_key("pca", "auto") != before["pca"] and _method_key("jet", "auto") == before["jet"]
     jet_smoothed = _method_key("jet+smooth", "auto")
     monkeypatch.setattr(adafit.constants, "SMOOTH_NOISE_GATE", 0.3)
@@ -117,13 +118,14 @@ def test_cache_key_of_auto_k_follows_its_rule_and_the_smoothing_settings(monkeyp
 
 def test_cache_key_of_an_adafit_model_names_its_support_and_rule(monkeypatch):
     """AdaFit's default support is "auto": its key follows the rule; a fixed support is named as it is."""
+    import adafit.auto_k
     import adafit.normals
     from evaluation.normals import _method_key
 
     auto = _method_key("adafit-lite", None)
     assert auto == _method_key("adafit-lite", "auto") and "-kauto-" in auto
     assert _method_key("adafit-lite", 512).endswith("-k512") and _method_key("adafit-lite", 512) != auto
-    monkeypatch.setitem(adafit.normals.AUTO_K_RULE, "adafit", ((16, float("inf"), 512),))
+    monkeypatch.setitem(adafit.auto_k.AUTO_K_RULE, "adafit", ((16, float("inf"), 512),))
     assert _method_key("adafit-lite", None) != auto and _method_key("pca", "auto") == _method_key("pca", None)
     monkeypatch.setattr(adafit.normals, "ADAFIT_DEFAULT_K", None)
     assert _method_key("adafit-lite", None) == auto.split("-kauto-")[0]

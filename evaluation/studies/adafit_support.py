@@ -4,7 +4,7 @@ The model's input patch has a fixed number of points (``scales[0]``, 512 for ``a
 further with the same number of points when its neighbours are drawn from a random fraction of the cloud: a support of s points
 is the query and its nearest points among a random ``scales[0] / s`` of the cloud (``support`` of
 :func:`adafit.inference.estimate_normals_adafit`). That is what the ``adafit`` rule of
-:data:`adafit.normals.AUTO_K_RULE` is read from.
+:data:`adafit.auto_k.AUTO_K_RULE` is read from.
 For every cloud of the split (``--variants``) and each support of the grid, the RMS angle error (°) at the 5,000
 scored points, beside the cloud's noise figures at 16 and 256 neighbours (``estimate_noise(points, k).relative``);
 for each pair of neighbouring supports, the threshold on the 256-neighbour figure below which the smaller does

@@ -6,7 +6,7 @@ PCA and jet at the 5,000 test points, beside the noise test's scale-free figure 
 k=m).relative``: median thickness of m-neighbourhoods over their radius, m = ``--figure-k``). Writes
 ``docs/studies/auto_k.{md,json}`` (or ``--out``): the best k per cloud against its noise figure, and for each pair
 of neighbouring k of the grid the threshold on the figure below which the smaller k does best. That is what
-:data:`adafit.normals.AUTO_K_RULE` is read from.
+:data:`adafit.auto_k.AUTO_K_RULE` is read from.
 """
 
 from __future__ import annotations
