@@ -431,6 +431,8 @@ def test_adafit_support_of_the_patch_size_is_the_plain_patch_and_bad_supports_ra
     wide = estimate_normals_adafit(pts, "adafit-lite", query=q, support=1024)
     assert not np.array_equal(wide, plain)
     np.testing.assert_array_equal(estimate_normals_adafit(pts, "adafit-lite", query=q, support=1024), wide)
+    # the sources depend on the cloud alone: the query points get the normals the whole cloud's call gives them
+    assert np.abs(estimate_normals_adafit(pts, "adafit-lite", support=1024)[q] - wide).max() < 1e-5
     assert len(patch_sources(pts, 512, 1024)) == 1500 and len(patch_sources(pts, 512, 10**6)) == 512
     for bad in (100, 511, 2.5, "wide", True):
         with pytest.raises(ValueError, match="support: expected"):
