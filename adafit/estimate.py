@@ -21,7 +21,8 @@ def main(argv: list[str] | None = None) -> int:
     ])
     ap.add_argument("input", type=Path, help=".xyz, .ply, .pcd, .pts, .npy or a mesh file (its vertices)")
     ap.add_argument("--method", default="adafit-lite", help="adafit-lite, adafit, pca, jet, open3d, cgal-jet, ...")
-    ap.add_argument("--k", type=k_argument, default=None, help="neighbourhood size of the classical methods, or auto; for AdaFit models how many nearest "
+    ap.add_argument("--k", type=k_argument, default=None,
+                    help="neighbourhood size of the classical methods, or auto; for AdaFit models how many nearest "
                          "points their patch spans (at least its size; default auto: wider on very noisy clouds)")
     ap.add_argument("--device", default="auto")
     ap.add_argument("--batch-size", type=int, default=None, help="patches per batch (default: per method)")

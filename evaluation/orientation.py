@@ -33,7 +33,7 @@ from adafit.geometry.orientation import (
     trusted_exterior_votes,
     vote_consistency,
 )
-from adafit.normals import estimate_normals
+from adafit.normals import CLASSICAL, estimate_normals
 from evaluation.normals import machine_line
 from evaluation.reconstruction import markdown_table
 from evaluation.report import command_line
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     bar = tqdm(total=len(names) * len(args.settings), unit="run", miniters=1)
     for name in names:
         shape = bench.load(name, args.noise, with_mesh=True)
-        k = None if args.normals.startswith("adafit") else args.k
+        k = args.k if args.normals in CLASSICAL else None  # AdaFit models: their default support
         n = estimate_normals(shape.points, args.normals, k=k)
         rows[name] = {"closed": bool(shape.mesh.is_watertight), "vote_consistency": largest_component_consistency(shape.points, n)}
         for label in args.settings:

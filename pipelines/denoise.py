@@ -14,6 +14,7 @@ the clean cloud.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -65,7 +66,7 @@ def denoise_with(method: str, noisy: np.ndarray, cfg: PipelineConfig, cache: Sta
     With ``with_normals``: (points, unoriented normals of the denoised points or None for CGAL's methods).
     """
     if method.startswith("lu:"):
-        ncfg = NormalsConfig(method=method[3:], k=cfg.normals.k)
+        ncfg = dataclasses.replace(cfg.normals, method=method[3:])  # the config's other normals settings stand
         n = stage_normals(cache, noisy, ncfg, progress=progress)
         p, n = stage_denoise(cache, noisy, n, ncfg, cfg.denoise, progress=progress)
         return (p, n) if with_normals else p

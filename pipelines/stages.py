@@ -98,9 +98,11 @@ def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, 
 def _adafit_k(text: str) -> int | str:
     """``normals.adafit_k`` as :func:`adafit.normals.estimate_normals` takes it: ``auto`` or an integer."""
     text = str(text)
-    if text == "auto" or text.isdigit():
-        return text if text == "auto" else int(text)
-    raise ValueError(f"normals.adafit_k: expected 'auto' or an integer, got {text!r}")
+    if text.isdigit():
+        return int(text)
+    if text != "auto":
+        raise ValueError(f"normals.adafit_k: expected 'auto' or an integer, got {text!r}")
+    return text
 
 
 class NoiseDecision(NamedTuple):

@@ -227,3 +227,24 @@ def test_the_yaml_preset_states_the_dataclass_defaults():
     from pipelines.config import PipelineConfig
 
     assert PipelineConfig.from_yaml().to_dict() == PipelineConfig().to_dict()
+
+
+def test_denoise_job_keeps_the_configs_normals_settings(monkeypatch):
+    """``lu:<normals>`` swaps only the normal source: normals.smooth and normals.adafit_k of the config stand."""
+    from pipelines import denoise
+    from pipelines.cache import StageCache
+    from pipelines.config import PipelineConfig
+
+    seen = []
+
+    def fake_normals(cache, points, cfg, **_):
+        seen.append(cfg)
+        return np.tile([0.0, 0.0, 1.0], (len(points), 1))
+
+    monkeypatch.setattr(denoise, "stage_normals", fake_normals)
+    monkeypatch.setattr(denoise, "stage_denoise", lambda cache, p, n, ncfg, dcfg, **_: (p, n))
+    cfg = PipelineConfig().override(["normals.smooth=always", "normals.adafit_k=1024", "normals.k=40"])
+    pts = np.random.default_rng(0).normal(size=(50, 3))
+    denoise.denoise_with("lu:adafit-lite", pts, cfg, StageCache(enabled=False))
+    assert (seen[0].method, seen[0].smooth, seen[0].adafit_k, seen[0].k) == ("adafit-lite", "always", "1024", 40)
+    assert cfg.normals.method == PipelineConfig().normals.method  # the caller's config is left as it was
