@@ -177,3 +177,67 @@ def test_label_and_hard_patch_settings_are_validated():
         TrainConfig(stretch=0.3)
     with pytest.raises(ValueError, match="train.stretch"):
         TrainConfig(stretch=-0.3, fresh_noise=True)
+
+
+def test_auto_support_patches_span_what_inference_gives_each_cloud():
+    """With ``support="auto"`` a dense noisy sphere's patches are the centre followed by its nearest points among a
+    random half of the cloud (1,024-point support, as ``k="auto"`` gives it at inference), checked against a
+    brute-force search; a clean sphere keeps its plain kNN patch. New sources come with a new seed, the same with
+    the same one."""
+    import numpy as np
+
+    from adafit.data.shape import Shape
+    from adafit.training.sampler import PatchSampler
+    from tests.conftest import fibonacci_sphere
+
+    pts, nrm = fibonacci_sphere(100_000, rng=np.random.default_rng(0))
+    noisy = pts + np.random.default_rng(1).uniform(-0.1, 0.1, size=pts.shape)
+    shapes = [Shape("noisy", noisy, nrm), Shape("clean", pts, nrm)]
+    sampler = PatchSampler(shapes, 512, seed=2, support="auto")
+    assert sampler.supports == [1024, 512] and set(sampler.sources) == {0}
+    src = sampler.sources[0][0]
+    assert len(src) == 50_000 and len(np.unique(src)) == 50_000
+    picked = []
+    gather = sampler._gather
+    sampler._gather = lambda cloud, centre: picked.append((cloud.copy(), centre.copy())) or gather(cloud, centre)
+    batch = sampler.batch(24)
+    cloud, centre = picked[0]
+    assert set(cloud) == {0, 1}
+    for i, (c, q) in enumerate(zip(cloud, centre)):
+        p = shapes[c].points
+        cand = np.setdiff1d(src, [q]) if c == 0 else np.setdiff1d(np.arange(len(p)), [q])
+        d = np.linalg.norm(p[cand] - p[q], axis=1)
+        near = cand[np.argsort(d)[:511]]
+        want = np.concatenate([[q], near])
+        local = (p[want] - p[q]) / np.linalg.norm(p[want[-1]] - p[q])
+        np.testing.assert_allclose(batch.patches[i].numpy(), local, atol=1e-6)
+        np.testing.assert_array_equal(batch.neighbour_normals[i].numpy(), nrm[want].astype(np.float32))
+    sampler.draw_sources([2, 1])
+    again = sampler.sources[0][0]
+    assert not np.array_equal(again, src)
+    sampler.draw_sources([2, 1])
+    np.testing.assert_array_equal(sampler.sources[0][0], again)
+    with pytest.raises(ValueError, match="support"):
+        PatchSampler(shapes, 512, support="wide")
+    with pytest.raises(ValueError, match="train.support"):
+        TrainConfig(support="1024")
+
+
+def test_auto_support_training_resumes_exactly(tmp_path, tiny_bench):
+    """A run whose patches span the auto support (new sources every epoch) resumes to the same weights."""
+    cfg = tiny_cfg(2)
+    cfg.train.support = "auto"
+    cfg.train.variants = ("none", "high")
+    train(cfg, tmp_path / "a", bench=tiny_bench)
+
+    def interrupt(result):
+        if result.epoch == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, tmp_path / "b", bench=tiny_bench, on_epoch=interrupt)
+    train(cfg, tmp_path / "b", bench=tiny_bench, resume=True)
+    a, b = read_checkpoint(tmp_path / "a" / "last.pt"), read_checkpoint(tmp_path / "b" / "last.pt")
+    assert a["config"]["train"]["support"] == "auto"
+    for k in a["state_dict"]:
+        assert torch.allclose(a["state_dict"][k].float(), b["state_dict"][k].float(), atol=1e-6), k

@@ -40,10 +40,10 @@ def knn_points(points: np.ndarray, queries: np.ndarray, k: int, *, tree: cKDTree
     return KNN(np.asarray(dists, dtype=np.float64), np.asarray(idx, dtype=np.int64))
 
 
-def random_sources(n: int, fraction: float, *, seed: int = 0) -> np.ndarray:
+def random_sources(n: int, fraction: float, *, seed: int | list[int] = 0) -> np.ndarray:
     """A reproducible random ``fraction`` of n points, as ascending (round(fraction * n),) int indices: the
     ``sources`` that widen a neighbourhood without more neighbours (:func:`adafit.geometry.patches.extract_patches`,
-    :func:`adafit.geometry.normal_filter.filter_normals`)."""
+    :func:`adafit.geometry.normal_filter.filter_normals`). ``seed``: an int or a list of ints."""
     if not (isinstance(fraction, (int, float)) and 0 < fraction <= 1):
         raise ValueError(f"random_sources: expected a fraction in (0, 1], got {fraction!r}")
     m = max(1, round(fraction * n))

@@ -118,6 +118,11 @@ class TrainConfig:
     """With ``fresh_noise``: each epoch's clouds, clean ones included, are first stretched along
     random orthogonal axes by factors in ``[1 / (1 + stretch), 1 + stretch]`` (normals mapped
     exactly), so every epoch also sees new shapes. 0: the meshes as they are."""
+    support: str = "patch"
+    """What the training patches span: ``patch``, the patch's own nearest points; ``auto``, on each cloud
+    the support AdaFit's ``k="auto"`` gives it at inference (wider on dense, very noisy clouds, the
+    neighbours then drawn from a random share of the cloud, new every epoch). Validation patches
+    follow it."""
     init_from: str = ""
     """Start from this checkpoint's weights (same model config; a fine-tune), not from random ones."""
     max_minutes: float = 0.0
@@ -137,6 +142,8 @@ class TrainConfig:
         if self.stretch < 0 or (self.stretch > 0 and not self.fresh_noise):
             raise ValueError(f"train.stretch: expected 0, or a factor > 0 with train.fresh_noise, got {self.stretch} "
                              f"with fresh_noise={self.fresh_noise}")
+        if self.support not in ("patch", "auto"):
+            raise ValueError(f"train.support: expected 'patch' or 'auto', got {self.support!r}")
         if self.hard_k < 1:
             raise ValueError(f"train.hard_k: expected at least 1 neighbour, got {self.hard_k}")
         bad = [s for s in self.val_splits if s not in ("val", "extra_train") or s in self.splits]

@@ -8,8 +8,11 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from adafit.auto_k import auto_k
 from adafit.data.shape import Shape
+from adafit.geometry.knn import random_sources
 from adafit.geometry.labels import normal_variation
+from adafit.geometry.patches import extract_patches
 
 
 class PatchBatch(NamedTuple):
@@ -27,6 +30,10 @@ class PatchBatch(NamedTuple):
     cloud: np.ndarray
 
 
+SUPPORTS = ("patch", "auto")
+"""Training supports: ``patch``, the ``k`` nearest points; ``auto``, what AdaFit's ``k="auto"`` gives each cloud."""
+
+
 class PatchSampler:
     """Draws kNN patches of ``k`` points from a list of shapes with GT normals.
 
@@ -35,9 +42,16 @@ class PatchSampler:
     centres is drawn with probability proportional to the GT normals' variation over the centre's
     ``hard_k`` nearest points (:func:`~adafit.geometry.labels.normal_variation`): near sharp
     features, thin parts and, on noisy clouds, where surfaces mix.
+
+    With ``support="auto"`` every cloud's patches span the support AdaFit's ``k="auto"`` gives that
+    cloud at inference (:func:`~adafit.auto_k.auto_k`): where it is wider than ``k``, the neighbours
+    other than the centre are drawn from a random share ``k / support`` of the cloud
+    (:func:`~adafit.geometry.patches.extract_patches` with ``sources``), drawn anew by
+    :meth:`draw_sources`, as inference does.
     """
 
-    def __init__(self, shapes: list[Shape], k: int, *, seed: int = 0, hard_fraction: float = 0.0, hard_k: int = 32):
+    def __init__(self, shapes: list[Shape], k: int, *, seed: int = 0, hard_fraction: float = 0.0, hard_k: int = 32,
+                 support: str = "patch"):
         if not shapes:
             raise ValueError("PatchSampler: expected at least one training shape, got none")
         for s in shapes:
@@ -47,6 +61,8 @@ class PatchSampler:
                 raise ValueError(f"PatchSampler: shape {s.name} has {len(s.points)} points, fewer than k={k}")
         if not 0.0 <= hard_fraction <= 1.0:
             raise ValueError(f"PatchSampler: expected 0 <= hard_fraction <= 1, got {hard_fraction}")
+        if support not in SUPPORTS:
+            raise ValueError(f"PatchSampler: expected support in {SUPPORTS}, got {support!r}")
         self.shapes = shapes
         self.k = k
         self.hard_fraction = hard_fraction
@@ -65,7 +81,20 @@ class PatchSampler:
                 if cdf[-1] <= 0:  # a plane: nothing is harder than the rest
                     cdf = np.arange(1, len(idx) + 1, dtype=np.float64)
                 self.hard_cdf.append(cdf / cdf[-1])
+        self.supports = [auto_k(s.points, "adafit", tree=t) if support == "auto" else k
+                         for s, t in zip(shapes, self.trees)]
+        self.sources: dict[int, tuple[np.ndarray, cKDTree]] = {}
+        self.draw_sources(seed)
         self.rng = np.random.default_rng(seed)
+
+    def draw_sources(self, seed: int | list[int]) -> None:
+        """New random sources for every cloud whose support is wider than the patch, from ``seed`` (an int
+        or a list of ints, as :func:`numpy.random.default_rng` takes them) and the cloud's index."""
+        self.sources = {}
+        for c, (s, support) in enumerate(zip(self.shapes, self.supports)):
+            if support > self.k:
+                src = random_sources(len(s.points), self.k / support, seed=[*np.atleast_1d(seed).tolist(), c])
+                self.sources[c] = (src, cKDTree(s.points[src]))
 
     def _gather(self, cloud: np.ndarray, centre: np.ndarray) -> PatchBatch:
         b = len(cloud)
@@ -75,10 +104,15 @@ class PatchSampler:
         for c in np.unique(cloud):
             sel = np.flatnonzero(cloud == c)
             s = self.shapes[c]
-            q = s.points[centre[sel]]
-            d, idx = self.trees[c].query(q, k=self.k, workers=1)
-            local = s.points[idx] - q[:, None]
-            pts[sel] = local / np.maximum(d[:, -1], 1e-12)[:, None, None]
+            if c in self.sources:
+                src, tree = self.sources[c]
+                p = extract_patches(s.points, centre[sel], self.k, tree=tree, sources=src, workers=1)
+                pts[sel], idx = p.points.numpy(), p.idx
+            else:
+                q = s.points[centre[sel]]
+                d, idx = self.trees[c].query(q, k=self.k, workers=1)
+                local = s.points[idx] - q[:, None]
+                pts[sel] = local / np.maximum(d[:, -1], 1e-12)[:, None, None]
             nrm[sel] = s.normals[idx]
             qn[sel] = s.normals[centre[sel]]
         return PatchBatch(torch.from_numpy(pts), torch.from_numpy(qn), torch.from_numpy(nrm), cloud)

@@ -135,10 +135,11 @@ def train(
     variants = [s.meta["variant"] for s in shapes]
     variant_ids = {v: i for i, v in enumerate(dict.fromkeys(variants))}
     cloud_group = torch.tensor([variant_ids[v] for v in variants])
-    sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed, hard_fraction=tc.hard_fraction, hard_k=tc.hard_k)
+    sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed, hard_fraction=tc.hard_fraction, hard_k=tc.hard_k,
+                           support=tc.support)
     if tc.val_splits:
         val_shapes = training_shapes(cfg, bench, splits=tc.val_splits)
-        val = PatchSampler(val_shapes, cfg.model.scales[0], seed=tc.seed).validation(tc.val_per_cloud)
+        val = PatchSampler(val_shapes, cfg.model.scales[0], seed=tc.seed, support=tc.support).validation(tc.val_per_cloud)
         variants = [s.meta["variant"] for s in val_shapes]
     else:
         val = sampler.validation(tc.val_per_cloud)
@@ -158,8 +159,9 @@ def train(
         if tc.fresh_noise:
             shapes = training_shapes(cfg, bench, labels=tc.labels, draw=epoch, stretch=tc.stretch)
             sampler = PatchSampler(shapes, cfg.model.scales[0], seed=tc.seed, hard_fraction=tc.hard_fraction,
-                                   hard_k=tc.hard_k)
+                                   hard_k=tc.hard_k, support=tc.support)
         sampler.rng = np.random.default_rng([tc.seed, epoch])
+        sampler.draw_sources([tc.seed, epoch])
         tot = nl = 0.0
         failed = 0
         for bi in range(n_batches):
