@@ -108,6 +108,12 @@ def test_init_from_and_variant_rms_training(tmp_path, tiny_bench):
     for k in a["state_dict"]:
         if a["state_dict"][k].is_floating_point() and "running" not in k:
             assert torch.allclose(a["state_dict"][k], b["state_dict"][k], atol=1e-6), k
+    # a checkpoint from before a model setting existed is that setting's default
+    old = torch.load(tmp_path / "base" / "last.pt", weights_only=True)
+    del old["config"]["model"]["adaptive_ridge"]
+    torch.save(old, tmp_path / "old.pt")
+    cfg.train.init_from = str(tmp_path / "old.pt")
+    train(cfg, tmp_path / "ft-old", bench=tiny_bench)
     other = tiny_cfg(1)
     other.model.csa_dim = 16
     other.train.init_from = str(tmp_path / "base" / "last.pt")

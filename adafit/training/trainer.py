@@ -111,16 +111,17 @@ def train(
     start_epoch, best, history, wall = 0, math.inf, [], 0.0
     if tc.init_from and not resume:
         init = read_checkpoint(tc.init_from)
-        if init["config"]["model"] != cfg.to_dict()["model"]:
+        if AdaFitConfig.from_dict(init["config"], where=str(tc.init_from)).model != cfg.model:
             raise ValueError(f"train.init_from: {tc.init_from} was trained with another model config than {cfg.name}'s")
         net.load_state_dict(init["state_dict"])
         log.info("initialised from %s", tc.init_from)
     if resume:
         last = out / "last.pt"
         ck = read_checkpoint(last)
-        if ck["config"]["model"] != cfg.to_dict()["model"]:
+        saved = AdaFitConfig.from_dict(ck["config"], where=str(last))  # defaults fill settings newer than the run
+        if saved.model != cfg.model:
             raise ValueError(f"--resume: {last} was trained with another model config; use a new output directory")
-        saved_loss = AdaFitConfig.from_dict(ck["config"], where=str(last)).loss
+        saved_loss = saved.loss
         if saved_loss != cfg.loss:
             raise ValueError(f"--resume: {last} was trained with loss {saved_loss}, not {cfg.loss}; pass the same "
                              "loss settings (e.g. --set loss.normal=...) or use a new output directory")
