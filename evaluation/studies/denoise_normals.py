@@ -1,0 +1,99 @@
+"""Which normals the denoiser wants: ``python -m evaluation.studies.denoise_normals [--shapes elephant ...]``.
+
+The pipelines denoise a noisy cloud with the normal-guided update of Lu et al. 2020
+(:func:`adafit.geometry.denoise.normal_guided_update`) before they reconstruct it. Normals that are closer to the
+benchmark's labels (the normal of the sample each noisy point was moved from) have made that chain worse, not better
+(docs/experiments.md, sessions 17-18). This study holds the cloud fixed and swaps the normals alone: those of
+``--model`` with its plain patch (``k=512``) and with ``k="auto"``, and the exact labels. For each it runs the update
+over a grid of neighbourhoods K and iteration counts T and scores the result the way the denoise job does: the RMS
+point-to-mesh distance over the bounding-box diagonal. It also gives each normal set's RMS angle error over all
+points. Writes ``docs/studies/denoise_normals.{md,json}`` (or ``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from adafit.cli import cli_main
+from adafit.data.benchmark import Benchmark
+from adafit.data.io import atomic_path
+from adafit.data.root import PROJECT_ROOT
+from adafit.geometry.denoise import normal_guided_update
+from adafit.geometry.surface_distance import point_to_mesh
+from adafit.normals import estimate_normals
+from evaluation.metrics import angle_errors, rms
+from evaluation.normals import machine_line
+from evaluation.reconstruction import markdown_table
+from evaluation.report import command_line
+
+SOURCES = ("k=512", "k=auto", "labels")
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m evaluation.studies.denoise_normals", description=__doc__.splitlines()[0])
+    ap.add_argument("--shapes", nargs="+", default=["elephant", "featuretype", "armadillo", "homer"],
+                    help="benchmark shapes (train split by default: the pipelines were tuned there)")
+    ap.add_argument("--model", default="adafit-lite-v1", help="normal estimator (the pipelines' default)")
+    ap.add_argument("--noise", default="med", choices=["low", "med", "high"])
+    ap.add_argument("--ks", nargs="+", type=int, default=[10, 20, 40], help="neighbourhoods K of the update")
+    ap.add_argument("--iterations", nargs="+", type=int, default=[5, 15, 30], help="iteration counts T")
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+    out = args.out or PROJECT_ROOT / "docs" / "studies" / "denoise_normals.md"
+    bench = Benchmark()
+    t0 = time.perf_counter()
+    rows = []
+    for shape in args.shapes:
+        s = bench.load(shape, args.noise, with_mesh=True)
+        v, f = np.asarray(s.mesh.vertices), np.asarray(s.mesh.faces)
+        diag = float(np.linalg.norm(v.max(0) - v.min(0)))
+        normals = {"k=512": estimate_normals(s.points, args.model, k=512),
+                   "k=auto": estimate_normals(s.points, args.model, k="auto"), "labels": s.normals}
+        row = {"shape": shape, "angle_rms": {n: rms(angle_errors(x, s.normals)) for n, x in normals.items()},
+               "noisy_rms": float(np.sqrt(np.mean((point_to_mesh(s.points, v, f) / diag) ** 2))), "denoised": {}}
+        for k in args.ks:
+            for t in args.iterations:
+                row["denoised"][f"K={k}, T={t}"] = {
+                    n: float(np.sqrt(np.mean((point_to_mesh(normal_guided_update(s.points, x, k=k, iterations=t), v, f)
+                                              / diag) ** 2))) for n, x in normals.items()}
+        rows.append(row)
+        print(f"{shape}: done ({(time.perf_counter() - t0) / 60:.1f} min)", file=sys.stderr, flush=True)
+    cells = [(r["shape"], c, d) for r in rows for c, d in r["denoised"].items()]
+    wins = {n: sum(min(d, key=d.get) == n for _, _, d in cells) for n in SOURCES}
+    md = ["# Which normals the denoiser wants", "",
+          f"Command: `{command_line('python -m evaluation.studies.denoise_normals', argv)}` "
+          f"({(time.perf_counter() - t0) / 60:.1f} min). Machine: {machine_line()}.", "",
+          f"Clouds: the benchmark's {args.noise}-noise clouds of {', '.join(args.shapes)} (train split). Normals: "
+          f"`{args.model}` with its plain 512-point patch (`k=512`, the pipelines' `normals.adafit_k`), with "
+          "`k=\"auto\"`, and the exact labels (the normal of each point's own sample, what the normals benchmark "
+          "scores). Each drives `normal_guided_update` (Lu et al. 2020) with K neighbours for T iterations; values "
+          "are the denoised cloud's RMS point-to-mesh distance / bounding-box diagonal, **bold** the best normals "
+          "of each cell.", "",
+          f"Best normals over the {len(cells)} cells: " + ", ".join(f"{n} {wins[n]}" for n in SOURCES) + ".", "",
+          "RMS angle error (°) of each normal set over all points, and the noisy cloud's distance:", ""]
+    md += markdown_table(["shape", "noisy cloud"] + list(SOURCES),
+                         [[r["shape"], f"{r['noisy_rms']:.5f}"] + [f"{r['angle_rms'][n]:.2f}" for n in SOURCES]
+                          for r in rows])
+    md += ["", "Denoised distance:", ""]
+    table = []
+    for shape, c, d in cells:
+        best = min(d, key=d.get)
+        table.append([shape, c] + [f"**{d[n]:.5f}**" if n == best else f"{d[n]:.5f}" for n in SOURCES])
+    md += markdown_table(["shape", "update"] + list(SOURCES), table) + [""]
+    with atomic_path(out) as tmp:
+        tmp.write_text("\n".join(md))
+    with atomic_path(out.with_suffix(".json")) as tmp:
+        tmp.write_text(json.dumps(rows, indent=1))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
