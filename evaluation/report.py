@@ -138,3 +138,12 @@ def report_header(title: str, prog: str, argv: list[str] | None, doc: str) -> li
     """The first lines of a Markdown report: its title, the exact command (``prog`` and the arguments it was
     run with) and the body of the module docstring ``doc`` up to its ``Writes`` sentence."""
     return [f"# {title}", "", f"Command: `{command_line(prog, argv)}`", "", doc.split("\n\n", 1)[1].split("Writes")[0].strip(), ""]
+
+
+def write_study(out: Path, lines: list[str], data) -> None:
+    """A study's Markdown ``lines`` to ``out`` and its JSON-serialisable ``data`` beside it (``out`` with the suffix
+    ``.json``), each written whole or not at all."""
+    with atomic_path(out) as tmp:
+        tmp.write_text("\n".join(lines))
+    with atomic_path(out.with_suffix(".json")) as tmp:
+        tmp.write_text(json.dumps(data, indent=1))

@@ -31,6 +31,26 @@ def tiny_cfg(epochs):
     )
 
 
+def interrupted_and_resumed(cfg, out, bench):
+    """The last checkpoints of a run of ``cfg`` straight through (``out/a``) and of one stopped after its first epoch
+    and resumed (``out/b``)."""
+    train(cfg, out / "a", bench=bench)
+
+    def interrupt(result):  # the session ends after the first epoch
+        if result.epoch == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, out / "b", bench=bench, on_epoch=interrupt)
+    train(cfg, out / "b", bench=bench, resume=True)
+    return read_checkpoint(out / "a" / "last.pt"), read_checkpoint(out / "b" / "last.pt")
+
+
+def assert_same_weights(a, b):
+    for k in a["state_dict"]:
+        assert torch.allclose(a["state_dict"][k].float(), b["state_dict"][k].float(), atol=1e-6), k
+
+
 def test_train_writes_outputs_and_resumes_exactly(tmp_path, tiny_bench):
     straight = train(tiny_cfg(2), tmp_path / "a", bench=tiny_bench)
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["best.pt", "last.pt", "log.jsonl", "val.png"]
@@ -63,19 +83,9 @@ def test_fresh_noise_trains_on_new_draws_and_resumes_exactly(tmp_path, tiny_benc
         return real(self, name, variant, draw, **kw)
 
     monkeypatch.setattr(Benchmark, "redraw", spy)
-    train(cfg, tmp_path / "a", bench=tiny_bench)
+    a, b = interrupted_and_resumed(cfg, tmp_path, tiny_bench)
     assert sorted(set(draws)) == [(n, "high", e) for n in ("ball", "brick") for e in (0, 1)]
-
-    def interrupt(result):
-        if result.epoch == 1:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "b", bench=tiny_bench, on_epoch=interrupt)
-    train(cfg, tmp_path / "b", bench=tiny_bench, resume=True)
-    a, b = read_checkpoint(tmp_path / "a" / "last.pt"), read_checkpoint(tmp_path / "b" / "last.pt")
-    for k in a["state_dict"]:
-        assert torch.allclose(a["state_dict"][k].float(), b["state_dict"][k].float(), atol=1e-6), k
+    assert_same_weights(a, b)
     fixed = read_checkpoint(train(tiny_cfg(2), tmp_path / "c", bench=tiny_bench).parent / "last.pt")
     assert any(not torch.allclose(a["state_dict"][k].float(), fixed["state_dict"][k].float())
                for k in a["state_dict"] if a["state_dict"][k].is_floating_point())
@@ -234,16 +244,6 @@ def test_auto_support_training_resumes_exactly(tmp_path, tiny_bench):
     cfg = tiny_cfg(2)
     cfg.train.support = "auto"
     cfg.train.variants = ("none", "high")
-    train(cfg, tmp_path / "a", bench=tiny_bench)
-
-    def interrupt(result):
-        if result.epoch == 1:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "b", bench=tiny_bench, on_epoch=interrupt)
-    train(cfg, tmp_path / "b", bench=tiny_bench, resume=True)
-    a, b = read_checkpoint(tmp_path / "a" / "last.pt"), read_checkpoint(tmp_path / "b" / "last.pt")
+    a, b = interrupted_and_resumed(cfg, tmp_path, tiny_bench)
     assert a["config"]["train"]["support"] == "auto"
-    for k in a["state_dict"]:
-        assert torch.allclose(a["state_dict"][k].float(), b["state_dict"][k].float(), atol=1e-6), k
+    assert_same_weights(a, b)

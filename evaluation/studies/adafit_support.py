@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import sys
 import time
 from pathlib import Path
@@ -27,7 +26,6 @@ from scipy.spatial import cKDTree
 from adafit.cli import cli_main
 from adafit.constants import TABLE_COLUMNS
 from adafit.data.benchmark import Benchmark
-from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.noise import estimate_noise
 from adafit.inference import estimate_normals_adafit
@@ -36,7 +34,7 @@ from adafit.model.registry import resolve_checkpoint
 from evaluation.metrics import angle_errors, rms
 from evaluation.normals import machine_line
 from evaluation.reconstruction import markdown_table
-from evaluation.report import command_line
+from evaluation.report import command_line, write_study
 from evaluation.studies.two_step import threshold_row
 
 
@@ -99,10 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         md += markdown_table(["smaller", "larger", "best T", "mean there", "T within 0.05°", "all smaller"],
                              [threshold_row(wide, m, a, b) for a, b in itertools.pairwise(args.supports)])
     md += [""]
-    with atomic_path(out) as tmp:
-        tmp.write_text("\n".join(md))
-    with atomic_path(out.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps(rows, indent=1))
+    write_study(out, md, rows)
     print(f"wrote {out}")
     return 0
 

@@ -13,7 +13,6 @@ points. Writes ``docs/studies/denoise_normals.{md,json}`` (or ``--out``).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -22,7 +21,6 @@ import numpy as np
 
 from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
-from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.denoise import normal_guided_update
 from adafit.geometry.surface_distance import point_to_mesh
@@ -30,7 +28,7 @@ from adafit.normals import estimate_normals
 from evaluation.metrics import angle_errors, rms
 from evaluation.normals import machine_line
 from evaluation.reconstruction import markdown_table
-from evaluation.report import command_line
+from evaluation.report import command_line, write_study
 
 SOURCES = ("k=512", "k=auto", "labels")
 
@@ -87,10 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         best = min(d, key=d.get)
         table.append([shape, c] + [f"**{d[n]:.5f}**" if n == best else f"{d[n]:.5f}" for n in SOURCES])
     md += markdown_table(["shape", "update"] + list(SOURCES), table) + [""]
-    with atomic_path(out) as tmp:
-        tmp.write_text("\n".join(md))
-    with atomic_path(out.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps(rows, indent=1))
+    write_study(out, md, rows)
     print(f"wrote {out}")
     return 0
 
