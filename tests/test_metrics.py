@@ -147,3 +147,16 @@ def test_two_step_threshold_against_a_brute_force_over_every_split():
     t = float(cells[2])
     assert sum(f <= t for f in figs) == i
     assert float(cells[5]) == pytest.approx(means[9], abs=0.006)
+
+
+def test_averaged_labels_follow_the_surface_whatever_the_labels_signs():
+    """The denoise study's smoothed exact field: on a sphere whose labels have random signs, the labels averaged over
+    64 neighbours stay within a degree of the exact normals (averaging without aligning the signs would not)."""
+    from evaluation.studies.denoise_normals import normal_set
+    from tests.conftest import fibonacci_sphere
+
+    pts, nrm = fibonacci_sphere(20_000, rng=np.random.default_rng(0))
+    signs = np.where(np.random.default_rng(1).random(len(pts)) < 0.5, -1.0, 1.0)[:, None]
+    avg = normal_set("labels averaged", pts, nrm * signs, "unused")
+    assert np.allclose(np.linalg.norm(avg, axis=1), 1.0)
+    assert angle_errors(avg, nrm).max() < 1.0

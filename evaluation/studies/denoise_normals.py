@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
@@ -30,7 +31,33 @@ from evaluation.normals import machine_line
 from evaluation.reconstruction import markdown_table
 from evaluation.report import command_line, write_study
 
-SOURCES = ("k=512", "k=auto", "labels")
+SOURCES = ("k=512", "k=auto", "labels", "labels averaged", "pca k=128")
+"""Normal sets: ``--model`` at k=512 and k="auto"; the exact labels; the labels averaged over each point's 64
+nearest points (a smoothed exact field); PCA over 128 neighbours (a plane fitted through the noisy neighbourhood,
+the pipelines' reference normals)."""
+DEFAULT_SOURCES = SOURCES[:3]
+GLOSSARY = {
+    "k=512": "`k=512`, `{model}` with its plain 512-point patch (the pipelines' `normals.adafit_k`)",
+    "k=auto": "`k=auto`, the same with `k=\"auto\"`",
+    "labels": "`labels`, the exact labels (the normal of each point's own sample, what the normals benchmark scores)",
+    "labels averaged": "`labels averaged`, the labels averaged over each point's 64 nearest points",
+    "pca k=128": "`pca k=128`, PCA over 128 neighbours (the pipelines' reference normals)",
+}
+
+
+def normal_set(name: str, points: np.ndarray, labels: np.ndarray, model: str) -> np.ndarray:
+    """(n, 3) normals of the set ``name`` (:data:`SOURCES`) for an (n, 3) cloud with (n, 3) exact ``labels``."""
+    if name == "labels":
+        return labels
+    if name == "labels averaged":
+        idx = cKDTree(points).query(points, k=64, workers=-1)[1]
+        ref = labels[idx[:, :1]]  # the labels are unoriented: flip each neighbour's to the point's side first
+        nb = labels[idx] * np.where((labels[idx] * ref).sum(-1, keepdims=True) < 0, -1.0, 1.0)
+        avg = nb.sum(1)
+        return avg / np.linalg.norm(avg, axis=1, keepdims=True)
+    if name == "pca k=128":
+        return estimate_normals(points, "pca", k=128)
+    return estimate_normals(points, model, k=512 if name == "k=512" else "auto")
 
 
 @cli_main
@@ -42,8 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noise", default="med", choices=["low", "med", "high"])
     ap.add_argument("--ks", nargs="+", type=int, default=[10, 20, 40], help="neighbourhoods K of the update")
     ap.add_argument("--iterations", nargs="+", type=int, default=[5, 15, 30], help="iteration counts T")
+    ap.add_argument("--sources", nargs="+", default=list(DEFAULT_SOURCES), choices=SOURCES, help="normal sets")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
+    sources = args.sources
     out = args.out or PROJECT_ROOT / "docs" / "studies" / "denoise_normals.md"
     bench = Benchmark()
     t0 = time.perf_counter()
@@ -52,8 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         s = bench.load(shape, args.noise, with_mesh=True)
         v, f = np.asarray(s.mesh.vertices), np.asarray(s.mesh.faces)
         diag = float(np.linalg.norm(v.max(0) - v.min(0)))
-        normals = {"k=512": estimate_normals(s.points, args.model, k=512),
-                   "k=auto": estimate_normals(s.points, args.model, k="auto"), "labels": s.normals}
+        normals = {n: normal_set(n, s.points, s.normals, args.model) for n in sources}
         row = {"shape": shape, "angle_rms": {n: rms(angle_errors(x, s.normals)) for n, x in normals.items()},
                "noisy_rms": float(np.sqrt(np.mean((point_to_mesh(s.points, v, f) / diag) ** 2))), "denoised": {}}
         for k in args.ks:
@@ -64,27 +92,25 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         print(f"{shape}: done ({(time.perf_counter() - t0) / 60:.1f} min)", file=sys.stderr, flush=True)
     cells = [(r["shape"], c, d) for r in rows for c, d in r["denoised"].items()]
-    wins = {n: sum(min(d, key=d.get) == n for _, _, d in cells) for n in SOURCES}
+    wins = {n: sum(min(d, key=d.get) == n for _, _, d in cells) for n in sources}
     md = ["# Which normals the denoiser wants", "",
           f"Command: `{command_line('python -m evaluation.studies.denoise_normals', argv)}` "
           f"({(time.perf_counter() - t0) / 60:.1f} min). Machine: {machine_line()}.", "",
           f"Clouds: the benchmark's {args.noise}-noise clouds of {', '.join(args.shapes)} (train split). Normals: "
-          f"`{args.model}` with its plain 512-point patch (`k=512`, the pipelines' `normals.adafit_k`), with "
-          "`k=\"auto\"`, and the exact labels (the normal of each point's own sample, what the normals benchmark "
-          "scores). Each drives `normal_guided_update` (Lu et al. 2020) with K neighbours for T iterations; values "
+          + "; ".join(GLOSSARY[n].format(model=args.model) for n in sources) + ". Each drives `normal_guided_update` (Lu et al. 2020) with K neighbours for T iterations; values "
           "are the denoised cloud's RMS point-to-mesh distance / bounding-box diagonal, **bold** the best normals "
           "of each cell.", "",
-          f"Best normals over the {len(cells)} cells: " + ", ".join(f"{n} {wins[n]}" for n in SOURCES) + ".", "",
+          f"Best normals over the {len(cells)} cells: " + ", ".join(f"{n} {wins[n]}" for n in sources) + ".", "",
           "RMS angle error (°) of each normal set over all points, and the noisy cloud's distance:", ""]
-    md += markdown_table(["shape", "noisy cloud"] + list(SOURCES),
-                         [[r["shape"], f"{r['noisy_rms']:.5f}"] + [f"{r['angle_rms'][n]:.2f}" for n in SOURCES]
+    md += markdown_table(["shape", "noisy cloud"] + sources,
+                         [[r["shape"], f"{r['noisy_rms']:.5f}"] + [f"{r['angle_rms'][n]:.2f}" for n in sources]
                           for r in rows])
     md += ["", "Denoised distance:", ""]
     table = []
     for shape, c, d in cells:
         best = min(d, key=d.get)
-        table.append([shape, c] + [f"**{d[n]:.5f}**" if n == best else f"{d[n]:.5f}" for n in SOURCES])
-    md += markdown_table(["shape", "update"] + list(SOURCES), table) + [""]
+        table.append([shape, c] + [f"**{d[n]:.5f}**" if n == best else f"{d[n]:.5f}" for n in sources])
+    md += markdown_table(["shape", "update"] + sources, table) + [""]
     write_study(out, md, rows)
     print(f"wrote {out}")
     return 0
