@@ -39,6 +39,10 @@ LABELS = ("sample", "nearest_clean")
 """GT normals a benchmark cloud can be loaded with: each point's own sample's, or, on the noisy variants,
 the normal of the clean sample nearest to the noisy point (CMG-Net's Chamfer normal)."""
 
+TRAIN_SUPPORTS = ("patch", "auto")
+"""What training patches can span: ``patch``, the patch's own nearest points; ``auto``, the support AdaFit's
+``k="auto"`` gives each cloud at inference."""
+
 #: Paper's names of the six columns.
 TABLE_COLUMN_TITLES = {
     "none": "No noise",

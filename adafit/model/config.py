@@ -9,7 +9,7 @@ from typing import Any
 
 import yaml
 
-from adafit.constants import LABELS
+from adafit.constants import LABELS, TRAIN_SUPPORTS
 from adafit.data.root import PROJECT_ROOT
 
 
@@ -142,8 +142,8 @@ class TrainConfig:
         if self.stretch < 0 or (self.stretch > 0 and not self.fresh_noise):
             raise ValueError(f"train.stretch: expected 0, or a factor > 0 with train.fresh_noise, got {self.stretch} "
                              f"with fresh_noise={self.fresh_noise}")
-        if self.support not in ("patch", "auto"):
-            raise ValueError(f"train.support: expected 'patch' or 'auto', got {self.support!r}")
+        if self.support not in TRAIN_SUPPORTS:
+            raise ValueError(f"train.support: expected one of {TRAIN_SUPPORTS}, got {self.support!r}")
         if self.hard_k < 1:
             raise ValueError(f"train.hard_k: expected at least 1 neighbour, got {self.hard_k}")
         bad = [s for s in self.val_splits if s not in ("val", "extra_train") or s in self.splits]

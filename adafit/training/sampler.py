@@ -9,6 +9,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from adafit.auto_k import auto_k
+from adafit.constants import TRAIN_SUPPORTS
 from adafit.data.shape import Shape
 from adafit.geometry.knn import random_sources
 from adafit.geometry.labels import normal_variation
@@ -28,10 +29,6 @@ class PatchBatch(NamedTuple):
     normals: torch.Tensor
     neighbour_normals: torch.Tensor
     cloud: np.ndarray
-
-
-SUPPORTS = ("patch", "auto")
-"""Training supports: ``patch``, the ``k`` nearest points; ``auto``, what AdaFit's ``k="auto"`` gives each cloud."""
 
 
 class PatchSampler:
@@ -61,8 +58,8 @@ class PatchSampler:
                 raise ValueError(f"PatchSampler: shape {s.name} has {len(s.points)} points, fewer than k={k}")
         if not 0.0 <= hard_fraction <= 1.0:
             raise ValueError(f"PatchSampler: expected 0 <= hard_fraction <= 1, got {hard_fraction}")
-        if support not in SUPPORTS:
-            raise ValueError(f"PatchSampler: expected support in {SUPPORTS}, got {support!r}")
+        if support not in TRAIN_SUPPORTS:
+            raise ValueError(f"PatchSampler: expected support in {TRAIN_SUPPORTS}, got {support!r}")
         self.shapes = shapes
         self.k = k
         self.hard_fraction = hard_fraction

@@ -4,7 +4,8 @@ The pipelines denoise a noisy cloud with the normal-guided update of Lu et al. 2
 (:func:`adafit.geometry.denoise.normal_guided_update`) before they reconstruct it. Normals that are closer to the
 benchmark's labels (the normal of the sample each noisy point was moved from) have made that chain worse, not better
 (docs/experiments.md, sessions 17-18). This study holds the cloud fixed and swaps the normals alone: those of
-``--model`` with its plain patch (``k=512``) and with ``k="auto"``, and the exact labels. For each it runs the update
+``--model`` with its plain patch (``k=512``) and with ``k="auto"``, and the exact labels (``--sources`` adds a
+smoothed exact field and PCA, :data:`SOURCES`). For each it runs the update
 over a grid of neighbourhoods K and iteration counts T and scores the result the way the denoise job does: the RMS
 point-to-mesh distance over the bounding-box diagonal. It also gives each normal set's RMS angle error over all
 points. Writes ``docs/studies/denoise_normals.{md,json}`` (or ``--out``).
