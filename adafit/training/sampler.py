@@ -101,15 +101,9 @@ class PatchSampler:
         for c in np.unique(cloud):
             sel = np.flatnonzero(cloud == c)
             s = self.shapes[c]
-            if c in self.sources:
-                src, tree = self.sources[c]
-                p = extract_patches(s.points, centre[sel], self.k, tree=tree, sources=src, workers=1)
-                pts[sel], idx = p.points.numpy(), p.idx
-            else:
-                q = s.points[centre[sel]]
-                d, idx = self.trees[c].query(q, k=self.k, workers=1)
-                local = s.points[idx] - q[:, None]
-                pts[sel] = local / np.maximum(d[:, -1], 1e-12)[:, None, None]
+            src, tree = self.sources.get(c, (None, self.trees[c]))
+            p = extract_patches(s.points, centre[sel], self.k, tree=tree, sources=src, workers=1)
+            pts[sel], idx = p.points.numpy(), p.idx
             nrm[sel] = s.normals[idx]
             qn[sel] = s.normals[centre[sel]]
         return PatchBatch(torch.from_numpy(pts), torch.from_numpy(qn), torch.from_numpy(nrm), cloud)

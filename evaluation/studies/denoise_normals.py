@@ -58,7 +58,9 @@ def normal_set(name: str, points: np.ndarray, labels: np.ndarray, model: str) ->
         return avg / np.linalg.norm(avg, axis=1, keepdims=True)
     if name == "pca k=128":
         return estimate_normals(points, "pca", k=128)
-    return estimate_normals(points, model, k=512 if name == "k=512" else "auto")
+    if name in ("k=512", "k=auto"):
+        return estimate_normals(points, model, k=512 if name == "k=512" else "auto")
+    raise ValueError(f"normal_set: expected one of {SOURCES}, got {name!r}")
 
 
 @cli_main
