@@ -160,3 +160,27 @@ def test_averaged_labels_follow_the_surface_whatever_the_labels_signs():
     avg = normal_set("labels averaged", pts, nrm * signs, "unused")
     assert np.allclose(np.linalg.norm(avg, axis=1), 1.0)
     assert angle_errors(avg, nrm).max() < 1.0
+
+
+def test_surface_variation_of_a_plane_and_a_ball():
+    from evaluation.studies.low_noise_gate import surface_variation
+
+    rng = np.random.default_rng(0)
+    plane = np.c_[rng.uniform(-1, 1, (2000, 2)), np.zeros(2000)]
+    np.testing.assert_allclose(surface_variation(plane, plane[:10], 64), 0.0, atol=1e-12)
+    ball = rng.uniform(-1, 1, (20000, 3))
+    ball = ball[np.linalg.norm(ball, axis=1) < 1]
+    v = surface_variation(ball, np.zeros((1, 3)), len(ball))
+    assert v[0] == pytest.approx(1 / 3, abs=0.02)  # isotropic: three equal eigenvalues
+
+
+def test_average_unoriented_aligns_signs():
+    from evaluation.studies.seed_ensemble import average_unoriented
+
+    a = np.array([[0, 0, 1.0], [1, 0, 0]])
+    b = np.array([[0, np.sin(0.2), -np.cos(0.2)], [-1, 0, 0]])  # the first 0.2 rad away, flipped; the second flipped
+    avg = average_unoriented([a, b])
+    np.testing.assert_allclose(avg[1], [1, 0, 0], atol=1e-12)
+    assert angle_errors(avg[:1], a[:1])[0] == pytest.approx(np.degrees(0.1), abs=1e-9)  # the bisector
+    with pytest.raises(ValueError, match="at least one"):
+        average_unoriented([])
