@@ -10,9 +10,10 @@ eigenvector of the box's mean ``n n^T``, and the expected squared sine it leaves
 has only the noisy cloud can expect more. :func:`rms_angle_bound` turns these into the least RMS angle
 error any estimator can expect, up to the spread of a mean over the scored points.
 
-The surface inside a box is represented by area samples. That errs low, never high: ``lambda_max``
-is convex, so the eigenvalue of a sampled mean is on average at least that of the exact one, and a
-box that holds no sample is given 0. The figure stays a lower bound.
+The surface inside a box is represented by area samples. The squared sines that gives err low on
+average: ``lambda_max`` is convex, so the eigenvalue of a sampled mean is on average at least that of
+the exact one, and a box that holds no sample is given 0. Only the spread of a box's estimate, small
+at hundreds of samples, could lift the RMS figure above the exact one.
 """
 
 from __future__ import annotations

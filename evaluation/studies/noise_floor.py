@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
           "least RMS angle error (°) any estimator can expect at the scored points (evaluation/floor.py; the "
           f"surface as {args.samples:,} area samples at low noise, "
           + " and ".join(f"{level_samples(args.samples, bench.config.noise, v):,}" for v in NOISE[1:])
-          + " at medium and high noise, which errs low). **nearest surface**: the error of the normal "
+          + " at medium and high noise, which errs low on average). **nearest surface**: the error of the normal "
           "of the nearest surface sample. The clean, stripes and gradient columns have a floor of 0. Mean over the "
           "split's shapes, as in the tables.", ""]
     summary = {}
