@@ -184,3 +184,19 @@ def test_average_unoriented_aligns_signs():
     assert angle_errors(avg[:1], a[:1])[0] == pytest.approx(np.degrees(0.1), abs=1e-9)  # the bisector
     with pytest.raises(ValueError, match="at least one"):
         average_unoriented([])
+
+
+def test_noise_floor_helpers():
+    from evaluation.studies.noise_floor import level_samples, table_rows
+
+    noise = {"low": 0.01, "med": 0.05, "high": 0.1}
+    counts = [level_samples(1000, noise, v) for v in ("low", "med", "high")]
+    assert counts[0] == 1000 and counts[0] >= counts[1] >= counts[2] > 0  # at most the given count, fewer when wider
+    table = {"test": {"table": {"methods": {
+        "adafit-lite, smoothed": {"columns": {"low": 1.0}, "average": 5.0},
+        "pca (k=auto)": {"columns": {"low": 2.0}, "average": 7.0},
+        "jet (k=auto)": {"columns": {"low": 3.0}, "average": 6.0}}}}}
+    name, _, best, cols = table_rows(table, "test")
+    assert (name, best, cols) == ("adafit-lite, smoothed", "jet (k=auto)", {"low": 3.0})
+    with pytest.raises(ValueError, match="classical row"):
+        table_rows({"test": {"table": {"methods": {"adafit-lite, smoothed": {}}}}}, "test")

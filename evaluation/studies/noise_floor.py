@@ -59,9 +59,13 @@ def cloud_floor(bench: Benchmark, shape: str, variant: str, surface: tuple[np.nd
 def table_rows(results: dict, split: str) -> tuple[str, dict, str, dict]:
     """The shipped model's smoothed row and the best classical row (by average) of the committed normals table."""
     methods = results[split]["table"]["methods"]
+    ours = "adafit-lite, smoothed"
     classical = {n: m for n, m in methods.items() if n.startswith(CLASSICAL_PREFIXES)}
+    if ours not in methods or not classical:
+        raise ValueError(f"--table: expected the rows {ours!r} and at least one classical row in the {split} table, "
+                         f"got {sorted(methods)}")
     best = min(classical, key=lambda n: classical[n]["average"])
-    return "adafit-lite, smoothed", methods["adafit-lite, smoothed"]["columns"], best, classical[best]["columns"]
+    return ours, methods[ours]["columns"], best, classical[best]["columns"]
 
 
 def noisy_row(label: str, values: dict) -> list[str]:
