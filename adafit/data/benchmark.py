@@ -129,10 +129,14 @@ def normalise_mesh(mesh):
     return m
 
 
+def longest_side(points: np.ndarray) -> float:
+    """L, the longest bounding-box side of (n, 3) points: the scale of the benchmark's noise widths."""
+    return float((points.max(0) - points.min(0)).max())
+
+
 def uniform_noise(points: np.ndarray, width: float, rng: np.random.Generator) -> np.ndarray:
-    """Points moved per coordinate by U(-w L/2, w L/2), L the longest bounding-box side."""
-    longest = float((points.max(0) - points.min(0)).max())
-    return points + rng.uniform(-0.5, 0.5, size=points.shape) * (width * longest)
+    """Points moved per coordinate by U(-w L/2, w L/2), L the longest bounding-box side (:func:`longest_side`)."""
+    return points + rng.uniform(-0.5, 0.5, size=points.shape) * (width * longest_side(points))
 
 
 def density_keep_mask(points: np.ndarray, kind: str, rng: np.random.Generator, *, min_keep: float, stripes: int) -> np.ndarray:

@@ -22,7 +22,7 @@ import numpy as np
 
 from adafit.cli import cli_main
 from adafit.constants import TABLE_COLUMNS
-from adafit.data.benchmark import Benchmark
+from adafit.data.benchmark import Benchmark, longest_side
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.labels import nearest_reference_normals
 from adafit.geometry.surface_distance import sample_surface
@@ -43,12 +43,12 @@ def level_samples(samples: int, noise: dict, variant: str) -> int:
 
 
 def cloud_floor(bench: Benchmark, shape: str, variant: str, surface: tuple[np.ndarray, np.ndarray],
-                workers: int) -> dict:
-    """The floor and the nearest-surface error (°) at one noisy cloud's scored points, and the posterior's resolution."""
+                half_width: float, workers: int) -> dict:
+    """The floor and the nearest-surface error (°) at one noisy cloud's scored points, and the posterior's resolution.
+
+    half_width : the noise box's half-width per coordinate, w L / 2 (:func:`adafit.data.benchmark.uniform_noise`)
+    """
     s = bench.load(shape, variant)
-    clean = bench.load(shape, "none")
-    longest = float((clean.points.max(0) - clean.points.min(0)).max())
-    half_width = bench.config.noise[variant] * longest / 2  # benchmark.uniform_noise: U(-w L/2, w L/2) per coordinate
     q, labels = s.points[s.test_idx], s.normals[s.test_idx]
     post = posterior_normals(q, *surface, half_width, workers=workers)
     nearest = nearest_reference_normals(q, *surface, workers=workers)
@@ -109,10 +109,12 @@ def main(argv: list[str] | None = None) -> int:
             mesh = bench.mesh(shape)
             rng = np.random.default_rng(zlib.crc32(shape.encode()))  # the same samples on every run
             pts, nrm, _ = sample_surface(np.asarray(mesh.vertices), np.asarray(mesh.faces), args.samples, rng)
+            longest = longest_side(bench.load(shape, "none").points)  # the noise's scale, from the clean cloud
             per_shape[shape] = {}
             for v in NOISE:  # the samples are i.i.d., so a prefix of them is an area sample too
                 n = level_samples(args.samples, bench.config.noise, v)
-                per_shape[shape][v] = cloud_floor(bench, shape, v, (pts[:n], nrm[:n]), args.workers)
+                half_width = bench.config.noise[v] * longest / 2
+                per_shape[shape][v] = cloud_floor(bench, shape, v, (pts[:n], nrm[:n]), half_width, args.workers)
             bar.update(1)
         data[split] = per_shape
     bar.close()

@@ -19,6 +19,7 @@ from adafit.cli import cli_main
 from adafit.constants import TABLE_COLUMN_TITLES, TABLE_COLUMNS
 from adafit.data.benchmark import Benchmark
 from adafit.data.root import PROJECT_ROOT
+from adafit.geometry.orientation import orient_to_reference
 from evaluation.metrics import angle_errors, rms
 from evaluation.normals import cached_normals, machine_line
 from evaluation.reconstruction import markdown_table
@@ -29,10 +30,7 @@ def average_unoriented(normals: list[np.ndarray]) -> np.ndarray:
     """The normalised mean of several (m, 3) unit normal sets, each flipped to the first set's side first."""
     if not normals:
         raise ValueError("average_unoriented: expected at least one normal set, got none")
-    ref = normals[0]
-    acc = np.zeros_like(ref, dtype=np.float64)
-    for n in normals:
-        acc += n * np.where((n * ref).sum(axis=1, keepdims=True) < 0, -1.0, 1.0)
+    acc = sum(orient_to_reference(np.asarray(n, dtype=np.float64), normals[0]) for n in normals)
     norm = np.linalg.norm(acc, axis=1, keepdims=True)
     if (norm == 0).any():
         raise ValueError("average_unoriented: the normal sets cancel at some point (opposite normals?)")
