@@ -281,9 +281,10 @@ def render_markdown(args, argv, cfg, results, denoising, validation, shapes, den
         rel_gt = {sh: v["points_gt_to_rec"] / v["mesh_gt_to_rec"] - 1 for sh, v in validation.items()}
         md += ["", "## Points-only distance against the exact mesh distance", "",
                f"The same meshes ({first}, {NOISE_LABEL.get(args.noise[0], args.noise[0])}) scored both ways, with the "
-               "100k clean benchmark points standing in for the GT mesh. truth -> mesh: GT mesh samples (mesh mode) or the "
-               "reference points (points mode), both exact point-to-triangle distances; symmetric RMSE: adds mesh -> "
-               "truth, exact in mesh mode, to the nearest reference point in points mode.", ""]
+               "clean input points (the benchmark's 100k, or `--points` samples of a mesh file) standing in for the GT mesh. "
+               "truth -> mesh: GT mesh samples (mesh mode) or the reference points (points mode), both exact "
+               "point-to-triangle distances; symmetric RMSE: adds mesh -> truth, exact in mesh mode, to the reference "
+               "points' surfels in points mode.", ""]
         md += markdown_table(["shape", "truth -> mesh, mesh", "truth -> mesh, points", "difference", "symmetric, mesh",
                               "symmetric, points", "difference"],
                              [[sh, f"{v['mesh_gt_to_rec']:.5f}", f"{v['points_gt_to_rec']:.5f}", f"{100 * rel_gt[sh]:+.1f}%",
@@ -291,11 +292,12 @@ def render_markdown(args, argv, cfg, results, denoising, validation, shapes, den
                               for sh, v in validation.items()])
         md += ["", f"truth -> mesh, points over mesh mode: median {100 * np.median(list(rel_gt.values())):+.1f}%, range "
                f"{100 * min(rel_gt.values()):+.1f}% to {100 * max(rel_gt.values()):+.1f}%. Symmetric RMSE: median "
-               f"{100 * np.median(list(rel.values())):+.1f}%: the nearest-reference-point distance adds about the sampling "
-               "spacing (about 0.001 of the diagonal at 100k points), which dominates when the true errors are smaller, so "
-               "the points-only symmetric RMSE is an upper bound and the truth -> mesh direction is the comparable one. That "
-               "direction reads lower in points mode because the reference points are the very samples the clean "
-               "reconstruction was fitted to; fresh GT samples lie between them."]
+               f"{100 * np.median(list(rel.values())):+.1f}%: a surfel (a flat disc of its 8th-neighbour radius) leaves out "
+               "the sampling spacing, but not the surface's bend across the disc nor the gaps between discs on thin or "
+               "sharp parts, and these count where the true errors are as small as here, so the two symmetric figures "
+               "may differ either way and the truth -> mesh direction is the comparable one. That direction reads lower "
+               "in points mode because the reference points are the very samples the clean reconstruction was fitted "
+               "to; fresh GT samples lie between them."]
     return md + ["", f"![RMSE per shape]({args.name}.png)", ""]
 
 

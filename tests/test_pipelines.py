@@ -121,7 +121,10 @@ def test_reconstruction_table_on_a_mesh_file(tmp_path, sphere_mesh, capsys):
     assert den["lu:pca"]["mean"] < den["noisy input"]["mean"]
     v = res["points_vs_mesh"]["ball"]  # 20k clean points standing in for the sphere
     assert v["points_gt_to_rec"] == pytest.approx(v["mesh_gt_to_rec"], rel=0.1)  # exact both: other samples only
-    assert v["points_rmse"] == pytest.approx(v["mesh_rmse"], rel=0.15)  # surfel distances: the spacing is not error
+    # Surfel distances leave out the sampling spacing (sqrt(area / n) / diagonal, 0.0072 here): the nearest-point
+    # distance would add about 0.4 of it (0.0029 against a true 0.00009); what surfels leave is second order in it.
+    spacing = np.sqrt(4 * np.pi * 3.0**2 / 20000) / (2 * 3.0 * np.sqrt(3))
+    assert abs(v["points_rmse"] - v["mesh_rmse"]) < 0.02 * spacing
 
 
 def test_pipeline_config_override_and_bad_mode():
