@@ -174,18 +174,6 @@ def test_surface_variation_of_a_plane_and_a_ball():
     assert v[0] == pytest.approx(1 / 3, abs=0.02)  # isotropic: three equal eigenvalues
 
 
-def test_average_unoriented_aligns_signs():
-    from evaluation.studies.seed_ensemble import average_unoriented
-
-    a = np.array([[0, 0, 1.0], [1, 0, 0]])
-    b = np.array([[0, np.sin(0.2), -np.cos(0.2)], [-1, 0, 0]])  # the first 0.2 rad away, flipped; the second flipped
-    avg = average_unoriented([a, b])
-    np.testing.assert_allclose(avg[1], [1, 0, 0], atol=1e-12)
-    assert angle_errors(avg[:1], a[:1])[0] == pytest.approx(np.degrees(0.1), abs=1e-9)  # the bisector
-    with pytest.raises(ValueError, match="at least one"):
-        average_unoriented([])
-
-
 def test_noise_floor_helpers():
     from evaluation.studies.noise_floor import level_samples, table_rows
 

@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from adafit.geometry.denoise import normal_guided_update
-from adafit.geometry.orientation import orient_normals
+from adafit.geometry.orientation import average_unoriented, orient_normals
 from adafit.geometry.poisson import poisson_reconstruct
 from adafit.geometry.surface_distance import mesh_distance, point_to_mesh, points_distance
 from tests.conftest import fibonacci_sphere
@@ -317,3 +317,13 @@ def test_feature_safe_update_keeps_a_thin_slab_apart_and_smooths_a_single_sheet(
         feature_safe_update(sheet, nz, k_wide=10, scale=0.01, max_disagreement=1.5, **kw)
     with pytest.raises(ValueError, match="scale"):
         feature_safe_update(sheet, nz, k_wide=30, scale=float("nan"), max_disagreement=1.5, **kw)
+
+
+def test_average_unoriented_aligns_signs():
+    a = np.array([[0, 0, 1.0], [1, 0, 0]])
+    b = np.array([[0, np.sin(0.2), -np.cos(0.2)], [-1, 0, 0]])  # the first 0.2 rad away, flipped; the second flipped
+    avg = average_unoriented([a, b])
+    np.testing.assert_allclose(avg[1], [1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(avg[0], [0, -np.sin(0.1), np.cos(0.1)], atol=1e-12)  # the bisector of a and -b
+    with pytest.raises(ValueError, match="at least one"):
+        average_unoriented([])

@@ -39,6 +39,19 @@ def orient_to_reference(normals: np.ndarray, reference: np.ndarray) -> np.ndarra
     return normals * s[:, None]
 
 
+def average_unoriented(normals: list[np.ndarray]) -> np.ndarray:
+    """The normalised mean of several (m, 3) unit normal sets, each flipped to the first set's side first
+    (:func:`orient_to_reference`). Raises a ValueError where the aligned sets cancel."""
+    if not len(normals):
+        raise ValueError("average_unoriented: expected at least one normal set, got none")
+    ref = np.asarray(normals[0], dtype=np.float64)
+    acc = sum(orient_to_reference(np.asarray(n, dtype=np.float64), ref) for n in normals)
+    norm = np.linalg.norm(acc, axis=1, keepdims=True)
+    if (norm == 0).any():
+        raise ValueError("average_unoriented: the normal sets cancel at some point (opposite normals?)")
+    return acc / norm
+
+
 def knn_graph(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Symmetric kNN edges (i, j), i < j, of an (n, 3) cloud: two (e,) int arrays."""
     _, idx = cKDTree(points).query(points, k=k + 1, workers=-1)

@@ -25,6 +25,7 @@ from adafit.cli import cli_main
 from adafit.data.benchmark import Benchmark
 from adafit.data.root import PROJECT_ROOT
 from adafit.geometry.denoise import normal_guided_update
+from adafit.geometry.orientation import average_unoriented
 from adafit.geometry.surface_distance import point_to_mesh
 from adafit.normals import estimate_normals
 from evaluation.metrics import angle_errors, rms
@@ -51,11 +52,8 @@ def normal_set(name: str, points: np.ndarray, labels: np.ndarray, model: str) ->
     if name == "labels":
         return labels
     if name == "labels averaged":
-        idx = cKDTree(points).query(points, k=64, workers=-1)[1]
-        ref = labels[idx[:, :1]]  # the labels are unoriented: flip each neighbour's to the point's side first
-        nb = labels[idx] * np.where((labels[idx] * ref).sum(-1, keepdims=True) < 0, -1.0, 1.0)
-        avg = nb.sum(1)
-        return avg / np.linalg.norm(avg, axis=1, keepdims=True)
+        idx = cKDTree(points).query(points, k=64, workers=-1)[1]  # the first is the point itself
+        return average_unoriented([labels[idx[:, j]] for j in range(idx.shape[1])])  # the labels are unoriented
     if name == "pca k=128":
         return estimate_normals(points, "pca", k=128)
     if name in ("k=512", "k=auto"):

@@ -19,22 +19,11 @@ from adafit.cli import cli_main
 from adafit.constants import TABLE_COLUMN_TITLES, TABLE_COLUMNS
 from adafit.data.benchmark import Benchmark
 from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.orientation import orient_to_reference
+from adafit.geometry.orientation import average_unoriented
 from evaluation.metrics import angle_errors, rms
 from evaluation.normals import cached_normals, machine_line
 from evaluation.reconstruction import markdown_table
 from evaluation.report import command_line, write_study
-
-
-def average_unoriented(normals: list[np.ndarray]) -> np.ndarray:
-    """The normalised mean of several (m, 3) unit normal sets, each flipped to the first set's side first."""
-    if not normals:
-        raise ValueError("average_unoriented: expected at least one normal set, got none")
-    acc = sum(orient_to_reference(np.asarray(n, dtype=np.float64), normals[0]) for n in normals)
-    norm = np.linalg.norm(acc, axis=1, keepdims=True)
-    if (norm == 0).any():
-        raise ValueError("average_unoriented: the normal sets cancel at some point (opposite normals?)")
-    return acc / norm
 
 
 @cli_main
