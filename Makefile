@@ -32,16 +32,15 @@ results-baselines: setup        # results/baselines.{md,json}: the classical met
 
 results-normals: setup          # results/adafit.{md,json}: AdaFit against the classical bar, test and val
 	$(PY) -m evaluation.adafit_table --splits test val --oracle-ks 16 32 64 128 256 512 1024 2048 \
-		--models adafit-lite adafit-lite+smooth adafit-lite@512 adafit-lite+smooth@512 runs/adafit-lite-density300-no-offsets/last.pt \
-		runs/adafit-lite-density300-no-csa/last.pt adafit-lite-v2 adafit-lite-v1
+		--models adafit-lite adafit-lite+smooth adafit-lite@512 adafit-lite+smooth@512 \
+		research/runs/adafit-lite-density300-no-offsets/last.pt research/runs/adafit-lite-density300-no-csa/last.pt
 
 results-orientation: setup      # results/orientation.md, results/orientation_med.md
 	$(PY) -m evaluation.orientation
 	$(PY) -m evaluation.orientation --noise med --name orientation_med
 
 results-reconstruction: setup   # results/reconstruction_default.{md,json,png}: reconstruction and denoising
-	$(PY) -m evaluation.reconstruction --workers 2 --sources adafit-lite-v1 --denoisers lu:adafit-lite-v1 \
-		--name reconstruction_default --compare docs/studies/reconstruction_before_support_trim.json
+	$(PY) -m evaluation.reconstruction --workers 2 --sources adafit-lite --denoisers lu:adafit-lite --name reconstruction_default
 
 results-real-scans: setup       # results/real_scans.{md,json,png}
 	$(PY) -m evaluation.real_scans

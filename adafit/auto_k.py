@@ -10,15 +10,10 @@ from adafit.geometry.validate import as_points
 #: ``k="auto"``: k from the cloud's noise figures (``estimate_noise(points, k=m).relative``: the median thickness
 #: of m-neighbourhoods over their radius; near 0 on clean surfaces, about 0.3 once the noise fills them), as
 #: (m, upper bound of the figure at m, k) steps taken in order, the first whose figure is within its bound
-#: choosing k; figures are measured only as far as the steps go. Read off the train split: the 16-neighbour
-#: steps from ``docs/studies/auto_k.md`` (best k per variant: clean 0.000-0.074, low noise 0.19-0.29,
-#: medium and high 0.296-0.312); the 256-neighbour steps, which tell medium noise from high, from
-#: ``docs/studies/auto_k_wide.md`` (each bound the centre of the thresholds within 0.05° of the best two-step
-#: rule there; the jet's medium-noise clouds gain from 1,024 as well). On a smaller cloud the same noise fills
-#: less of a 256-neighbourhood, so those steps widen k only where the cloud is dense enough for it. The ``adafit``
-#: rule (the support of ``adafit-lite``'s 512-point patch) from ``docs/studies/adafit_support_{train,val}.md``:
-#: each bound the centre of the thresholds within 0.05° of the best two-step rule on both splits (train holds the
-#: model's own training shapes, val none of them).
+#: choosing k; figures are measured only as far as the steps go. The 16-neighbour steps tell clean, low and
+#: higher noise apart; the 256-neighbour steps tell medium noise from high, and widen k only where the cloud is dense
+#: enough for the noise to fill such a neighbourhood. The ``adafit`` rule is the support of the model's 512-point
+#: patch, never less than the patch. Every bound read off the train split (``research/reports/auto_k.md``).
 AUTO_K_RULE = {"pca": ((16, 0.1, 16), (16, 0.29, 64), (256, 0.33, 512), (256, float("inf"), 1024)),
                "jet": ((16, 0.1, 64), (16, 0.29, 256), (256, 0.36, 1024), (256, float("inf"), 2048)),
                "adafit": ((16, 0.29, 512), (256, 0.30, 512), (256, 0.36, 1024), (256, float("inf"), 2048))}

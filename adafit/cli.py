@@ -3,26 +3,55 @@ clear line on stderr instead of a traceback.
 
 Exit status: 0 done; 2 a usage error or input the command cannot take (argparse's own errors and
 every ``ValueError`` from validation); 1 a failure while running (``RuntimeError``, ``OSError``:
-a solver that failed, a disk that is full, a file that cannot be written).
+a solver that failed, a disk that is full, a file that cannot be written); 130 interrupted (SIGINT,
+Ctrl-C) and 143 terminated (SIGTERM), each with the one line ``interrupted``.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import signal
 import sys
+import threading
 from collections.abc import Callable
 
 USAGE_ERROR = 2
 FAILURE = 1
+#: 128 + the signal's number, as a shell reports a command a signal ended.
+INTERRUPTED = 128 + signal.SIGINT
+TERMINATED = 128 + signal.SIGTERM
+
+
+class Terminated(BaseException):
+    """Raised in the main thread by SIGTERM while a :func:`cli_main` command runs, so that ``finally`` blocks
+    and context managers (staging folders, temporary files) clean up as for Ctrl-C."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(signum)
+
+
+def _interrupted() -> None:
+    """Close the progress bars the interrupt left open (so the message starts its own line), then say so."""
+    tqdm_module = sys.modules.get("tqdm")
+    for bar in list(getattr(getattr(tqdm_module, "tqdm", None), "_instances", ())):
+        try:
+            bar.close()
+        except (OSError, ValueError, AttributeError):  # a stream already closed: nothing to tidy
+            pass
+    print("interrupted", file=sys.stderr)
 
 
 def cli_main(main: Callable[[list[str] | None], int]) -> Callable[[list[str] | None], int]:
     """Decorate a CLI's ``main(argv) -> int``: ``ValueError`` -> ``error: <message>`` and exit 2;
-    ``RuntimeError`` / ``OSError`` -> ``failed: <message>`` and exit 1."""
+    ``RuntimeError`` / ``OSError`` -> ``failed: <message>`` and exit 1; SIGINT / SIGTERM -> ``interrupted``
+    and exit 130 / 143, after the command's own clean-up has run (no traceback)."""
 
     @functools.wraps(main)
     def wrapper(argv: list[str] | None = None) -> int:
+        main_thread = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, _raise_terminated) if main_thread else None
         try:
             return main(argv)
         except ValueError as exc:
@@ -31,6 +60,15 @@ def cli_main(main: Callable[[list[str] | None], int]) -> Callable[[list[str] | N
         except (RuntimeError, OSError) as exc:
             print(f"failed: {type(exc).__name__}: {exc}", file=sys.stderr)
             return FAILURE
+        except KeyboardInterrupt:
+            _interrupted()
+            return INTERRUPTED
+        except Terminated:
+            _interrupted()
+            return TERMINATED
+        finally:
+            if main_thread:
+                signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
 
     return wrapper
 
@@ -51,15 +89,20 @@ def make_parser(prog: str, doc: str | None, *, examples: list[str] = (), script:
     return ap
 
 
-def k_argument(text: str) -> int | str:
-    """``--k``'s type: a positive neighbour count or ``auto`` (k from the cloud's estimated noise)."""
-    if text == "auto":
-        return text
-    try:
-        k = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer or 'auto', got {text!r}") from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer or 'auto', got {k}")
-    return k
+def with_flag(message: str, flag_of: dict[str, str]) -> str:
+    """``setting poisson.depth: ...`` -> ``--depth (setting poisson.depth): ...`` when a flag gave that setting."""
+    for setting, attr in flag_of.items():
+        head = f"setting {setting}:"
+        if message.startswith(head):
+            return f"--{attr.replace('_', '-')} (setting {setting}):{message[len(head):]}"
+    return message
 
+
+def k_argument(text: str) -> int | str:
+    """``--k``'s type: :func:`adafit.normals.parse_k` (an integer >= 3 or ``auto``) as an argparse type."""
+    from adafit.normals import parse_k
+
+    try:
+        return parse_k(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

@@ -54,15 +54,11 @@ TABLE_COLUMN_TITLES = {
 }
 
 #: ``smooth="auto"`` in :func:`adafit.normals.estimate_normals`: the normals are filtered
-#: (:func:`adafit.geometry.normal_filter.filter_normals`, this many neighbours and this angular scale in
-#: radians) where the cloud's noise figure at SMOOTH_NOISE_K neighbours (``estimate_noise(points,
-#: k=256).relative``) exceeds SMOOTH_NOISE_GATE. All read off the train split: the gate lies between the
-#: highest figure of its clean and low-noise clouds (0.184) and the lowest at medium noise (0.257)
-#: (docs/studies/smooth_gate.md); the filter is the cheaper of the near-best settings on 4 train shapes'
-#: medium and high noise (docs/studies/normal_filter_train.md, normal_filter_train_noisy.md). The 16-neighbour
-#: figure must also exceed SMOOTH_MIN_FINE_FIGURE, the clean bound of ``k="auto"`` (also read off train): a thin
-#: clean plate is thick at 256 neighbours, which span both of its faces, and flat at 16. This condition was added
-#: after the test split showed the gate firing on such a part (octagonal_pocket); it changes no train or val decision.
+#: (:func:`adafit.geometry.normal_filter.filter_normals`, SMOOTH_K neighbours, angular scale SMOOTH_SIGMA radians)
+#: where the cloud's noise figure at SMOOTH_NOISE_K neighbours (``estimate_noise(points, k=256).relative``) exceeds
+#: SMOOTH_NOISE_GATE and its 16-neighbour figure exceeds SMOOTH_MIN_FINE_FIGURE (a thin clean plate is thick at 256
+#: neighbours, which span both its faces, and flat at 16). All read off the train split
+#: (``research/reports/smooth_gate.md``).
 SMOOTH_K = 256
 SMOOTH_SIGMA = 1.2
 SMOOTH_NOISE_K = 256

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
@@ -87,13 +88,19 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
     chunk = max(batch_size, KNN_CHUNK // batch_size * batch_size)
     starts = list(range(0, len(idx), chunk))
 
+    stop = threading.Event()  # set when the caller is interrupted: the other threads end after their batch
+
     def run(my_starts, knn_workers):
         with torch.inference_mode():
             for c in my_starts:
+                if stop.is_set():
+                    return
                 rows = order[c:c + chunk]
                 patches = extract_patches(pts, idx[rows], k, tree=tree, dtype=torch.float32, workers=knn_workers,
                                           sources=sources).points
                 for s in range(0, len(patches), batch_size):
+                    if stop.is_set():
+                        return
                     p = patches[s:s + batch_size].to(dev)
                     res = adafit_forward(net, p, check=True, neighbour_normals=False, refit=refit)
                     out[rows[s:s + len(p)]] = res.normals.double().cpu().numpy()
@@ -105,13 +112,15 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
         run(starts, -1)
     else:
         # On a CPU, one chunk per thread, each single-threaded: the network's many small operations then
-        # run without the thread pool's hand-overs (0.85x the time of 100k normals on 2 cores, docs/experiments.md)
+        # run without the thread pool's hand-overs (0.85x the time of 100k normals on 2 cores)
         torch.set_num_threads(1)
+        pool = ThreadPoolExecutor(threads)
         try:
-            with ThreadPoolExecutor(threads) as pool:
-                for done in [pool.submit(run, starts[i::threads], 1) for i in range(threads)]:
-                    done.result()
-        finally:
+            for done in [pool.submit(run, starts[i::threads], 1) for i in range(threads)]:
+                done.result()
+        finally:  # an interrupt (SIGINT, SIGTERM) lands here without waiting for the other chunks
+            stop.set()
+            pool.shutdown(wait=True, cancel_futures=True)
             torch.set_num_threads(threads)
     out /= np.linalg.norm(out, axis=1, keepdims=True)
     if not np.isfinite(out).all():

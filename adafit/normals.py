@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -13,19 +14,24 @@ from adafit.baselines import cgal_available, cgal_normals, jet_patch_normals, op
 from adafit.constants import SMOOTH_K, SMOOTH_MIN_FINE_FIGURE, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
 from adafit.geometry.patches import extract_patches
 from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
+from adafit.model.registry import DEFAULT_MODEL
+from adafit.settings import one_of, setting, text
 
 log = logging.getLogger(__name__)
 
-#: Neighbourhood sizes used when ``k`` is not given. ``auto`` (k from the cloud's measured noise,
-#: :func:`auto_k`) for PCA, jet and Open3D's PCA: on the val split's shapes, never used to choose it,
-#: PCA averages 7.26° with it against 9.25° at the best single k (1,024) and the jet 6.75° (results/adafit.md,
-#: docs/experiments.md 2026-12-17, session 17). The CGAL estimators keep the fixed k chosen on the train split
-#: (results/baselines.md), where ``auto`` was not measured.
-DEFAULT_K = {"pca": "auto", "jet": "auto", "open3d": "auto", "cgal-jet": 450, "cgal-pca": 450, "cgal-vcm": 112}
+#: ``k`` when not given, per method: ``auto`` (k from the cloud's measured noise, :func:`adafit.auto_k.auto_k`) for
+#: PCA, jet, Open3D's PCA and the AdaFit model (the support of its fixed-size patch: the patch itself unless the
+#: noise fills 256-neighbourhoods); the CGAL estimators keep fixed k chosen on the train split.
+#: How they were chosen: ``research/reports/auto_k.md``.
+DEFAULT_K = {"pca": "auto", "jet": "auto", "open3d": "auto", "cgal-jet": 450, "cgal-pca": 450, "cgal-vcm": 112,
+             "adafit": "auto"}
 
-#: ``k`` of the AdaFit models when not given: their patch's support from the cloud's measured noise (the ``adafit``
-#: rule of :data:`AUTO_K_RULE`); on clouds whose noise does not fill a 256-neighbourhood, the trained patch.
-ADAFIT_DEFAULT_K = "auto"
+#: ``smooth`` when not given: ``auto`` filters the normals of a cloud whose noise fills its 256-neighbourhoods
+#: (:func:`smoothing_gate`); clean clouds keep the estimator's own (``research/reports/smooth_gate.md``).
+DEFAULT_SMOOTH = "auto"
+
+#: What ``smooth`` takes: the estimator's own normals (``never``), filtered on noisy clouds only, or always.
+SMOOTH_CHOICES = ("never", "auto", "always")
 
 CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
@@ -33,18 +39,12 @@ CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
 def k_setting(method: str, k: int | str | None) -> str:
     """A name for the neighbourhood setting ``k`` of ``method`` in :func:`estimate_normals` that changes when the
-    normals it gives do: the default resolved (``k450``, ``kauto-<hash of the rule>``); ``""`` for an AdaFit model
-    whose patch spans only its own points (``k`` and ``ADAFIT_DEFAULT_K`` None)."""
+    normals it gives do: the default resolved (``k450``, ``kauto-<hash of the rule>``)."""
     import hashlib
 
-    if method in CLASSICAL:
-        k = DEFAULT_K[method] if k is None else k
-        rule = AUTO_RULE_OF[method]
-    else:
-        k = ADAFIT_DEFAULT_K if k is None else k
-        rule = "adafit"
-    if k is None:
-        return ""
+    family = method if method in CLASSICAL else "adafit"
+    k = DEFAULT_K[family] if k is None else k
+    rule = AUTO_RULE_OF[family]
     if k == "auto":
         return f"kauto-{hashlib.sha1(repr(AUTO_K_RULE[rule]).encode()).hexdigest()[:8]}"
     return f"k{k}"
@@ -61,9 +61,46 @@ def available_methods() -> list[str]:
     return names + available_models()
 
 
+def parse_k(value) -> int | str | None:
+    """A neighbourhood size as settings and flags give it: ``None`` (the method's default, :data:`DEFAULT_K`),
+    ``"auto"``, or an integer >= 3 (``"24"`` and ``24.0`` too); ``ValueError`` otherwise."""
+    if value is None or value == "auto":
+        return value
+    if isinstance(value, bool):
+        raise ValueError(f"expected an integer >= 3 or 'auto', got {value!r}")
+    try:
+        k = int(value) if isinstance(value, str) else value
+    except ValueError:
+        raise ValueError(f"expected an integer >= 3 or 'auto', got {value!r}") from None
+    if not isinstance(k, (int, np.integer, float)) or float(k) != int(k) or int(k) < 3:
+        raise ValueError(f"expected an integer >= 3 or 'auto', got {value!r}")
+    return int(k)
+
+
+def _check_k(value):
+    try:
+        return parse_k(value)
+    except ValueError:
+        raise ValueError("expected an integer >= 3, auto, or null (the method's default)") from None
+
+
+@dataclass
+class NormalsConfig:
+    """How normals are estimated (:func:`estimate_normals`): the settings of ``adafit.estimate`` and the jobs' ``normals``."""
+
+    method: str = setting(DEFAULT_MODEL, check=text)
+    """The shipped AdaFit model (``adafit-lite``), a classical method (``pca``, ``jet``, ``open3d``, ``cgal-jet``,
+    ``cgal-pca``, ``cgal-vcm``), a checkpoint path, or, in the jobs on a shape with truth, ``gt``."""
+    k: int | str | None = setting(None, check=_check_k)
+    """Neighbourhood size: ``None`` for the method's default (:data:`DEFAULT_K`), ``auto`` (from the cloud's noise),
+    or a count; for AdaFit the points its 512-point patch is drawn from (at least 512)."""
+    smooth: str = setting(DEFAULT_SMOOTH, check=one_of(*SMOOTH_CHOICES))
+    """``never``, ``auto`` (filter the normals over 256 neighbours on a cloud whose noise fills them) or ``always``."""
+
+
 def estimate_normals(
     points,
-    method: str = "pca",
+    method: str = DEFAULT_MODEL,
     *,
     k: int | str | None = None,
     query=None,
@@ -72,15 +109,15 @@ def estimate_normals(
     device: str = "auto",
     progress: Progress | None = None,
     refit: int = 0,
-    smooth: str | None = None,
+    smooth: str = DEFAULT_SMOOTH,
 ) -> np.ndarray:
     """Unoriented unit normals of a point cloud.
 
     Parameters
     ----------
     points : (n, 3) float, finite, without duplicates
-    method : ``pca``, ``jet``, ``open3d``, ``cgal-jet``, ``cgal-pca``, ``cgal-vcm``, a trained
-        AdaFit model name (``adafit-lite``, ``adafit``) or a checkpoint path
+    method : the shipped AdaFit model (:data:`adafit.model.registry.DEFAULT_MODEL`, the default), a checkpoint path,
+        or a classical method: ``pca``, ``jet``, ``open3d``, ``cgal-jet``, ``cgal-pca``, ``cgal-vcm``
     k : neighbourhood size of the classical methods, or ``"auto"`` (from the cloud's measured noise,
         :func:`auto_k`); for AdaFit models the support of their fixed-size patch (``support`` of
         :func:`adafit.inference.estimate_normals_adafit`): at least the patch size, or ``"auto"``
@@ -90,9 +127,9 @@ def estimate_normals(
     device : torch device for AdaFit models (``auto``: CUDA when present)
     progress : called with the number of normals finished since the last call
     refit : robust re-weighted re-fits of the jet (``jet`` and AdaFit models; 0: plain least squares)
-    smooth : ``None`` (the estimator's own normals), ``"auto"``: on a noisy cloud (:func:`smoothing_applies`)
-        each normal is re-estimated from the estimator's normals of its ``SMOOTH_K`` nearest points
-        (:func:`adafit.geometry.normal_filter.filter_normals`), or ``"always"``: so on every cloud
+    smooth : ``"never"`` (the estimator's own normals), ``"auto"`` (the default): on a noisy cloud
+        (:func:`smoothing_applies`) each normal is re-estimated from the estimator's normals of its ``SMOOTH_K``
+        nearest points (:func:`adafit.geometry.normal_filter.filter_normals`), or ``"always"``: so on every cloud
 
     Returns
     -------
@@ -102,7 +139,8 @@ def estimate_normals(
         raise ValueError(f"estimate_normals: expected a method name, got {type(method).__name__}")
     if smooth not in SMOOTH_CHOICES:
         raise ValueError(f"estimate_normals: expected smooth in {SMOOTH_CHOICES}, got {smooth!r}")
-    if smooth is not None:
+    k = parse_k(k)
+    if smooth != "never":
         pts = as_points(points, min_points=16)
         tree = cKDTree(pts)
         figures = smoothing_figures(pts, tree=tree) if len(pts) >= SMOOTH_NOISE_K else None
@@ -115,7 +153,7 @@ def estimate_normals(
         from adafit.inference import ADAFIT_BATCH, estimate_normals_adafit
 
         return estimate_normals_adafit(points, method, query=query, batch_size=batch_size or ADAFIT_BATCH, device=device,
-                                       progress=progress, refit=refit, support=ADAFIT_DEFAULT_K if k is None else k)
+                                       progress=progress, refit=refit, support=DEFAULT_K["adafit"] if k is None else k)
     if refit and method != "jet":
         raise ValueError(f"estimate_normals: refit applies to jet and AdaFit models, got method {method!r}")
     batch_size = batch_size or 2048
@@ -142,9 +180,6 @@ def estimate_normals(
             progress(len(idx))
     _check_result(out, method)
     return out
-
-
-SMOOTH_CHOICES = (None, "auto", "always")
 
 
 def smoothing_figures(points, *, tree: cKDTree | None = None) -> tuple[float, float]:
@@ -181,12 +216,12 @@ def _smoothed(pts: np.ndarray, method: str, *, query, progress, tree: cKDTree, *
 
     k = min(SMOOTH_K, len(pts))
     if query is None:
-        first = estimate_normals(pts, method, progress=progress, **options)  # validates the cloud
+        first = estimate_normals(pts, method, progress=progress, smooth="never", **options)  # validates the cloud
         out = filter_normals(pts, first, k=k, sigma_angle=SMOOTH_SIGMA, mode="average", tree=tree)
     else:
         idx = as_indices(query, len(pts))
         needed = np.unique(knn_points(pts, pts[idx], k, tree=tree).idx)
-        first = estimate_normals(pts, method, query=needed, **options)  # validates the cloud
+        first = estimate_normals(pts, method, query=needed, smooth="never", **options)  # validates the cloud
         out = filter_normals(pts[needed], first, k=k, sigma_angle=SMOOTH_SIGMA, mode="average",
                              query=np.searchsorted(needed, idx))
         if progress is not None:

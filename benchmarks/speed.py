@@ -117,9 +117,9 @@ def main() -> int:
     args = ap.parse_args()
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     rows = []
-    # The shipped model and the one before it alternate, so that a drift of the machine's speed hits both alike.
-    plan = [(m, 0) for _ in range(args.repeats) for m in ("adafit-lite", "adafit-lite-v1")]
-    plan += [("adafit", 0), ("pca", 0), ("jet", 0), ("open3d", 0)]
+    # The shipped model and Open3D's PCA alternate, so that a drift of the machine's speed hits both alike.
+    plan = [(m, 0) for _ in range(args.repeats) for m in ("adafit-lite", "open3d")]
+    plan += [("pca", 0), ("jet", 0)]
     times: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for method, batch in plan:
@@ -148,8 +148,7 @@ def main() -> int:
           f"Command: `python benchmarks/speed.py --threads {args.threads} --repeats {args.repeats}`  ", f"Machine: {machine_line()}, "
           f"{args.threads} threads", "",
           "Each method in a fresh process; the time includes the kNN search and input checks. The classical "
-          "methods and the shipped models (adafit-lite and adafit-lite-v1, the pipelines' default) estimate all 100,000 "
-          "normals; the paper-size preset a spread subset. Peak RSS is that of the first run.", "",
+          "methods and the shipped model estimate all 100,000 normals. Peak RSS is that of the first run.", "",
           "| method | normals | seconds | normals / s | peak RSS (MB) | note |", "|---|---|---|---|---|---|"]
     md += [f"| {r['method']} | {r['normals']} | {r['seconds']:.1f} | {r['normals_per_s']:.0f} | {r['peak_rss_mb']:.0f} | {r['note']} |"
            for r in rows]

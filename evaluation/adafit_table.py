@@ -48,7 +48,7 @@ def model_card(model: str) -> str:
     if k is not None:
         return f"`{model}`: `{name}` with its patch spanning its {k} nearest points on every cloud"
     base, smooth = split_smooth(model)
-    if smooth:
+    if smooth != "never":
         return f"`{model}`: `{base}` with its normals filtered on noisy clouds (`smooth=\"auto\"`, adafit.normals)"
     path = resolve_checkpoint(model)
     ck = read_checkpoint(path)
@@ -148,8 +148,8 @@ def main(argv: list[str] | None = None) -> int:
           f"Machine: {machine_line()}  ",
           f"All rows from the same run ({(time.perf_counter() - t0) / 60:.1f} min; cached normals reused). Fixed classical "
           f"k chosen on the train split ({', '.join(f'{m} k={k}' for m, k in chosen.items())}, see baselines.md); "
-          "`k=auto` from each cloud's measured noise (rule read off the train split, docs/studies/auto_k.md). AdaFit rows "
-          "take their default support, `k=\"auto\"` (docs/studies/adafit_support_train.md, _val.md); `NAME@512` rows "
+          "`k=auto` from each cloud's measured noise (rule read off the train split, research/reports/auto_k.md). AdaFit rows "
+          "take their default support, `k=\"auto\"` (research/reports/adafit_support_train.md, _val.md); `NAME@512` rows "
           "the trained 512-point patch alone. The val split "
           "(meshes/val, other collections) is for model selection and never trained on. RMS unoriented angle error (°), "
           "5,000 test points per shape, averaged over the split's shapes.", "",

@@ -25,7 +25,7 @@ from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
 from evaluation.normals import evaluate, machine_line
 from evaluation.report import plot_pgp
-from evaluation.studies.pcpnet_check import armadillo_normals, noise_model_check
+from evaluation.pcpnet_check import armadillo_normals, noise_model_check
 
 KS = (18, 112, 450)
 

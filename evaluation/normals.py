@@ -32,22 +32,22 @@ log = logging.getLogger(__name__)
 SMOOTH_SUFFIX = "+smooth"
 
 
-def split_smooth(method: str) -> tuple[str, str | None]:
-    """``"pca+smooth"`` -> ``("pca", "auto")``; a name without :data:`SMOOTH_SUFFIX` -> ``(name, None)``."""
+def split_smooth(method: str) -> tuple[str, str]:
+    """``"pca+smooth"`` -> ``("pca", "auto")``; a name without :data:`SMOOTH_SUFFIX` -> ``(name, "never")``."""
     if method.endswith(SMOOTH_SUFFIX):
         return method[: -len(SMOOTH_SUFFIX)], "auto"
-    return method, None
+    return method, "never"
 
 
 def method_label(method: str, k: int | None) -> str:
     base, smooth = split_smooth(method)
     label = base if k is None else f"{base} (k={k})"
-    return label + (", smoothed" if smooth else "")
+    return label + (", smoothed" if smooth != "never" else "")
 
 
 def _method_key(method: str, k: int | None) -> str:
     base, smooth = split_smooth(method)
-    if smooth:
+    if smooth != "never":
         from adafit.constants import SMOOTH_K, SMOOTH_MIN_FINE_FIGURE, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
 
         # the settings are named: a changed constant must not reuse normals filtered with the old one

@@ -27,9 +27,9 @@ from adafit.geometry.poisson import poisson_reconstruct
 from adafit.geometry.support import mesh_support
 from evaluation.normals import machine_line
 from evaluation.reconstruction import markdown_table
+from pipelines import reconstruct
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
-from pipelines.reconstruct import main as reconstruct_main
 from pipelines.source import resolve_shape
 from pipelines.stages import local_origin, stage_clean
 
@@ -54,27 +54,29 @@ def open3d_recipe(points: np.ndarray, viewpoint: np.ndarray | None, *, k: int = 
 
 
 def evaluate_scan(path: Path, out_dir: Path, *, quiet: bool = True) -> dict:
-    """The default chain through the CLI and the Open3D recipe on one scan."""
+    """The default chain (:func:`pipelines.reconstruct.run`, its run folder written) and the Open3D recipe on one scan."""
     t0 = time.perf_counter()
-    argv = ["--shape", str(path), "--out", str(out_dir / path.stem)] + (["--quiet"] if quiet else [])
-    rc = reconstruct_main(argv)
-    row: dict = {"scan": path.name, "exit_status": rc, "seconds": round(time.perf_counter() - t0, 1)}
-    if rc != 0:
-        return row
-    rep = json.loads((out_dir / path.stem / "report.json").read_text())
-    row.update({k: rep[k] for k in ("input_rows", "points", "cleaning", "orientation", "support", "stage_seconds",
-                                    "frame_origin")})
+    try:
+        result = reconstruct.run(path)
+    except ValueError as exc:
+        return {"scan": path.name, "exit_status": 2, "error": str(exc), "seconds": round(time.perf_counter() - t0, 1)}
+    reconstruct.write_outputs(result, out_dir / path.stem, inputs=(path,))
+    rep = result.report
+    row: dict = {"scan": path.name, "exit_status": 0, "seconds": round(time.perf_counter() - t0, 1)}
+    row.update({"input_rows": rep.input_rows, "points": rep.points, "cleaning": rep.cleaning, "orientation": rep.orientation,
+                "support": {"invented_area": rep.invented_area, "data_coverage": rep.data_coverage, "spacing": rep.spacing,
+                            "support_trimmed_area": rep.support_trimmed_area},
+                "stage_seconds": rep.stage_seconds, "frame_origin": rep.frame_origin})
     src = resolve_shape(str(path))
     finite = src.points[np.isfinite(src.points).all(axis=1)]
-    import trimesh
 
-    mesh = trimesh.load(out_dir / path.stem / "mesh.ply", process=False)
+    mesh = result.mesh
     lo, hi = finite.min(0), finite.max(0)
     margin = 0.05 * float(np.linalg.norm(hi - lo))
     row["mesh_in_scan_box"] = bool((mesh.vertices >= lo - margin).all() and (mesh.vertices <= hi + margin).all())
     # the Open3D recipe on the same cleaned cloud (local frame, as the pipeline computes)
     origin = local_origin(src.points)
-    clean = stage_clean(StageCache(), src.points - origin, PipelineConfig.from_yaml().clean)
+    clean = stage_clean(StageCache(), src.points - origin, PipelineConfig().clean)
     vp = None if src.viewpoint is None else src.viewpoint - origin
     t1 = time.perf_counter()
     _, m = open3d_recipe(clean.points, vp)
@@ -141,7 +143,7 @@ def write_report(rows: list[dict], path: Path, seconds: float) -> None:
                       f"{r['seconds']:.0f}"])
     md = ["# Real scans, as they are, with default settings", "",
           f"Command: `python -m evaluation.real_scans` ({seconds / 60:.1f} min). Machine: {machine_line()}.", "",
-          "Each scan of `<data root>/real` through `python -m pipelines.reconstruct --shape <scan>` (exit status, mesh "
+          "Each scan of `<data root>/real` through `pipelines.reconstruct.run` with default settings (mesh "
           "and report in `outputs/real_scans/<scan>/`, in the scan's coordinates), then Open3D's usual recipe on the same "
           "cleaned cloud (PCA k = 30, toward the sensor where known, else tangent-plane propagation; Poisson depth 9; "
           "5% lowest-density vertices dropped). Invented area: share of the mesh area farther than 5 spacings from every "

@@ -30,21 +30,22 @@ from evaluation.report import command_line
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
 from pipelines.denoise import denoise_with, surface_distance
-from pipelines.reconstruct import Reconstruction, Stages, reconstruct
+from pipelines.reconstruct import ReconstructResult
+from pipelines.reconstruct import run as reconstruct
 from pipelines.source import Source, noisy_points, resolve_shape
 
 NOISE_LABEL = {"none": "no noise", "med": "med noise"}
 
 
-def run_cell(src: Source, noise: str, cfg: PipelineConfig, cache: StageCache, *, seed: int = 0) -> tuple[dict, Reconstruction]:
+def run_cell(src: Source, noise: str, cfg: PipelineConfig, cache: StageCache, *, seed: int = 0
+             ) -> tuple[dict, ReconstructResult]:
     """One reconstruction of ``src`` at ``noise`` with ``cfg``; its scores as a dict and the result."""
     t0 = time.perf_counter()
-    points = noisy_points(src.points, None if noise == "none" else noise, seed)
-    rec = reconstruct(src, points, cfg, cache, Stages(quiet=True))
-    d = rec.distance
+    rec = reconstruct(src, noise=None if noise == "none" else noise, seed=seed, config=cfg, cache=cache)
+    d, r = rec.distance, rec.report
     return {"rmse": d.rmse, "gt_to_rec_rmse": d.gt_to_rec.rmse, "rec_to_gt_rmse": d.rec_to_gt.rmse,
-            "coverage": d.coverage, "hausdorff": d.hausdorff, "mode": d.mode, "denoised": rec.noise.denoise,
-            "thickness_per_diagonal": rec.noise.estimate.thickness_per_diagonal, "orientation_agreement": rec.orientation_agreement,
+            "coverage": d.coverage, "hausdorff": d.hausdorff, "mode": d.mode, "denoised": r.denoised,
+            "thickness_per_diagonal": r.noise["thickness_per_diagonal"], "orientation_agreement": r.orientation_agreement,
             "seconds": round(time.perf_counter() - t0, 1)}, rec
 
 
@@ -103,7 +104,7 @@ def evaluate_shape(spec: str, sources: list[str], noises: list[str], cfg: Pipeli
         for s in sources + (["reference"] if noise == "med" else []):
             if s == "gt" and src.normals is None:
                 continue
-            c = reference_chain(cfg) if s == "reference" else with_normals(cfg, s)
+            c = reference_chain(cfg) if s == "reference" else with_normals(cfg, "reference" if s == "gt" else s)
             try:
                 cell, rec = run_cell(src, noise, c, cache)
             except ValueError as exc:  # a failed solve is reported in its cell, never hidden
@@ -129,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     ap = argparse.ArgumentParser(prog="python -m evaluation.reconstruction", description=__doc__.splitlines()[0])
-    ap.add_argument("--sources", nargs="+", default=["adafit-lite", "pca", "jet", "open3d", "gt"], help="normal sources (rows)")
+    ap.add_argument("--sources", nargs="+", default=["adafit-lite", "pca", "jet", "open3d", "gt"], help="normal sources (rows; gt: the true normals)")
     ap.add_argument("--shapes", nargs="+", default=None, help="default: netsuke, liberty and the test meshes")
     ap.add_argument("--noise", nargs="+", default=["none", "med"], choices=["none", "low", "med", "high"])
     ap.add_argument("--points", type=int, default=100_000, help="points sampled from a mesh given by path")

@@ -38,7 +38,7 @@ from evaluation.real_scans import open3d_recipe
 from evaluation.reconstruction import markdown_table
 from pipelines.cache import StageCache
 from pipelines.config import PipelineConfig
-from pipelines.reconstruct import Stages, reconstruct
+from pipelines.reconstruct import run as reconstruct
 from pipelines.source import Source
 from pipelines.stages import stage_clean
 
@@ -77,8 +77,8 @@ def evaluate(name: str, setting: str, cfg: PipelineConfig, cache: StageCache, be
         else:
             src = Source(name, "virtual scan", scan.points, scan.normals, viewpoint=None if chain != "default" else vp,
                          viewpoint_from=None if chain != "default" else "scan")
-            rec = reconstruct(src, scan.points, cfg, cache, Stages(quiet=True))
-            agree, mv, mf, sup = rec.orientation_agreement, rec.mesh.vertices, rec.mesh.faces, rec.support
+            rec = reconstruct(src, config=cfg, cache=cache)
+            agree, mv, mf, sup = rec.report.orientation_agreement, rec.mesh.vertices, rec.mesh.faces, rec.support
         row[chain] = {"orientation_agreement": agree, **visible_rmse(mv, mf, v, f, scan.visible_faces),
                       "invented_area": sup.invented_area, "data_coverage": sup.data_coverage,
                       "seconds": round(time.perf_counter() - t0, 1)}

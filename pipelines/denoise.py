@@ -3,7 +3,11 @@
 A user's file is denoised as it is (synthetic noise only with ``--noise``), after the cleaning stage,
 by the normal-guided update of Lu et al. 2020 driven by the configured normals; the output is the
 denoised cloud (PLY in the file's coordinates, with oriented normals and the file's colours) and a
-report of how far the points moved and the cloud's thickness before and after.
+report of how far the points moved and the cloud's thickness before and after. A survey file (LAS/LAZ/COPC/E57)
+comes back as a survey file instead of the PLY: ``denoised.las`` for a ``.las`` input, ``denoised.laz`` for the others,
+with every dimension of each kept row (classification, intensity, GPS time, extra bytes ...), the input's point
+format, scale, offset and VLRs (CRS included), and the normals as the extra bytes ``NormalX/Y/Z`` (PDAL's names);
+its low/high-noise classes (7, 18) are dropped first unless ``--classes`` says otherwise.
 
 On a benchmark shape (medium noise by default) each method denoises the same noisy cloud: the Lu et
 al. update driven by AdaFit or PCA normals (normals re-estimated each round), and, where the
@@ -18,26 +22,31 @@ import dataclasses
 import json
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from adafit.baselines import cgal_available
-from adafit.cli import cli_main, make_parser
-from adafit.data.io import save_figure, staged_dir, write_ply
-from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.denoise import cgal_bilateral_smooth, cgal_jet_smooth
-from adafit.geometry.noise import estimate_noise
-from adafit.geometry.surface_distance import point_to_mesh
-from pipelines.cache import StageCache, fingerprint
-from pipelines.config import NormalsConfig, PipelineConfig
-from pipelines.source import Source, noise_width, noisy_points, resolve_shape
-from pipelines.stages import local_origin, stage_clean, stage_denoise, stage_normals, stage_orient
+from adafit.cli import cli_main
+from adafit.data.survey import survey_suffix
+from pipelines.cli import COMMON_FLAGS, StderrProgress, check_out_dir, config_from_args, flag_errors, job_parser
+from pipelines.reconstruct import survey_markdown, survey_summary
+from pipelines.source import Source, check_shape
+
+if TYPE_CHECKING:  # the heavy modules (scipy, Open3D, torch) are imported when a job runs
+    from pipelines.cache import StageCache
+    from pipelines.config import PipelineConfig
+    from pipelines.stages import ProgressEvent
 
 
 def surface_distance(points: np.ndarray, src: Source) -> np.ndarray:
     """Distance of each point to the true surface (exact with a mesh, else to the nearest reference point), / diagonal."""
+    from scipy.spatial import cKDTree
+
+    from adafit.geometry.surface_distance import point_to_mesh
+
     if src.mesh is not None:
         v, f = src.mesh
         return point_to_mesh(points, v, f) / float(np.linalg.norm(v.max(0) - v.min(0)))
@@ -46,6 +55,8 @@ def surface_distance(points: np.ndarray, src: Source) -> np.ndarray:
 
 def chamfer(a: np.ndarray, b: np.ndarray, diag: float) -> float:
     """Mean nearest-neighbour distance a->b plus b->a, halved, / diagonal."""
+    from scipy.spatial import cKDTree
+
     return float((cKDTree(b).query(a, workers=-1)[0].mean() + cKDTree(a).query(b, workers=-1)[0].mean()) / 2 / diag)
 
 
@@ -53,6 +64,8 @@ def no_truth_figures(before: np.ndarray, after: np.ndarray, spacing: float) -> d
     """What a denoising did, without ground truth: how far the points moved and the cloud's thickness
     (:func:`adafit.geometry.noise.estimate_noise`, RMS distance of 16 neighbours to their plane) before
     and after, all in spacings of the input cloud."""
+    from adafit.geometry.noise import estimate_noise
+
     moved = np.linalg.norm(after - before, axis=1) / spacing
     return {"moved_mean": float(moved.mean()), "moved_p95": float(np.quantile(moved, 0.95)), "moved_max": float(moved.max()),
             "thickness_before": estimate_noise(before).thickness / spacing,
@@ -65,6 +78,11 @@ def denoise_with(method: str, noisy: np.ndarray, cfg: PipelineConfig, cache: Sta
 
     With ``with_normals``: (points, unoriented normals of the denoised points or None for CGAL's methods).
     """
+    from adafit.geometry.denoise import cgal_bilateral_smooth, cgal_jet_smooth
+    from adafit.normals import NormalsConfig
+    from pipelines.cache import fingerprint
+    from pipelines.stages import stage_denoise, stage_normals
+
     if method.startswith("lu:"):
         ncfg = dataclasses.replace(cfg.normals, method=method[3:])  # the config's other normals settings stand
         n = stage_normals(cache, noisy, ncfg, progress=progress)
@@ -75,7 +93,7 @@ def denoise_with(method: str, noisy: np.ndarray, cfg: PipelineConfig, cache: Sta
         p = cache.get("cgal-smooth", key, lambda: {"p": cgal_jet_smooth(noisy, k=30)})["p"]
         return (p, None) if with_normals else p
     if method == "cgal-bilateral":
-        n = stage_normals(cache, noisy, NormalsConfig(method="pca", k=cfg.normals.k))
+        n = stage_normals(cache, noisy, NormalsConfig(method="pca", k=cfg.normals.k, smooth="never"))
         key = fingerprint(noisy, n, method, cfg.denoise.k)
         p = cache.get("cgal-smooth", key, lambda: {"p": cgal_bilateral_smooth(noisy, n, k=cfg.denoise.k)})["p"]
         return (p, None) if with_normals else p
@@ -83,115 +101,235 @@ def denoise_with(method: str, noisy: np.ndarray, cfg: PipelineConfig, cache: Sta
 
 
 def default_methods(normals: str) -> list[str]:
+    from adafit.baselines import cgal_available
+
     methods = [f"lu:{normals}"] + (["lu:pca"] if normals != "pca" else [])
     return methods + (["cgal-jet-smooth", "cgal-bilateral"] if cgal_available() else [])
 
 
-def run_denoise(args) -> dict:
-    from tqdm import tqdm
+@dataclass(frozen=True)
+class DenoiseReport:
+    """The figures of one denoising (``report.json`` holds :meth:`to_dict`).
 
-    cfg = PipelineConfig.from_yaml(args.config)
-    if args.k is not None:
-        cfg.normals.k = args.k
-    if args.rounds is not None:
-        cfg.denoise.rounds = args.rounds
-    if args.iterations is not None:
-        cfg.denoise.iterations = args.iterations
-    if cfg.denoise.rounds < 1 or cfg.denoise.iterations < 1:
-        raise ValueError(f"--rounds/--iterations: expected positive counts, got {cfg.denoise.rounds}/{cfg.denoise.iterations}")
-    normals = args.normals or cfg.normals.method
-    is_file = Path(args.shape).suffix != "" and (Path(args.shape).exists() or "/" in args.shape)
-    # a user's file is denoised as it is; the benchmark's shapes get its medium noise unless told otherwise
-    noise = args.noise if args.noise is not None else (None if is_file else "med")
-    width = noise_width(noise)
-    methods = args.methods or ([f"lu:{normals}"] if is_file else default_methods(normals))
-    cache = StageCache(enabled=not args.no_cache)
-    src = resolve_shape(args.shape, n_points=args.points, truth_from_file=width > 0)
-    if getattr(args, "viewpoint", None) is not None:
-        src = src.with_viewpoint(args.viewpoint)
-    raw = noisy_points(src.points, width, args.seed)
+    results : per method (and ``noisy input``): how far points moved and the thickness before and after, in
+        spacings of the input cloud; with truth also the mean and RMSE distance to the surface and the Chamfer
+        distance to the clean cloud (/ the truth's diagonal); seconds
+    cleaning : rows removed per step, points kept, spacing
+    classes : a LAS/LAZ input's class filter, ``{"kept": {code: n}, "dropped": {code: n}}``, else None
+    survey : a survey input's format, point format, version, invalid rows, dimensions and CRS, else None
+    orientation : the orientation method of the output normals
+    """
+
+    shape: str
+    kind: str
+    input_rows: int
+    points: int
+    noise_width: float
+    seed: int
+    methods: list
+    config: dict
+    cleaning: dict
+    frame_origin: list
+    distance_mode: str | None
+    results: dict
+    wall_seconds: float
+    classes: dict | None = None
+    survey: dict | None = None
+    orientation: str | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class DenoiseResult:
+    """What :func:`run` returns, in the input's own coordinates (float64).
+
+    points : (n, 3) the denoised cloud of the first method; normals : (n, 3) its oriented unit normals, or None
+        (CGAL's smoothers give none); colors : (n, 3) uint8 or None; index : (n,) the input row of each point (a
+        survey file's row: ``source.survey`` dims ``[index]``)
+    clouds : every method's (points, normals or None, per-point distance to the truth or None)
+    noisy : (n, 3) the cleaned input the methods started from; before : (n,) its distance to the truth, or None
+    report : the figures (:class:`DenoiseReport`)
+    """
+
+    points: np.ndarray
+    normals: np.ndarray | None
+    colors: np.ndarray | None
+    index: np.ndarray
+    clouds: dict
+    noisy: np.ndarray
+    before: np.ndarray | None
+    report: DenoiseReport
+    source: Source | None = None
+
+
+def run(source, *, viewpoint=None, noise=None, seed: int = 0, n_points: int = 100_000, methods: list[str] | None = None,
+        config: PipelineConfig | None = None, progress: Callable[[ProgressEvent], None] | None = None,
+        cache: bool | StageCache = True, **settings) -> DenoiseResult:
+    """Denoise a cloud: clean -> normals -> the normal-guided update of Lu et al. 2020 -> oriented normals.
+
+    Parameters
+    ----------
+    source : an (n, 3) array of points as scanned, an Open3D or trimesh cloud, a file path, a benchmark mesh or
+        PCPNet name, or a :class:`pipelines.source.Source`
+    viewpoint : (3,) sensor position, to orient the output normals
+    noise : synthetic noise added first (``low``, ``med``, ``high`` or a width); seed : its seed
+    n_points : points sampled from a mesh file
+    methods : ``lu:<normals>`` (the update driven by those normals), ``cgal-jet-smooth``, ``cgal-bilateral``;
+        default ``lu:<normals.method>``
+    config, progress, cache, settings : as :func:`pipelines.reconstruct.run`
+
+    Returns
+    -------
+    :class:`DenoiseResult`; nothing is written and nothing printed (:func:`write_outputs` writes a run folder).
+    """
+    from adafit.geometry.noise import estimate_noise
+    from pipelines.cache import StageCache
+    from pipelines.config import PipelineConfig
+    from pipelines.source import as_source, noise_width, noisy_points
+    from pipelines.stages import StageTimer, is_airborne, local_origin, orientation_method, stage_classes, stage_clean, stage_orient
+
+    t_start = time.perf_counter()
+    cfg = (config or PipelineConfig()).updated(**settings) if settings else (config or PipelineConfig())
+    cache = cache if isinstance(cache, StageCache) else StageCache(enabled=bool(cache))
+    timer = StageTimer(progress)
+    methods = list(methods or [f"lu:{cfg.normals.method}"])
+    for m in methods:
+        if not (m.startswith("lu:") or m in ("cgal-jet-smooth", "cgal-bilateral")):
+            raise ValueError(f"methods: expected lu:<normals>, cgal-jet-smooth or cgal-bilateral, got {m!r}")
+    with timer.stage("load"):
+        width = noise_width(noise)
+        src = as_source(source, n_points=n_points, truth_from_file=width > 0)
+        if viewpoint is not None:
+            src = src.with_viewpoint(viewpoint)
+        src, classes = stage_classes(src, cfg.input)
+        raw = noisy_points(src.points, width, seed)
     origin = local_origin(raw)
     local_src = src.translated(-origin)
-    clean = stage_clean(cache, raw - origin, cfg.clean)
+    with timer.stage("clean"):
+        clean = stage_clean(cache, raw - origin, cfg.clean)
     noisy = clean.points
     colors = None if src.colors is None else src.colors[clean.index]
-    rows: dict = {"noisy input": {"seconds": 0.0}}
+    vp = local_src.viewpoint
+    if vp is not None and vp.ndim == 2:
+        vp = vp[clean.index]
+    airborne = is_airborne(noisy, src, cfg.orient.up_extent_ratio)
+    truth_pts = local_src.points[np.isfinite(local_src.points).all(1)] if local_src.has_truth else None
+    rows: dict = {"noisy input": {"seconds": 0.0, "thickness": estimate_noise(noisy).thickness / clean.spacing}}
     before = None
     if local_src.has_truth:
         before = surface_distance(noisy, local_src)
         rows["noisy input"].update({"mean": float(before.mean()), "rmse": float(np.sqrt((before**2).mean())),
-                                    "chamfer": chamfer(noisy, local_src.points[np.isfinite(local_src.points).all(1)],
-                                                       local_src.diagonal)})
-    rows["noisy input"].update({"thickness": estimate_noise(noisy).thickness / clean.spacing})
-    run = args.out or PROJECT_ROOT / "outputs" / "denoise" / f"{src.name}-{noise or 'as-is'}"
+                                    "chamfer": chamfer(noisy, truth_pts, local_src.diagonal)})
     clouds = {}
     for m in methods:
         t0 = time.perf_counter()
-        with tqdm(total=len(noisy) * (1 + cfg.denoise.rounds), desc=f"{m:>16}", unit="pt", unit_scale=True,
-                  disable=args.quiet, leave=False, mininterval=1.0) as bar:
-            out, nrm = denoise_with(m, noisy, cfg, cache, progress=bar.update, with_normals=True)
-        if nrm is not None:
-            nrm = stage_orient(cache, out, nrm, cfg.orient, viewpoint=local_src.viewpoint)
+        with timer.stage(m, len(noisy) * (1 + cfg.denoise.rounds)) as prog:
+            out, nrm = denoise_with(m, noisy, cfg, cache, progress=prog, with_normals=True)
+            if nrm is not None:
+                nrm = stage_orient(cache, out, nrm, cfg.orient, viewpoint=vp, airborne=airborne)
         row = no_truth_figures(noisy, out, clean.spacing)
         d = None
         if local_src.has_truth:
             d = surface_distance(out, local_src)
             row.update({"mean": float(d.mean()), "rmse": float(np.sqrt((d**2).mean())),
-                        "chamfer": chamfer(out, local_src.points[np.isfinite(local_src.points).all(1)], local_src.diagonal)})
+                        "chamfer": chamfer(out, truth_pts, local_src.diagonal)})
         row["seconds"] = round(time.perf_counter() - t0, 1)
         rows[m] = row
-        clouds[m] = (out, nrm, d)
-    targets = {m: run / (f"denoised_{m.replace(':', '_')}.ply" if len(methods) > 1 else "denoised.ply") for m in clouds}
-    inp = Path(args.shape).resolve() if Path(args.shape).is_file() else None
-    if inp is not None and inp in [t.resolve() for t in [*targets.values(), run / "report.json", run / "report.md"]]:
-        raise ValueError(f"--out: the outputs would overwrite the input {inp}; choose another directory")
-    report = {"shape": src.name, "kind": src.kind, "input_rows": len(raw), "noise_width": width, "seed": args.seed,
-              "cleaning": {"removed": clean.removed, "kept": len(clean.index), "spacing": clean.spacing},
-              "frame_origin": [float(v) for v in origin], "denoise": vars(cfg.denoise),
-              "distance_mode": None if not local_src.has_truth else
-              ("exact point-to-mesh" if src.mesh is not None else "nearest reference point"),
-              "results": rows, "outputs": {m: str(t) for m, t in targets.items()}, "output_dir": str(run)}
-    write_denoise_outputs(run, report, clouds, targets, noisy, before, colors, origin, methods, cfg)
-    return report
+        clouds[m] = (out + origin, nrm, d)
+    report = DenoiseReport(
+        shape=src.name, kind=src.kind, input_rows=len(raw), points=len(noisy), noise_width=width, seed=seed,
+        methods=methods, config=cfg.to_dict(),
+        cleaning={"removed": clean.removed, "kept": len(clean.index), "spacing": clean.spacing},
+        frame_origin=[float(v) for v in origin],
+        distance_mode=None if not local_src.has_truth else
+        ("exact point-to-mesh" if src.mesh is not None else "nearest reference point"),
+        results=rows, wall_seconds=round(time.perf_counter() - t_start, 2), classes=classes, survey=survey_summary(src),
+        orientation=orientation_method(cfg.orient, vp, airborne=airborne))
+    first = clouds[methods[0]]
+    return DenoiseResult(first[0], first[1], colors, src.input_rows(clean.index), clouds, noisy + origin, before, report,
+                         src)
 
 
-def write_denoise_outputs(run: Path, report: dict, clouds: dict, targets: dict, noisy: np.ndarray, before, colors,
-                          origin: np.ndarray, methods: list[str], cfg: PipelineConfig) -> None:
-    """Denoised clouds (PLY in the input's coordinates, with normals and colours), report and picture;
-    written beside ``run`` first and moved in only once every file is complete."""
-    with staged_dir(run) as tmp:
-        for m, (out, nrm, _) in clouds.items():
-            write_ply(tmp / targets[m].name, out + origin, normals=nrm, colors=colors)
+def output_suffix(survey_format: str | None) -> str:
+    """The denoised cloud's suffix: ``.ply``, or for a survey input ``.las`` (a LAS input) or ``.laz`` (LAZ, COPC,
+    and E57, which is not written)."""
+    return ".ply" if survey_format is None else ".las" if survey_format == "las" else ".laz"
+
+
+def output_names(methods: list[str], suffix: str = ".ply") -> dict[str, str]:
+    """The file each method's cloud is written to: ``denoised<suffix>`` for one method, else
+    ``denoised_<method><suffix>``."""
+    return {m: f"denoised_{m.replace(':', '_')}{suffix}" if len(methods) > 1 else f"denoised{suffix}" for m in methods}
+
+
+def write_outputs(result: DenoiseResult, out: Path | None = None, *, inputs: tuple[Path, ...] = ()) -> Path:
+    """Denoised clouds (PLY in the input's coordinates, with normals and colours; for a survey input LAS/LAZ with
+    every dimension of the kept rows and the normals as ``NormalX/Y/Z``: :func:`output_suffix`), report and picture
+    in a run folder (default ``outputs/denoise/<shape>-<noise>``); written beside it first and moved in only once
+    every file is complete. Returns the folder."""
+    from adafit.data.io import staged_dir, write_ply
+    from adafit.data.root import PROJECT_ROOT
+    from adafit.data.survey import write_las
+
+    r = result.report
+    noise = f"noise{r.noise_width:g}" if r.noise_width else "as-is"
+    run_dir = Path(out) if out is not None else PROJECT_ROOT / "outputs" / "denoise" / f"{r.shape}-{noise}"
+    survey = None if result.source is None else result.source.survey
+    names = output_names(r.methods, output_suffix(None if survey is None else survey.format))
+    for inp in inputs:
+        if inp.resolve() in [(run_dir / n).resolve() for n in [*names.values(), "report.json", "report.md"]]:
+            raise ValueError(f"out: the outputs would overwrite the input {inp}; choose another folder")
+    report = r.to_dict()
+    report["outputs"] = {m: str(run_dir / n) for m, n in names.items()}
+    report["output_dir"] = str(run_dir)
+    with staged_dir(run_dir) as tmp:
+        for m, (pts, nrm, _) in result.clouds.items():
+            if survey is not None:
+                write_las(tmp / names[m], survey, pts, result.index, normals=nrm)
+            else:
+                write_ply(tmp / names[m], pts, normals=nrm, colors=result.colors)
         (tmp / "report.json").write_text(json.dumps(report, indent=1))
-        rows = report["results"]
-        spacing = report["cleaning"]["spacing"]
-        head = (f"# Denoising {report['shape']} ({report['kind']}), "
-                f"{'synthetic noise width ' + str(report['noise_width']) if report['noise_width'] else 'as scanned'}")
-        removed = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in report["cleaning"]["removed"].items() if v) or "nothing"
-        md = [head, "", f"{report['input_rows']} input rows; cleaning removed {removed}; spacing {spacing:.4g}. Lu et al. "
-              f"update: {cfg.denoise.rounds} rounds x {cfg.denoise.iterations} iterations, K = {cfg.denoise.k}.", "",
-              "Without ground truth: how far the points moved and the thickness (RMS distance of 16 neighbours to their "
-              "plane), in spacings.", "", "| method | moved mean | moved p95 | thickness before | thickness after | seconds |",
-              "|---|---|---|---|---|---|"]
-        for m in methods:
-            r = rows[m]
-            md.append(f"| {m} | {r['moved_mean']:.3f} | {r['moved_p95']:.3f} | {r['thickness_before']:.3f} | "
-                      f"{r['thickness_after']:.3f} | {r['seconds']} |")
-        if report["distance_mode"] is not None:
-            md += ["", f"Against the truth (/ GT diagonal; point-to-surface: {report['distance_mode']}):", "",
-                   "| method | mean | RMSE | Chamfer to clean |", "|---|---|---|---|"]
-            md += [f"| {m} | {r['mean']:.5f} | {r['rmse']:.5f} | {r['chamfer']:.5f} |" for m, r in rows.items()]
-        md += ["", "![denoising](denoise.png)", ""]
-        (tmp / "report.md").write_text("\n".join(md))
-        if before is not None:
-            panels = {m: (out, d) for m, (out, _, d) in clouds.items()}
-            plot_denoise(noisy, before, panels, tmp / "denoise.png", title=f"{report['shape']}: distance to the surface",
+        (tmp / "report.md").write_text("\n".join(report_markdown(report)))
+        noisy = result.noisy
+        if result.before is not None:
+            panels = {m: (p, d) for m, (p, _, d) in result.clouds.items()}
+            plot_denoise(noisy, result.before, panels, tmp / "denoise.png", title=f"{r.shape}: distance to the surface",
                          label="distance / diagonal")
         else:
-            moved = {m: (out, np.linalg.norm(out - noisy, axis=1) / spacing) for m, (out, _, _) in clouds.items()}
+            spacing = r.cleaning["spacing"]
+            moved = {m: (p, np.linalg.norm(p - noisy, axis=1) / spacing) for m, (p, _, _) in result.clouds.items()}
             plot_denoise(noisy, np.zeros(len(noisy)), moved, tmp / "denoise.png", label="moved (spacings)",
-                         title=f"{report['shape']}: how far each point moved", vmax=float(max(
+                         title=f"{r.shape}: how far each point moved", vmax=float(max(
                              np.quantile(v, 0.95) for _, v in moved.values()) or 1.0))
+    return run_dir
+
+
+def report_markdown(report: dict) -> list[str]:
+    """The Markdown report of a :class:`DenoiseReport`'s dict."""
+    rows = report["results"]
+    spacing = report["cleaning"]["spacing"]
+    dn = report["config"]["denoise"]
+    head = (f"# Denoising {report['shape']} ({report['kind']}), "
+            f"{'synthetic noise width ' + str(report['noise_width']) if report['noise_width'] else 'as scanned'}")
+    removed = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in report["cleaning"]["removed"].items() if v) or "nothing"
+    orient = f" Output normals oriented {report['orientation']}." if report.get("orientation") else ""
+    md = [head, "", f"{report['input_rows']} input rows; cleaning removed {removed}; spacing {spacing:.4g}. Lu et al. "
+          f"update: {dn['rounds']} rounds x {dn['iterations']} iterations, K = {dn['k']}.{orient}", "",
+          *[ln.replace(" (`mesh.prj`)", " (kept in the output's VLRs)") for ln in survey_markdown(report)],
+          "Without ground truth: how far the points moved and the thickness (RMS distance of 16 neighbours to their "
+          "plane), in spacings.", "", "| method | moved mean | moved p95 | thickness before | thickness after | seconds |",
+          "|---|---|---|---|---|---|"]
+    for m in report["methods"]:
+        r = rows[m]
+        md.append(f"| {m} | {r['moved_mean']:.3f} | {r['moved_p95']:.3f} | {r['thickness_before']:.3f} | "
+                  f"{r['thickness_after']:.3f} | {r['seconds']} |")
+    if report["distance_mode"] is not None:
+        md += ["", f"Against the truth (/ its diagonal; point-to-surface: {report['distance_mode']}):", "",
+               "| method | mean | RMSE | Chamfer to clean |", "|---|---|---|---|"]
+        md += [f"| {m} | {r['mean']:.5f} | {r['rmse']:.5f} | {r['chamfer']:.5f} |" for m, r in rows.items()]
+    return [*md, "", "![denoising](denoise.png)", ""]
 
 
 def plot_denoise(noisy, before, clouds: dict, path: Path, *, title: str, label: str = "distance / diagonal",
@@ -201,6 +339,8 @@ def plot_denoise(noisy, before, clouds: dict, path: Path, *, title: str, label: 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from adafit.data.io import save_figure
 
     panels = [("noisy input", noisy, before)] + [(m, p, d) for m, (p, d) in clouds.items()]
     vmax = float(np.quantile(before, 0.95)) if vmax is None else vmax
@@ -216,42 +356,45 @@ def plot_denoise(noisy, before, clouds: dict, path: Path, *, title: str, label: 
     save_figure(fig, path)
 
 
+#: denoise's own flags and the setting each sets (besides :data:`pipelines.cli.COMMON_FLAGS`).
+FLAGS = {**COMMON_FLAGS, "rounds": "denoise.rounds", "iterations": "denoise.iterations"}
+
+
 @cli_main
 def main(argv: list[str] | None = None) -> int:
-    ap = make_parser("python -m pipelines.denoise", __doc__, script="adafit-denoise", examples=[
+    ap = job_parser("python -m pipelines.denoise", __doc__, script="adafit-denoise", examples=[
         "python -m pipelines.denoise                                   # netsuke with the benchmark's medium noise",
         "python -m pipelines.denoise --shape scan.ply --out out/scan   # your file as it is: denoised.ply, report.md",
         "python -m pipelines.denoise --shape fandisk --noise high --methods lu:adafit-lite lu:pca",
+        "python -m pipelines.denoise --shape tile.laz --out out/tile   # denoised.laz: every dimension + NormalX/Y/Z",
     ])
-    ap.add_argument("--shape", default="netsuke")
-    ap.add_argument("--noise", default=None,
-                    help="synthetic noise: low, med, high or a width (default: med for benchmark shapes, none for a file)")
-    ap.add_argument("--viewpoint", nargs="+", default=None, metavar="X",
-                    help="sensor position x y z (input coordinates), to orient the output normals")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--points", type=int, default=100_000, help="points sampled from a mesh given by path")
-    ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
-    ap.add_argument("--normals", default=None, help="normal estimator driving the update (default from the config)")
     ap.add_argument("--methods", nargs="+", default=None, help="lu:<normals>, cgal-jet-smooth, cgal-bilateral")
-    ap.add_argument("--k", type=int, default=None, help="k of the classical normal estimators")
-    ap.add_argument("--rounds", type=int, default=None)
-    ap.add_argument("--iterations", type=int, default=None)
-    ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--no-cache", action="store_true")
-    ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--rounds", default=None, help="denoise.rounds")
+    ap.add_argument("--iterations", default=None, help="denoise.iterations")
     args = ap.parse_args(argv)
-    report = run_denoise(args)
+    is_file = check_shape(args.shape) is not None  # a bad path or suffix ends here, before the heavy imports
+    shape = Path(args.shape)
+    check_out_dir(args.out, [shape])
+    cfg = config_from_args(args, FLAGS)
+    # a user's file is denoised as it is; the benchmark's shapes get its medium noise unless told otherwise
+    noise = args.noise if args.noise is not None else (None if is_file else "med")
+    methods = args.methods or (None if is_file else default_methods(cfg.normals.method))
+    with flag_errors(args, FLAGS):
+        result = run(args.shape, viewpoint=args.viewpoint, noise=noise, seed=args.seed, n_points=args.points,
+                     methods=methods, config=cfg, progress=StderrProgress(args.quiet), cache=not args.no_cache)
+    out = write_outputs(result, args.out, inputs=(shape,) if shape.is_file() else ())
+    report = result.report
     if not args.quiet:
-        if report["distance_mode"] is not None:
-            print(f"{report['shape']}: point-to-surface distance ({report['distance_mode']}), / diagonal")
-            for m, r in report["results"].items():
+        if report.distance_mode is not None:
+            print(f"{report.shape}: point-to-surface distance ({report.distance_mode}), / diagonal")
+            for m, r in report.results.items():
                 print(f"  {m:>18}: mean {r['mean']:.5f}  RMSE {r['rmse']:.5f}  Chamfer {r['chamfer']:.5f}  ({r['seconds']} s)")
-        print(f"{report['shape']}: in spacings of the input cloud")
-        for m, r in report["results"].items():
+        print(f"{report.shape}: in spacings of the input cloud")
+        for m, r in report.results.items():
             if m != "noisy input":
                 print(f"  {m:>18}: moved mean {r['moved_mean']:.3f} (p95 {r['moved_p95']:.3f}), thickness "
                       f"{r['thickness_before']:.3f} -> {r['thickness_after']:.3f}  ({r['seconds']} s)")
-        print(f"wrote {report['output_dir']}")
+    print(f"wrote {out}")
     return 0
 
 

@@ -2,185 +2,220 @@
 
 load -> (noise) -> normals -> (denoise) -> orient -> screened Poisson -> trim -> mesh -> evaluate -> report.
 Outputs (mesh, oriented cloud, report JSON + Markdown, PNG coloured by distance) go to
-``outputs/reconstruct/<run>/``, in the input's own coordinates.
+``outputs/reconstruct/<run>/``, in the input's own coordinates; a survey file's CRS (LAS/LAZ WKT) goes beside the
+mesh as ``mesh.prj``. LAS/LAZ inputs lose their low/high-noise classes (7, 18) first unless ``--classes`` says
+otherwise, and airborne tiles are oriented ``up``.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
+import re
 import sys
 import time
 from collections.abc import Callable
-from contextlib import contextmanager
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from adafit.cli import cli_main, make_parser
-from adafit.data.io import staged_dir, write_ply
-from adafit.data.root import PROJECT_ROOT
-from adafit.geometry.cleaning import CleanedCloud
-from adafit.geometry.poisson import PoissonMesh
-from adafit.geometry.support import Support
-from adafit.geometry.surface_distance import SurfaceDistance
-from pipelines.cache import StageCache, fingerprint
-from pipelines.config import PipelineConfig
-from pipelines.render import render_mesh
-from pipelines.source import Source, noise_width, noisy_points, resolve_shape
-from pipelines.stages import (
-    NoiseDecision,
-    local_origin,
-    noise_decision,
-    orientation_agreement,
-    orientation_method,
-    stage_clean,
-    stage_denoise,
-    stage_evaluate,
-    stage_normals,
-    stage_orient,
-    stage_poisson,
-    stage_support,
-)
+from adafit.cli import cli_main
+from pipelines.cli import COMMON_FLAGS, StderrProgress, check_out_dir, config_from_args, flag_errors, job_parser
+from pipelines.source import Source, check_shape
+
+if TYPE_CHECKING:  # the heavy modules (scipy, Open3D, torch) are imported when a job runs
+    from adafit.geometry.poisson import PoissonMesh
+    from adafit.geometry.support import Support
+    from adafit.geometry.surface_distance import SurfaceDistance
+    from pipelines.cache import StageCache
+    from pipelines.config import PipelineConfig
+    from pipelines.stages import ProgressEvent, StageTimer
 
 
-def add_common_args(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--shape", default="netsuke", help="benchmark mesh, PCPNet name (netsuke, liberty) or a file path")
-    ap.add_argument("--noise", default=None, help="low, med, high or a width (fraction of the longest bbox side)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the noise")
-    ap.add_argument("--points", type=int, default=100_000, help="points sampled from a mesh given by path")
-    ap.add_argument("--samples", type=int, default=None, help="surface samples of the distance evaluation")
-    ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
-    ap.add_argument("--normals", default=None, help="adafit-lite, adafit, pca, jet, open3d, cgal-jet, gt")
-    ap.add_argument("--k", type=int, default=None, help="k of the classical normal estimators")
-    ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--no-cache", action="store_true", help="recompute every stage")
-    ap.add_argument("--quiet", action="store_true")
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. denoise.k=30")
+def crs_summary(wkt: str | None) -> dict | None:
+    """A CRS's name (the first quoted name of the WKT) and its WKT, or None without one."""
+    if not wkt:
+        return None
+    m = re.match(r'\s*[A-Z_0-9]+\s*\[\s*"([^"]*)"', wkt)
+    return {"name": m.group(1) if m else wkt.splitlines()[0][:120], "wkt": wkt}
 
 
-def apply_overrides(cfg: PipelineConfig, args) -> PipelineConfig:
-    cfg = cfg.override(list(getattr(args, "set", None) or []))
-    if args.normals is not None:
-        cfg.normals.method = args.normals
-    if args.k is not None:
-        cfg.normals.k = args.k
-    for name in ("denoise", "orient", "depth", "trim", "rounds"):
-        val = getattr(args, name, None)
-        if val is None:
-            continue
-        if name == "denoise":
-            cfg.denoise.mode = "always" if val else "never"
-        elif name == "orient":
-            cfg.orient.method = val
-        elif name == "depth":
-            cfg.poisson.depth = val
-        elif name == "trim":
-            cfg.poisson.trim_quantile = cfg.poisson.noisy_trim_quantile = val
-        elif name == "rounds":
-            cfg.denoise.rounds = val
-    if getattr(args, "samples", None) is not None:
-        cfg.eval.samples = args.samples
-    if not 1 <= cfg.poisson.depth <= 14:
-        raise ValueError(f"--depth: expected a Poisson depth in [1, 14], got {cfg.poisson.depth}")
-    for q in (cfg.poisson.trim_quantile, cfg.poisson.noisy_trim_quantile):
-        if not 0 <= q < 1:
-            raise ValueError(f"--trim: expected a quantile in [0, 1), got {q}")
-    if cfg.orient.method not in ("exterior", "mst", "gt"):
-        raise ValueError(f"--orient: expected exterior, mst or gt, got {cfg.orient.method!r}")
-    return cfg
+def survey_summary(src: Source) -> dict | None:
+    """A survey input's format, point format, version, invalid rows (E57) and CRS, or None for other inputs."""
+    sv = src.survey
+    if sv is None:
+        return None
+    h = sv.header
+    return {"format": sv.format, "point_format": None if h is None else int(h.point_format.id),
+            "version": None if h is None else str(h.version), "rows": len(sv), "invalid_rows": int(sv.invalid_rows),
+            "dimensions": sorted(sv.dims), "crs": crs_summary(sv.crs_wkt)}
 
 
-class Stages:
-    """Timing and progress display of the stages (the CLI's part)."""
+@dataclass(frozen=True)
+class ReconstructReport:
+    """The figures of one reconstruction (``report.json`` holds :meth:`to_dict`).
 
-    def __init__(self, quiet: bool):
-        self.quiet = quiet
-        self.times: dict[str, float] = {}
-
-    @contextmanager
-    def stage(self, name: str, total: int | None = None):
-        from tqdm import tqdm
-
-        t0 = time.perf_counter()
-        bar = tqdm(total=total, desc=f"{name:>10}", unit="pt", unit_scale=True, disable=self.quiet or total is None,
-                   leave=False, mininterval=1.0)
-        try:
-            yield bar.update
-        finally:
-            bar.close()
-            self.times[name] = round(time.perf_counter() - t0, 2)
-            if not self.quiet:
-                print(f"{name:>10}: {self.times[name]:.1f} s", file=sys.stderr)
-
-
-class Reconstruction(NamedTuple):
-    """What :func:`reconstruct` produces for one cloud, in the input's own coordinates.
-
-    points : (n, 3) the cloud Poisson saw (cleaned; denoised when ``noise.denoise``)
-    normals : (n, 3) its oriented unit normals
-    colors : (n, 3) uint8 colours of those points, or None
-    mesh : the trimmed Poisson mesh; mesh_colors : (v, 3) uint8 per vertex (nearest point's), or None
-    distance : surface distances to the truth, / GT diagonal (None without truth)
-    per_vertex : (v,) each mesh vertex's distance to the truth, / GT diagonal (None without truth)
-    noise : the noise test's verdict, whether the denoising stage ran, and the test's numbers
-    orientation_agreement : share of points whose normal agrees with GT (None without GT)
-    clean : the cleaning stage's result (points in the local frame)
-    support : invented area and data coverage of the mesh against the cleaned cloud
-    support_trimmed_area : share of the Poisson mesh's area the support trim removed
-    orientation : the orientation used (``viewpoint``, ``exterior``, ``mst``, ``gt``)
-    origin : (3,) the local frame's origin (the pipeline computes in coordinates minus this)
+    invented_area : share of the mesh's area farther than 5 spacings from every kept input point
+    data_coverage : share of the kept input points within 3 spacings of the mesh
+    rmse : symmetric surface RMSE against the truth, / its diagonal (None without truth)
+    orientation_agreement : share of points whose normal agrees with the truth's (None without true normals)
+    cleaning : rows removed per step (``non_finite``, ``duplicates``, ...), points kept, spacing, thinning voxel
+    noise : the noise test (thickness per diagonal, ``noisy``) and whether the cloud was denoised
+    orientation : the method used and the viewpoint where one was used
+    classes : a LAS/LAZ input's class filter, ``{"kept": {code: n}, "dropped": {code: n}}``, else None
+    survey : a survey input's format, point format, version, invalid rows, dimensions and CRS (name, WKT), else None
+    distance : the full distance figures to the truth (None without truth)
+    stage_seconds : time per stage; cached_stages : stages served from the cache
     """
 
+    shape: str
+    kind: str
+    input_rows: int
+    points: int
+    invented_area: float
+    data_coverage: float
+    support_trimmed_area: float
+    spacing: float
+    rmse: float | None
+    orientation_agreement: float | None
+    noise_width: float
+    seed: int
+    config: dict
+    cleaning: dict
+    frame_origin: list
+    noise: dict
+    denoised: bool
+    orientation: dict
+    distance: dict | None
+    mesh: dict
+    classes: dict | None
+    survey: dict | None
+    stage_seconds: dict
+    cached_stages: list
+    wall_seconds: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class ReconstructResult:
+    """What :func:`run` returns, in the input's own coordinates (float64).
+
+    mesh : the trimmed Poisson mesh (vertices (v, 3), faces (f, 3), densities (v,))
+    mesh_colors : (v, 3) uint8 per vertex (the nearest point's), or None
+    points : (n, 3) the cloud Poisson saw (cleaned; denoised when the noise test called for it)
+    normals : (n, 3) its oriented unit normals; colors : (n, 3) uint8 or None
+    index : (n,) the input row each point came from (a survey file's row: ``source.survey`` dims ``[index]``)
+    source : the :class:`pipelines.source.Source` (a survey file's dims, header and CRS in ``source.survey``)
+    report : the figures (:class:`ReconstructReport`)
+    support : invented area and coverage with each vertex's distance to the data (for pictures)
+    per_vertex : (v,) each vertex's distance to the truth, / its diagonal (None without truth)
+    """
+
+    mesh: PoissonMesh
+    mesh_colors: np.ndarray | None
     points: np.ndarray
     normals: np.ndarray
     colors: np.ndarray | None
-    mesh: PoissonMesh
-    mesh_colors: np.ndarray | None
-    distance: SurfaceDistance | None
-    per_vertex: np.ndarray | None
-    noise: NoiseDecision
-    orientation_agreement: float | None
-    clean: CleanedCloud
+    index: np.ndarray
+    report: ReconstructReport
     support: Support
-    support_trimmed_area: float
-    orientation: str
-    origin: np.ndarray
+    per_vertex: np.ndarray | None
+    distance: SurfaceDistance | None
+    source: Source | None = None
 
 
-def reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: StageCache, st: Stages) -> Reconstruction:
-    """The chain on ``points`` (the source's rows, possibly noisy; NaN rows and duplicates allowed):
-    clean -> normals -> (denoise) -> orient -> Poisson -> trim -> support -> evaluate.
+def run(source, *, viewpoint=None, noise=None, seed: int = 0, n_points: int = 100_000,
+        config: PipelineConfig | None = None, progress: Callable[[ProgressEvent], None] | None = None,
+        cache: bool | StageCache = True, **settings) -> ReconstructResult:
+    """Reconstruct a surface: clean -> normals -> (denoise) -> orient -> screened Poisson -> trim -> figures.
 
-    Computed in a frame centred on the cloud (float64), returned in the input's coordinates.
+    Parameters
+    ----------
+    source : an (n, 3) array of points as scanned (NaN rows, duplicates and outliers are cleaned), an Open3D or
+        trimesh cloud, a file path (any format ``--shape`` takes), a benchmark mesh or PCPNet name, or a
+        :class:`pipelines.source.Source`
+    viewpoint : (3,) sensor position in the input's coordinates: normals are turned toward it
+    noise : synthetic noise added first (``low``, ``med``, ``high`` or a width): the benchmark's protocol
+    seed : seed of that noise; n_points : points sampled from a mesh file
+    config : the settings (default: :class:`PipelineConfig`'s defaults)
+    progress : called with a :class:`pipelines.stages.ProgressEvent` as stages run and end
+    cache : reuse stage results cached by their inputs (``.cache/pipeline``), or a :class:`StageCache`
+    settings : section overrides, e.g. ``poisson={"depth": 10}``, ``normals={"method": "pca"}``
+
+    Returns
+    -------
+    :class:`ReconstructResult`; nothing is written and nothing printed (:func:`write_outputs` writes a run folder).
     """
+    from pipelines.cache import StageCache
+    from pipelines.config import PipelineConfig
+    from pipelines.source import as_source, noise_width, noisy_points
+    from pipelines.stages import StageTimer, stage_classes
+
+    t_start = time.perf_counter()
+    cfg = (config or PipelineConfig()).updated(**settings) if settings else (config or PipelineConfig())
+    cache = cache if isinstance(cache, StageCache) else StageCache(enabled=bool(cache))
+    timer = StageTimer(progress)
+    with timer.stage("load"):
+        width = noise_width(noise)
+        src = as_source(source, n_points=n_points, truth_from_file=width > 0)
+        if viewpoint is not None:
+            src = src.with_viewpoint(viewpoint)
+        src, classes = stage_classes(src, cfg.input)
+        points = noisy_points(src.points, width, seed)
+    return _reconstruct(src, points, cfg, cache, timer, width=width, seed=seed, t_start=t_start, classes=classes)
+
+
+def _reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: StageCache, timer: StageTimer, *,
+                 width: float, seed: int, t_start: float, classes: dict | None = None) -> ReconstructResult:
+    """The chain on ``points`` (the source's rows, possibly noisy), computed in a float64 frame centred on the
+    cloud and returned in the input's coordinates."""
+    from adafit.geometry.poisson import PoissonMesh
+    from pipelines.stages import (
+        is_airborne,
+        local_origin,
+        noise_decision,
+        orientation_agreement,
+        orientation_method,
+        stage_clean,
+        stage_denoise,
+        stage_evaluate,
+        stage_normals,
+        stage_orient,
+        stage_poisson,
+        stage_support,
+    )
+
     origin = local_origin(points)
     local_src = src.translated(-origin)
-    with st.stage("clean"):
+    with timer.stage("clean"):
         clean = stage_clean(cache, np.asarray(points, dtype=np.float64) - origin, cfg.clean)
     data = clean.points
-    gt = None if src.normals is None else src.normals[clean.index]
+    ref_normals = None if src.normals is None else src.normals[clean.index]
     colors = None if src.colors is None else src.colors[clean.index]
-    with st.stage("normals", len(data)) as prog:
-        normals = stage_normals(cache, data, cfg.normals, gt=gt, progress=prog)
+    with timer.stage("normals", len(data)) as prog:
+        normals = stage_normals(cache, data, cfg.normals, reference=ref_normals, progress=prog)
     decision = noise_decision(data, cfg.denoise)
     pts = data
     if decision.denoise:
-        with st.stage("denoise", len(data) * cfg.denoise.rounds) as prog:
+        with timer.stage("denoise", len(data) * cfg.denoise.rounds) as prog:
             pts, normals = stage_denoise(cache, data, normals, cfg.normals, cfg.denoise, progress=prog)
     viewpoint = local_src.viewpoint
     if viewpoint is not None and viewpoint.ndim == 2:  # one sensor position per input row
         viewpoint = viewpoint[clean.index]
-    method = orientation_method(cfg.orient, viewpoint)
-    with st.stage("orient"):
-        oriented = stage_orient(cache, pts, normals, cfg.orient, gt=gt, viewpoint=viewpoint)
-    with st.stage("poisson"):
+    airborne = is_airborne(data, src, cfg.orient.up_extent_ratio)
+    method = orientation_method(cfg.orient, viewpoint, airborne=airborne)
+    with timer.stage("orient"):
+        oriented = stage_orient(cache, pts, normals, cfg.orient, reference=ref_normals, viewpoint=viewpoint,
+                                airborne=airborne)
+    with timer.stage("poisson"):
         trimmed = stage_poisson(cache, pts, oriented, cfg.poisson, noisy=decision.noisy, data=data, spacing=clean.spacing)
     mesh = trimmed.mesh
-    with st.stage("support"):
+    with timer.stage("support"):
         support = stage_support(mesh, data, clean.spacing, cfg.eval.samples)
-    with st.stage("evaluate"):
+    with timer.stage("evaluate"):
         dist, per_vertex = stage_evaluate(mesh, local_src, cfg.eval)
     mesh_colors = None
     if colors is not None:
@@ -188,153 +223,179 @@ def reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: Sta
 
         mesh_colors = colors[cKDTree(data).query(mesh.vertices, workers=-1)[1]]
     world = PoissonMesh(mesh.vertices + origin, mesh.faces, mesh.densities)
-    return Reconstruction(pts + origin, oriented, colors, world, mesh_colors, dist, per_vertex, decision,
-                          orientation_agreement(oriented, gt), clean, support, trimmed.support_trimmed_area, method, origin)
+    agreement = orientation_agreement(oriented, ref_normals)
+    vp = None if src.viewpoint is None else ("per point" if src.viewpoint.ndim == 2 else [float(v) for v in src.viewpoint])
+    report = ReconstructReport(
+        shape=src.name, kind=src.kind, input_rows=len(points), points=len(pts),
+        invented_area=support.invented_area, data_coverage=support.data_coverage,
+        support_trimmed_area=trimmed.support_trimmed_area, spacing=clean.spacing,
+        rmse=None if dist is None else dist.rmse, orientation_agreement=agreement, noise_width=width, seed=seed,
+        config=cfg.to_dict(),
+        cleaning={"removed": clean.removed, "kept": len(clean.index), "spacing": clean.spacing, "thinning_voxel": clean.voxel},
+        frame_origin=[float(v) for v in origin],
+        noise={**decision.estimate._asdict(), "thickness_per_diagonal": decision.estimate.thickness_per_diagonal,
+               "noisy": decision.noisy},
+        denoised=decision.denoise,
+        orientation={"method": method, "viewpoint": vp if method == "viewpoint" else None,
+                     "viewpoint_from": src.viewpoint_from if method == "viewpoint" else None},
+        distance=None if dist is None else {
+            "mode": dist.mode, "rmse": dist.rmse, "hausdorff": dist.hausdorff, "coverage": dist.coverage,
+            "gt_to_rec": dist.gt_to_rec._asdict(), "rec_to_gt": dist.rec_to_gt._asdict()},
+        mesh={"vertices": len(mesh.vertices), "faces": len(mesh.faces), "colored": mesh_colors is not None},
+        classes=classes, survey=survey_summary(src),
+        stage_seconds=dict(timer.times), cached_stages=sorted(set(cache.hits)),
+        wall_seconds=round(time.perf_counter() - t_start, 2))
+    return ReconstructResult(world, mesh_colors, pts + origin, oriented, colors, src.input_rows(clean.index), report,
+                             support, per_vertex, dist, src)
 
 
-def run_name(shape: str, args, cfg: PipelineConfig, preset: PipelineConfig, *, denoised: bool) -> str:
-    """The default output directory's name: shape, noise, normals, denoising, orientation, and a hash of
-    the settings when they differ from the preset in anything else (so that variants do not overwrite)."""
-    named = preset.override([f"normals.method={cfg.normals.method}", f"orient.method={cfg.orient.method}",
-                             f"denoise.mode={cfg.denoise.mode}"])
-    name = f"{shape}-{args.noise or 'clean'}-{cfg.normals.method}{'-denoised' if denoised else ''}-{cfg.orient.method}"
-    if args.seed:
-        name += f"-seed{args.seed}"
-    if cfg.to_dict() != named.to_dict():
-        name += f"-cfg{fingerprint(cfg.to_dict())[:6]}"
+def run_name(result: ReconstructResult) -> str:
+    """The default output folder's name: shape, noise, normals, denoising, orientation, and a hash of the settings
+    when they differ from the defaults in anything else (so that variants do not overwrite each other)."""
+    from pipelines.cache import fingerprint
+    from pipelines.config import PipelineConfig
+
+    r = result.report
+    cfg = r.config
+    named = PipelineConfig().updated(normals={"method": cfg["normals"]["method"]}, orient={"method": cfg["orient"]["method"]},
+                                     denoise={"mode": cfg["denoise"]["mode"]})
+    noise = "clean" if not r.noise_width else f"noise{r.noise_width:g}"
+    name = f"{r.shape}-{noise}-{Path(cfg['normals']['method']).stem}{'-denoised' if r.denoised else ''}-{r.orientation['method']}"
+    if r.seed:
+        name += f"-seed{r.seed}"
+    if cfg != named.to_dict():
+        name += f"-cfg{fingerprint(cfg)[:6]}"
     return name
 
 
-def run_reconstruct(args) -> dict:
-    preset = PipelineConfig.from_yaml(args.config)
-    cfg = apply_overrides(preset, args)  # a copy: the preset stays as read
-    cache = StageCache(enabled=not args.no_cache)
-    st = Stages(args.quiet)
-    t_start = time.perf_counter()
-    with st.stage("load"):
-        width = noise_width(args.noise)
-        src = resolve_shape(args.shape, n_points=args.points, truth_from_file=width > 0)
-        if getattr(args, "viewpoint", None) is not None:
-            src = src.with_viewpoint(args.viewpoint)
-        points = noisy_points(src.points, width, args.seed)
-    rec = reconstruct(src, points, cfg, cache, st)
-    run = args.out or PROJECT_ROOT / "outputs" / "reconstruct" / run_name(src.name, args, cfg, preset, denoised=rec.noise.denoise)
-    return write_outputs(run, rec, src.name, args, st,
-                         lambda: build_report(src, points, width, args.seed, cfg, rec, st, cache, t_start, run))
-
-
-def build_report(src: Source, points: np.ndarray, width: float, seed: int, cfg: PipelineConfig, rec: Reconstruction,
-                 st: Stages, cache: StageCache, t_start: float, run: Path) -> dict:
-    """The JSON report of one reconstruction."""
-    dist = rec.distance
-    vp = None if src.viewpoint is None else ("per point" if src.viewpoint.ndim == 2 else [float(v) for v in src.viewpoint])
-    return {
-        "shape": src.name, "kind": src.kind, "input_rows": len(points), "points": len(rec.points),
-        "noise_width": width, "seed": seed, "config": cfg.to_dict(),
-        "cleaning": {"removed": rec.clean.removed, "kept": len(rec.clean.index), "spacing": rec.clean.spacing,
-                     "thinning_voxel": rec.clean.voxel},
-        "frame_origin": [float(v) for v in rec.origin],
-        "noise_estimate": {**rec.noise.estimate._asdict(), "thickness_per_diagonal": rec.noise.estimate.thickness_per_diagonal,
-                           "noisy": rec.noise.noisy}, "denoised": rec.noise.denoise,
-        "orientation": {"method": rec.orientation, "viewpoint": vp if rec.orientation == "viewpoint" else None,
-                        "viewpoint_from": src.viewpoint_from if rec.orientation == "viewpoint" else None},
-        "orientation_agreement_with_gt": rec.orientation_agreement,
-        "support": {"invented_area": rec.support.invented_area, "data_coverage": rec.support.data_coverage,
-                    "spacing": rec.support.spacing, "support_trimmed_area": rec.support_trimmed_area},
-        "distance": None if dist is None else {
-            "mode": dist.mode, "rmse": dist.rmse, "hausdorff": dist.hausdorff, "coverage": dist.coverage,
-            "gt_to_rec": dist.gt_to_rec._asdict(), "rec_to_gt": dist.rec_to_gt._asdict()},
-        "mesh": {"vertices": len(rec.mesh.vertices), "faces": len(rec.mesh.faces), "colored": rec.mesh_colors is not None},
-        "stage_seconds": st.times, "cached_stages": sorted(set(cache.hits)),
-        "wall_seconds": round(time.perf_counter() - t_start, 2), "output_dir": str(run),
-    }
-
-
 def report_markdown(report: dict) -> list[str]:
-    """The Markdown report of :func:`build_report`'s dict."""
-    c, sup, o = report["cleaning"], report["support"], report["orientation"]
+    """The Markdown report of a :class:`ReconstructReport`'s dict."""
+    c, o = report["cleaning"], report["orientation"]
     removed = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in c["removed"].items() if v) or "nothing"
     vp = f" toward the viewpoint {o['viewpoint']} ({o['viewpoint_from']})" if o["method"] == "viewpoint" else ""
     md = [f"# Reconstruction of {report['shape']} ({report['kind']})", "",
           f"{report['input_rows']} input rows; cleaning removed {removed}; {report['points']} points reconstructed "
           f"(spacing {c['spacing']:.4g}). Noise width {report['noise_width']} of the longest side (seed {report['seed']}); "
           f"normals {report['config']['normals']['method']}; denoise {'on' if report['denoised'] else 'off'} "
-          f"({report['config']['denoise']['mode']}; thickness {report['noise_estimate']['thickness_per_diagonal']:.5f} of the "
+          f"({report['config']['denoise']['mode']}; thickness {report['noise']['thickness_per_diagonal']:.5f} of the "
           f"diagonal); orientation {o['method']}{vp}; Poisson depth {report['config']['poisson']['depth']}.", "",
-          f"Support (no ground truth needed): invented area **{100 * sup['invented_area']:.2f}%** of the mesh (farther than "
-          f"5 spacings from every point), data coverage **{100 * sup['data_coverage']:.2f}%** of the points (within 3 spacings "
-          f"of the mesh); the support trim removed {100 * sup['support_trimmed_area']:.2f}% of the Poisson mesh's area.", ""]
+          *survey_markdown(report),
+          f"Support (no ground truth needed): invented area **{100 * report['invented_area']:.2f}%** of the mesh (farther "
+          f"than 5 spacings from every point), data coverage **{100 * report['data_coverage']:.2f}%** of the points (within "
+          f"3 spacings of the mesh); the support trim removed {100 * report['support_trimmed_area']:.2f}% of the Poisson "
+          "mesh's area.", ""]
     d = report["distance"]
     if d is not None:
-        md += [f"Distances in units of the GT bounding-box diagonal ({d['mode']}).", "",
+        md += [f"Distances in units of the truth's bounding-box diagonal ({d['mode']}).", "",
                "| direction | RMSE | mean | p95 | max |", "|---|---|---|---|---|"]
         for key, name in (("gt_to_rec", "truth -> reconstruction"), ("rec_to_gt", "reconstruction -> truth")):
             s = d[key]
             md.append(f"| {name} | {s['rmse']:.5f} | {s['mean']:.5f} | {s['p95']:.5f} | {s['max']:.5f} |")
-        agree = report["orientation_agreement_with_gt"]
+        agree = report["orientation_agreement"]
         md += ["", f"Symmetric RMSE **{d['rmse']:.5f}**, Hausdorff {d['hausdorff']:.4f}, coverage {d['coverage']:.3f}; "
-               f"orientation agrees with GT on {'n/a' if agree is None else f'{100 * agree:.2f}%'} of points.", ""]
+               f"orientation agrees with the truth on {'n/a' if agree is None else f'{100 * agree:.2f}%'} of points.", ""]
     times = ", ".join(f"{k} {v:.1f} s" for k, v in report["stage_seconds"].items())
     md += [f"{report['mesh']['faces']} faces; {report['wall_seconds']:.1f} s in all ({times}).", "",
            "![reconstruction](render.png)", ""]
     return md
 
 
-def write_outputs(run: Path, rec: Reconstruction, name: str, args, st: Stages, make_report: Callable[[], dict]) -> dict:
-    """Mesh, oriented cloud, picture (stage ``write``), then the report ``make_report()`` returns, in the
-    input's coordinates; written beside ``run`` first and moved in only once every file is complete."""
-    names = ("mesh.ply", "points_with_normals.ply", "report.json", "report.md", "render.png")
-    inp = Path(args.shape).resolve() if Path(args.shape).exists() else None
-    if inp is not None and inp in [(run / n).resolve() for n in names]:
-        raise ValueError(f"--out: the outputs would overwrite the input {inp}; choose another directory")
-    with staged_dir(run) as tmp:
-        with st.stage("write"):
-            write_ply(tmp / names[0], rec.mesh.vertices, faces=rec.mesh.faces, colors=rec.mesh_colors)
-            write_ply(tmp / names[1], rec.points, normals=rec.normals, colors=rec.colors)
-            if rec.per_vertex is not None:
-                values, label = rec.per_vertex, "distance to the truth / diagonal"
-                title = f"{name}: distance to the truth (RMSE {rec.distance.rmse:.4f} of the diagonal)"
-                vmax = None
-            else:
-                values, label = rec.support.mesh_to_data, "distance to the nearest scanned point (spacings)"
-                title = (f"{name}: mesh to scan (invented area {100 * rec.support.invented_area:.2f}%, "
-                         f"coverage {100 * rec.support.data_coverage:.1f}%)")
-                vmax = 5.0
-            render_mesh(rec.mesh.vertices, rec.mesh.faces, values, tmp / names[4], title=title, label=label, vmax=vmax)
-        report = make_report()
-        (tmp / names[2]).write_text(json.dumps(report, indent=1))
-        (tmp / names[3]).write_text("\n".join(report_markdown(report)))
-    return report
+def survey_markdown(report: dict) -> list[str]:
+    """The survey input's lines of a report (format, classes kept and dropped, CRS), or none."""
+    sv, cl = report.get("survey"), report.get("classes")
+    if sv is None:
+        return []
+    fmt = sv["format"].upper() + (f" (LAS {sv['version']}, point format {sv['point_format']})" if sv["point_format"] is not None
+                                  else "")
+    line = f"Survey input: {fmt}, {sv['rows']} rows"
+    if sv["invalid_rows"]:
+        line += f" ({sv['invalid_rows']} invalid rows dropped on reading)"
+    if cl is not None:
+        kept = ", ".join(f"{c}: {n}" for c, n in cl["kept"].items()) or "none"
+        dropped = ", ".join(f"{c}: {n}" for c, n in cl["dropped"].items()) or "none"
+        line += f"; classes kept {kept}; dropped {dropped}"
+    crs = sv["crs"]
+    line += f"; CRS {crs['name']} (`mesh.prj`)." if crs else "; no CRS in the file."
+    return [line, ""]
+
+
+OUTPUT_NAMES = ("mesh.ply", "points_with_normals.ply", "report.json", "report.md", "render.png", "mesh.prj")
+
+
+def write_outputs(result: ReconstructResult, out: Path | None = None, *, inputs: tuple[Path, ...] = ()) -> Path:
+    """Write a run folder (``out``, default ``outputs/reconstruct/<run_name>``): mesh, oriented cloud, picture and
+    report, in the input's coordinates. Written beside ``out`` first and moved in only once every file is complete.
+    Returns the folder."""
+    from adafit.data.io import staged_dir, write_ply
+    from adafit.data.root import PROJECT_ROOT
+    from pipelines.render import render_mesh
+
+    run_dir = Path(out) if out is not None else PROJECT_ROOT / "outputs" / "reconstruct" / run_name(result)
+    for inp in inputs:
+        if inp.resolve() in [(run_dir / n).resolve() for n in OUTPUT_NAMES]:
+            raise ValueError(f"out: the outputs would overwrite the input {inp}; choose another folder")
+    t0 = time.perf_counter()
+    r = result.report
+    with staged_dir(run_dir) as tmp:
+        write_ply(tmp / OUTPUT_NAMES[0], result.mesh.vertices, faces=result.mesh.faces, colors=result.mesh_colors)
+        write_ply(tmp / OUTPUT_NAMES[1], result.points, normals=result.normals, colors=result.colors)
+        crs = (r.survey or {}).get("crs")
+        if crs:  # the CRS of the mesh's coordinates, as GIS tools read it beside a file (ESRI .prj: the WKT)
+            (tmp / OUTPUT_NAMES[5]).write_text(crs["wkt"] + "\n")
+        if result.per_vertex is not None:
+            values, label, vmax = result.per_vertex, "distance to the truth / diagonal", None
+            title = f"{r.shape}: distance to the truth (RMSE {r.rmse:.4f} of the diagonal)"
+        else:
+            values, label, vmax = result.support.mesh_to_data, "distance to the nearest scanned point (spacings)", 5.0
+            title = (f"{r.shape}: mesh to scan (invented area {100 * r.invented_area:.2f}%, "
+                     f"coverage {100 * r.data_coverage:.1f}%)")
+        render_mesh(result.mesh.vertices, result.mesh.faces, values, tmp / OUTPUT_NAMES[4], title=title, label=label,
+                    vmax=vmax)
+        report = r.to_dict()
+        report["stage_seconds"] = {**report["stage_seconds"], "write": round(time.perf_counter() - t0, 2)}
+        report["output_dir"] = str(run_dir)
+        (tmp / OUTPUT_NAMES[2]).write_text(json.dumps(report, indent=1))
+        (tmp / OUTPUT_NAMES[3]).write_text("\n".join(report_markdown(report)))
+    return run_dir
+
+
+#: reconstruct's own flags and the setting each sets (besides :data:`pipelines.cli.COMMON_FLAGS`).
+FLAGS = {**COMMON_FLAGS, "denoise": "denoise.mode", "rounds": "denoise.rounds", "orient": "orient.method",
+         "depth": "poisson.depth", "samples": "eval.samples"}
 
 
 @cli_main
 def main(argv: list[str] | None = None) -> int:
-    ap = make_parser("python -m pipelines.reconstruct", __doc__, script="adafit-reconstruct", examples=[
+    ap = job_parser("python -m pipelines.reconstruct", __doc__, script="adafit-reconstruct", examples=[
         "python -m pipelines.reconstruct --shape netsuke --noise med      # a benchmark shape, scored against its truth",
         "python -m pipelines.reconstruct --shape scan.pcd --out out/scan  # your scan: mesh.ply, report.md, pictures",
         "python -m pipelines.reconstruct --shape room.ply --viewpoint 0 0 1.5 --set poisson.depth=10",
+        "python -m pipelines.reconstruct --shape tile.laz --classes ground,building  # mesh.ply + mesh.prj (the CRS)",
     ])
-    add_common_args(ap)
-    ap.add_argument("--denoise", dest="denoise", action="store_true", default=None, help="denoise before reconstructing")
-    ap.add_argument("--no-denoise", dest="denoise", action="store_false")
-    ap.add_argument("--rounds", type=int, default=None, help="denoising rounds")
-    ap.add_argument("--orient", default=None, help="exterior, mst or gt")
-    ap.add_argument("--depth", type=int, default=None, help="Poisson octree depth (1-14)")
-    ap.add_argument("--trim", type=float, default=None, help="density quantile of trimmed vertices")
-    ap.add_argument("--viewpoint", nargs="+", default=None, metavar="X",
-                    help="sensor position x y z (input coordinates): normals are turned toward it")
+    ap.add_argument("--denoise", dest="denoise", action="store_const", const="always", default=None,
+                    help="denoise.mode=always (default auto: when the noise test finds the cloud noisy)")
+    ap.add_argument("--no-denoise", dest="denoise", action="store_const", const="never", help="denoise.mode=never")
+    ap.add_argument("--rounds", default=None, help="denoise.rounds")
+    ap.add_argument("--orient", default=None, help="orient.method: auto, viewpoint, exterior, mst, up or reference")
+    ap.add_argument("--depth", default=None, help="poisson.depth (1-12)")
+    ap.add_argument("--samples", default=None, help="eval.samples")
     args = ap.parse_args(argv)
-    report = run_reconstruct(args)
-    d = report["distance"]
-    sup = report["support"]
-    line = (f"{report['shape']}: invented area {100 * sup['invented_area']:.2f}%, data coverage "
-            f"{100 * sup['data_coverage']:.2f}%")
-    if d is not None:
-        agree = report["orientation_agreement_with_gt"]
+    check_shape(args.shape)  # a bad path or suffix ends here, before the heavy imports
+    shape = Path(args.shape)
+    check_out_dir(args.out, [shape])
+    cfg = config_from_args(args, FLAGS)
+    with flag_errors(args, FLAGS):
+        result = run(args.shape, viewpoint=args.viewpoint, noise=args.noise, seed=args.seed, n_points=args.points,
+                     config=cfg, progress=StderrProgress(args.quiet), cache=not args.no_cache)
+    out = write_outputs(result, args.out, inputs=(shape,) if shape.is_file() else ())
+    r = result.report
+    line = f"{r.shape}: invented area {100 * r.invented_area:.2f}%, data coverage {100 * r.data_coverage:.2f}%"
+    if r.distance is not None:
+        d, agree = r.distance, r.orientation_agreement
         line += (f"; RMSE {d['rmse']:.5f} (truth->mesh {d['gt_to_rec']['rmse']:.5f}, mesh->truth "
                  f"{d['rec_to_gt']['rmse']:.5f}) of the diagonal, coverage {d['coverage']:.3f}, orientation agreement "
                  f"{'n/a' if agree is None else f'{100 * agree:.2f}%'}")
-    print(f"{line}; wrote {report['output_dir']}")
+    print(f"{line}; wrote {out}")
     return 0
 
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import NamedTuple
 
 import numpy as np
@@ -21,19 +23,56 @@ from adafit.geometry.surface_distance import (
     reference_surface_distance,
 )
 from adafit.geometry.validate import as_normals, as_points
-from adafit.normals import CLASSICAL, estimate_normals, k_setting
+from adafit.normals import CLASSICAL, NormalsConfig, estimate_normals, k_setting
 from pipelines.cache import StageCache, fingerprint
-from pipelines.config import CleanConfig, DenoiseConfig, EvalConfig, NormalsConfig, OrientConfig, PoissonConfig
+from pipelines.config import CleanConfig, DenoiseConfig, EvalConfig, InputConfig, OrientConfig, PoissonConfig
 from pipelines.source import Source
 
 Progress = Callable[[int], None] | None
+
+
+class ProgressEvent(NamedTuple):
+    """What a job tells its ``progress`` callback: a stage's work done so far (``done`` of ``total`` points, total
+    None when not counted), and when the stage has ended, its ``seconds`` (None while it runs)."""
+
+    stage: str
+    done: int
+    total: int | None
+    seconds: float | None = None
+
+
+class StageTimer:
+    """Times a job's stages and reports them to an optional ``progress(ProgressEvent)`` callback; prints nothing."""
+
+    def __init__(self, progress: Callable[[ProgressEvent], None] | None = None):
+        self.progress = progress
+        self.times: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str, total: int | None = None) -> Iterator[Callable[[int], None]]:
+        """``with timer.stage("normals", n) as update: ... update(k)`` (k more points done)."""
+        t0 = time.perf_counter()
+        done = 0
+
+        def update(n: int) -> None:
+            nonlocal done
+            done += int(n)
+            if self.progress is not None:
+                self.progress(ProgressEvent(name, done, total))
+
+        if self.progress is not None:
+            self.progress(ProgressEvent(name, 0, total))
+        yield update
+        self.times[name] = round(time.perf_counter() - t0, 2)
+        if self.progress is not None:
+            self.progress(ProgressEvent(name, done, total, self.times[name]))
 
 
 def _model_id(method: str) -> str:
     """The method name, or for a trained model the hash of its checkpoint file."""
     from adafit.model.registry import checkpoint_digest
 
-    if method in CLASSICAL or method == "gt":
+    if method in CLASSICAL or method == "reference":
         return method
     return checkpoint_digest(method)[:16]
 
@@ -46,6 +85,38 @@ def local_origin(points: np.ndarray) -> np.ndarray:
     if len(p) == 0:
         raise ValueError(f"input cloud: expected finite coordinates, got none in {len(points)} rows")
     return 0.5 * (p.min(0) + p.max(0))
+
+
+def stage_classes(src: Source, cfg: InputConfig) -> tuple[Source, dict | None]:
+    """The class filter, before cleaning: a LAS/LAZ source restricted to the classes ``cfg.classes`` (None: every
+    class but low and high noise, 7 and 18), and the counts ``{"kept": {code: n}, "dropped": {code: n}}`` (None for
+    an input without classes). ``src.rows`` then maps the kept points to the file's rows."""
+    from adafit.data.survey import class_filter
+
+    cls = None if src.survey is None else src.survey.dims.get("classification")
+    if cls is None:
+        if cfg.classes is not None:
+            raise ValueError(f"setting input.classes: expected a classified input (LAS/LAZ) to select classes "
+                             f"{','.join(map(str, cfg.classes))} from, got a {src.kind} without classes")
+        return src, None
+    cls = cls if src.rows is None else cls[src.rows]
+    try:
+        mask, counts = class_filter(cls, cfg.classes)
+    except ValueError as exc:
+        present = {int(c): int(n) for c, n in zip(*np.unique(cls, return_counts=True))}
+        what = "the default (every class but noise 7, 18)" if cfg.classes is None else ",".join(map(str, cfg.classes))
+        raise ValueError(f"setting input.classes: expected classes that leave points of {src.name}, got {what}; "
+                         f"the file has classes {present}") from exc
+    return (src if mask.all() else src.subset(mask)), counts
+
+
+def is_airborne(points: np.ndarray, src: Source, ratio: float) -> bool:
+    """Whether ``orient.method: auto`` takes ``up``: a LAS/LAZ/COPC input whose longer horizontal side (of
+    ``points``, the cleaned cloud) exceeds ``ratio`` times its vertical extent."""
+    if src.survey is None or src.survey.format not in ("las", "laz", "copc") or len(points) == 0:
+        return False
+    ext = points.max(0) - points.min(0)
+    return bool(max(ext[0], ext[1]) > ratio * ext[2])
 
 
 def stage_clean(cache: StageCache, points: np.ndarray, cfg: CleanConfig) -> CleanedCloud:
@@ -70,39 +141,16 @@ def stage_clean(cache: StageCache, points: np.ndarray, cfg: CleanConfig) -> Clea
     return CleanedCloud(np.asarray(points, dtype=np.float64)[idx], idx, removed, float(out["spacing"]), float(out["voxel"]))
 
 
-#: ``normals.smooth`` of the pipeline configs, as :func:`adafit.normals.estimate_normals` takes it.
-SMOOTH_OPTIONS = {"never": None, "auto": "auto", "always": "always"}
-
-
-def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, gt: np.ndarray | None = None,
+def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, reference: np.ndarray | None = None,
                   progress: Progress = None) -> np.ndarray:
-    """Unoriented normals (n, 3) of ``points`` by ``cfg.method`` (``gt``: the given GT normals)."""
-    if cfg.method == "gt":
-        if gt is None:
-            raise ValueError("--normals gt: this shape has no ground-truth normals")
-        return as_normals(gt, len(points), name="GT normals")
-    if cfg.smooth not in SMOOTH_OPTIONS:
-        raise ValueError(f"normals.smooth: expected one of {tuple(SMOOTH_OPTIONS)}, got {cfg.smooth!r}")
-    smooth = SMOOTH_OPTIONS[cfg.smooth]
-    if cfg.method in CLASSICAL:
-        k, setting = cfg.k, []
-    else:
-        k = _adafit_k(cfg.adafit_k)
-        setting = [k_setting(cfg.method, k)]
-    # unsmoothed classical normals keep the key they had before these options existed
-    key = fingerprint(points, cfg.method, cfg.k, _model_id(cfg.method), *setting, *([cfg.smooth] if smooth else []))
-    return cache.get("normals", key, lambda: {"n": estimate_normals(points, cfg.method, k=k, progress=progress,
-                                                                   smooth=smooth)})["n"]
-
-
-def _adafit_k(text: str) -> int | str:
-    """``normals.adafit_k`` as :func:`adafit.normals.estimate_normals` takes it: ``auto`` or an integer."""
-    text = str(text)
-    if text.isdigit():
-        return int(text)
-    if text != "auto":
-        raise ValueError(f"normals.adafit_k: expected 'auto' or an integer, got {text!r}")
-    return text
+    """Unoriented normals (n, 3) of ``points`` by ``cfg.method`` (``reference``: the truth's normals, given)."""
+    if cfg.method == "reference":
+        if reference is None:
+            raise ValueError("setting normals.method: 'reference' needs a shape with true normals, this one has none")
+        return as_normals(reference, len(points), name="reference normals")
+    key = fingerprint(points, cfg.method, _model_id(cfg.method), k_setting(cfg.method, cfg.k), cfg.smooth)
+    return cache.get("normals", key, lambda: {"n": estimate_normals(points, cfg.method, k=cfg.k, progress=progress,
+                                                                   smooth=cfg.smooth)})["n"]
 
 
 class NoiseDecision(NamedTuple):
@@ -115,8 +163,6 @@ class NoiseDecision(NamedTuple):
 
 def noise_decision(points: np.ndarray, cfg: DenoiseConfig) -> NoiseDecision:
     """Is the cloud noisy, and is it to be denoised under ``cfg.mode`` (always / never / auto)?"""
-    if cfg.mode not in ("auto", "always", "never"):
-        raise ValueError(f"denoise.mode: expected auto, always or never, got {cfg.mode!r}")
     est = estimate_noise(points)
     noisy = est.thickness_per_diagonal > cfg.auto_threshold
     return NoiseDecision(bool(noisy), bool(noisy if cfg.mode == "auto" else cfg.mode == "always"), est)
@@ -139,33 +185,45 @@ def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray, nc
         else:
             key = fingerprint(p, n, cfg.k, cfg.iterations)
             p = cache.get("denoise", key, lambda p=p, n=n: {"p": normal_guided_update(p, n, k=cfg.k, iterations=cfg.iterations)})["p"]
-        if ncfg.method != "gt":
+        if ncfg.method != "reference":
             n = stage_normals(cache, p, ncfg, progress=progress)
     return p, n
 
 
-def orientation_method(cfg: OrientConfig, viewpoint: np.ndarray | None) -> str:
-    """The orientation the stage uses: ``viewpoint`` where a sensor position is known and wanted, else ``cfg.method``."""
-    return "viewpoint" if viewpoint is not None and cfg.use_viewpoint and cfg.method != "gt" else cfg.method
+def orientation_method(cfg: OrientConfig, viewpoint: np.ndarray | None, *, airborne: bool = False) -> str:
+    """The orientation the stage uses: ``orient.method``, with ``auto`` resolved (``viewpoint`` where a sensor
+    position is known, else ``up`` for airborne data (:func:`is_airborne`), else ``exterior``)."""
+    if cfg.method == "auto":
+        return "viewpoint" if viewpoint is not None else "up" if airborne else "exterior"
+    if cfg.method == "viewpoint" and viewpoint is None:
+        raise ValueError("setting orient.method: 'viewpoint' needs a sensor position (viewpoint), the input gives none")
+    return cfg.method
 
 
 def stage_orient(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg: OrientConfig, *,
-                 gt: np.ndarray | None = None, viewpoint: np.ndarray | None = None) -> np.ndarray:
-    """Consistently oriented normals (``gt``: flipped to agree with the GT normals of the same points;
-    toward ``viewpoint`` (3,) where it is given and ``cfg.use_viewpoint``)."""
-    if cfg.method == "gt":
-        if gt is None:
-            raise ValueError("--orient gt: this shape has no ground-truth normals")
-        return orient_normals(points, normals, method="reference", reference=gt).normals
-    if orientation_method(cfg, viewpoint) == "viewpoint":
+                 reference: np.ndarray | None = None, viewpoint: np.ndarray | None = None,
+                 airborne: bool = False) -> np.ndarray:
+    """Consistently oriented normals by :func:`orientation_method` (``reference``: flipped to agree with the
+    truth's normals of the same points; ``viewpoint``: (3,) or (n, 3) sensor positions; ``airborne``: ``auto``
+    takes ``up``)."""
+    method = orientation_method(cfg, viewpoint, airborne=airborne)
+    if method == "reference":
+        if reference is None:
+            raise ValueError("setting orient.method: 'reference' needs a shape with true normals, this one has none")
+        return orient_normals(points, normals, method="reference", reference=reference).normals
+    if method == "viewpoint":
         key = fingerprint(points, normals, ORIENTATION_VERSION, "viewpoint", np.asarray(viewpoint, dtype=np.float64), cfg.k)
         return cache.get("orient", key, lambda: {"n": orient_normals(
             points, normals, method="viewpoint", viewpoint=viewpoint, k=cfg.k).normals})["n"]
-    key = fingerprint(points, normals, ORIENTATION_VERSION, cfg.method, cfg.k, list(cfg.voxel_factors),
+    if method == "up":
+        key = fingerprint(points, normals, ORIENTATION_VERSION, "up", cfg.k, cfg.up_min_z)
+        return cache.get("orient", key, lambda: {"n": orient_normals(
+            points, normals, method="up", k=cfg.k, up_min_z=cfg.up_min_z).normals})["n"]
+    key = fingerprint(points, normals, ORIENTATION_VERSION, method, cfg.k, list(cfg.voxel_factors),
                       list(cfg.voxel_weights), cfg.min_vote_consistency, cfg.min_grid_agreement,
                       list(cfg.probe_steps))
     return cache.get("orient", key, lambda: {"n": orient_normals(
-        points, normals, method=cfg.method, k=cfg.k, voxel_factors=tuple(cfg.voxel_factors),
+        points, normals, method=method, k=cfg.k, voxel_factors=tuple(cfg.voxel_factors),
         voxel_weights=tuple(cfg.voxel_weights), min_vote_consistency=cfg.min_vote_consistency,
         min_grid_agreement=cfg.min_grid_agreement, probe_steps=tuple(cfg.probe_steps)).normals})["n"]
 
@@ -225,9 +283,9 @@ def stage_evaluate(mesh: PoissonMesh, source: Source, cfg: EvalConfig) -> tuple[
     return dist, per_vertex / diag
 
 
-def orientation_agreement(normals: np.ndarray, gt: np.ndarray | None) -> float | None:
-    """Share of points whose normal has a positive dot product with the GT normal (None without GT)."""
-    return None if gt is None else float(((normals * gt).sum(1) > 0).mean())
+def orientation_agreement(normals: np.ndarray, reference: np.ndarray | None) -> float | None:
+    """Share of points whose normal has a positive dot product with the true normal (None without truth)."""
+    return None if reference is None else float(((normals * reference).sum(1) > 0).mean())
 
 
 def check_cloud(points: np.ndarray, name: str = "input cloud") -> np.ndarray:

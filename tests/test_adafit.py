@@ -412,7 +412,7 @@ def test_adafit_support_widens_on_dense_noisy_clouds_and_beats_the_trained_patch
         noisy = pts + np.random.default_rng(1).uniform(-0.1, 0.1, size=pts.shape)
         assert auto_k(noisy, "adafit") == want and auto_k(pts, "adafit") == 512
         q = np.arange(0, n, 100)
-        err = {k: rms(angle_errors(estimate_normals(noisy, "adafit-lite", k=k, query=q), nrm[q]))
+        err = {k: rms(angle_errors(estimate_normals(noisy, "adafit-lite", k=k, query=q, smooth="never"), nrm[q]))
                for k in (None, "auto", 512)}
         assert err[None] == err["auto"]
         if want == 1024:

@@ -36,18 +36,6 @@ def test_evaluate_cli_bad_shape(capsys, shared_root):
     assert rc == 2 and "in the train split" in err
 
 
-def test_error_tail_cli_bad_input(tmp_path, capsys):
-    from evaluation.studies.error_tail import main as tail_main
-
-    for args, msg in (
-        (["--threshold", "95"], "degrees in [0, 90)"),
-        (["--models", "jet"], "jet:K"),
-        (["--models", "adafit-lite:5"], "goes with a classical method"),
-    ):
-        rc = tail_main(args + ["--out", str(tmp_path)])
-        err = capsys.readouterr().err.strip()
-        assert rc == 2 and err.startswith("error:") and msg in err and len(err.splitlines()) == 1, err
-    assert not list(tmp_path.iterdir())
 
 
 def test_cli_exit_status_and_version(tmp_path, capsys):
@@ -68,9 +56,9 @@ def test_cli_exit_status_and_version(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         reconstruct_main(["--version"])
     assert stop.value.code == 0 and __version__ in capsys.readouterr().out
-    with pytest.raises(SystemExit) as stop:
-        estimate_main([str(tmp_path / "x.ply"), "--k", "zero"])
-    assert stop.value.code == 2 and "positive integer or 'auto'" in capsys.readouterr().err
+    write_cloud(tmp_path / "x.ply", fibonacci_sphere(500)[0])
+    assert estimate_main([str(tmp_path / "x.ply"), "--k", "zero"]) == 2
+    assert "error: --k (setting normals.k): expected an integer >= 3, auto" in capsys.readouterr().err
     assert k_argument("auto") == "auto" and k_argument("24") == 24
 
 

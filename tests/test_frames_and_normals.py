@@ -167,7 +167,7 @@ def test_bad_values_raise(rng):
     dup = np.vstack([pts, pts[:3]])
     with pytest.raises(ValueError, match="3 duplicate"):
         estimate_normals(dup, "pca", k=8)
-    with pytest.raises(ValueError, match="k >= 3"):
+    with pytest.raises(ValueError, match="integer >= 3"):
         estimate_normals(pts, "pca", k=2)
     with pytest.raises(ValueError, match=r"indices in \[0, 200\)"):
         estimate_normals(pts, "pca", k=8, query=np.array([0, 200]))
@@ -232,7 +232,8 @@ def test_auto_k_widens_where_noise_fills_256_neighbourhoods_which_depends_on_den
         assert auto_k(noisy, "pca") == want
         if want == 1024:
             q = np.arange(0, n, 100)
-            err = {k: rms(angle_errors(estimate_normals(noisy, "pca", k=k, query=q), nrm[q])) for k in ("auto", 512)}
+            err = {k: rms(angle_errors(estimate_normals(noisy, "pca", k=k, query=q, smooth="never"), nrm[q]))
+                   for k in ("auto", 512)}
             assert err["auto"] < err[512] - 0.5
 
 

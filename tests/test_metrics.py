@@ -52,37 +52,8 @@ def test_table_averages_shapes_then_columns():
     assert t.to_json()["methods"]["m"]["per_shape"]["none"] == {"a": 2.0, "b": 4.0}
 
 
-def test_report_header_and_write_lines(tmp_path):
-    """A report starts with its title, the exact command and the docstring's body up to its Writes sentence."""
-    from adafit.data.io import write_lines
-    from evaluation.report import report_header
-
-    doc = "One line.\n\nWhat it measures, over two\nlines. Writes ``x.md``."
-    head = report_header("Title", "python -m evaluation.studies.x", ["--split", "val"], doc)
-    assert head == ["# Title", "", "Command: `python -m evaluation.studies.x --split val`", "",
-                    "What it measures, over two\nlines.", ""]
-    assert report_header("T", "python -m y", [], doc)[2] == "Command: `python -m y`"
-    # an argument with spaces stays one argument when the command is pasted back into a shell
-    import shlex
-
-    quoted = report_header("T", "python -m y", ["--variants", "1 round, K 20", "med"], doc)[2]
-    assert shlex.split(quoted[len("Command: `"):-1]) == ["python", "-m", "y", "--variants", "1 round, K 20", "med"]
-    out = write_lines(tmp_path / "sub" / "r.md", head)
-    assert out.read_text() == "\n".join(head) + "\n"
-    assert [p.name for p in (tmp_path / "sub").iterdir()] == ["r.md"]  # no temporary file left beside it
 
 
-def test_weight_usage_derangement_has_no_fixed_point():
-    from evaluation.studies.weight_usage import derangement
-
-    rng = np.random.default_rng(3)
-    for n in (2, 3, 7, 256):
-        for _ in range(20):
-            perm = derangement(n, rng)
-            assert sorted(perm.tolist()) == list(range(n))
-            assert np.all(perm != np.arange(n))
-    with pytest.raises(ValueError, match="n >= 2"):
-        derangement(1, rng)
 
 
 def test_model_rows_name_their_support_after_an_at_sign():
@@ -127,64 +98,13 @@ def test_cache_key_of_an_adafit_model_names_its_support_and_rule(monkeypatch):
     assert _method_key("adafit-lite", 512).endswith("-k512") and _method_key("adafit-lite", 512) != auto
     monkeypatch.setitem(adafit.auto_k.AUTO_K_RULE, "adafit", ((16, float("inf"), 512),))
     assert _method_key("adafit-lite", None) != auto and _method_key("pca", "auto") == _method_key("pca", None)
-    monkeypatch.setattr(adafit.normals, "ADAFIT_DEFAULT_K", None)
-    assert _method_key("adafit-lite", None) == auto.split("-kauto-")[0]
+    monkeypatch.setitem(adafit.normals.DEFAULT_K, "adafit", 512)
+    assert _method_key("adafit-lite", None) == _method_key("adafit-lite", 512)
 
 
-def test_two_step_threshold_against_a_brute_force_over_every_split():
-    """threshold_row's best threshold and mean equal those of trying every way to split the sorted clouds."""
-    from evaluation.studies.two_step import threshold_row
-
-    rng = np.random.default_rng(0)
-    rows = [{"relative": float(f), "m": {"a": float(ea), "b": float(eb)}}
-            for f, ea, eb in zip(rng.random(9), rng.random(9) * 10, rng.random(9) * 10)]
-    figs = sorted(r["relative"] for r in rows)
-    # split i: the i clouds of lowest figure take "a", the rest "b"
-    means = [np.mean([r["m"]["a" if r["relative"] in figs[:i] else "b"] for r in rows]) for i in range(10)]
-    i = int(np.argmin(means))
-    cells = threshold_row(rows, "m", "a", "b")
-    assert cells[:2] == ["a", "b"] and float(cells[3]) == pytest.approx(means[i], abs=0.006)
-    t = float(cells[2])
-    assert sum(f <= t for f in figs) == i
-    assert float(cells[5]) == pytest.approx(means[9], abs=0.006)
 
 
-def test_averaged_labels_follow_the_surface_whatever_the_labels_signs():
-    """The denoise study's smoothed exact field: on a sphere whose labels have random signs, the labels averaged over
-    64 neighbours stay within a degree of the exact normals (averaging without aligning the signs would not)."""
-    from evaluation.studies.denoise_normals import normal_set
-    from tests.conftest import fibonacci_sphere
-
-    pts, nrm = fibonacci_sphere(20_000, rng=np.random.default_rng(0))
-    signs = np.where(np.random.default_rng(1).random(len(pts)) < 0.5, -1.0, 1.0)[:, None]
-    avg = normal_set("labels averaged", pts, nrm * signs, "unused")
-    assert np.allclose(np.linalg.norm(avg, axis=1), 1.0)
-    assert angle_errors(avg, nrm).max() < 1.0
 
 
-def test_surface_variation_of_a_plane_and_a_ball():
-    from evaluation.studies.low_noise_gate import surface_variation
-
-    rng = np.random.default_rng(0)
-    plane = np.c_[rng.uniform(-1, 1, (2000, 2)), np.zeros(2000)]
-    np.testing.assert_allclose(surface_variation(plane, plane[:10], 64), 0.0, atol=1e-12)
-    ball = rng.uniform(-1, 1, (20000, 3))
-    ball = ball[np.linalg.norm(ball, axis=1) < 1]
-    v = surface_variation(ball, np.zeros((1, 3)), len(ball))
-    assert v[0] == pytest.approx(1 / 3, abs=0.02)  # isotropic: three equal eigenvalues
 
 
-def test_noise_floor_helpers():
-    from evaluation.studies.noise_floor import level_samples, table_rows
-
-    noise = {"low": 0.01, "med": 0.05, "high": 0.1}
-    counts = [level_samples(1000, noise, v) for v in ("low", "med", "high")]
-    assert counts[0] == 1000 and counts[0] >= counts[1] >= counts[2] > 0  # at most the given count, fewer when wider
-    table = {"test": {"table": {"methods": {
-        "adafit-lite, smoothed": {"columns": {"low": 1.0}, "average": 5.0},
-        "pca (k=auto)": {"columns": {"low": 2.0}, "average": 7.0},
-        "jet (k=auto)": {"columns": {"low": 3.0}, "average": 6.0}}}}}
-    name, _, best, cols = table_rows(table, "test")
-    assert (name, best, cols) == ("adafit-lite, smoothed", "jet (k=auto)", {"low": 3.0})
-    with pytest.raises(ValueError, match="classical row"):
-        table_rows({"test": {"table": {"methods": {"adafit-lite, smoothed": {}}}}}, "test")

@@ -132,9 +132,9 @@ def test_smooth_auto_filters_a_noisy_cloud_and_leaves_a_clean_one_alone():
     noisy, _ = noisy_sphere(20000, noise=0.06)
     assert not smoothing_applies(clean) and smoothing_applies(noisy)
     np.testing.assert_array_equal(estimate_normals(clean, "pca", k=32, smooth="auto"),
-                                  estimate_normals(clean, "pca", k=32))
+                                  estimate_normals(clean, "pca", k=32, smooth="never"))
     query = np.arange(0, 20000, 97)
-    plain = estimate_normals(noisy, "pca", k=64, query=query)
+    plain = estimate_normals(noisy, "pca", k=64, query=query, smooth="never")
     smoothed = estimate_normals(noisy, "pca", k=64, query=query, smooth="auto")
     rms = lambda n: np.sqrt(np.mean(angles_deg(n, truth[query]) ** 2))
     assert rms(smoothed) < 0.6 * rms(plain)

@@ -1,12 +1,14 @@
 """The pipelines end to end on small inputs, and every bad input: one clear line, exit 2, nothing half-written."""
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import trimesh
 
 from adafit.data.io import write_cloud
+from pipelines.config import PipelineConfig
 from pipelines.denoise import main as denoise_main
 from pipelines.reconstruct import main as reconstruct_main
 from tests.conftest import fibonacci_sphere
@@ -27,7 +29,7 @@ def test_reconstruct_mesh_file(tmp_path, sphere_mesh, capsys):
     assert rc == 0, capsys.readouterr().err
     rep = json.loads((out / "report.json").read_text())
     assert rep["distance"]["rmse"] < 0.005 and rep["distance"]["coverage"] > 0.95
-    assert rep["orientation_agreement_with_gt"] > 0.99
+    assert rep["orientation_agreement"] > 0.99
     assert sorted(p.name for p in out.iterdir()) == ["mesh.ply", "points_with_normals.ply", "render.png", "report.json", "report.md"]
     v = trimesh.load(out / "mesh.ply").vertices
     assert abs(np.linalg.norm(v, axis=1).mean() - 3.0) < 0.03  # the input's own units
@@ -56,10 +58,10 @@ def test_denoise_noisy_sphere_file(tmp_path, sphere_mesh, capsys):
         ("nan", [], "finite"),
         ("empty", [], "empty file"),
         ("normals", [], "expected 2000 normals"),
-        ("ok", ["--depth", "20"], "Poisson depth in [1, 14]"),
-        ("ok", ["--orient", "sideways"], "--orient"),
+        ("ok", ["--depth", "20"], "--depth (setting poisson.depth): expected an integer in [1, 12], got 20"),
+        ("ok", ["--orient", "sideways"], "--orient (setting orient.method): expected one of auto"),
         ("ok", ["--normals", "magic"], "unknown normal estimator"),
-        ("ok", ["--noise", "loud"], "--noise"),
+        ("ok", ["--noise", "loud"], "noise: expected low, med, high"),
         (None, ["--shape", "column"], "python -m adafit.data.download"),
         ("ok", ["--normals", "pca", "--denoise", "--set", "denoise.k_wide=10"], "denoise.k_wide: expected 0 or more than"),
     ],
@@ -94,7 +96,7 @@ def test_auto_denoise_runs_only_on_noisy_clouds(tmp_path, sphere_mesh, capsys):
         assert rc == 0, capsys.readouterr().err
         rep = json.loads((out / "report.json").read_text())
         assert rep["config"]["denoise"]["mode"] == "auto"
-        assert rep["denoised"] is expected, rep["noise_estimate"]
+        assert rep["denoised"] is expected, rep["noise"]
 
 
 def test_reconstruction_table_on_a_mesh_file(tmp_path, sphere_mesh, capsys):
@@ -135,43 +137,44 @@ def test_pipeline_config_override_and_bad_mode():
     assert cfg.poisson.depth == 10 and cfg.denoise.mode == "never"
     with pytest.raises(ValueError, match="unknown setting"):
         PipelineConfig().override(["poisson.depht=10"])
-    with pytest.raises(ValueError, match="expected auto, always or never"):
-        noise_decision(np.random.default_rng(0).normal(size=(100, 3)), PipelineConfig().override(["denoise.mode=sometimes"]).denoise)
+    with pytest.raises(ValueError, match="setting denoise.mode: expected one of auto, always, never, got 'sometimes'"):
+        PipelineConfig().override(["denoise.mode=sometimes"])
+    assert noise_decision(np.random.default_rng(0).normal(size=(100, 3)), cfg.denoise).denoise is False
 
 
 def test_normals_stage_smooths_as_estimate_normals_does_and_keys_it():
-    from adafit.normals import estimate_normals
+    from adafit.normals import NormalsConfig, estimate_normals
     from pipelines.cache import StageCache
-    from pipelines.config import NormalsConfig
+    from pipelines.config import PipelineConfig
     from pipelines.stages import stage_normals
 
     pts, _ = fibonacci_sphere(3000, rng=np.random.default_rng(0))
     pts = pts + np.random.default_rng(1).normal(scale=0.03, size=pts.shape)
     cache = StageCache(enabled=False)
-    plain = stage_normals(cache, pts, NormalsConfig(method="pca", k=24))
+    plain = stage_normals(cache, pts, NormalsConfig(method="pca", k=24, smooth="never"))
     smoothed = stage_normals(cache, pts, NormalsConfig(method="pca", k=24, smooth="always"))
-    np.testing.assert_array_equal(plain, estimate_normals(pts, "pca", k=24))
+    np.testing.assert_array_equal(plain, estimate_normals(pts, "pca", k=24, smooth="never"))
     np.testing.assert_array_equal(smoothed, estimate_normals(pts, "pca", k=24, smooth="always"))
     assert np.abs(plain - smoothed).max() > 1e-3
-    with pytest.raises(ValueError, match="normals.smooth: expected one of"):
-        stage_normals(cache, pts, NormalsConfig(method="pca", k=24, smooth=False))
+    with pytest.raises(ValueError, match="setting normals.smooth: expected one of never, auto, always, got False"):
+        PipelineConfig().updated(normals={"smooth": False})
 
 
 def test_normals_stage_passes_the_adafit_support_and_keys_it(tmp_path):
     from adafit.normals import estimate_normals
     from pipelines.cache import StageCache
-    from pipelines.config import NormalsConfig, PipelineConfig
+    from pipelines.config import PipelineConfig
     from pipelines.stages import stage_normals
 
     pts, _ = fibonacci_sphere(3000, rng=np.random.default_rng(0))
     cache = StageCache(root=tmp_path)
-    wide = stage_normals(cache, pts, NormalsConfig(method="adafit-lite", adafit_k="1024"))
-    np.testing.assert_array_equal(wide, estimate_normals(pts, "adafit-lite", k=1024))
-    plain = stage_normals(cache, pts, PipelineConfig().override(["normals.method=adafit-lite", "normals.adafit_k=512"]).normals)
-    np.testing.assert_array_equal(plain, estimate_normals(pts, "adafit-lite", k=512))
+    wide = stage_normals(cache, pts, PipelineConfig().override(["normals.k=1024"]).normals)
+    np.testing.assert_array_equal(wide, estimate_normals(pts, "adafit-lite", k=1024, smooth="never"))
+    plain = stage_normals(cache, pts, PipelineConfig().override(["normals.k=512"]).normals)
+    np.testing.assert_array_equal(plain, estimate_normals(pts, "adafit-lite", k=512, smooth="never"))
     assert not np.array_equal(plain, wide)  # a different key, not the cached wide normals
-    with pytest.raises(ValueError, match="normals.adafit_k: expected 'auto' or an integer"):
-        stage_normals(cache, pts, NormalsConfig(method="adafit-lite", adafit_k="wide"))
+    with pytest.raises(ValueError, match="setting normals.k: expected an integer >= 3, auto"):
+        PipelineConfig().override(["normals.k=wide"])
 
 
 def test_denoise_never_overwrites_its_input(tmp_path, capsys):
@@ -199,41 +202,25 @@ def test_reconstruct_set_overrides(tmp_path, sphere_mesh, capsys):
 
 
 def test_run_names_tell_variants_apart():
-    from types import SimpleNamespace
-
-    from pipelines.config import PipelineConfig
     from pipelines.reconstruct import run_name
 
-    preset = PipelineConfig()
-    args = SimpleNamespace(noise="med", seed=0)
-    plain = run_name("netsuke", args, preset.override(["normals.method=pca"]), preset, denoised=True)
-    assert plain == "netsuke-med-pca-denoised-exterior"
-    k45 = run_name("netsuke", args, preset.override(["denoise.k=45"]), preset, denoised=True)
-    k20 = run_name("netsuke", args, preset.override(["denoise.k=20"]), preset, denoised=True)
-    method = preset.normals.method
-    assert k45.startswith(f"netsuke-med-{method}-denoised-exterior-cfg") and k45 != k20
-    assert run_name("netsuke", SimpleNamespace(noise=None, seed=3), preset, preset, denoised=False) == \
-        f"netsuke-clean-{method}-exterior-seed3"
+    def named(report_changes: dict, **sections) -> str:
+        cfg = PipelineConfig().updated(**sections).to_dict()
+        report = SimpleNamespace(shape="netsuke", noise_width=0.05, seed=0, denoised=True, config=cfg,
+                                 orientation={"method": "exterior"})
+        for k, v in report_changes.items():
+            setattr(report, k, v)
+        return run_name(SimpleNamespace(report=report))
 
-
-def test_pipeline_tuning_rejects_a_bad_override(tmp_path, capsys):
-    from evaluation.studies.pipeline_tuning import main as tuning_main
-
-    rc = tuning_main(["--shapes", "torus", "--noise", "none", "--variants", "no denoise", "--out", str(tmp_path),
-                      "--set", "orient.min_grid_agreemnt=0"])
-    assert rc == 2 and "unknown setting 'orient.min_grid_agreemnt'" in capsys.readouterr().err
-    assert not list(tmp_path.iterdir())
-
-
-def test_the_yaml_preset_states_the_dataclass_defaults():
-    # configs/pipelines.yaml documents the defaults for users; it must not drift from PipelineConfig's
-    from pipelines.config import PipelineConfig
-
-    assert PipelineConfig.from_yaml().to_dict() == PipelineConfig().to_dict()
+    assert named({}, normals={"method": "pca"}) == "netsuke-noise0.05-pca-denoised-exterior"
+    k45, k30 = named({}, denoise={"k": 45}), named({}, denoise={"k": 30})
+    method = PipelineConfig().normals.method
+    assert k45.startswith(f"netsuke-noise0.05-{method}-denoised-exterior-cfg") and k45 != k30
+    assert named({"noise_width": 0.0, "seed": 3, "denoised": False}) == f"netsuke-clean-{method}-exterior-seed3"
 
 
 def test_denoise_job_keeps_the_configs_normals_settings(monkeypatch):
-    """``lu:<normals>`` swaps only the normal source: normals.smooth and normals.adafit_k of the config stand."""
+    """``lu:<normals>`` swaps only the normal source: normals.smooth and normals.k of the config stand."""
     from pipelines import denoise
     from pipelines.cache import StageCache
     from pipelines.config import PipelineConfig
@@ -246,8 +233,8 @@ def test_denoise_job_keeps_the_configs_normals_settings(monkeypatch):
 
     monkeypatch.setattr(denoise, "stage_normals", fake_normals)
     monkeypatch.setattr(denoise, "stage_denoise", lambda cache, p, n, ncfg, dcfg, **_: (p, n))
-    cfg = PipelineConfig().override(["normals.smooth=always", "normals.adafit_k=1024", "normals.k=40"])
+    cfg = PipelineConfig().override(["normals.smooth=always", "normals.method=pca", "normals.k=40"])
     pts = np.random.default_rng(0).normal(size=(50, 3))
     denoise.denoise_with("lu:adafit-lite", pts, cfg, StageCache(enabled=False))
-    assert (seen[0].method, seen[0].smooth, seen[0].adafit_k, seen[0].k) == ("adafit-lite", "always", "1024", 40)
-    assert cfg.normals.method == PipelineConfig().normals.method  # the caller's config is left as it was
+    assert (seen[0].method, seen[0].smooth, seen[0].k) == ("adafit-lite", "always", 40)
+    assert cfg.normals.method == "pca"  # the caller's config is left as it was

@@ -197,7 +197,7 @@ def test_invented_area_and_coverage_of_a_known_mesh():
 def test_far_from_the_origin_gives_the_same_mesh_up_to_the_shift():
     from pipelines.cache import StageCache
     from pipelines.config import PipelineConfig
-    from pipelines.reconstruct import Stages, reconstruct
+    from pipelines.reconstruct import run
     from pipelines.source import Source
 
     pts, _nrm = fibonacci_sphere(5000, rng=np.random.default_rng(5))
@@ -206,7 +206,7 @@ def test_far_from_the_origin_gives_the_same_mesh_up_to_the_shift():
     meshes = []
     for off in (np.zeros(3), shift):
         src = Source("s", "test", pts + off)
-        rec = reconstruct(src, src.points, cfg, StageCache(enabled=False), Stages(quiet=True))
+        rec = run(src, config=cfg, cache=StageCache(enabled=False))
         meshes.append(rec.mesh)
         assert rec.support.data_coverage > 0.99 and rec.support.invented_area < 0.01
     a, b = meshes
@@ -241,7 +241,7 @@ def test_reconstruct_an_organised_scan_as_it_is(tmp_path, rng, capsys):
     rep = json.loads((out / "report.json").read_text())
     assert rep["cleaning"]["removed"]["non_finite"] == int(np.isnan(pts).any(1).sum())
     assert rep["orientation"]["method"] == "viewpoint" and rep["orientation"]["viewpoint_from"] == "file"
-    assert rep["support"]["invented_area"] < 0.01 and rep["support"]["data_coverage"] > 0.95
+    assert rep["invented_area"] < 0.01 and rep["data_coverage"] > 0.95
     assert rep["distance"] is None  # no truth for a scan
     mesh = read_scan(out / "mesh.ply")
     cloud = read_scan(out / "points_with_normals.ply")
@@ -276,9 +276,9 @@ def test_denoise_a_users_file_adds_no_noise(tmp_path, rng, capsys):
         ("bad_type", [], "expected TYPE F/U/I"),
         ("all_nan", [], "expected finite coordinates, got none"),
         ("tiny", [], "expected at least 16 usable points"),
-        ("ok", ["--viewpoint", "1", "2"], "--viewpoint: expected three finite numbers x y z, got 1 2"),
-        ("ok", ["--viewpoint", "a", "b", "c"], "--viewpoint: expected three finite numbers"),
-        ("ok", ["--viewpoint", "1", "nan", "3"], "--viewpoint: expected three finite numbers"),
+        ("ok", ["--viewpoint", "1", "2"], "viewpoint: expected three finite numbers x y z, got 1 2"),
+        ("ok", ["--viewpoint", "a", "b", "c"], "viewpoint: expected three finite numbers"),
+        ("ok", ["--viewpoint", "1", "nan", "3"], "viewpoint: expected three finite numbers"),
     ],
 )
 def test_bad_scans_end_in_one_line(tmp_path, rng, capsys, make, extra, msg):

@@ -229,24 +229,6 @@ def test_far_probes_across_a_narrow_gap_are_not_used(rng):
     assert (exterior_votes(pts, nrm, voxel=1.0)[side] > 0).mean() > 0.99
 
 
-def test_decided_by_step_matches_a_naive_walk_over_the_probe_pairs(rng):
-    """evaluation.studies.probe_reliability: the step that decides a point is the first whose own pair tells the sides apart."""
-    from adafit.geometry.orientation import grid_exterior_votes
-    from evaluation.studies.probe_reliability import decided_by_step
-
-    plate, n_plate = box_surface((0, 0, 0), (30, 30, 2), 2, rng)
-    block, n_block = box_surface((-5, -5, 4), (35, 35, 20), 2, rng)
-    pts, nrm = np.concatenate([plate, block]), np.concatenate([n_plate, n_block])
-    steps = (1.5, 2.5, 4.0)
-    decided, votes = decided_by_step(pts, nrm, steps, factors=(1.0, 2.0))
-    single = np.stack([grid_exterior_votes(pts, nrm, (1.0, 2.0), probe_steps=(t,)) for t in steps], 1)  # each pair alone
-    for g in range(2):
-        for i in range(len(pts)):
-            first = next((k for k in range(len(steps)) if single[g, k, i] != 0), None)
-            assert decided[g, :, i].tolist() == [k == first for k in range(len(steps))]
-            if first is not None:
-                assert votes[g, first, i] == single[g, first, i]
-    assert decided.any(axis=(0, 2)).all()  # every step decides some point here
 
 
 @pytest.mark.parametrize("steps", [(), (2.5, 1.5), (0.0, 1.5), (1.5, 1.5)])

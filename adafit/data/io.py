@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
+import stat
 import tempfile
 from pathlib import Path
 from typing import NamedTuple
@@ -16,15 +18,55 @@ MESH_SUFFIXES = (".obj", ".off", ".stl", ".ply", ".glb", ".gltf")
 CLOUD_SUFFIXES = (".xyz", ".ply", ".pcd", ".pts", ".npy")
 
 
+def require_regular_file(path: str | os.PathLike, what: str = "file") -> Path:
+    """``path`` as a ``Path`` if it names a regular file (symbolic links followed), else a ``ValueError`` saying
+    whether nothing is there or something that is not a regular file (a directory, a FIFO, a device)."""
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: expected an existing {what}, got no such file") from None
+    except NotADirectoryError:
+        raise ValueError(f"{path}: expected an existing {what}, got no such file (a parent is not a directory)") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode)
+                else "a socket" if stat.S_ISSOCK(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode) or
+                stat.S_ISBLK(st.st_mode) else "something else")
+        raise ValueError(f"{path}: expected a {what}, got {kind} (not a regular file)")
+    return path
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where the system allows (Linux's ``/proc/self/status``),
+    else by the ``os.umask`` round trip."""
+    try:
+        with open("/proc/self/status", encoding="ascii", errors="replace") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _follow_umask(path: str | os.PathLike, *, folder: bool = False) -> None:
+    """Give ``path`` the mode a plain ``open``/``mkdir`` would (``mkstemp``/``mkdtemp`` make 0600/0700)."""
+    os.chmod(path, (0o777 if folder else 0o666) & ~current_umask())
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike):
-    """Yield a temporary path beside ``path``; on success it is renamed onto ``path``."""
+    """Yield a temporary path beside ``path``; on success it is renamed onto ``path`` with the mode the umask gives."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
     os.close(fd)
     try:
+        _follow_umask(tmp)
         yield Path(tmp)
+        _follow_umask(tmp)  # the writer may have replaced the file
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -38,16 +80,58 @@ def write_lines(path: str | os.PathLike, lines: list[str]) -> Path:
     return Path(path)
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def staging_prefix(path: str | os.PathLike) -> str:
+    """The name prefix of :func:`staged_dir`'s staging folders for ``path``: ``.NAME-staging-``, then the pid."""
+    return f".{Path(path).name}-staging-"
+
+
+def sweep_stale_staging(path: str | os.PathLike) -> list[Path]:
+    """Remove the staging folders of ``path`` (``.NAME-staging-<pid>-xxxx`` beside it) whose process is no longer
+    alive (killed before it could clean up); returns those removed. A reused pid keeps its folder."""
+    import shutil
+
+    path = Path(path)
+    prefix = staging_prefix(path)
+    removed = []
+    try:
+        entries = list(path.parent.iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        if not entry.name.startswith(prefix):
+            continue
+        pid_text, sep, _ = entry.name[len(prefix):].partition("-")
+        if not sep or not pid_text.isdigit() or int(pid_text) == os.getpid() or _pid_alive(int(pid_text)):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+            removed.append(entry)
+    return removed
+
+
 @contextlib.contextmanager
 def staged_dir(path: str | os.PathLike):
-    """Yield a temporary folder beside ``path``; on success its files are moved into ``path`` (created),
-    so a failure leaves nothing half-written there."""
+    """Yield a temporary folder beside ``path`` (``.NAME-staging-<pid>-xxxx``); on success its files are moved
+    into ``path`` (created), so a failure leaves nothing half-written there. Staging folders of ``path`` left by
+    processes that are gone (``kill -9``) are removed first. Folders and files get the mode the umask gives."""
     import shutil
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}-", dir=path.parent))
+    sweep_stale_staging(path)
+    tmp = Path(tempfile.mkdtemp(prefix=f"{staging_prefix(path)}{os.getpid()}-", dir=path.parent))
     try:
+        _follow_umask(tmp, folder=True)
         yield tmp
         path.mkdir(parents=True, exist_ok=True)
         for f in tmp.iterdir():
@@ -58,9 +142,7 @@ def staged_dir(path: str | os.PathLike):
 
 def _read_table(path: str | os.PathLike, ncols: int, dtype=np.float64, what: str = "values", *,
                 allow_nonfinite: bool = False) -> np.ndarray:
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: expected a readable file, got none")
+    path = require_regular_file(path, "readable file")
     with open(path, "rb") as fh:
         if not any(line.strip() and not line.lstrip().startswith(b"#") for line in fh):
             raise ValueError(f"{path}: expected at least one line of {what}, got an empty file")
@@ -144,13 +226,238 @@ class Scan(NamedTuple):
     viewpoint: np.ndarray | None = None
 
 
+#: PLY property types -> numpy dtype (without byte order).
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2", "ushort": "u2",
+              "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4",
+              "double": "f8", "float64": "f8"}
+_MAX_PLY_HEADER = 1 << 20
+
+
+class PLYElement(NamedTuple):
+    """name, count; properties: (name, dtype) for scalars, (name, (count dtype, item dtype)) for lists."""
+
+    name: str
+    count: int
+    properties: tuple
+
+
+class PLYVertices(NamedTuple):
+    """points : (n, 3) float64 (non-finite rows kept); normals : (n, 3) float64 or None; colors : (n, 3) uint8 or None;
+    elements : the header's elements (a ``face`` element: the file is a mesh)."""
+
+    points: np.ndarray
+    normals: np.ndarray | None
+    colors: np.ndarray | None
+    elements: tuple
+
+
+def _ply_header(data: bytes, path: Path) -> tuple[str, tuple, int]:
+    """(format, elements, offset of the data) of a PLY file's bytes."""
+    m = re.search(rb"^end_header[ \t]*\r?\n", data[:_MAX_PLY_HEADER], re.MULTILINE)
+    if not re.match(rb"ply[ \t]*\r?\n", data) or m is None:
+        raise ValueError(f"{path}: expected a PLY header ('ply' ... 'end_header' lines within {_MAX_PLY_HEADER} bytes), got "
+                         f"{'none' if not data.startswith(b'ply') else 'no end_header line'}")
+    lines = data[:m.start()].decode("ascii", errors="replace").splitlines()
+    fmt, elements, current = None, [], None
+    for ln in lines[1:]:
+        words = ln.split()
+        if not words or words[0] in ("comment", "obj_info"):
+            continue
+        if words[0] == "format":
+            if len(words) != 3 or words[1] not in ("ascii", "binary_little_endian", "binary_big_endian"):
+                raise ValueError(f"{path}: expected 'format ascii|binary_little_endian|binary_big_endian 1.0', got {ln!r}")
+            fmt = words[1]
+        elif words[0] == "element":
+            if len(words) != 3 or not words[2].isdigit():
+                raise ValueError(f"{path}: expected 'element NAME COUNT' with a count of at least 0, got {ln!r}")
+            current = [words[1], int(words[2]), []]
+            elements.append(current)
+        elif words[0] == "property":
+            if current is None:
+                raise ValueError(f"{path}: expected an element line before {ln!r}, got none")
+            if len(words) == 5 and words[1] == "list" and words[2] in _PLY_TYPES and words[3] in _PLY_TYPES:
+                if _PLY_TYPES[words[2]][0] == "f":
+                    raise ValueError(f"{path}: expected an integer list count type, got {ln!r}")
+                current[2].append((words[4], (_PLY_TYPES[words[2]], _PLY_TYPES[words[3]])))
+            elif len(words) == 3 and words[1] in _PLY_TYPES:
+                current[2].append((words[2], _PLY_TYPES[words[1]]))
+            else:
+                raise ValueError(f"{path}: expected 'property TYPE NAME' or 'property list TYPE TYPE NAME' with TYPE one "
+                                 f"of {', '.join(_PLY_TYPES)}, got {ln!r}")
+        else:
+            raise ValueError(f"{path}: expected format, element, property or comment lines in the PLY header, got {ln!r}")
+    if fmt is None:
+        raise ValueError(f"{path}: expected a format line in the PLY header, got none")
+    return fmt, tuple(PLYElement(n, c, tuple(p)) for n, c, p in elements), m.end()
+
+
+def _skip_binary_element(data: bytes, off: int, el: PLYElement, order: str, path: Path) -> int:
+    """The offset after ``el``'s rows, checked against the file's length."""
+    scalar = [np.dtype(order + t).itemsize for _, t in el.properties if isinstance(t, str)]
+    if len(scalar) == len(el.properties):
+        end = off + el.count * sum(scalar)
+        if end > len(data):
+            raise ValueError(f"{path}: expected {el.count} {el.name} rows of {sum(scalar)} bytes, got {len(data) - off} "
+                             "bytes (truncated file?)")
+        return end
+    if el.count > len(data) - off:  # every row with a list holds at least its one-byte count
+        raise ValueError(f"{path}: expected {el.count} {el.name} rows, got {len(data) - off} bytes (truncated file?)")
+    lists = [p for p in el.properties if not isinstance(p[1], str)]
+    if len(el.properties) == 1 and el.count:  # faces: try the common case of equal-length lists, vectorised
+        ct, it = (np.dtype(order + t) for t in lists[0][1])
+        if off + ct.itemsize <= len(data):
+            k = int(np.frombuffer(data, ct, 1, off)[0])
+            rowsize = ct.itemsize + k * it.itemsize
+            if k >= 0 and off + el.count * rowsize <= len(data):
+                rows = np.frombuffer(data, np.uint8, el.count * rowsize, off).reshape(el.count, rowsize)
+                if (rows[:, :ct.itemsize].copy().view(ct)[:, 0] == k).all():
+                    return off + el.count * rowsize
+    for _ in range(el.count):
+        for name, t in el.properties:
+            if isinstance(t, str):
+                off += np.dtype(t).itemsize
+                continue
+            ct, it = (np.dtype(order + x) for x in t)
+            if off + ct.itemsize > len(data):
+                raise ValueError(f"{path}: expected {el.count} {el.name} rows, got end of file (truncated file?)")
+            k = int(np.frombuffer(data, ct, 1, off)[0])
+            if k < 0:
+                raise ValueError(f"{path}: {el.name} property {name!r}: expected a list length of at least 0, got {k}")
+            off += ct.itemsize + k * it.itemsize
+        if off > len(data):
+            raise ValueError(f"{path}: expected {el.count} {el.name} rows, got end of file (truncated file?)")
+    return off
+
+
+def read_ply_vertices(path) -> PLYVertices:
+    """The vertices of a PLY file (ascii or binary), strictly: the header's counts and properties are checked
+    against the file's length before anything is allocated, a file shorter than its header says is refused,
+    and the vertex element must have ``x``, ``y`` and ``z``. Normals from ``nx ny nz``, colours from
+    ``red green blue`` (uchar; ushort scaled by 1/257; float or double in 0..1 scaled by 255)."""
+    path = require_regular_file(path, "PLY file")
+    data = path.read_bytes()
+    fmt, elements, off = _ply_header(data, path)
+    names = [e.name for e in elements]
+    if "vertex" not in names:
+        raise ValueError(f"{path}: expected a vertex element in the PLY header, got {', '.join(names) or 'none'}")
+    vi = names.index("vertex")
+    vert = elements[vi]
+    props = [p for p, _ in vert.properties]
+    if len(set(props)) != len(props):
+        raise ValueError(f"{path}: expected distinct vertex property names, got {' '.join(props)}")
+    if not all(c in props for c in "xyz"):
+        raise ValueError(f"{path}: expected vertex properties x, y and z, got {' '.join(props) or 'none'}")
+    lists = [p for p, t in vert.properties if not isinstance(t, str)]
+    if lists:
+        raise ValueError(f"{path}: expected scalar vertex properties, got list properties {' '.join(lists)}")
+    for group in (("nx", "ny", "nz"), ("red", "green", "blue")):
+        have = [g for g in group if g in props]
+        if have and len(have) != 3:
+            raise ValueError(f"{path}: expected vertex properties {', '.join(group)} together or none, got {' '.join(have)}")
+    if fmt == "ascii":
+        cols = _ply_ascii_vertices(data, off, elements, vi, path)
+    else:
+        order = "<" if fmt == "binary_little_endian" else ">"
+        for el in elements[:vi]:
+            off = _skip_binary_element(data, off, el, order, path)
+        rec = np.dtype([(p, order + t) for p, t in vert.properties])
+        if vert.count * rec.itemsize > len(data) - off:
+            raise ValueError(f"{path}: expected {vert.count} vertices of {rec.itemsize} bytes ({vert.count * rec.itemsize} "
+                             f"bytes), got {len(data) - off} (truncated file?)")
+        arr = np.frombuffer(data, rec, vert.count, off)
+        end = off + vert.count * rec.itemsize
+        for el in elements[vi + 1:]:
+            end = _skip_binary_element(data, end, el, order, path)
+        cols = {p: arr[p] for p in props}
+    with np.errstate(invalid="ignore"):  # a signalling NaN in float32 data sets the invalid flag as it is widened
+        pts = np.stack([np.asarray(cols[c], dtype=np.float64) for c in "xyz"], axis=1)
+        nrm = np.stack([np.asarray(cols[c], dtype=np.float64) for c in ("nx", "ny", "nz")], axis=1) if "nx" in cols else None
+    col = _ply_colors(cols, dict(vert.properties), path) if "red" in cols else None
+    return PLYVertices(pts, nrm, col, elements)
+
+
+def _ply_ascii_vertices(data: bytes, off: int, elements: tuple, vi: int, path: Path) -> dict[str, np.ndarray]:
+    vert = elements[vi]
+    total = sum(e.count for e in elements)
+    if total > len(data) - off:  # every row is at least a value and a line break
+        raise ValueError(f"{path}: expected {total} rows of ascii data, got {len(data) - off} bytes (truncated file?)")
+    lines = [ln for ln in data[off:].split(b"\n") if ln.strip()]
+    if len(lines) < total:
+        raise ValueError(f"{path}: expected {total} rows of ascii data ({', '.join(f'{e.count} {e.name}' for e in elements)}), "
+                         f"got {len(lines)} (truncated file?)")
+    start = sum(e.count for e in elements[:vi])
+    nprop = len(vert.properties)
+    rows = lines[start:start + vert.count]
+    try:
+        text = [ln.decode("ascii") for ln in rows]
+        table = np.loadtxt(text, dtype=np.float64, ndmin=2, comments=None) if rows else np.empty((0, nprop))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: expected {nprop} numbers on each vertex line, could not parse them ({exc})") from None
+    if table.shape[1] != nprop:
+        raise ValueError(f"{path}: expected {nprop} numbers on each vertex line, got {table.shape[1]}")
+    cols = {}
+    for j, (p, t) in enumerate(vert.properties):
+        col = table[:, j]
+        if t[0] != "f":
+            info = np.iinfo(t)
+            if not (np.isfinite(col).all() and (col == np.round(col)).all() and (col >= info.min).all()
+                    and (col <= info.max).all()):
+                raise ValueError(f"{path}: vertex property {p!r}: expected integers in {info.min}..{info.max}, got other values")
+            col = col.astype(t)
+        cols[p] = col
+    return cols
+
+
+def _ply_colors(cols: dict, types: dict, path: Path) -> np.ndarray:
+    c = np.stack([np.asarray(cols[k]) for k in ("red", "green", "blue")], axis=1)
+    kinds = {np.dtype(types[k]).str.lstrip("<>|") for k in ("red", "green", "blue")}
+    if kinds == {"u1"}:
+        return c.astype(np.uint8)
+    if kinds == {"u2"}:
+        return np.round(c.astype(np.float64) / 257.0).astype(np.uint8)
+    if kinds <= {"f4", "f8"}:
+        with np.errstate(invalid="ignore"):
+            c = c.astype(np.float64)
+        if not (np.isfinite(c).all() and (c >= 0).all() and (c <= 1).all()):
+            raise ValueError(f"{path}: expected float vertex colours in 0..1, got values outside it")
+        return np.round(c * 255).astype(np.uint8)
+    raise ValueError(f"{path}: expected red, green and blue as uchar, ushort or float, got {', '.join(sorted(kinds))}")
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    """A numeric (n, 3) or (n, 6) ``.npy`` array, its header's shape checked against the file's length first."""
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        try:
+            fmt = np.lib.format
+            version = fmt.read_magic(fh)
+            read_header = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+            shape, _, dtype = read_header(fh)
+        except (ValueError, EOFError, OSError, SyntaxError) as exc:
+            raise ValueError(f"{path}: expected a .npy file (NumPy's format), could not read its header "
+                             f"({type(exc).__name__}: {exc})") from None
+        if dtype.kind not in "iuf" or dtype.hasobject or dtype.fields is not None:
+            raise ValueError(f"{path}: expected a real-valued numeric array (int or float), got dtype {dtype}")
+        if len(shape) != 2 or shape[1] not in (3, 6):
+            raise ValueError(f"{path}: expected an (N, 3) or (N, 6) array, got shape {shape}")
+        need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+        if need > size - fh.tell():
+            raise ValueError(f"{path}: expected {need} bytes of data for shape {shape} {dtype}, got {size - fh.tell()} "
+                             "(truncated file?)")
+        fh.seek(0)
+        try:
+            arr = np.lib.format.read_array(fh, allow_pickle=False)
+        except (ValueError, EOFError, OSError) as exc:
+            raise ValueError(f"{path}: expected a numeric .npy array, could not read it ({exc})") from None
+    return arr
+
+
 def read_scan(path) -> Scan:
     """Points, and where the file carries them normals, colours and the sensor position, from
-    ``.pcd`` (:func:`adafit.data.pcd.read_pcd`), ``.ply``/``.pts`` (Open3D), ``.xyz`` (with a sibling
-    ``.normals``), ``.npy`` or a mesh file (its vertices). NaN rows are kept."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: expected an existing point-cloud file, got no such file")
+    ``.pcd`` (:func:`adafit.data.pcd.read_pcd`), ``.ply`` (:func:`read_ply_vertices`: a mesh's vertices too),
+    ``.pts`` (Open3D), ``.xyz`` (with a sibling ``.normals``), ``.npy`` or a mesh file (its vertices). NaN rows
+    are kept. Every malformed file is a ``ValueError`` naming it."""
+    path = require_regular_file(path, "point-cloud file")
     suffix = path.suffix.lower()
     if suffix == ".pcd":
         from adafit.data.pcd import read_pcd
@@ -169,26 +476,25 @@ def read_scan(path) -> Scan:
     if suffix == ".xyz":
         pts = read_xyz(path, allow_nonfinite=True)
         nfile = path.with_suffix(".normals")
-        nrm = read_normals(nfile) if nfile.is_file() else None
+        nrm = read_normals(nfile) if os.path.lexists(nfile) else None  # a sibling that is not a file: an error
         if nrm is not None and len(nrm) != len(pts):
             raise ValueError(f"{nfile}: expected {len(pts)} normals (one per point of {path.name}), got {len(nrm)}")
         return Scan(pts, nrm)
     if suffix == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except ValueError as exc:
-            raise ValueError(f"{path}: expected a numeric .npy array, could not read it ({exc})") from None
-        if arr.ndim != 2 or arr.shape[1] not in (3, 6):
-            raise ValueError(f"{path}: expected an (N, 3) or (N, 6) array, got shape {arr.shape}")
+        arr = _read_npy(path)
+        if len(arr) == 0:
+            raise ValueError(f"{path}: expected points, got an empty array (shape {arr.shape})")
         return Scan(arr[:, :3].astype(np.float64), arr[:, 3:].astype(np.float64) if arr.shape[1] == 6 else None)
-    if suffix in (".ply", ".pts"):
+    if suffix == ".ply":
+        v = read_ply_vertices(path)
+        if len(v.points) == 0:
+            raise ValueError(f"{path}: expected points, got none (element vertex 0)")
+        return Scan(v.points, v.normals, v.colors)
+    if suffix == ".pts":
         import open3d as o3d
 
         pcd = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
         if len(pcd.points) == 0:
-            if suffix == ".ply":
-                mesh = read_mesh(path)
-                return Scan(np.asarray(mesh.vertices, dtype=np.float64))
             raise ValueError(f"{path}: expected points, got none (empty or malformed file)")
         nrm = np.asarray(pcd.normals, dtype=np.float64) if pcd.has_normals() else None
         col = np.round(np.asarray(pcd.colors) * 255).astype(np.uint8) if pcd.has_colors() else None
@@ -209,9 +515,7 @@ def read_mesh(path):
     """A triangle mesh (``trimesh.Trimesh``) from OBJ/OFF/STL/PLY/...; ``ValueError`` if it has no faces."""
     import trimesh
 
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: expected an existing mesh file, got no such file")
+    path = require_regular_file(path, "mesh file")
     try:
         mesh = trimesh.load(path, force="mesh", process=True)
     except Exception as exc:  # noqa: BLE001 - trimesh raises many types for malformed files

@@ -14,8 +14,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+#: Neighbours of the update, the point itself included (Lu et al. use 15; 20 was better with AdaFit normals on the
+#: train meshes at medium noise, ``research/reports/pipeline_tuning_rounds_adafit.md``).
+UPDATE_K = 20
+#: Iterations of the update per call (Lu et al.'s default).
+UPDATE_ITERATIONS = 15
 
-def normal_guided_update(points: np.ndarray, normals: np.ndarray, *, k: int = 15, iterations: int = 15,
+
+def normal_guided_update(points: np.ndarray, normals: np.ndarray, *, k: int = UPDATE_K, iterations: int = UPDATE_ITERATIONS,
                          neighbours: np.ndarray | None = None) -> np.ndarray:
     """T iterations of the update above.
 

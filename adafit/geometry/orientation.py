@@ -7,7 +7,8 @@ neighbours consistent. Works per connected component, on noisy clouds and on ope
 (where the flood fill leaks inside and propagation does more of the work).
 ``mst``: the classic minimum-spanning-tree propagation (Hoppe 1992), each component then signed
 by its outward flux. ``viewpoint``: toward a known sensor position (a scan's own), the sign of points
-seen at grazing angles settled by their neighbours. ``reference``: flip to agree with given normals
+seen at grazing angles settled by their neighbours. ``up``: airborne lidar (terrain, roofs): normals with
+positive z, near-vertical ones (walls) carried over from their up-oriented neighbours by an MST. ``reference``: flip to agree with given normals
 (the papers' protocol with GT).
 """
 
@@ -52,6 +53,10 @@ def average_unoriented(normals: list[np.ndarray]) -> np.ndarray:
     return acc / norm
 
 
+#: Neighbours of the propagation graph (viewpoint, exterior and MST orientation).
+ORIENT_K = 10
+
+
 def knn_graph(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Symmetric kNN edges (i, j), i < j, of an (n, 3) cloud: two (e,) int arrays."""
     _, idx = cKDTree(points).query(points, k=k + 1, workers=-1)
@@ -64,10 +69,10 @@ def knn_graph(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 #: Distances, in voxels, of the exterior test's probe pairs, nearest first. A third pair at 4 voxels
 #: decided 49-64% of its points rightly on the clean closed train meshes (GT normals; that far out
-#: the probes cross narrow gaps into other parts of the solid, ``docs/studies/probe_reliability.md``) and
+#: the probes cross narrow gaps into other parts of the solid, ``research/reports/probe_reliability.md``) and
 #: turned concave strips of thin CAD parts inward; without it clean train orientation is the same or
 #: better on 12 of 14 meshes (``results/orientation.md``). On raw noisy clouds it is more reliable
-#: (``docs/studies/probe_reliability_med.md``); the pipelines orient those after denoising.
+#: (``research/reports/probe_reliability_med.md``); the pipelines orient those after denoising.
 EXTERIOR_PROBE_STEPS = (1.5, 2.5)
 
 
@@ -142,7 +147,7 @@ def vote_consistency(normals: np.ndarray, votes: np.ndarray, i: np.ndarray, j: n
     return np.where(total > 0, good / np.maximum(total, 1), 1.0)
 
 
-def orient_mst(points: np.ndarray, normals: np.ndarray, *, k: int = 10) -> np.ndarray:
+def orient_mst(points: np.ndarray, normals: np.ndarray, *, k: int = ORIENT_K) -> np.ndarray:
     """Hoppe's MST propagation over the kNN graph with weights 1 - |n_i . n_j|, then one sign per
     connected component (:func:`outward_flux_signs`).
 
@@ -213,11 +218,11 @@ MIN_VOTE_CONSISTENCY = 0.85
 #: A finer grid whose votes agree with the coarsest grid's on fewer of the points both decide is
 #: not used on that component. Measured with PCA normals: leaked fine grids on a denoised noisy
 #: CAD part (adis16480) agreed on 0.49-0.50; sound ones on closed train meshes on 0.96-1.0,
-#: except tray_bottom's thin walls (0.74, where the fine grid is the right one); docs/studies/grid_leaks.md.
+#: except tray_bottom's thin walls (0.74, where the fine grid is the right one); research/reports/grid_leaks.md.
 MIN_GRID_AGREEMENT = 0.65
 
 
-def orient_to_viewpoint(points: np.ndarray, normals: np.ndarray, viewpoint, *, k: int = 10, iterations: int = 50,
+def orient_to_viewpoint(points: np.ndarray, normals: np.ndarray, viewpoint, *, k: int = ORIENT_K, iterations: int = 50,
                         vote_weight: float = 1.0) -> Orientation:
     """Normals (n, 3) of points (n, 3) turned toward the sensor at ``viewpoint`` (3,) or (n, 3) (one per point).
 
@@ -242,16 +247,71 @@ def orient_to_viewpoint(points: np.ndarray, normals: np.ndarray, viewpoint, *, k
     return Orientation(normals * s[:, None], np.abs(cos))
 
 
+#: ``up`` orientation: a normal with ``|n_z|`` at least this is turned to ``n_z > 0`` outright (slopes up to
+#: 72.5 degrees); flatter-than-vertical ones are left to the propagation from their neighbours.
+UP_MIN_Z = 0.3
+#: ``orient.method: auto`` picks ``up`` for a LAS/LAZ cloud whose longer horizontal side is more than this many
+#: times its vertical extent (airborne tiles; ``results/lidar.md``).
+UP_EXTENT_RATIO = 2.5
+
+
+def orient_up(points: np.ndarray, normals: np.ndarray, *, k: int = ORIENT_K, min_z: float = UP_MIN_Z) -> np.ndarray:
+    """Normals of an airborne cloud turned up: (n, 3) ``points``, (n, 3) unoriented unit ``normals``.
+
+    Normals with ``|n_z| >= min_z`` get ``n_z > 0``. The others (walls, steep edges) take the sign that agrees
+    with the neighbour they are reached from on the minimum spanning tree of the kNN graph (weights
+    1 - |n_i . n_j|, as :func:`orient_mst`) rooted at every up-oriented point at once (a virtual root joined to
+    each of them), so a wall is oriented from the roof edge or the ground it meets, through the smallest
+    turns of the normal. A component with no normal steep enough to decide is oriented by :func:`orient_mst`.
+    Returns (n, 3).
+    """
+    if not 0.0 < min_z <= 1.0:
+        raise ValueError(f"orient_up: expected min_z in (0, 1], got {min_z}")
+    n = len(points)
+    out = np.asarray(normals, dtype=np.float64).copy()
+    seed = np.abs(out[:, 2]) >= min_z
+    out[seed] *= np.where(out[seed, 2] < 0, -1.0, 1.0)[:, None]
+    if n < 2 or seed.all():
+        return out
+    i, j = knn_graph(points, min(k, n - 1))
+    w = 1.0 - np.abs((out[i] * out[j]).sum(1)) + 1e-6
+    root = np.flatnonzero(seed)
+    # the virtual root n: edges lighter than any kNN edge, so the tree joins every seed to it directly
+    rows = np.concatenate([i, np.full(len(root), n)])
+    cols = np.concatenate([j, root])
+    g = sparse.coo_matrix((np.concatenate([w, np.full(len(root), 1e-9)]), (rows, cols)), shape=(n + 1, n + 1)).tocsr()
+    tree = minimum_spanning_tree(g)
+    tree = tree + tree.T
+    reached = np.zeros(n + 1, dtype=bool)
+    if len(root):
+        order, pred = breadth_first_order(tree, n, directed=False)
+        reached[order] = True
+        child = order[1:]
+        parent = pred[child]
+        inner = parent != n
+        agree = np.ones(len(child))
+        agree[inner] = np.where((out[child[inner]] * out[parent[inner]]).sum(1) < 0, -1.0, 1.0)
+        flip = [1.0] * (n + 1)  # parents come before their children in breadth-first order
+        for v, p, a in zip(child.tolist(), parent.tolist(), agree.tolist()):
+            flip[v] = a * flip[p]
+        out *= np.asarray(flip[:n])[:, None]
+    rest = ~reached[:n]
+    if rest.any():  # components without a decided normal
+        out[rest] = orient_mst(points[rest], out[rest], k=min(k, max(1, int(rest.sum()) - 1)))
+    return out
+
+
 def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "exterior", reference: np.ndarray | None = None,
-                   viewpoint=None, k: int = 10, iterations: int = 50, vote_weight: float = 1.0,
+                   viewpoint=None, k: int = ORIENT_K, iterations: int = 50, vote_weight: float = 1.0,
                    voxel_factors: tuple = EXTERIOR_VOXEL_FACTORS, voxel_weights: tuple = EXTERIOR_VOXEL_WEIGHTS,
                    min_vote_consistency: float = MIN_VOTE_CONSISTENCY,
                    min_grid_agreement: float = MIN_GRID_AGREEMENT,
-                   probe_steps: tuple = EXTERIOR_PROBE_STEPS) -> Orientation:
+                   probe_steps: tuple = EXTERIOR_PROBE_STEPS, up_min_z: float = UP_MIN_Z) -> Orientation:
     """Outward-consistent normals for an (n, 3) cloud with (n, 3) unoriented unit normals.
 
-    method : ``exterior`` (default), ``mst``, ``viewpoint`` (needs ``viewpoint``, (3,) or (n, 3);
-        :func:`orient_to_viewpoint`) or ``reference`` (needs ``reference`` (n, 3)).
+    method : ``exterior`` (default), ``mst``, ``up`` (airborne data, :func:`orient_up` with ``up_min_z``),
+        ``viewpoint`` (needs ``viewpoint``, (3,) or (n, 3); :func:`orient_to_viewpoint`) or ``reference``
+        (needs ``reference`` (n, 3)).
     voxel_factors, voxel_weights : voxel sizes of the exterior test in mean 8-NN spacings, finest
         first, and the weight of each one's vote; a finer grid sees thinner walls, a coarser one
         closes gaps of sparse or noisy sampling.
@@ -271,12 +331,14 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, method: str = "ex
         return Orientation(orient_to_reference(normals, reference), np.ones(len(points)))
     if method == "mst":
         return Orientation(orient_mst(points, normals, k=k), np.zeros(len(points)))
+    if method == "up":
+        return Orientation(orient_up(points, normals, k=k, min_z=up_min_z), np.minimum(np.abs(normals[:, 2]) / up_min_z, 1.0))
     if method == "viewpoint":
         if viewpoint is None:
             raise ValueError("orient_normals: method 'viewpoint' needs a viewpoint, got none")
         return orient_to_viewpoint(points, normals, viewpoint, k=k, iterations=iterations, vote_weight=vote_weight)
     if method != "exterior":
-        raise ValueError(f"orient_normals: expected method 'exterior', 'mst', 'viewpoint' or 'reference', got {method!r}")
+        raise ValueError(f"orient_normals: expected method 'exterior', 'mst', 'up', 'viewpoint' or 'reference', got {method!r}")
     if not 0.0 <= min_vote_consistency <= 1.0:
         raise ValueError(f"orient_normals: expected min_vote_consistency in [0, 1], got {min_vote_consistency}")
     if not 0.0 <= min_grid_agreement <= 1.0:

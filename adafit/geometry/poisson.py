@@ -8,6 +8,15 @@ import numpy as np
 
 from adafit.geometry.support import submesh
 
+#: Octree depth of the screened Poisson solve (its grid has up to 2**depth cells along the longest side).
+POISSON_DEPTH = 9
+#: Depths the solver is run at (Open3D's limit is far higher; beyond 12 a single grid outgrows this machine).
+POISSON_DEPTHS = (1, 12)
+#: Ratio of the reconstruction cube to the samples' bounding cube.
+POISSON_SCALE = 1.1
+#: Weight of the screening (interpolation) term; Kazhdan & Hoppe's default.
+POISSON_POINT_WEIGHT = 4.0
+
 
 class PoissonMesh(NamedTuple):
     """vertices : (v, 3); faces : (f, 3) int; densities : (v,) Poisson sample densities (after trimming)."""
@@ -17,15 +26,16 @@ class PoissonMesh(NamedTuple):
     densities: np.ndarray
 
 
-def poisson_reconstruct(points: np.ndarray, normals: np.ndarray, *, depth: int = 9, scale: float = 1.1,
-                        point_weight: float = 4.0, trim_quantile: float = 0.02, threads: int = -1) -> PoissonMesh:
+def poisson_reconstruct(points: np.ndarray, normals: np.ndarray, *, depth: int = POISSON_DEPTH,
+                        scale: float = POISSON_SCALE, point_weight: float = POISSON_POINT_WEIGHT, trim_quantile: float = 0.02, threads: int = -1) -> PoissonMesh:
     """Mesh of an oriented cloud: points, normals (n, 3) -> vertices, faces.
 
     Vertices whose density is below the ``trim_quantile`` quantile are removed (with their faces):
     they are where the solver extrapolated far from the samples.
     """
-    if not 1 <= depth <= 14:
-        raise ValueError(f"poisson depth: expected an integer in [1, 14], got {depth}")
+    lo, hi = POISSON_DEPTHS
+    if not lo <= depth <= hi:
+        raise ValueError(f"poisson depth: expected an integer in [{lo}, {hi}], got {depth}")
     if not 0 <= trim_quantile < 1:
         raise ValueError(f"poisson trim quantile: expected a value in [0, 1), got {trim_quantile}")
     import open3d as o3d

@@ -21,6 +21,11 @@ SPACING_NEIGHBOUR = 8
 INVENTED_SPACINGS = 5.0
 #: Points within this many spacings of the mesh count as covered.
 COVERAGE_SPACINGS = 3.0
+#: The reconstruction keeps mesh vertices within this many spacings of the data (:func:`trim_unsupported`):
+#: what Poisson closes over holes and open boundaries goes (``results/real_scans.md``).
+SUPPORT_TRIM_SPACINGS = 3.0
+#: Surface samples of :func:`mesh_support`.
+SUPPORT_SAMPLES = 200_000
 
 
 def neighbour_distances(points: np.ndarray, *, tree: cKDTree | None = None, k: int = SPACING_NEIGHBOUR,
@@ -124,7 +129,7 @@ class Support(NamedTuple):
     mesh_to_data: np.ndarray
 
 
-def mesh_support(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, *, samples: int = 200_000,
+def mesh_support(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, *, samples: int = SUPPORT_SAMPLES,
                  spacing: float | None = None, seed: int = 0) -> Support:
     """The invented area and the data coverage of a mesh (v, 3), (f, 3) made from (n, 3) points."""
     pts = np.asarray(points, dtype=np.float64)

@@ -68,7 +68,7 @@ class LossConfig:
     """Regulariser -log(w) averaged over the fitted points (DeepFit's). It is smallest when every weight
     is 1, so it pulls the fit toward uniform weights: at 0.05 ``adafit-lite-v1``'s weights saturated
     (126-128 effective points of 128), and with 0 they adapt (about 15 on clean clouds,
-    ``docs/studies/weight_usage.md``); ``adafit-lite`` trains with 0."""
+    ``research/reports/weight_usage.md``); ``adafit-lite`` trains with 0."""
     offset_reg: float = 0.1
     """Mean squared offset length (in units of the patch radius)."""
 

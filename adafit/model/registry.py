@@ -8,12 +8,14 @@ from pathlib import Path
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
 
+#: The one shipped model (``adafit/checkpoints/adafit-lite.pt``, its card beside it): the default normals of
+#: ``estimate_normals``, the ``adafit.estimate`` CLI, both jobs and the benchmark.
+DEFAULT_MODEL = "adafit-lite"
+
 
 def available_models() -> list[str]:
-    """Names of the shipped checkpoints (``<name>.pt`` under ``adafit/checkpoints``)."""
-    if not CHECKPOINT_DIR.is_dir():
-        return []
-    return sorted(p.stem for p in CHECKPOINT_DIR.glob("*.pt"))
+    """Names of the shipped checkpoints: :data:`DEFAULT_MODEL` (other models are given by checkpoint path)."""
+    return [DEFAULT_MODEL] if (CHECKPOINT_DIR / f"{DEFAULT_MODEL}.pt").is_file() else []
 
 
 def resolve_checkpoint(model: str) -> Path:
@@ -22,7 +24,7 @@ def resolve_checkpoint(model: str) -> Path:
     if p.suffix == ".pt" and p.is_file():
         return p
     cand = CHECKPOINT_DIR / f"{model}.pt"
-    if cand.is_file():
+    if model in available_models():
         return cand
     known = ", ".join(available_models()) or "none shipped yet"
     raise ValueError(

@@ -1,0 +1,609 @@
+"""Survey-scale reconstruction in tiles over Dask: ``python -m pipelines.tiled --shape block.laz --out out/block``.
+
+Every point at full detail (no thinning): the block is cut into an xy grid of tiles
+(:mod:`adafit.geometry.tiling`), each tile holds its core and a halo wide enough for every neighbourhood the
+stages use, and each tile runs the reconstruct chain (:func:`pipelines.reconstruct.run`) as a
+``dask.distributed`` task. The per-tile meshes are clipped exactly to their cores and welded along the cuts
+(:mod:`adafit.geometry.weld`).
+
+1. **Plan**: bounds and count from the LAS header (an array: its own), spacing from the first chunk of points
+   (``tile.spacing`` overrides), tile size from ``tile.budget`` points per core, halo from the spacing.
+2. **Partition**: one streaming pass over the file (laspy's chunk iterator; nobody holds the cloud), each point
+   appended, with its halo copies, to per-tile ``.npy`` chunk files in a store folder
+   ``<store>/<fingerprint>/`` keyed by (file path, size, mtime, grid, settings); a store of other settings is
+   never reused, and a store is only used once its ``manifest.json`` is written (written last).
+3. **Tiles** (Dask tasks): the reconstruct chain on core + halo with thinning off, Poisson depth from the tile's
+   extent and spacing, orientation up (toward a viewpoint far above the tile where the ``up`` method does not
+   exist), density trims off (per-tile quantiles would differ between neighbours); the mesh clipped to the core.
+4. **Join**: zipped along the cuts; ``mesh.ply`` (float64, input coordinates), ``tiles/`` (each tile's mesh and
+   core points with normals), ``tiles.json``, ``report.json``/``report.md``; written in a staging folder and
+   moved in at the end.
+
+Local cluster by default (``--workers N``, one thread each); ``--scheduler tcp://host:port`` uses a running one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from adafit.geometry.tiling import HALO_K, HALO_POISSON_CELLS, TileGrid, halo_width, plan_grid, poisson_depth, tile_of, tiles_holding
+from adafit.settings import build, int_in, number_in, one_of, to_dict
+from adafit.settings import setting as setting_
+
+STORE_VERSION = "tiles-v1"
+MIN_TILE_POINTS = 64
+
+
+def _text_or_empty(v):
+    if not isinstance(v, str):
+        raise ValueError("expected a name (empty: the pipelines' default)")
+    return v
+
+
+@dataclass
+class TileConfig:
+    """Settings of the tiled job (``--set tile.<name>=value``)."""
+
+    budget: int = setting_(250_000, check=int_in(1000))
+    """Points a tile's core should hold (halo copies on top)."""
+    size: float = setting_(0.0, check=number_in(0.0))
+    """Tile size (input units); 0: from ``budget`` and the density."""
+    halo: float = setting_(0.0, check=number_in(0.0))
+    """Halo width (input units); 0: ``halo_margin * spacing * (sqrt(512 / 8) + 4)`` (adafit/geometry/tiling.py)."""
+    halo_margin: float = setting_(1.5, check=number_in(1.0))
+    """Safety factor of the automatic halo."""
+    spacing: float = setting_(0.0, check=number_in(0.0))
+    """Data spacing (median 8th-neighbour distance); 0: measured on the first chunk of points."""
+    normals: str = setting_("", check=_text_or_empty)
+    """normals.method of every tile; empty: the pipelines' default."""
+    denoise: str = setting_("never", check=one_of("never", "always"))
+    """Denoising of every tile (one decision for the block: the auto test is relative to a tile's diagonal)."""
+    depth: int = setting_(0, check=int_in(0, 12))
+    """Poisson depth; 0: ``ceil(log2(tile extent with halo / spacing))`` clamped to [depth_min, depth_max]."""
+    depth_min: int = setting_(6, check=int_in(1, 12))
+    depth_max: int = setting_(12, check=int_in(1, 12))
+    weld_tol: float = setting_(0.5, check=number_in(0.0))
+    """Sections of two tiles within this many spacings of each other along a cut are zipped."""
+    chunk_size: int = setting_(1_000_000, check=int_in(1000))
+    """Points read per chunk of the partition pass."""
+    classes: str = setting_("", check=_text_or_empty)
+    """LAS classes to keep (``2,6`` or ``ground,building``); empty: every class but noise (7, 18)."""
+    samples: int = setting_(20_000, check=int_in(1000))
+    """Surface samples per tile of the invented-area figure."""
+
+    @classmethod
+    def from_dict(cls, raw: dict | None) -> TileConfig:
+        return build(cls, raw or {}, "tile")
+
+    def to_dict(self) -> dict:
+        return to_dict(self)
+
+    def updated(self, **values) -> TileConfig:
+        return TileConfig.from_dict({**self.to_dict(), **values})
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# input: a LAS/LAZ path (streamed) or an array
+
+
+def _digest(*parts) -> str:
+    h = hashlib.sha1()
+    for p in parts:
+        if isinstance(p, np.ndarray):
+            h.update(str(p.dtype).encode() + str(p.shape).encode() + np.ascontiguousarray(p).tobytes())
+        else:
+            h.update(json.dumps(p, sort_keys=True, default=str).encode())
+        h.update(b"|")
+    return h.hexdigest()[:16]
+
+
+@dataclass
+class BlockInput:
+    """What the plan needs before the partition pass: bounds, count, CRS, an identity and a chunk iterator."""
+
+    name: str
+    lo: np.ndarray
+    hi: np.ndarray
+    count: int
+    crs_wkt: str | None
+    identity: dict
+    path: Path | None = None
+    array: np.ndarray | None = None
+
+    def chunks(self, chunk_size: int, classes: tuple[int, ...] | None = None):
+        """Yield (first_row, points (m, 3) float64, keep (m,) bool) over the input, ``chunk_size`` at a time."""
+        if self.array is not None:
+            for s in range(0, len(self.array), chunk_size):
+                p = self.array[s:s + chunk_size]
+                yield s, p, np.isfinite(p).all(axis=1)
+            return
+        import laspy
+
+        from adafit.data.survey import NOISE_CLASSES
+
+        with laspy.open(self.path) as reader:
+            scales = np.asarray(reader.header.scales, dtype=np.float64)
+            offsets = np.asarray(reader.header.offsets, dtype=np.float64)
+            row = 0
+            for chunk in reader.chunk_iterator(chunk_size):
+                m = len(chunk)
+                if m == 0:
+                    break
+                p = np.empty((m, 3))
+                for j, axis in enumerate("XYZ"):
+                    p[:, j] = np.asarray(chunk.array[axis]) * scales[j] + offsets[j]
+                keep = np.ones(m, dtype=bool)
+                if "classification" in chunk.point_format.dimension_names:
+                    cls = np.asarray(chunk.classification)
+                    keep = np.isin(cls, classes) if classes is not None else ~np.isin(cls, NOISE_CLASSES)
+                yield row, p, keep
+                row += m
+
+
+def open_block(source) -> BlockInput:
+    """A :class:`BlockInput` of a LAS/LAZ path (header only), an ``.npy`` path or an (n, 3) array."""
+    if isinstance(source, np.ndarray):
+        arr = np.asarray(source, dtype=np.float64)
+        if arr.ndim != 2 or arr.shape[1] != 3:
+            raise ValueError(f"input cloud: expected an (n, 3) array, got shape {arr.shape}")
+        fin = arr[np.isfinite(arr).all(axis=1)]
+        if len(fin) < MIN_TILE_POINTS:
+            raise ValueError(f"input cloud: expected at least {MIN_TILE_POINTS} finite points, got {len(fin)}")
+        return BlockInput("array", fin.min(0), fin.max(0), len(arr), None, {"array": _digest(arr)}, array=arr)
+    path = Path(source)
+    if not path.is_file():
+        raise ValueError(f"--shape {path}: expected an existing .las, .laz or .npy file")
+    st = path.stat()
+    identity = {"path": str(path.resolve()), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+    suffix = path.name.lower()
+    if suffix.endswith(".npy"):
+        arr = np.load(path, mmap_mode="r")
+        if arr.ndim != 2 or arr.shape[1] != 3:
+            raise ValueError(f"{path}: expected an (n, 3) array, got shape {arr.shape}")
+        lo = np.full(3, np.inf)
+        hi = np.full(3, -np.inf)
+        for s in range(0, len(arr), 1_000_000):
+            p = np.asarray(arr[s:s + 1_000_000], dtype=np.float64)
+            p = p[np.isfinite(p).all(axis=1)]
+            if len(p):
+                lo, hi = np.minimum(lo, p.min(0)), np.maximum(hi, p.max(0))
+        return BlockInput(path.stem, lo, hi, len(arr), None, identity, path=path, array=arr)
+    if not (suffix.endswith(".las") or suffix.endswith(".laz")):
+        raise ValueError(f"--shape {path}: expected a .las, .laz or .npy file, got {path.suffix!r}")
+    import laspy
+
+    from adafit.data.survey import _crs_wkt
+
+    try:
+        with laspy.open(path) as reader:
+            h = reader.header
+            lo, hi = np.asarray(h.mins, dtype=np.float64), np.asarray(h.maxs, dtype=np.float64)
+            count = int(h.point_count)
+            crs = _crs_wkt(h)
+    except (laspy.errors.LaspyException, OSError) as exc:
+        raise ValueError(f"{path}: expected a LAS/LAZ file laspy can read, got {type(exc).__name__}: {exc}") from exc
+    if count < MIN_TILE_POINTS or not (np.isfinite(lo).all() and np.isfinite(hi).all() and (hi >= lo).all()):
+        raise ValueError(f"{path}: expected at least {MIN_TILE_POINTS} points and valid header bounds, got {count} points, "
+                         f"bounds {lo.tolist()} .. {hi.tolist()}")
+    return BlockInput(path.name.split(".")[0], lo, hi, count, crs, identity, path=path)
+
+
+def sample_spacing(block: BlockInput, chunk_size: int, classes) -> float:
+    """Spacing of the first chunk of kept points (at most 200,000)."""
+    from adafit.geometry.support import point_spacing
+
+    for _, p, keep in block.chunks(min(chunk_size, 200_000), classes):
+        q = p[keep]
+        q = np.unique(q[np.isfinite(q).all(axis=1)], axis=0)
+        if len(q) > 16:
+            return point_spacing(q)
+    raise ValueError(f"{block.name}: expected at least 16 distinct points to measure the spacing")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the tile store
+
+
+def partition(block: BlockInput, grid: TileGrid, store_root: Path, key_parts: dict, *, chunk_size: int, classes,
+              progress: Callable[[str], None] | None = None) -> Path:
+    """Write (or reuse) the tile store of ``block`` on ``grid``: ``<store_root>/<fingerprint>/t<tile>/`` with
+    ``p<chunk>.npy`` (m, 3) float64 and ``r<chunk>.npy`` (m,) int64 input rows; ``manifest.json`` last."""
+    key = _digest(STORE_VERSION, block.identity, grid.to_dict(), key_parts)
+    store = Path(store_root) / key
+    if (store / "manifest.json").is_file():
+        return store
+    store.parent.mkdir(parents=True, exist_ok=True)
+    tmp = store.parent / f".{key}.partial-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    counts = np.zeros(grid.n_tiles, dtype=np.int64)
+    cores = np.zeros(grid.n_tiles, dtype=np.int64)
+    kept = 0
+    try:
+        for ci, (first, p, keep) in enumerate(block.chunks(chunk_size, classes)):
+            rows = np.flatnonzero(keep & np.isfinite(p).all(axis=1))
+            kept += len(rows)
+            pr, tr = tiles_holding(p[rows], grid)
+            core = tile_of(p[rows], grid)
+            cores += np.bincount(core, minlength=grid.n_tiles)
+            order = np.argsort(tr, kind="stable")
+            pr, tr = pr[order], tr[order]
+            bounds = np.flatnonzero(np.diff(tr)) + 1
+            for seg in np.split(np.arange(len(tr)), bounds):
+                if len(seg) == 0:
+                    continue
+                t = int(tr[seg[0]])
+                d = tmp / f"t{t:05d}"
+                d.mkdir(exist_ok=True)
+                sel = rows[pr[seg]]
+                np.save(d / f"p{ci:05d}.npy", np.ascontiguousarray(p[sel], dtype=np.float64))
+                np.save(d / f"r{ci:05d}.npy", (first + sel).astype(np.int64))
+                counts[t] += len(seg)
+            if progress is not None:
+                progress(f"partition: {first + len(p):,} of {block.count:,} rows")
+        manifest = {"version": STORE_VERSION, "grid": grid.to_dict(), "identity": block.identity, "key": key_parts,
+                    "held": counts.tolist(), "core": cores.tolist(), "kept_rows": int(kept)}
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1))
+        try:
+            os.replace(tmp, store)
+        except OSError:  # another process finished the same store first
+            if not (store / "manifest.json").is_file():
+                raise
+            shutil.rmtree(tmp, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return store
+
+
+def load_tile(store: Path, tile: int) -> tuple[np.ndarray, np.ndarray]:
+    """(points (m, 3), input rows (m,)) a tile holds, in input row order."""
+    d = Path(store) / f"t{tile:05d}"
+    if not d.is_dir():
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    ps = sorted(d.glob("p*.npy"))
+    pts = np.concatenate([np.load(p) for p in ps])
+    rows = np.concatenate([np.load(p.with_name("r" + p.name[1:])) for p in ps])
+    return pts, rows
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# one tile (a Dask task)
+
+
+def _orient_settings() -> tuple[dict, bool]:
+    """orient settings for airborne tiles and whether a viewpoint above the tile is needed."""
+    from pipelines.config import PipelineConfig
+
+    try:
+        PipelineConfig().updated(orient={"method": "up"})
+        return {"method": "up"}, False
+    except ValueError:
+        return {"method": "viewpoint"}, True
+
+
+def tile_settings(cfg: TileConfig, depth: int) -> dict:
+    """The section overrides of :func:`pipelines.reconstruct.run` for one tile."""
+    orient, _ = _orient_settings()
+    s = {"clean": {"max_points": 0}, "orient": orient, "denoise": {"mode": cfg.denoise},
+         "poisson": {"depth": int(depth), "trim_quantile": 0.0, "noisy_trim_quantile": 0.0},
+         "eval": {"samples": 1000}}
+    if cfg.normals:
+        s["normals"] = {"method": cfg.normals}
+    return s
+
+
+def process_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing: float) -> dict:
+    """Reconstruct one tile and clip it to its core. Returns the clipped mesh in the grid's local frame
+    (x - x0, y - y0, z), the core points (input coordinates) with normals and rows, and the tile's figures.
+    Any failure is raised as ``RuntimeError`` naming the tile and its bounds."""
+    grid = TileGrid.from_dict(grid_dict)
+    cfg = TileConfig.from_dict(cfg_dict)
+    ix, iy = grid.ij(tile)
+    try:
+        return _process_tile(Path(store), tile, grid, cfg, spacing)
+    except Exception as exc:
+        b = grid.core_bounds(tile)
+        raise RuntimeError(f"tile {tile} (column {ix}, row {iy}, core x {b[0]:.3f}..{b[2]:.3f}, y {b[1]:.3f}..{b[3]:.3f}): "
+                           f"{type(exc).__name__}: {exc}") from None
+
+
+def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spacing: float) -> dict:
+    from adafit.geometry.support import INVENTED_SPACINGS, COVERAGE_SPACINGS, _face_areas
+    from adafit.geometry.surface_distance import point_to_mesh, sample_mesh
+    from adafit.geometry.weld import clip_to_core
+    from pipelines.reconstruct import run
+
+    t0 = time.perf_counter()
+    pts, rows = load_tile(store, tile)
+    core_in = tile_of(pts, grid) == tile
+    out = {"tile": tile, "held": len(pts), "core_rows_in": int(core_in.sum())}
+    if core_in.sum() < MIN_TILE_POINTS:
+        return {**out, "skipped": True, "v": np.zeros((0, 3)), "f": np.zeros((0, 3), dtype=np.int64),
+                "points": np.zeros((0, 3)), "normals": np.zeros((0, 3)), "rows": np.zeros(0, dtype=np.int64),
+                "area": 0.0, "invented_area": 0.0, "covered": 0, "core_kept": 0, "seconds": {}}
+    ext = pts.max(0) - pts.min(0)
+    depth = cfg.depth or poisson_depth(float(ext.max()) * 1.1, spacing, lo=cfg.depth_min, hi=cfg.depth_max)
+    viewpoint = None
+    if _orient_settings()[1]:
+        c = 0.5 * (pts.min(0) + pts.max(0))
+        viewpoint = [float(c[0]), float(c[1]), float(pts[:, 2].max() + 100.0 * max(ext.max(), 1.0))]
+    res = run(pts, viewpoint=viewpoint, cache=False, **tile_settings(cfg, depth))
+    x0, y0 = grid.origin
+    shift = np.array([x0, y0, 0.0])
+    v_local = res.mesh.vertices - shift
+    v, f = clip_to_core(v_local, res.mesh.faces, grid, tile)
+    kept_pts = res.points - shift  # cleaned (denoised where on) points of core and halo, local frame
+    core = tile_of(res.points, grid) == tile
+    tile_spacing = float(res.report.spacing)
+    # figures of the clipped mesh: invented area against every kept point of the tile (halo points are real data)
+    area = float(_face_areas(v, f).sum()) if len(f) else 0.0
+    invented = 0.0
+    covered = 0
+    if len(f):
+        from scipy.spatial import cKDTree
+
+        s = sample_mesh(v, f, cfg.samples, 0)
+        invented = float((cKDTree(kept_pts).query(s, k=1)[0] > INVENTED_SPACINGS * tile_spacing).mean())
+        covered = int((point_to_mesh(kept_pts[core], v, f) <= COVERAGE_SPACINGS * tile_spacing).sum())
+    secs = dict(res.report.stage_seconds)
+    secs["tile_total"] = round(time.perf_counter() - t0, 2)
+    return {**out, "skipped": False, "v": v, "f": f, "points": res.points[core], "normals": res.normals[core],
+            "rows": rows[res.index[core]], "area": area, "invented_area": invented, "covered": covered,
+            "core_kept": int(core.sum()), "spacing": tile_spacing, "depth": int(depth), "seconds": secs,
+            "bounds_held": [pts.min(0).tolist(), pts.max(0).tolist()], "denoised": bool(res.report.denoised),
+            "orientation": res.report.orientation["method"]}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the job
+
+
+@dataclass
+class TiledResult:
+    """vertices (v, 3) float64 input coordinates, faces (f, 3), tile_of_face (f,), report (dict), grid, out."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    tile_of_face: np.ndarray
+    report: dict
+    grid: TileGrid
+    out: Path | None
+
+
+SCHEDULER_TIMEOUT_S = 10
+
+
+def _client(scheduler: str | None, workers: int):
+    """A ``dask.distributed`` client: of the scheduler at ``scheduler`` or of a new local cluster."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s"), None
+        except (OSError, TimeoutError) as exc:
+            raise ValueError(f"--scheduler {scheduler}: expected a Dask scheduler, none answered within "
+                             f"{SCHEDULER_TIMEOUT_S} s ({type(exc).__name__})") from None
+    cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=None,
+                           host="127.0.0.1", silence_logs=40)
+    return Client(cluster), cluster
+
+
+def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | None = None, scheduler: str | None = None,
+              workers: int = 2, store_root: str | Path | None = None,
+              progress: Callable[[str], None] | None = None, client=None) -> TiledResult:
+    """Reconstruct a survey block in tiles (module notes). ``source``: a .las/.laz/.npy path or an (n, 3) array;
+    ``out``: the output folder (None: nothing written); ``scheduler``: a Dask scheduler address (else a local
+    cluster of ``workers`` one-thread processes); ``client``: an existing ``distributed.Client`` (wins);
+    ``store_root``: where tile stores live (default ``.cache/tiles``); ``progress``: called with one line per event."""
+    from adafit.data.root import PROJECT_ROOT
+
+    cfg = config or TileConfig()
+    say = progress or (lambda s: None)
+    t_start = time.perf_counter()
+    times: dict[str, float] = {}
+    block = open_block(source)
+    classes = None
+    if cfg.classes:
+        from adafit.data.survey import parse_classes
+
+        classes = parse_classes(cfg.classes)
+    t0 = time.perf_counter()
+    spacing = cfg.spacing or sample_spacing(block, cfg.chunk_size, classes)
+    halo = cfg.halo or halo_width(spacing, k=HALO_K, poisson_cells=HALO_POISSON_CELLS, margin=cfg.halo_margin)
+    grid = plan_grid(block.lo[:2], block.hi[:2], spacing, n_points=block.count, budget=cfg.budget, halo=halo,
+                     size=cfg.size or None)
+    times["plan"] = round(time.perf_counter() - t0, 2)
+    say(f"plan: {grid.nx} x {grid.ny} tiles of {grid.size:.2f}, halo {grid.halo:.2f}, spacing {spacing:.4g}")
+    t0 = time.perf_counter()
+    store_root = Path(store_root) if store_root is not None else PROJECT_ROOT / ".cache" / "tiles"
+    key_parts = {"classes": cfg.classes, "chunk_size": cfg.chunk_size}
+    store = partition(block, grid, store_root, key_parts, chunk_size=cfg.chunk_size, classes=classes, progress=say)
+    manifest = json.loads((store / "manifest.json").read_text())
+    times["partition"] = round(time.perf_counter() - t0, 2)
+    tiles = [t for t in range(grid.n_tiles) if manifest["core"][t] > 0]
+    t0 = time.perf_counter()
+    own = None
+    if client is None:
+        client, own = _client(scheduler, workers)
+        own = (client, own)
+    results: dict[int, dict] = {}
+    staging = None
+    try:
+        from distributed import as_completed
+
+        futures = {client.submit(process_tile, str(store), t, grid.to_dict(), cfg.to_dict(), spacing,
+                                 key=f"tile-{store.name}-{t}-{_digest(cfg.to_dict())}", pure=False, retries=0): t
+                   for t in tiles}
+        for fut in as_completed(list(futures)):
+            t = futures[fut]
+            try:
+                r = fut.result()
+            except RuntimeError:
+                for other in futures:
+                    other.cancel()
+                raise
+            results[t] = r
+            ix, iy = grid.ij(t)
+            say(f"tile {len(results)}/{len(tiles)} (column {ix}, row {iy}): {r['core_kept']:,} core points, "
+                f"{len(r['f']):,} faces, {r['seconds'].get('tile_total', 0.0):.1f} s")
+    finally:
+        if own is not None:
+            own[0].close()
+            if own[1] is not None:
+                own[1].close()
+    times["tiles"] = round(time.perf_counter() - t0, 2)
+    t0 = time.perf_counter()
+    from adafit.geometry.weld import weld_tiles
+
+    meshes = {t: (r["v"], r["f"]) for t, r in results.items() if len(r["f"])}
+    v_local, faces, tile_face, seams = weld_tiles(meshes, grid, tol=cfg.weld_tol * spacing)
+    vertices = v_local + np.array([grid.origin[0], grid.origin[1], 0.0])
+    times["weld"] = round(time.perf_counter() - t0, 2)
+    report = _report(block, grid, cfg, spacing, manifest, results, seams, v_local, faces, tile_face, times, t_start)
+    out_path = None
+    if out is not None:
+        out_path = write_tiled(Path(out), vertices, faces, results, grid, report, block)
+    report["wall_seconds"] = round(time.perf_counter() - t_start, 2)
+    return TiledResult(vertices, faces, tile_face, report, grid, out_path)
+
+
+def _report(block, grid, cfg, spacing, manifest, results, seams, v_local, faces, tile_face, times, t_start) -> dict:
+    from adafit.geometry.support import _face_areas
+
+    area = _face_areas(v_local, faces) if len(faces) else np.zeros(0)
+    # doubled area: faces lying outside their own tile's core (clipping makes this zero unless it fails)
+    cen = v_local[faces].mean(axis=1) + np.array([grid.origin[0], grid.origin[1], 0.0]) if len(faces) else np.zeros((0, 3))
+    outside = tile_of(cen, grid) != tile_face if len(faces) else np.zeros(0, dtype=bool)
+    done = [r for r in results.values() if not r["skipped"]]
+    tot_area = sum(r["area"] for r in done)
+    stage_sum: dict[str, float] = {}
+    for r in done:
+        for k, s in r["seconds"].items():
+            stage_sum[k] = round(stage_sum.get(k, 0.0) + s, 2)
+    kept = sum(r["core_kept"] for r in done)
+    return {
+        "shape": block.name, "input_rows": block.count, "kept_rows": manifest["kept_rows"],
+        "points_reconstructed": kept, "spacing": spacing, "crs_wkt": block.crs_wkt,
+        "grid": grid.to_dict(), "tiles": len(results), "tiles_skipped": sum(r["skipped"] for r in results.values()),
+        "halo_copies": int(sum(manifest["held"]) - sum(manifest["core"])),
+        "config": cfg.to_dict(), "pipeline_settings": tile_settings(cfg, 0),
+        "invented_area": (sum(r["invented_area"] * r["area"] for r in done) / tot_area) if tot_area else 0.0,
+        "data_coverage": (sum(r["covered"] for r in done) / kept) if kept else 0.0,
+        "seams": {**seams._asdict(), "doubled_area": float(area[outside].sum()),
+                  "doubled_share": float(area[outside].sum() / area.sum()) if area.sum() else 0.0},
+        "mesh": {"vertices": int(len(v_local)), "faces": int(len(faces)), "area": float(area.sum())},
+        "stage_seconds": times, "tile_stage_seconds_sum": stage_sum,
+        "depths": sorted({r["depth"] for r in done}),
+    }
+
+
+def write_tiled(out: Path, vertices, faces, results, grid: TileGrid, report: dict, block: BlockInput) -> Path:
+    """Write the run folder atomically (staging folder, then moved in)."""
+    from adafit.data.io import staged_dir, write_ply
+
+    t0 = time.perf_counter()
+    shift = np.array([grid.origin[0], grid.origin[1], 0.0])
+    with staged_dir(out) as tmp:
+        write_ply(tmp / "mesh.ply", vertices, faces=faces)
+        (tmp / "tiles").mkdir()
+        tiles = []
+        for t in sorted(results):
+            r = results[t]
+            ix, iy = grid.ij(t)
+            name = f"tile_c{ix:03d}_r{iy:03d}"
+            entry = {"tile": t, "column": ix, "row": iy, "core_bounds": list(grid.core_bounds(t)),
+                     "held_points": r["held"], "core_rows": r["core_rows_in"], "core_points_kept": r["core_kept"],
+                     "faces": int(len(r["f"])), "skipped": r["skipped"], "crs_wkt": block.crs_wkt}
+            if not r["skipped"]:
+                entry.update({"depth": r["depth"], "spacing": r["spacing"], "held_bounds": r["bounds_held"],
+                              "invented_area": r["invented_area"], "coverage": r["covered"] / max(r["core_kept"], 1),
+                              "seconds": r["seconds"], "mesh": f"tiles/{name}.ply", "points": f"tiles/{name}_points.ply"})
+                if len(r["f"]):
+                    write_ply(tmp / "tiles" / f"{name}.ply", r["v"] + shift, faces=r["f"])
+                write_ply(tmp / "tiles" / f"{name}_points.ply", r["points"], normals=r["normals"])
+            tiles.append(entry)
+        (tmp / "tiles.json").write_text(json.dumps({"grid": grid.to_dict(), "crs_wkt": block.crs_wkt, "tiles": tiles},
+                                                   indent=1))
+        report["stage_seconds"]["write"] = round(time.perf_counter() - t0, 2)
+        (tmp / "report.json").write_text(json.dumps(report, indent=1))
+        (tmp / "report.md").write_text("\n".join(report_markdown(report)))
+    return out
+
+
+def report_markdown(r: dict) -> list[str]:
+    g, s = r["grid"], r["seams"]
+    times = ", ".join(f"{k} {v:.1f} s" for k, v in r["stage_seconds"].items())
+    per_tile = ", ".join(f"{k} {v:.1f} s" for k, v in r["tile_stage_seconds_sum"].items())
+    return [f"# Tiled reconstruction of {r['shape']}", "",
+            f"{r['input_rows']:,} input rows, {r['kept_rows']:,} kept by class, {r['points_reconstructed']:,} reconstructed "
+            f"(every point, no thinning; spacing {r['spacing']:.4g}).", "",
+            f"Grid {g['nx']} x {g['ny']} tiles of {g['size']:.2f}, halo {g['halo']:.2f} ({r['halo_copies']:,} halo copies); "
+            f"Poisson depths {r['depths']}.", "",
+            f"Invented area **{100 * r['invented_area']:.3f}%**, data coverage **{100 * r['data_coverage']:.3f}%**.", "",
+            f"Seams: {s['cut_length']:.1f} of mesh section along the interior cuts, {s['open_length']:.2f} left open "
+            f"({100 * s['open_share']:.3f}%); {s['welded_vertices']:,} vertices welded, largest move {s['moved_max']:.4f}; "
+            f"doubled area {100 * s['doubled_share']:.4f}%.", "",
+            f"{r['mesh']['faces']:,} faces. Time: {times}. Summed over tiles: {per_tile}.", ""]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# command line
+
+
+def main(argv: list[str] | None = None) -> int:
+    return _main(argv)
+
+
+def _cli():
+    from adafit.cli import cli_main, make_parser
+
+    @cli_main
+    def entry(argv=None):
+        ap = make_parser("python -m pipelines.tiled", __doc__, script="python -m pipelines.tiled", examples=[
+            "python -m pipelines.tiled --shape block.laz --out out/block",
+            "python -m pipelines.tiled --shape block.laz --out out/block --workers 4 --set budget=100000",
+            "python -m pipelines.tiled --shape block.laz --out out/block --scheduler tcp://127.0.0.1:8786",
+        ])
+        ap.add_argument("--shape", required=True, help="a .las, .laz or .npy (n, 3) file")
+        ap.add_argument("--out", type=Path, required=True, help="output folder")
+        ap.add_argument("--workers", type=int, default=2, help="local cluster workers (one thread each)")
+        ap.add_argument("--scheduler", default=None, help="address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
+        ap.add_argument("--store", type=Path, default=None, help="folder of tile stores (default .cache/tiles)")
+        ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="tile settings, e.g. budget=100000 normals=pca")
+        ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
+        args = ap.parse_args(argv)
+        if args.workers < 1:
+            raise ValueError(f"--workers: expected at least 1, got {args.workers}")
+        raw = TileConfig().to_dict()
+        from adafit.settings import apply_assignments
+
+        cfg = TileConfig.from_dict(apply_assignments(raw, [a.removeprefix("tile.") for a in args.set]))
+        say = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+        res = run_tiled(args.shape, args.out, config=cfg, scheduler=args.scheduler, workers=args.workers,
+                        store_root=args.store, progress=say)
+        r = res.report
+        print(f"{r['shape']}: {r['tiles']} tiles, invented area {100 * r['invented_area']:.3f}%, data coverage "
+              f"{100 * r['data_coverage']:.3f}%, open seam {100 * r['seams']['open_share']:.3f}%; wrote {res.out}")
+        return 0
+
+    return entry
+
+
+def _main(argv):
+    return _cli()(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

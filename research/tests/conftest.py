@@ -1,0 +1,3 @@
+"""The product tests' fixtures, for the study tests."""
+
+from tests.conftest import rng  # noqa: F401
