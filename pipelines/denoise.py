@@ -97,7 +97,7 @@ def denoise_with(method: str, noisy: np.ndarray, cfg: PipelineConfig, cache: Sta
         key = fingerprint(noisy, n, method, cfg.denoise.k)
         p = cache.get("cgal-smooth", key, lambda: {"p": cgal_bilateral_smooth(noisy, n, k=cfg.denoise.k)})["p"]
         return (p, None) if with_normals else p
-    raise ValueError(f"--methods: expected lu:<normals>, cgal-jet-smooth or cgal-bilateral, got {method!r}")
+    raise ValueError(f"methods: expected lu:<normals>, cgal-jet-smooth or cgal-bilateral, got {method!r}")
 
 
 def default_methods(normals: str) -> list[str]:
