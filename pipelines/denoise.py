@@ -30,7 +30,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from adafit.cli import cli_main
-from adafit.data.survey import survey_suffix
 from pipelines.cli import COMMON_FLAGS, StderrProgress, check_out_dir, config_from_args, flag_errors, job_parser
 from pipelines.reconstruct import survey_markdown, survey_summary
 from pipelines.source import Source, check_shape
@@ -72,6 +71,20 @@ def no_truth_figures(before: np.ndarray, after: np.ndarray, spacing: float) -> d
             "thickness_after": estimate_noise(after).thickness / spacing}
 
 
+def stage_normals(*args, **kwargs):
+    """:func:`pipelines.stages.stage_normals`, imported when first called (this module loads without scipy/torch)."""
+    from pipelines.stages import stage_normals as stage
+
+    return stage(*args, **kwargs)
+
+
+def stage_denoise(*args, **kwargs):
+    """:func:`pipelines.stages.stage_denoise`, imported when first called."""
+    from pipelines.stages import stage_denoise as stage
+
+    return stage(*args, **kwargs)
+
+
 def denoise_with(method: str, noisy: np.ndarray, cfg: PipelineConfig, cache: StageCache, progress=None, *,
                  with_normals: bool = False):
     """Denoised points by one method: ``lu:<normals>`` (e.g. ``lu:adafit-lite``), ``cgal-jet-smooth``, ``cgal-bilateral``.
@@ -81,7 +94,6 @@ def denoise_with(method: str, noisy: np.ndarray, cfg: PipelineConfig, cache: Sta
     from adafit.geometry.denoise import cgal_bilateral_smooth, cgal_jet_smooth
     from adafit.normals import NormalsConfig
     from pipelines.cache import fingerprint
-    from pipelines.stages import stage_denoise, stage_normals
 
     if method.startswith("lu:"):
         ncfg = dataclasses.replace(cfg.normals, method=method[3:])  # the config's other normals settings stand
@@ -188,7 +200,15 @@ def run(source, *, viewpoint=None, noise=None, seed: int = 0, n_points: int = 10
     from pipelines.cache import StageCache
     from pipelines.config import PipelineConfig
     from pipelines.source import as_source, noise_width, noisy_points
-    from pipelines.stages import StageTimer, is_airborne, local_origin, orientation_method, stage_classes, stage_clean, stage_orient
+    from pipelines.stages import (
+        StageTimer,
+        is_airborne,
+        local_origin,
+        orientation_method,
+        stage_classes,
+        stage_clean,
+        stage_orient,
+    )
 
     t_start = time.perf_counter()
     cfg = (config or PipelineConfig()).updated(**settings) if settings else (config or PipelineConfig())
