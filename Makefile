@@ -4,7 +4,7 @@
 PY ?= python
 .PHONY: setup demo test lint benchmark results \
 	results-benchmark results-baselines results-normals results-orientation results-reconstruction \
-	results-real-scans results-virtual-scans results-speed results-large-scans
+	results-real-scans results-lidar results-virtual-scans results-speed results-large-scans
 
 setup:
 	@bash scripts/setup.sh
@@ -22,7 +22,7 @@ benchmark: setup
 	$(PY) -m adafit.data.benchmark --split all
 
 results: results-benchmark results-baselines results-normals results-orientation results-reconstruction \
-	results-real-scans results-virtual-scans results-speed results-large-scans
+	results-real-scans results-lidar results-virtual-scans results-speed results-large-scans
 
 results-benchmark: setup        # results/benchmark.md
 	$(PY) -m adafit.data.benchmark --split all --report results/benchmark.md
@@ -40,10 +40,14 @@ results-orientation: setup      # results/orientation.md, results/orientation_me
 	$(PY) -m evaluation.orientation --noise med --name orientation_med
 
 results-reconstruction: setup   # results/reconstruction_default.{md,json,png}: reconstruction and denoising
-	$(PY) -m evaluation.reconstruction --workers 2 --sources adafit-lite --denoisers lu:adafit-lite --name reconstruction_default
+	$(PY) -m evaluation.reconstruction --workers 2 --sources adafit-lite --denoisers lu:adafit-lite --name reconstruction_default \
+		--shapes netsuke liberty angle_block beetle fertility plate_holes
 
 results-real-scans: setup       # results/real_scans.{md,json,png}
 	$(PY) -m evaluation.real_scans
+
+results-lidar: setup           # results/lidar.{md,json}: the survey files of <data root>/lidar
+	$(PY) -m evaluation.lidar
 
 results-virtual-scans: setup    # results/virtual_scans.{md,json}
 	$(PY) -m evaluation.virtual_scans

@@ -24,8 +24,8 @@ from adafit.data.benchmark import Benchmark
 from adafit.data.io import atomic_path
 from adafit.data.root import PROJECT_ROOT
 from evaluation.normals import evaluate, machine_line
-from evaluation.report import plot_pgp
 from evaluation.pcpnet_check import armadillo_normals, noise_model_check
+from evaluation.report import plot_pgp
 
 KS = (18, 112, 450)
 

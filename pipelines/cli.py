@@ -46,6 +46,7 @@ def job_parser(prog: str, doc: str | None, *, script: str, examples: list[str]) 
                     help="any setting (pipelines/config.py), e.g. poisson.depth=10 denoise.k=30")
     ap.add_argument("--out", type=Path, default=None, help="output folder")
     ap.add_argument("--no-cache", action="store_true", help="recompute every stage")
+    ap.add_argument("--no-report-page", action="store_true", help="write no report.html (the 3D page)")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return ap
 

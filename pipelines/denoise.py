@@ -284,11 +284,13 @@ def output_names(methods: list[str], suffix: str = ".ply") -> dict[str, str]:
     return {m: f"denoised_{m.replace(':', '_')}{suffix}" if len(methods) > 1 else f"denoised{suffix}" for m in methods}
 
 
-def write_outputs(result: DenoiseResult, out: Path | None = None, *, inputs: tuple[Path, ...] = ()) -> Path:
+def write_outputs(result: DenoiseResult, out: Path | None = None, *, inputs: tuple[Path, ...] = (),
+                  report_page: bool = True) -> Path:
     """Denoised clouds (PLY in the input's coordinates, with normals and colours; for a survey input LAS/LAZ with
     every dimension of the kept rows and the normals as ``NormalX/Y/Z``: :func:`output_suffix`), report and picture
-    in a run folder (default ``outputs/denoise/<shape>-<noise>``); written beside it first and moved in only once
-    every file is complete. Returns the folder."""
+    in a run folder (default ``outputs/denoise/<shape>-<noise>``), with ``report_page`` the 3D page ``report.html``
+    (:mod:`pipelines.report_page`); written beside it first and moved in only once every file is complete. Returns
+    the folder."""
     from adafit.data.io import staged_dir, write_ply
     from adafit.data.root import PROJECT_ROOT
     from adafit.data.survey import write_las
@@ -299,7 +301,7 @@ def write_outputs(result: DenoiseResult, out: Path | None = None, *, inputs: tup
     survey = None if result.source is None else result.source.survey
     names = output_names(r.methods, output_suffix(None if survey is None else survey.format))
     for inp in inputs:
-        if inp.resolve() in [(run_dir / n).resolve() for n in [*names.values(), "report.json", "report.md"]]:
+        if inp.resolve() in [(run_dir / n).resolve() for n in [*names.values(), "report.json", "report.md", "report.html"]]:
             raise ValueError(f"out: the outputs would overwrite the input {inp}; choose another folder")
     report = r.to_dict()
     report["outputs"] = {m: str(run_dir / n) for m, n in names.items()}
@@ -310,8 +312,6 @@ def write_outputs(result: DenoiseResult, out: Path | None = None, *, inputs: tup
                 write_las(tmp / names[m], survey, pts, result.index, normals=nrm)
             else:
                 write_ply(tmp / names[m], pts, normals=nrm, colors=result.colors)
-        (tmp / "report.json").write_text(json.dumps(report, indent=1))
-        (tmp / "report.md").write_text("\n".join(report_markdown(report)))
         noisy = result.noisy
         if result.before is not None:
             panels = {m: (p, d) for m, (p, _, d) in result.clouds.items()}
@@ -323,6 +323,14 @@ def write_outputs(result: DenoiseResult, out: Path | None = None, *, inputs: tup
             plot_denoise(noisy, np.zeros(len(noisy)), moved, tmp / "denoise.png", label="moved (spacings)",
                          title=f"{r.shape}: how far each point moved", vmax=float(max(
                              np.quantile(v, 0.95) for _, v in moved.values()) or 1.0))
+        if report_page:
+            from pipelines.report_page import page_for_denoise
+
+            t1 = time.perf_counter()
+            page_for_denoise(result, tmp, [*names.values(), "report.json", "report.md", "denoise.png"], require_existing=False)
+            report["report_page_seconds"] = round(time.perf_counter() - t1, 2)
+        (tmp / "report.json").write_text(json.dumps(report, indent=1))
+        (tmp / "report.md").write_text("\n".join(report_markdown(report)))
     return run_dir
 
 
@@ -402,7 +410,7 @@ def main(argv: list[str] | None = None) -> int:
     with flag_errors(args, FLAGS):
         result = run(args.shape, viewpoint=args.viewpoint, noise=noise, seed=args.seed, n_points=args.points,
                      methods=methods, config=cfg, progress=StderrProgress(args.quiet), cache=not args.no_cache)
-    out = write_outputs(result, args.out, inputs=(shape,) if shape.is_file() else ())
+    out = write_outputs(result, args.out, inputs=(shape,) if shape.is_file() else (), report_page=not args.no_report_page)
     report = result.report
     if not args.quiet:
         if report.distance_mode is not None:

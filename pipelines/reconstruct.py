@@ -319,13 +319,14 @@ def survey_markdown(report: dict) -> list[str]:
     return [line, ""]
 
 
-OUTPUT_NAMES = ("mesh.ply", "points_with_normals.ply", "report.json", "report.md", "render.png", "mesh.prj")
+OUTPUT_NAMES = ("mesh.ply", "points_with_normals.ply", "report.json", "report.md", "render.png", "mesh.prj", "report.html")
 
 
-def write_outputs(result: ReconstructResult, out: Path | None = None, *, inputs: tuple[Path, ...] = ()) -> Path:
-    """Write a run folder (``out``, default ``outputs/reconstruct/<run_name>``): mesh, oriented cloud, picture and
-    report, in the input's coordinates. Written beside ``out`` first and moved in only once every file is complete.
-    Returns the folder."""
+def write_outputs(result: ReconstructResult, out: Path | None = None, *, inputs: tuple[Path, ...] = (),
+                  report_page: bool = True) -> Path:
+    """Write a run folder (``out``, default ``outputs/reconstruct/<run_name>``): mesh, oriented cloud, picture,
+    report, and with ``report_page`` the 3D page ``report.html`` (:mod:`pipelines.report_page`), in the input's
+    coordinates. Written beside ``out`` first and moved in only once every file is complete. Returns the folder."""
     from adafit.data.io import staged_dir, write_ply
     from adafit.data.root import PROJECT_ROOT
     from pipelines.render import render_mesh
@@ -354,6 +355,13 @@ def write_outputs(result: ReconstructResult, out: Path | None = None, *, inputs:
         report = r.to_dict()
         report["stage_seconds"] = {**report["stage_seconds"], "write": round(time.perf_counter() - t0, 2)}
         report["output_dir"] = str(run_dir)
+        if report_page:
+            from pipelines.report_page import page_for_reconstruction
+
+            t1 = time.perf_counter()
+            names = [n for n in OUTPUT_NAMES[:6] if n != "mesh.prj" or crs]
+            page_for_reconstruction(result, tmp, names, stage_seconds=report["stage_seconds"], require_existing=False)
+            report["stage_seconds"]["report_page"] = round(time.perf_counter() - t1, 2)
         (tmp / OUTPUT_NAMES[2]).write_text(json.dumps(report, indent=1))
         (tmp / OUTPUT_NAMES[3]).write_text("\n".join(report_markdown(report)))
     return run_dir
@@ -387,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     with flag_errors(args, FLAGS):
         result = run(args.shape, viewpoint=args.viewpoint, noise=args.noise, seed=args.seed, n_points=args.points,
                      config=cfg, progress=StderrProgress(args.quiet), cache=not args.no_cache)
-    out = write_outputs(result, args.out, inputs=(shape,) if shape.is_file() else ())
+    out = write_outputs(result, args.out, inputs=(shape,) if shape.is_file() else (), report_page=not args.no_report_page)
     r = result.report
     line = f"{r.shape}: invented area {100 * r.invented_area:.2f}%, data coverage {100 * r.data_coverage:.2f}%"
     if r.distance is not None:

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import shutil
 import sys
@@ -37,7 +36,16 @@ from pathlib import Path
 
 import numpy as np
 
-from adafit.geometry.tiling import HALO_K, HALO_POISSON_CELLS, TileGrid, halo_width, plan_grid, poisson_depth, tile_of, tiles_holding
+from adafit.geometry.tiling import (
+    HALO_K,
+    HALO_POISSON_CELLS,
+    TileGrid,
+    halo_width,
+    plan_grid,
+    poisson_depth,
+    tile_of,
+    tiles_holding,
+)
 from adafit.settings import build, int_in, number_in, one_of, to_dict
 from adafit.settings import setting as setting_
 
@@ -81,6 +89,9 @@ class TileConfig:
     """LAS classes to keep (``2,6`` or ``ground,building``); empty: every class but noise (7, 18)."""
     samples: int = setting_(20_000, check=int_in(1000))
     """Surface samples per tile of the invented-area figure."""
+    poisson_threads: int = setting_(1, check=int_in(0))
+    """Threads of a tile's Poisson solve; 0: all cores. Open3D's threaded solve is not deterministic when the cores
+    are shared (two workers on two cores gave meshes 0.07 apart), one thread is: the parallelism is the workers'."""
 
     @classmethod
     def from_dict(cls, raw: dict | None) -> TileConfig:
@@ -179,7 +190,7 @@ def open_block(source) -> BlockInput:
             if len(p):
                 lo, hi = np.minimum(lo, p.min(0)), np.maximum(hi, p.max(0))
         return BlockInput(path.stem, lo, hi, len(arr), None, identity, path=path, array=arr)
-    if not (suffix.endswith(".las") or suffix.endswith(".laz")):
+    if not suffix.endswith((".las", ".laz")):
         raise ValueError(f"--shape {path}: expected a .las, .laz or .npy file, got {path.suffix!r}")
     import laspy
 
@@ -313,14 +324,14 @@ def process_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing
     ix, iy = grid.ij(tile)
     try:
         return _process_tile(Path(store), tile, grid, cfg, spacing)
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001  (any failure of the chain: named once, with the tile)
         b = grid.core_bounds(tile)
         raise RuntimeError(f"tile {tile} (column {ix}, row {iy}, core x {b[0]:.3f}..{b[2]:.3f}, y {b[1]:.3f}..{b[3]:.3f}): "
                            f"{type(exc).__name__}: {exc}") from None
 
 
 def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spacing: float) -> dict:
-    from adafit.geometry.support import INVENTED_SPACINGS, COVERAGE_SPACINGS, _face_areas
+    from adafit.geometry.support import COVERAGE_SPACINGS, INVENTED_SPACINGS, _face_areas
     from adafit.geometry.surface_distance import point_to_mesh, sample_mesh
     from adafit.geometry.weld import clip_to_core
     from pipelines.reconstruct import run
@@ -339,7 +350,15 @@ def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
     if _orient_settings()[1]:
         c = 0.5 * (pts.min(0) + pts.max(0))
         viewpoint = [float(c[0]), float(c[1]), float(pts[:, 2].max() + 100.0 * max(ext.max(), 1.0))]
-    res = run(pts, viewpoint=viewpoint, cache=False, **tile_settings(cfg, depth))
+    import adafit.geometry.poisson as poisson_module
+
+    defaults = poisson_module.poisson_reconstruct.__kwdefaults__
+    saved = defaults["threads"]
+    defaults["threads"] = cfg.poisson_threads or -1  # the stage has no threads setting: this process's default
+    try:
+        res = run(pts, viewpoint=viewpoint, cache=False, **tile_settings(cfg, depth))
+    finally:
+        defaults["threads"] = saved
     x0, y0 = grid.origin
     shift = np.array([x0, y0, 0.0])
     v_local = res.mesh.vertices - shift
@@ -439,7 +458,6 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
         client, own = _client(scheduler, workers)
         own = (client, own)
     results: dict[int, dict] = {}
-    staging = None
     try:
         from distributed import as_completed
 
@@ -484,8 +502,14 @@ def _report(block, grid, cfg, spacing, manifest, results, seams, v_local, faces,
 
     area = _face_areas(v_local, faces) if len(faces) else np.zeros(0)
     # doubled area: faces lying outside their own tile's core (clipping makes this zero unless it fails)
-    cen = v_local[faces].mean(axis=1) + np.array([grid.origin[0], grid.origin[1], 0.0]) if len(faces) else np.zeros((0, 3))
-    outside = tile_of(cen, grid) != tile_face if len(faces) else np.zeros(0, dtype=bool)
+    from adafit.geometry.tiling import rect_distance
+
+    outside = np.zeros(len(faces), dtype=bool)
+    if len(faces):  # centroid beyond its own core (a face on a cut, e.g. a sliver of the weld, is not doubled)
+        cen = v_local[faces].mean(axis=1) + np.array([grid.origin[0], grid.origin[1], 0.0])
+        for t in np.unique(tile_face):
+            sel = np.flatnonzero(tile_face == t)
+            outside[sel] = rect_distance(cen[sel], grid.core_bounds(int(t), open_border=True)) > 1e-6 * grid.size
     done = [r for r in results.values() if not r["skipped"]]
     tot_area = sum(r["area"] for r in done)
     stage_sum: dict[str, float] = {}
@@ -503,7 +527,7 @@ def _report(block, grid, cfg, spacing, manifest, results, seams, v_local, faces,
         "data_coverage": (sum(r["covered"] for r in done) / kept) if kept else 0.0,
         "seams": {**seams._asdict(), "doubled_area": float(area[outside].sum()),
                   "doubled_share": float(area[outside].sum() / area.sum()) if area.sum() else 0.0},
-        "mesh": {"vertices": int(len(v_local)), "faces": int(len(faces)), "area": float(area.sum())},
+        "mesh": {"vertices": len(v_local), "faces": len(faces), "area": float(area.sum())},
         "stage_seconds": times, "tile_stage_seconds_sum": stage_sum,
         "depths": sorted({r["depth"] for r in done}),
     }
@@ -525,7 +549,7 @@ def write_tiled(out: Path, vertices, faces, results, grid: TileGrid, report: dic
             name = f"tile_c{ix:03d}_r{iy:03d}"
             entry = {"tile": t, "column": ix, "row": iy, "core_bounds": list(grid.core_bounds(t)),
                      "held_points": r["held"], "core_rows": r["core_rows_in"], "core_points_kept": r["core_kept"],
-                     "faces": int(len(r["f"])), "skipped": r["skipped"], "crs_wkt": block.crs_wkt}
+                     "faces": len(r["f"]), "skipped": r["skipped"], "crs_wkt": block.crs_wkt}
             if not r["skipped"]:
                 entry.update({"depth": r["depth"], "spacing": r["spacing"], "held_bounds": r["bounds_held"],
                               "invented_area": r["invented_area"], "coverage": r["covered"] / max(r["core_kept"], 1),

@@ -30,7 +30,8 @@ def test_reconstruct_mesh_file(tmp_path, sphere_mesh, capsys):
     rep = json.loads((out / "report.json").read_text())
     assert rep["distance"]["rmse"] < 0.005 and rep["distance"]["coverage"] > 0.95
     assert rep["orientation_agreement"] > 0.99
-    assert sorted(p.name for p in out.iterdir()) == ["mesh.ply", "points_with_normals.ply", "render.png", "report.json", "report.md"]
+    assert sorted(p.name for p in out.iterdir()) == ["mesh.ply", "points_with_normals.ply", "render.png", "report.html",
+                                                     "report.json", "report.md"]
     v = trimesh.load(out / "mesh.ply").vertices
     assert abs(np.linalg.norm(v, axis=1).mean() - 3.0) < 0.03  # the input's own units
     # a second run with another depth reuses the normals and the orientation

@@ -157,10 +157,10 @@ class SurveyBlock:
         1/sqrt(density), the top surface's height plus vertical Gaussian noise."""
         rng = np.random.default_rng(self.seed + 1000)
         pitch = 1.0 / math.sqrt(density)
-        nx = int(round(self.side / pitch))
+        nx = round(self.side / pitch)
         gx = (np.arange(nx) + 0.5) * pitch
-        rows_per = max(1, int(round(strip / pitch)))
-        ny = int(round(self.side / pitch))
+        rows_per = max(1, round(strip / pitch))
+        ny = round(self.side / pitch)
         for r0 in range(0, ny, rows_per):
             gy = (np.arange(r0, min(ny, r0 + rows_per)) + 0.5) * pitch
             X, Y = np.meshgrid(gx, gy)

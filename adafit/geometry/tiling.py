@@ -143,8 +143,10 @@ def plan_grid(lo_xy, hi_xy, spacing: float, *, n_points: int | None = None, budg
         # never tiles so small that the halo dominates the work: a core at least twice the halo
         size = max(size, 2.0 * halo)
     size = float(size)
-    nx = max(1, math.ceil(ext[0] / size - 1e-9))
-    ny = max(1, math.ceil(ext[1] / size - 1e-9))
+    # the nearest whole number of tiles each way, the size grown so that they cover the bounds
+    nx = max(1, round(ext[0] / size))
+    ny = max(1, round(ext[1] / size))
+    size = float(max(size, ext[0] / nx, ext[1] / ny))
     origin = 0.5 * (lo + hi) - 0.5 * size * np.array([nx, ny])
     return TileGrid((float(origin[0]), float(origin[1])), size, halo, nx, ny)
 
@@ -152,9 +154,15 @@ def plan_grid(lo_xy, hi_xy, spacing: float, *, n_points: int | None = None, budg
 def tile_ij(points_xy: np.ndarray, grid: TileGrid) -> tuple[np.ndarray, np.ndarray]:
     """(ix, iy) of each point's core tile, clipped to the grid (border cores are open outward)."""
     p = np.asarray(points_xy, dtype=np.float64)
-    ix = np.floor((p[:, 0] - grid.origin[0]) / grid.size)
-    iy = np.floor((p[:, 1] - grid.origin[1]) / grid.size)
-    return (np.clip(ix, 0, grid.nx - 1).astype(np.int64), np.clip(iy, 0, grid.ny - 1).astype(np.int64))
+    out = []
+    for axis, n in ((0, grid.nx), (1, grid.ny)):
+        o, c = grid.origin[axis], p[:, axis]
+        i = np.clip(np.floor((c - o) / grid.size), 0, n - 1).astype(np.int64)
+        # the same float comparisons as core_bounds (o + i * size), where the division rounded across a cut
+        i -= (i > 0) & (c < o + i * grid.size)
+        i += (i < n - 1) & (c >= o + (i + 1) * grid.size)
+        out.append(i)
+    return out[0], out[1]
 
 
 def tile_of(points_xy: np.ndarray, grid: TileGrid) -> np.ndarray:

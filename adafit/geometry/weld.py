@@ -237,21 +237,29 @@ def _zip_pair(va, fa, vb, fb, axis: int, value: float, tol: float, snap: float):
     if len(ea_rows) == 0 or len(eb_rows) == 0:
         return va, fa, vb, fb, moved_max
     va_ids = np.unique(ba[ea_rows, :2])
+    vb_ids = np.unique(bb[eb_rows, :2])
+    # B's cut vertices that already sit on an A vertex (exactly) are matched: they are never moved again
+    a_pos = {tuple(va[i]) for i in va_ids.tolist()}
+    matched_b = {int(i) for i in vb_ids.tolist() if tuple(vb[i]) in a_pos}
+    b_pos = {tuple(vb[i]) for i in vb_ids.tolist()}
     d, seg, t = _project(va[va_ids][:, plane_dims], vb[:, plane_dims], bb[eb_rows, :2])
     splits = {}
     for i, vid in enumerate(va_ids.tolist()):
-        if d[i] > tol:
+        p = va[vid]
+        if d[i] > tol or tuple(p) in b_pos:
             continue
         row = eb_rows[seg[i]]
-        b0, b1 = vb[bb[row, 0]], vb[bb[row, 1]]
-        p = va[vid]
-        if np.linalg.norm(p - b0) <= snap:
-            vb[bb[row, 0]] = p
-            continue
-        if np.linalg.norm(p - b1) <= snap:
-            vb[bb[row, 1]] = p
-            continue
-        splits.setdefault(int(row), []).append((float(t[i]), p.copy()))
+        end = 0 if t[i] <= 0 else 1 if t[i] >= 1 else None
+        if end is not None:  # the nearest point is a B vertex: take it if it is not matched yet, else split near it
+            bid = int(bb[row, end])
+            if bid not in matched_b:
+                vb[bid] = p
+                matched_b.add(bid)
+                continue
+            t_i = 1e-6 if end == 0 else 1 - 1e-6
+        else:
+            t_i = float(t[i])
+        splits.setdefault(int(row), []).append((t_i, p.copy()))
     vb, fb = _split_edges(vb, fb, bb, splits)
     return va, fa, vb, fb, moved_max
 

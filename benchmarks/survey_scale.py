@@ -1,0 +1,146 @@
+"""Survey scale: a synthetic airborne block in tiles over Dask against the one-grid reconstruction.
+
+    nohup python benchmarks/survey_scale.py --points 1000000 --workers 2 > outputs/survey_scale/run_1M.log 2>&1 &
+
+Writes ``outputs/survey_scale/<points>/`` (the block's LAZ, the tiled run folder, ``figures.json``). Figures:
+time per stage, peak memory of the process tree (this process and its children, sampled every 0.5 s), the
+truth -> mesh distance (RMSE, p90) over the visible top surface (random truth points, 10 m off the block's edges),
+invented area, coverage, seams; then the same block the old way (``pipelines.reconstruct.run`` with its default
+thinning to 500,000 points, one Poisson grid) unless ``--no-baseline``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+class PeakMemory:
+    """Peak resident memory of this process and its children (sampled)."""
+
+    def __init__(self, every=0.5):
+        import psutil
+
+        self.proc = psutil.Process()
+        self.every = every
+        self.peak = 0
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        import psutil
+
+        while not self._stop.is_set():
+            total = 0
+            try:
+                procs = [self.proc, *self.proc.children(recursive=True)]
+                for p in procs:
+                    try:
+                        total += p.memory_info().rss
+                    except psutil.Error:
+                        pass
+            except psutil.Error:
+                pass
+            self.peak = max(self.peak, total)
+            self._stop.wait(self.every)
+
+    def __enter__(self):
+        self.peak = 0
+        self._stop.clear()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._t.join()
+
+
+def truth_figures(blk, vertices, faces, n=200_000, margin=10.0):
+    """truth -> mesh distances (m) at random top-surface points: rmse, p90, p99, and the share within 0.1 m."""
+    from adafit.geometry.surface_distance import point_to_mesh
+
+    tp = blk.truth_points(n, seed=7, margin=margin)
+    shift = np.asarray(blk.origin)
+    d = point_to_mesh(tp - shift, vertices - shift, faces)
+    return {"rmse": float(np.sqrt((d**2).mean())), "p90": float(np.quantile(d, 0.9)), "p99": float(np.quantile(d, 0.99)),
+            "within_0.1m": float((d <= 0.1).mean()), "samples": n}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--points", type=int, default=1_000_000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--set", nargs="*", default=[], help="tile settings, e.g. normals=pca")
+    ap.add_argument("--no-baseline", action="store_true")
+    ap.add_argument("--out", type=Path, default=ROOT / "outputs" / "survey_scale")
+    args = ap.parse_args(argv)
+    from adafit.data.synthetic_survey import write_block
+    from adafit.settings import apply_assignments
+    from pipelines.tiled import TileConfig, run_tiled
+
+    out = args.out / f"{args.points}"
+    out.mkdir(parents=True, exist_ok=True)
+    laz = out / "block.laz"
+    t0 = time.perf_counter()
+    blk = write_block(laz, args.points, seed=args.seed)
+    gen_s = time.perf_counter() - t0
+    print(f"block: {laz} ({laz.stat().st_size / 1e6:.1f} MB) in {gen_s:.1f} s", flush=True)
+    cfg = TileConfig.from_dict(apply_assignments(TileConfig().to_dict(), args.set))
+    figures = {"command": " ".join(["python", "benchmarks/survey_scale.py", *(argv or sys.argv[1:])]),
+               "machine": {"platform": platform.platform(), "python": platform.python_version(),
+                           "cpus": __import__("os").cpu_count()},
+               "points": args.points, "block_side_m": blk.side, "buildings": len(blk.buildings), "trees": len(blk.trees),
+               "cars": len(blk.cars), "generate_seconds": round(gen_s, 1), "tile_config": cfg.to_dict()}
+    with PeakMemory() as mem:
+        t0 = time.perf_counter()
+        res = run_tiled(laz, out / "tiled", config=cfg, workers=args.workers, store_root=out / "store",
+                        progress=lambda s: print(s, flush=True))
+        wall = time.perf_counter() - t0
+    r = res.report
+    figures["tiled"] = {"wall_seconds": round(wall, 1), "peak_memory_gb": round(mem.peak / 1e9, 2),
+                        "stage_seconds": r["stage_seconds"], "tile_stage_seconds_sum": r["tile_stage_seconds_sum"],
+                        "grid": r["grid"], "tiles": r["tiles"], "halo_copies": r["halo_copies"], "depths": r["depths"],
+                        "points_reconstructed": r["points_reconstructed"], "kept_rows": r["kept_rows"],
+                        "invented_area": r["invented_area"], "data_coverage": r["data_coverage"], "seams": r["seams"],
+                        "mesh": r["mesh"], "truth": truth_figures(blk, res.vertices, res.faces)}
+    print(json.dumps(figures["tiled"], indent=1), flush=True)
+    (out / "figures.json").write_text(json.dumps(figures, indent=1))
+    if not args.no_baseline:
+        from adafit.data.survey import read_las
+        from pipelines.reconstruct import run
+
+        with PeakMemory() as mem:
+            t0 = time.perf_counter()
+            cloud = read_las(laz)
+            settings = {"normals": {"method": cfg.normals}} if cfg.normals else {}
+            c = cloud.points[0]
+            vp = [float(c[0] * 0 + cloud.points[:, 0].mean()), float(cloud.points[:, 1].mean()),
+                  float(cloud.points[:, 2].max() + 100 * blk.side)]
+            base = run(cloud.points, viewpoint=vp, cache=False, orient={"method": "viewpoint"}, **settings)
+            wall = time.perf_counter() - t0
+        br = base.report
+        figures["one_grid"] = {"wall_seconds": round(wall, 1), "peak_memory_gb": round(mem.peak / 1e9, 2),
+                               "stage_seconds": br.stage_seconds, "points": br.points, "cleaning": br.cleaning,
+                               "depth": br.config["poisson"]["depth"], "invented_area": br.invented_area,
+                               "data_coverage": br.data_coverage, "mesh": br.mesh,
+                               "truth": truth_figures(blk, base.mesh.vertices, base.mesh.faces)}
+        print(json.dumps(figures["one_grid"], indent=1, default=str), flush=True)
+        (out / "figures.json").write_text(json.dumps(figures, indent=1, default=str))
+    print(f"wrote {out / 'figures.json'}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

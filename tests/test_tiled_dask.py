@@ -1,0 +1,190 @@
+"""The tiled job over dask.distributed (pipelines/tiled.py): the same mesh whatever the workers, an external
+cluster, a worker killed mid-run, a scheduler that does not answer, a failing tile named. 127.0.0.1 only."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("distributed")
+
+ROOT = Path(__file__).resolve().parents[1]
+SETTINGS = ["budget=5000", "normals=pca"]
+
+
+@pytest.fixture(scope="module")
+def block(tmp_path_factory):
+    from adafit.data.synthetic_survey import write_block
+
+    d = tmp_path_factory.mktemp("block")
+    write_block(d / "block.laz", 20_000, seed=5)
+    return d / "block.laz"
+
+
+def _cfg():
+    from pipelines.tiled import TileConfig
+
+    return TileConfig(budget=5000, normals="pca")
+
+
+def _read_mesh(path):
+    import trimesh
+
+    m = trimesh.load(path, process=False)
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces)
+
+
+def _same_mesh(a, b):
+    (va, fa), (vb, fb) = a, b
+    assert len(fa) == len(fb) and len(va) == len(vb)
+    sa, sb = va[np.lexsort(va.T[::-1])], vb[np.lexsort(vb.T[::-1])]
+    assert np.abs(sa - sb).max() <= 1e-9
+
+
+@pytest.fixture(scope="module")
+def local_one(block, tmp_path_factory):
+    from pipelines.tiled import run_tiled
+
+    out = tmp_path_factory.mktemp("one") / "run"
+    return run_tiled(block, out, config=_cfg(), workers=1, store_root=out.parent / "store")
+
+
+def test_two_workers_give_the_one_worker_mesh(block, local_one, tmp_path):
+    from pipelines.tiled import run_tiled
+
+    two = run_tiled(block, tmp_path / "run", config=_cfg(), workers=2, store_root=tmp_path / "store")
+    assert local_one.grid.n_tiles >= 4
+    _same_mesh((local_one.vertices, local_one.faces), (two.vertices, two.faces))
+    # what was written: float64 mesh in input coordinates, per-tile files, tiles.json with the CRS
+    v, f = _read_mesh(local_one.out / "mesh.ply")
+    _same_mesh((v, f), (two.vertices, two.faces))
+    assert v[:, 0].min() > 499_990 and v[:, 1].min() > 5_399_990
+    tiles = json.loads((local_one.out / "tiles.json").read_text())
+    assert len(tiles["tiles"]) == local_one.grid.n_tiles
+    assert "UTM zone 32N" in tiles["crs_wkt"]
+    for t in tiles["tiles"]:
+        assert (local_one.out / t["mesh"]).is_file() and (local_one.out / t["points"]).is_file()
+    r = local_one.report
+    assert r["points_reconstructed"] > 0.99 * r["kept_rows"]  # every point, no thinning
+    assert r["data_coverage"] > 0.99 and r["invented_area"] < 0.01
+    assert r["seams"]["doubled_area"] == 0.0
+    assert r["seams"]["cut_length"] > 0
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_port(port, proc, timeout=30.0):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if proc.poll() is not None:
+            raise RuntimeError("dask scheduler exited")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.2)
+    raise RuntimeError("dask scheduler did not start")
+
+
+class _Cluster:
+    def __init__(self, n_workers, tmp):
+        self.port = _free_port()
+        self.address = f"tcp://127.0.0.1:{self.port}"
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        self.procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                                        "--port", str(self.port), "--dashboard-address", ":0", "--no-show"],
+                                       cwd=tmp, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+        _wait_port(self.port, self.procs[0])
+        self.workers = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", self.address,
+                                          "--nthreads", "1", "--nworkers", "1", "--host", "127.0.0.1",
+                                          "--no-dashboard", "--local-directory", str(tmp)],
+                                         cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                        for _ in range(n_workers)]
+        self.procs += self.workers
+        from distributed import Client
+
+        with Client(self.address, timeout="20s") as c:
+            c.wait_for_workers(n_workers, timeout=40)
+
+    def close(self):
+        for p in reversed(self.procs):
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def _cli(block, out, *extra, **kw):
+    return subprocess.Popen([sys.executable, "-m", "pipelines.tiled", "--shape", str(block), "--out", str(out),
+                             "--store", str(out.parent / "store"), "--set", *SETTINGS, *extra],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_external_cluster_gives_the_local_mesh(block, local_one, tmp_path):
+    cluster = _Cluster(2, tmp_path)
+    try:
+        p = _cli(block, tmp_path / "ext", "--scheduler", cluster.address)
+        out, err = p.communicate(timeout=120)
+    finally:
+        cluster.close()
+    assert p.returncode == 0, err
+    assert "tile 1/" in err and "wrote" in out
+    _same_mesh(_read_mesh(tmp_path / "ext" / "mesh.ply"), (local_one.vertices, local_one.faces))
+
+
+def test_worker_killed_mid_run_still_gives_the_whole_mesh(block, local_one, tmp_path):
+    cluster = _Cluster(2, tmp_path)
+    try:
+        p = _cli(block, tmp_path / "kill", "--scheduler", cluster.address)
+        # wait until the partition is done and the tiles run, then kill one worker with SIGKILL
+        lines = []
+        while True:
+            line = p.stderr.readline()
+            assert line, "the CLI ended before any tile ran: " + "".join(lines)
+            lines.append(line)
+            if line.startswith("tile 1/"):
+                break
+        os.kill(cluster.workers[0].pid, signal.SIGKILL)
+        _, err = p.communicate(timeout=120)
+    finally:
+        cluster.close()
+    assert p.returncode == 0, "".join(lines) + err
+    _same_mesh(_read_mesh(tmp_path / "kill" / "mesh.ply"), (local_one.vertices, local_one.faces))
+
+
+def test_scheduler_that_does_not_answer_is_one_error_line(block, tmp_path):
+    t0 = time.time()
+    p = _cli(block, tmp_path / "none", "--scheduler", f"tcp://127.0.0.1:{_free_port()}")
+    _, err = p.communicate(timeout=60)
+    assert time.time() - t0 < 30
+    assert p.returncode == 2
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines[-1].startswith("error: --scheduler") and sum(ln.startswith("error:") for ln in lines) == 1
+    assert "Traceback" not in err
+    assert not (tmp_path / "none").exists()
+
+
+def test_a_failing_tile_is_raised_once_naming_it(block, tmp_path):
+    from pipelines.tiled import TileConfig, run_tiled
+
+    cfg = TileConfig(budget=5000, normals="no-such-method")
+    with pytest.raises(RuntimeError, match=r"^tile \d+ \(column \d+, row \d+, core x .* y .*\): ValueError") as exc:
+        run_tiled(block, tmp_path / "bad", config=cfg, workers=1, store_root=tmp_path / "store")
+    assert "no-such-method" in str(exc.value)
+    assert not (tmp_path / "bad").exists()
