@@ -60,6 +60,8 @@ def config_from_args(args: argparse.Namespace, flags: dict[str, str]) -> Pipelin
     a flag left unset changes nothing). A bad value is reported with the flag that gave it."""
     from pipelines.config import PipelineConfig
 
+    if args.points < 16:
+        raise ValueError(f"--points: expected at least 16 points to sample from a mesh, got {args.points}")
     preset = PipelineConfig() if args.config is None else PipelineConfig.from_yaml(args.config)
     given = {setting: getattr(args, attr) for attr, setting in flags.items() if getattr(args, attr, None) is not None}
     assignments = [*args.set, *(f"{k}={_yaml_value(v)}" for k, v in given.items())]

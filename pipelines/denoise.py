@@ -23,7 +23,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -147,6 +147,7 @@ class DenoiseReport:
     wall_seconds: float
     classes: dict | None = None
     survey: dict | None = None
+    notes: list = field(default_factory=list)
     orientation: str | None = None
 
     def to_dict(self) -> dict:
@@ -265,7 +266,7 @@ def run(source, *, viewpoint=None, noise=None, seed: int = 0, n_points: int = 10
         frame_origin=[float(v) for v in origin],
         distance_mode=None if not local_src.has_truth else
         ("exact point-to-mesh" if src.mesh is not None else "nearest reference point"),
-        results=rows, wall_seconds=round(time.perf_counter() - t_start, 2), classes=classes, survey=survey_summary(src),
+        results=rows, wall_seconds=round(time.perf_counter() - t_start, 2), classes=classes, survey=survey_summary(src), notes=list(src.notes),
         orientation=orientation_method(cfg.orient, vp, airborne=airborne))
     first = clouds[methods[0]]
     return DenoiseResult(first[0], first[1], colors, src.input_rows(clean.index), clouds, noisy + origin, before, report,

@@ -14,7 +14,7 @@ import re
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -67,6 +67,7 @@ class ReconstructReport:
     survey : a survey input's format, point format, version, invalid rows, dimensions and CRS (name, WKT), else None
     distance : the full distance figures to the truth (None without truth)
     stage_seconds : time per stage; cached_stages : stages served from the cache
+    notes : what the input held that was not used (e.g. a non-finite PCD VIEWPOINT)
     """
 
     shape: str
@@ -94,6 +95,7 @@ class ReconstructReport:
     stage_seconds: dict
     cached_stages: list
     wall_seconds: float
+    notes: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -242,7 +244,7 @@ def _reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: St
             "mode": dist.mode, "rmse": dist.rmse, "hausdorff": dist.hausdorff, "coverage": dist.coverage,
             "gt_to_rec": dist.gt_to_rec._asdict(), "rec_to_gt": dist.rec_to_gt._asdict()},
         mesh={"vertices": len(mesh.vertices), "faces": len(mesh.faces), "colored": mesh_colors is not None},
-        classes=classes, survey=survey_summary(src),
+        classes=classes, survey=survey_summary(src), notes=list(src.notes),
         stage_seconds=dict(timer.times), cached_stages=sorted(set(cache.hits)),
         wall_seconds=round(time.perf_counter() - t_start, 2))
     return ReconstructResult(world, mesh_colors, pts + origin, oriented, colors, src.input_rows(clean.index), report,
@@ -294,6 +296,7 @@ def report_markdown(report: dict) -> list[str]:
         agree = report["orientation_agreement"]
         md += ["", f"Symmetric RMSE **{d['rmse']:.5f}**, Hausdorff {d['hausdorff']:.4f}, coverage {d['coverage']:.3f}; "
                f"orientation agrees with the truth on {'n/a' if agree is None else f'{100 * agree:.2f}%'} of points.", ""]
+    md += [line for n in report.get("notes", []) for line in (f"Note: {n}.", "")]
     times = ", ".join(f"{k} {v:.1f} s" for k, v in report["stage_seconds"].items())
     md += [f"{report['mesh']['faces']} faces; {report['wall_seconds']:.1f} s in all ({times}).", "",
            "![reconstruction](render.png)", ""]

@@ -40,6 +40,7 @@ class Source:
     survey : the survey file's every dimension, header and CRS (:class:`adafit.data.survey.SurveyCloud`) for a
         LAS/LAZ/COPC/E57 input, else None; its rows are the file's, ``rows`` maps this source's rows to them
     rows : (n,) the survey row of each of ``points`` (after a class filter), or None when they are the same rows
+    notes : what the file held that was not used (e.g. a non-finite PCD VIEWPOINT), for the report
     """
 
     name: str
@@ -53,6 +54,7 @@ class Source:
     viewpoint_from: str | None = None
     survey: SurveyCloud | None = field(default=None, repr=False)
     rows: np.ndarray | None = None
+    notes: tuple = ()
 
     @property
     def diagonal(self) -> float:
@@ -191,6 +193,8 @@ def resolve_shape(spec: str, *, n_points: int = 100_000, seed: int = 0, truth_fr
     A point file has no truth, unless ``truth_from_file`` (synthetic noise is to be added: the file's
     own points are then the truth).
     """
+    if isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer)) or n_points < 16:
+        raise ValueError(f"n_points: expected at least 16 points to sample from a mesh, got {n_points!r}")
     path = check_shape(spec)
     if path is not None:
         from adafit.data.io import read_mesh, read_scan
@@ -209,7 +213,7 @@ def resolve_shape(spec: str, *, n_points: int = 100_000, seed: int = 0, truth_fr
         if truth_from_file:
             ref = scan.points[np.isfinite(scan.points).all(axis=1)]
         return Source(path.stem, "point file", scan.points, scan.normals, reference=ref, colors=scan.colors,
-                      viewpoint=scan.viewpoint, viewpoint_from=None if scan.viewpoint is None else "file")
+                      viewpoint=scan.viewpoint, viewpoint_from=None if scan.viewpoint is None else "file", notes=scan.notes)
     from adafit.data.benchmark import SPLITS, Benchmark
     from adafit.data.download import PCPNET_URL
     from adafit.data.pcpnet import load_pcpnet, pcpnet_names

@@ -1,93 +1,157 @@
-"""The command-line tools: one clear error line and a non-zero exit for bad input, outputs written."""
+"""SIGINT and SIGTERM end a command with the one line ``interrupted`` and exit status 130 / 143, no
+traceback, and the command's staging folders and temporary files cleaned up."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
 
 import numpy as np
+import pytest
 
-from adafit.data.io import read_cloud, write_cloud
-from adafit.estimate import main as estimate_main
-from evaluation.normals import main as evaluate_main
-from tests.conftest import fibonacci_sphere
+from adafit.cli import INTERRUPTED, TERMINATED, cli_main
 
-
-def test_estimate_cli_writes_normals(tmp_path, capsys):
-    pts, nrm = fibonacci_sphere(500)
-    write_cloud(tmp_path / "s.ply", pts)
-    rc = estimate_main([str(tmp_path / "s.ply"), "--method", "jet", "--k", "20", "--quiet"])
-    assert rc == 0
-    _p2, n2 = read_cloud(tmp_path / "s_normals.ply")
-    assert np.abs((n2 * nrm).sum(1)).min() > 0.999
+ROOT = Path(__file__).resolve().parents[1]
+EXPECTED = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
 
-def test_estimate_cli_bad_input(tmp_path, capsys):
-    for args, msg in (
-        ([str(tmp_path / "missing.xyz")], "no such file"),
-        ([str(tmp_path / "s.ply"), "--method", "pca", "--k", "900"], "at least 900 points"),
-        ([str(tmp_path / "s.ply"), "--method", "what"], "unknown normal estimator"),
-        ([str(tmp_path / "s.ply"), "--out", str(tmp_path / "s.ply")], "other than the input"),
-    ):
-        write_cloud(tmp_path / "s.ply", fibonacci_sphere(500)[0])
-        rc = estimate_main(args + ["--quiet"])
-        err = capsys.readouterr().err.strip()
-        assert rc == 2 and err.startswith("error:") and msg in err and len(err.splitlines()) == 1, err
+def _default_sigint():
+    """A child started from a background job inherits SIGINT ignored, and Python then keeps it ignored."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def test_evaluate_cli_bad_shape(capsys, shared_root):
-    rc = evaluate_main(["--method", "pca", "--shapes", "armadillo", "--split", "test", "--quiet"])
-    err = capsys.readouterr().err.strip()
-    assert rc == 2 and "in the train split" in err
+def _start(args: list[str], tmp_path: Path) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "ADAFIT_CACHE": str(tmp_path / "cache"), "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, preexec_fn=_default_sigint)  # noqa: PLW1509 - no thread of ours runs yet
 
 
+class _Reader(threading.Thread):
+    """Collects a stream's text and notes when ``marker`` first appears."""
+
+    def __init__(self, stream, marker: str):
+        super().__init__(daemon=True)
+        self.stream, self.marker, self.text = stream, marker, ""
+        self.seen = threading.Event()
+
+    def run(self):
+        for chunk in iter(lambda: self.stream.read(1), ""):
+            self.text += chunk
+            if self.marker in self.text:
+                self.seen.set()
 
 
-def test_cli_exit_status_and_version(tmp_path, capsys):
-    """Usage errors and bad input exit 2, failures while running exit 1, each as one line; --version names the package."""
-    import pytest
+def _last_line(text: str) -> str:
+    """The last line as a terminal shows it (a progress bar's ``\\r`` redraws overwritten)."""
+    lines = [ln for ln in text.replace("\r\n", "\n").split("\n") if ln.strip()]
+    return lines[-1].split("\r")[-1].strip() if lines else ""
 
-    from adafit import __version__
-    from adafit.cli import cli_main, k_argument
-    from pipelines.reconstruct import main as reconstruct_main
+
+def _sphere_xyz(path: Path, n: int = 20_000) -> None:
+    i = np.arange(n) + 0.5
+    phi, theta = np.arccos(1 - 2 * i / n), np.pi * (1 + 5**0.5) * i
+    pts = np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=1)
+    np.savetxt(path, pts, fmt="%.6f")
+
+
+def _interrupt(p: subprocess.Popen, err: _Reader, sig: int, *, marker_timeout: float, delay: float) -> tuple[int, str]:
+    err.start()
+    if err.marker and not err.seen.wait(marker_timeout):
+        p.kill()
+        pytest.fail(f"the command never printed {err.marker!r}; stderr: {err.text[-2000:]}")
+    time.sleep(delay)
+    assert p.poll() is None, f"finished before the signal; stderr: {err.text[-2000:]}"
+    p.send_signal(sig)
+    try:
+        rc = p.wait(timeout=120)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        pytest.fail(f"still running 120 s after {signal.Signals(sig).name}")
+    err.join(timeout=10)
+    return rc, err.text
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_reconstruct_interrupted(tmp_path, sig):
+    work = tmp_path / "work"
+    work.mkdir()
+    shape = work / "sphere.xyz"
+    _sphere_xyz(shape)
+    quiet = ["--quiet"] if sig == signal.SIGTERM else []  # one run with the stage lines and progress bars, one without
+    p = _start(["-m", "pipelines.reconstruct", "--shape", str(shape), "--out", str(work / "r"), "--no-cache", *quiet],
+               tmp_path)
+    if quiet:  # nothing is printed: wait until the run is well into its stages (imports ~2 s, cleaning, normals)
+        err = _Reader(p.stderr, "")
+        rc, text = _interrupt(p, err, sig, marker_timeout=0, delay=5.0)
+    else:
+        err = _Reader(p.stderr, "clean:")  # the cleaning stage is done: normals run now
+        rc, text = _interrupt(p, err, sig, marker_timeout=90, delay=1.0)
+    assert rc == EXPECTED[sig], text[-2000:]
+    assert "Traceback" not in text
+    assert _last_line(text) == "interrupted"
+    if quiet:
+        assert text == "interrupted\n"
+    assert sorted(q.name for q in work.iterdir()) == ["sphere.xyz"]  # no output folder, no staging folder
+
+
+_STAGED = textwrap.dedent("""
+    import sys, time
+    from adafit.cli import cli_main
+    from adafit.data.io import atomic_path, staged_dir
 
     @cli_main
-    def failing(argv):
-        raise RuntimeError("poisson: solver diverged")
+    def main(argv=None):
+        with staged_dir(sys.argv[1]) as tmp:
+            (tmp / "report.json").write_text("{}")
+            with atomic_path(tmp / "mesh.ply") as part:
+                part.write_bytes(b"half a mesh")
+                print("staged", flush=True)
+                time.sleep(60)
+        return 0
 
-    assert failing([]) == 1
-    err = capsys.readouterr().err.strip()
-    assert err == "failed: RuntimeError: poisson: solver diverged"
-    with pytest.raises(SystemExit) as stop:
-        reconstruct_main(["--version"])
-    assert stop.value.code == 0 and __version__ in capsys.readouterr().out
-    write_cloud(tmp_path / "x.ply", fibonacci_sphere(500)[0])
-    assert estimate_main([str(tmp_path / "x.ply"), "--k", "zero"]) == 2
-    assert "error: --k (setting normals.k): expected an integer >= 3, auto" in capsys.readouterr().err
-    assert k_argument("auto") == "auto" and k_argument("24") == 24
+    sys.exit(main())
+""")
 
 
-def test_estimate_cli_auto_k(tmp_path):
-    pts, nrm = fibonacci_sphere(2000)
-    write_cloud(tmp_path / "s.ply", pts)
-    assert estimate_main([str(tmp_path / "s.ply"), "--method", "pca", "--k", "auto", "--quiet"]) == 0
-    _p, n = read_cloud(tmp_path / "s_normals.ply")
-    assert np.abs((n * nrm).sum(1)).min() > 0.99
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_staging_cleaned_when_interrupted(tmp_path, sig):
+    work = tmp_path / "work"
+    work.mkdir()
+    p = _start(["-c", _STAGED, str(work / "out")], tmp_path)
+    assert p.stdout.readline().strip() == "staged"
+    assert any(q.name.startswith(".out-staging-") for q in work.iterdir())
+    p.send_signal(sig)
+    rc = p.wait(timeout=30)
+    err = p.stderr.read()
+    assert rc == EXPECTED[sig] and err == "interrupted\n"
+    assert list(work.iterdir()) == []
 
 
-def test_estimate_cli_smooth_choices(tmp_path):
-    pts, nrm = fibonacci_sphere(3000)
-    noisy = pts + np.random.default_rng(0).normal(scale=0.03, size=pts.shape)
-    write_cloud(tmp_path / "s.ply", noisy)
-    errors = {}
-    for choice in ("never", "always"):
-        out = tmp_path / f"{choice}.ply"
-        assert estimate_main([str(tmp_path / "s.ply"), "--method", "pca", "--k", "16", "--smooth", choice,
-                              "--out", str(out), "--quiet"]) == 0
-        n = read_cloud(out)[1]
-        errors[choice] = np.sqrt(np.mean(np.arccos(np.clip(np.abs((n * nrm).sum(1)), 0, 1)) ** 2))
-    assert errors["always"] < 0.7 * errors["never"]
+def test_exit_statuses_and_handler_restored():
+    before = signal.getsignal(signal.SIGTERM)
 
+    @cli_main
+    def term(argv=None):
+        assert signal.getsignal(signal.SIGTERM) is not before
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+        return 0
 
-def test_estimate_cli_adafit_support_below_the_patch_is_one_clear_error(tmp_path, capsys):
-    write_cloud(tmp_path / "s.ply", fibonacci_sphere(2000)[0])
-    out = tmp_path / "n.ply"
-    rc = estimate_main([str(tmp_path / "s.ply"), "--method", "adafit-lite", "--k", "100", "--out", str(out), "--quiet"])
-    err = capsys.readouterr().err.strip()
-    assert rc == 2 and err.startswith("error:") and "support: expected" in err and "(512)" in err, err
-    assert len(err.splitlines()) == 1 and not out.exists()
+    @cli_main
+    def intr(argv=None):
+        raise KeyboardInterrupt
+
+    @cli_main
+    def bad(argv=None):
+        raise ValueError("x.pcd: expected this, got that")
+
+    assert term([]) == TERMINATED == 143
+    assert intr([]) == INTERRUPTED == 130
+    assert bad([]) == 2
+    assert signal.getsignal(signal.SIGTERM) is before

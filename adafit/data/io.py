@@ -218,12 +218,14 @@ class Scan(NamedTuple):
     normals : (n, 3) float64 or None; colors : (n, 3) uint8 or None
     viewpoint : (3,) sensor position the file gives, where it is meaningful (an organised PCD cloud, or a
         PCD VIEWPOINT other than PCL's default, within ``MAX_VIEWPOINT_DIAGONALS`` of the points), else None
+    notes : what was read but not used, for the report (e.g. a non-finite PCD VIEWPOINT)
     """
 
     points: np.ndarray
     normals: np.ndarray | None = None
     colors: np.ndarray | None = None
     viewpoint: np.ndarray | None = None
+    notes: tuple = ()
 
 
 #: PLY property types -> numpy dtype (without byte order).
@@ -472,7 +474,8 @@ def read_scan(path) -> Scan:
             lo, hi = finite.min(0), finite.max(0)
             if np.linalg.norm(vp - 0.5 * (lo + hi)) > MAX_VIEWPOINT_DIAGONALS * max(float(np.linalg.norm(hi - lo)), 1e-12):
                 vp = None  # a pose that far from the data is not the sensor's (e.g. a default origin under UTM data)
-        return Scan(c.points, c.normals, c.colors, vp)
+        notes = () if h.ignored_viewpoint is None else (f"the PCD VIEWPOINT ({h.ignored_viewpoint}) is not finite: ignored",)
+        return Scan(c.points, c.normals, c.colors, vp, notes)
     if suffix == ".xyz":
         pts = read_xyz(path, allow_nonfinite=True)
         nfile = path.with_suffix(".normals")

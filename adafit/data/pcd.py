@@ -35,6 +35,8 @@ class PCDHeader(NamedTuple):
     viewpoint: tuple
     points: int
     data: str
+    ignored_viewpoint: str | None = None
+    """The header's VIEWPOINT text when it was not finite (then ``viewpoint`` is PCL's default), else None."""
 
     @property
     def organised(self) -> bool:
@@ -164,8 +166,9 @@ def _parse_header(fh, path: Path) -> PCDHeader:
             raise ValueError(f"{path}: field {f!r}: expected COUNT 1, got COUNT {c}")
     if len(viewpoint) != 7:
         raise ValueError(f"{path}: expected 7 VIEWPOINT numbers (tx ty tz qw qx qy qz), got {len(viewpoint)}")
-    if not all(np.isfinite(viewpoint)):
-        raise ValueError(f"{path}: expected 7 finite VIEWPOINT numbers, got {' '.join(raw['VIEWPOINT'])}")
+    ignored = None
+    if not all(np.isfinite(viewpoint)):  # a pose nobody measured: the points are still good
+        ignored, viewpoint = " ".join(raw["VIEWPOINT"]), DEFAULT_VIEWPOINT
     missing = [c for c in "xyz" if c not in fields]
     if missing:
         raise ValueError(f"{path}: expected fields x, y and z, got FIELDS {' '.join(fields)}")
@@ -176,7 +179,7 @@ def _parse_header(fh, path: Path) -> PCDHeader:
     data = raw["DATA"][0].lower() if raw["DATA"] else ""
     if data not in ("ascii", "binary", "binary_compressed"):
         raise ValueError(f"{path}: expected DATA ascii, binary or binary_compressed, got {data or 'nothing'!r}")
-    return PCDHeader(fields, sizes, types, counts, width, height, viewpoint, points, data)
+    return PCDHeader(fields, sizes, types, counts, width, height, viewpoint, points, data, ignored)
 
 
 def row_bytes(header: PCDHeader) -> int:

@@ -35,17 +35,18 @@ class AdaFitOutput(NamedTuple):
     ridge: torch.Tensor | None = None
 
 
-def patch_frame(patches: torch.Tensor) -> torch.Tensor:
+def patch_frame(patches: torch.Tensor, *, check: bool = False) -> torch.Tensor:
     """(B, K, 3) patches centred on their query -> (B, 3, 3) PCA frame (columns: normal, mid, major),
-    signs fixed so that it rotates with the patch; frame coordinates are ``p @ frame``."""
-    frame = pca_frames(patches, check=False).axes
+    signs fixed so that it rotates with the patch; frame coordinates are ``p @ frame``. With ``check`` a collinear
+    or coincident patch raises ``ValueError``, as the classical estimators' frames do."""
+    frame = pca_frames(patches, check=check).axes
     return orient_axes_by_first_moment(patches, frame)
 
 
-def height_field_patches(patches: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def height_field_patches(patches: torch.Tensor, *, check: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """(B, K, 3) patches -> (B, K, 3) the same points in their PCA height-field frame (x major, y mid,
     z the PCA normal) and that frame (B, 3, 3), with ``local = patches @ frame``."""
-    frame = patch_frame(patches)
+    frame = patch_frame(patches, check=check)
     hf = torch.stack([frame[..., 2], frame[..., 1], frame[..., 0]], dim=-1)
     return patches @ hf, hf
 
@@ -61,7 +62,7 @@ def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True,
     ``neighbour_normals`` (inference) that output is None.
     ``refit`` > 0: that many robust re-fits on top of the predicted weights (:func:`fit_jet_robust`).
     """
-    local, hf = height_field_patches(patches)
+    local, hf = height_field_patches(patches, check=check)
     pred = net(local)
     s = pred.weights.shape[1]
     rot = pred.rotation

@@ -15,6 +15,7 @@ import pytest
 
 from adafit.data import pcd
 from adafit.data.io import read_scan
+from adafit.data.pcd import lzf_decompress, read_pcd, write_pcd
 
 
 def _header(n: int, data: str, *, fields="x y z", size="4 4 4", typ="F F F", count="1 1 1", width=None) -> bytes:
@@ -140,8 +141,9 @@ def test_huge_point_counts_refused_from_the_header(tmp_path):
 def test_header_values_checked(tmp_path):
     f = tmp_path / "h.pcd"
     f.write_bytes(_header(1, "binary").replace(b"VIEWPOINT 0 0 0", b"VIEWPOINT nan 0 0") + b"\0" * 12)
-    with pytest.raises(ValueError, match=r"h\.pcd.*finite VIEWPOINT"):
-        pcd.read_pcd(f)
+    cloud = pcd.read_pcd(f)  # a pose nobody measured is ignored, the points kept, and the report told
+    assert cloud.header.has_default_viewpoint and cloud.header.ignored_viewpoint == "nan 0 0 1 0 0 0"
+    assert read_scan(f).notes == ("the PCD VIEWPOINT (nan 0 0 1 0 0 0) is not finite: ignored",)
     f.write_bytes(b"VERSION 0.7\n" + b"#" * 100_000)
     with pytest.raises(ValueError, match=r"h\.pcd.*header"):
         pcd.read_pcd(f)
@@ -179,3 +181,55 @@ def test_directory_and_fifo_are_not_regular_files(tmp_path):
         pcd.read_pcd(tmp_path / "f.pcd")
     with pytest.raises(ValueError, match="no such file"):
         pcd.read_pcd(tmp_path / "missing.pcd")
+
+
+def test_lzf_literals_and_overlapping_back_reference():
+    # literal run "abc", then a back-reference of length 9 at distance 3 (overlapping: a repeated pattern)
+    stream = bytes([2]) + b"abc" + bytes([7 << 5, 0, 2])
+    assert lzf_decompress(stream, 12) == b"abcabcabcabc"
+    # a short back-reference (length 3 at distance 1) after a literal
+    assert lzf_decompress(bytes([0]) + b"x" + bytes([1 << 5, 0]), 4) == b"xxxx"
+    with pytest.raises(ValueError, match="truncated"):
+        lzf_decompress(bytes([2]) + b"abc", 5)
+    with pytest.raises(ValueError, match="outside the data"):
+        lzf_decompress(bytes([7 << 5, 0, 200]), 9)
+
+
+@pytest.mark.parametrize("data", ["ascii", "binary"])
+def test_pcd_round_trip_with_colours_and_nan_rows(tmp_path, rng, data):
+    pts = rng.normal(size=(300, 3)).astype(np.float32).astype(np.float64)
+    pts[7] = np.nan
+    col = rng.integers(0, 256, size=(300, 3)).astype(np.uint8)
+    write_pcd(tmp_path / "c.pcd", pts, colors=col, data=data, width=20, height=15)
+    c = read_pcd(tmp_path / "c.pcd")
+    assert np.array_equal(np.isnan(c.points), np.isnan(pts))
+    ok = ~np.isnan(pts).any(1)
+    assert np.array_equal(c.points[ok], pts[ok]) and np.array_equal(c.colors, col)
+    assert c.header.organised and (c.header.width, c.header.height) == (20, 15)
+
+
+def test_pcd_binary_compressed_matches_open3d(tmp_path, rng):
+    """Open3D writes an LZF-compressed PCD; our reader gives the same points and colours."""
+    import open3d as o3d
+
+    pts = rng.normal(size=(5000, 3))
+    pts[::50] = pts[1::50]  # repeated rows compress into back-references
+    col = rng.integers(0, 256, size=(5000, 3))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pcd.colors = o3d.utility.Vector3dVector(col / 255.0)
+    o3d.io.write_point_cloud(str(tmp_path / "z.pcd"), pcd, compressed=True)
+    assert b"binary_compressed" in (tmp_path / "z.pcd").read_bytes()[:400]
+    c = read_pcd(tmp_path / "z.pcd")
+    assert np.allclose(c.points, pts, atol=1e-6 * np.abs(pts).max()) and np.array_equal(c.colors, col)
+
+
+def test_scan_viewpoint_only_where_meaningful(tmp_path, rng):
+    pts = rng.normal(size=(100, 3))
+    write_pcd(tmp_path / "organised.pcd", pts, width=10, height=10)
+    write_pcd(tmp_path / "flat.pcd", pts)
+    write_pcd(tmp_path / "posed.pcd", pts, viewpoint=(1, 2, 3, 1, 0, 0, 0))
+    assert np.array_equal(read_scan(tmp_path / "organised.pcd").viewpoint, [0, 0, 0])
+    assert read_scan(tmp_path / "flat.pcd").viewpoint is None  # PCL's default pose on an unorganised cloud: unknown
+    assert np.array_equal(read_scan(tmp_path / "posed.pcd").viewpoint, [1, 2, 3])
+    write_pcd(tmp_path / "utm.pcd", pts + [5e5, 5e6, 0], width=10, height=10)  # organised, pose at the origin, data in UTM
+    assert read_scan(tmp_path / "utm.pcd").viewpoint is None

@@ -2,8 +2,7 @@
 
 Our distances come from Open3D's RaycastingScene in a centred float32 frame; MeshLab's come from its
 own point-to-face search in double precision. The meshes sit 1e5 units from the origin, where an
-uncentred float32 computation would be off by ~0.01.
-"""
+uncentred float32 computation would be off by ~0.01."""
 
 from __future__ import annotations
 
@@ -11,7 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from adafit.geometry.surface_distance import mesh_distance, point_to_mesh
+from adafit.geometry.surface_distance import mesh_distance, point_to_mesh, points_distance
 
 pymeshlab = pytest.importorskip("pymeshlab")
 
@@ -54,3 +53,30 @@ def test_mesh_distance_rms_matches_meshlab_face_sampling():
     assert d.rec_to_gt.rmse * diag == pytest.approx(ab["RMS"], rel=0.02)
     assert d.gt_to_rec.rmse * diag == pytest.approx(ba["RMS"], rel=0.02)
     assert d.rec_to_gt.max * diag == pytest.approx(ab["max"], rel=0.05)
+
+
+def test_points_distance_agrees_with_mesh_distance():
+    gt = trimesh.creation.icosphere(subdivisions=4)
+    rec = trimesh.creation.icosphere(subdivisions=3, radius=1.01)
+    exact = mesh_distance(rec.vertices, rec.faces, gt.vertices, gt.faces, n_samples=50000)
+    ref_pts = trimesh.sample.sample_surface(gt, 100000, seed=0)[0]
+    approx = points_distance(rec.vertices, rec.faces, ref_pts, n_samples=50000)
+    assert abs(approx.gt_to_rec.rmse - exact.gt_to_rec.rmse) < 0.05 * exact.gt_to_rec.rmse
+    assert approx.rec_to_gt.rmse == pytest.approx(exact.rec_to_gt.rmse, rel=0.05)
+    assert approx.rmse == pytest.approx(exact.rmse, rel=0.05)
+    # a sparse reference: the distance to the nearest point counts its spacing, the surfel distance does not
+    from scipy.spatial import cKDTree
+
+    from adafit.geometry.surface_distance import reference_surface_distance, sample_mesh
+
+    sparse = trimesh.sample.sample_surface(gt, 5000, seed=1)[0]
+    on_truth = sample_mesh(gt.vertices, gt.faces, 20000, 3)
+    exact_d = point_to_mesh(on_truth, gt.vertices, gt.faces)
+    surfel = reference_surface_distance(on_truth, sparse)
+    nearest = cKDTree(sparse).query(on_truth)[0]
+    assert np.sqrt(np.mean(surfel**2)) < 0.2 * np.sqrt(np.mean(nearest**2))
+    assert np.abs(surfel - exact_d).max() < 0.01
+    # the distances themselves are right: a sphere of radius 1.01 against 1 (diagonal 2 sqrt 3)
+    d = point_to_mesh(np.array([[0, 0, 2.0]]), gt.vertices, gt.faces)
+    assert abs(d[0] - 1.0) < 0.01
+    assert exact.coverage > 0.99

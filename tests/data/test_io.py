@@ -5,6 +5,7 @@ import pytest
 import trimesh
 
 from adafit.data import io
+from adafit.data.io import read_scan, write_ply
 from adafit.data.pcpnet import load_pcpnet, pcpnet_names
 from adafit.data.root import data_root
 from adafit.data.shape import Shape
@@ -115,3 +116,11 @@ def test_data_root_resolution(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="ADAFIT_DATA_ROOT"):
         data_root()
     assert data_root(tmp_path) == tmp_path
+
+
+def test_ply_keeps_float64_far_from_the_origin(tmp_path, rng):
+    pts = rng.random((50, 3)) + [6.5e5, 4.3e6, 120.0]
+    col = rng.integers(0, 256, size=(50, 3)).astype(np.uint8)
+    write_ply(tmp_path / "p.ply", pts, normals=np.tile([0, 0, 1.0], (50, 1)), colors=col)
+    s = read_scan(tmp_path / "p.ply")
+    assert np.array_equal(s.points, pts) and np.array_equal(s.colors, col)

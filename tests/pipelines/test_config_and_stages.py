@@ -1,0 +1,99 @@
+"""The pipelines end to end on small inputs, and every bad input: one clear line, exit 2, nothing half-written."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from pipelines.config import PipelineConfig
+from tests.conftest import fibonacci_sphere
+
+FAST = ["--normals", "pca", "--k", "16", "--depth", "6", "--samples", "20000", "--quiet"]
+
+
+
+def test_pipeline_config_override_and_bad_mode():
+    from pipelines.config import PipelineConfig
+    from pipelines.stages import noise_decision
+
+    cfg = PipelineConfig().override(["poisson.depth=10", "denoise.mode=never"])
+    assert cfg.poisson.depth == 10 and cfg.denoise.mode == "never"
+    with pytest.raises(ValueError, match="unknown setting"):
+        PipelineConfig().override(["poisson.depht=10"])
+    with pytest.raises(ValueError, match="setting denoise.mode: expected one of auto, always, never, got 'sometimes'"):
+        PipelineConfig().override(["denoise.mode=sometimes"])
+    assert noise_decision(np.random.default_rng(0).normal(size=(100, 3)), cfg.denoise).denoise is False
+
+
+def test_normals_stage_smooths_as_estimate_normals_does_and_keys_it():
+    from adafit.normals import NormalsConfig, estimate_normals
+    from pipelines.cache import StageCache
+    from pipelines.config import PipelineConfig
+    from pipelines.stages import stage_normals
+
+    pts, _ = fibonacci_sphere(3000, rng=np.random.default_rng(0))
+    pts = pts + np.random.default_rng(1).normal(scale=0.03, size=pts.shape)
+    cache = StageCache(enabled=False)
+    plain = stage_normals(cache, pts, NormalsConfig(method="pca", k=24, smooth="never"))
+    smoothed = stage_normals(cache, pts, NormalsConfig(method="pca", k=24, smooth="always"))
+    np.testing.assert_array_equal(plain, estimate_normals(pts, "pca", k=24, smooth="never"))
+    np.testing.assert_array_equal(smoothed, estimate_normals(pts, "pca", k=24, smooth="always"))
+    assert np.abs(plain - smoothed).max() > 1e-3
+    with pytest.raises(ValueError, match="setting normals.smooth: expected one of never, auto, always, got False"):
+        PipelineConfig().updated(normals={"smooth": False})
+
+
+def test_normals_stage_passes_the_adafit_support_and_keys_it(tmp_path):
+    from adafit.normals import estimate_normals
+    from pipelines.cache import StageCache
+    from pipelines.config import PipelineConfig
+    from pipelines.stages import stage_normals
+
+    pts, _ = fibonacci_sphere(3000, rng=np.random.default_rng(0))
+    cache = StageCache(root=tmp_path)
+    wide = stage_normals(cache, pts, PipelineConfig().override(["normals.k=1024"]).normals)
+    np.testing.assert_array_equal(wide, estimate_normals(pts, "adafit-lite", k=1024, smooth="never"))
+    plain = stage_normals(cache, pts, PipelineConfig().override(["normals.k=512"]).normals)
+    np.testing.assert_array_equal(plain, estimate_normals(pts, "adafit-lite", k=512, smooth="never"))
+    assert not np.array_equal(plain, wide)  # a different key, not the cached wide normals
+    with pytest.raises(ValueError, match="setting normals.k: expected an integer >= 3, auto"):
+        PipelineConfig().override(["normals.k=wide"])
+
+
+def test_run_names_tell_variants_apart():
+    from pipelines.reconstruct import run_name
+
+    def named(report_changes: dict, **sections) -> str:
+        cfg = PipelineConfig().updated(**sections).to_dict()
+        report = SimpleNamespace(shape="netsuke", noise_width=0.05, seed=0, denoised=True, config=cfg,
+                                 orientation={"method": "exterior"})
+        for k, v in report_changes.items():
+            setattr(report, k, v)
+        return run_name(SimpleNamespace(report=report))
+
+    assert named({}, normals={"method": "pca"}) == "netsuke-noise0.05-pca-denoised-exterior"
+    k45, k30 = named({}, denoise={"k": 45}), named({}, denoise={"k": 30})
+    method = PipelineConfig().normals.method
+    assert k45.startswith(f"netsuke-noise0.05-{method}-denoised-exterior-cfg") and k45 != k30
+    assert named({"noise_width": 0.0, "seed": 3, "denoised": False}) == f"netsuke-clean-{method}-exterior-seed3"
+
+
+def test_denoise_job_keeps_the_configs_normals_settings(monkeypatch):
+    """``lu:<normals>`` swaps only the normal source: normals.smooth and normals.k of the config stand."""
+    from pipelines import denoise
+    from pipelines.cache import StageCache
+    from pipelines.config import PipelineConfig
+
+    seen = []
+
+    def fake_normals(cache, points, cfg, **_):
+        seen.append(cfg)
+        return np.tile([0.0, 0.0, 1.0], (len(points), 1))
+
+    monkeypatch.setattr(denoise, "stage_normals", fake_normals)
+    monkeypatch.setattr(denoise, "stage_denoise", lambda cache, p, n, ncfg, dcfg, **_: (p, n))
+    cfg = PipelineConfig().override(["normals.smooth=always", "normals.method=pca", "normals.k=40"])
+    pts = np.random.default_rng(0).normal(size=(50, 3))
+    denoise.denoise_with("lu:adafit-lite", pts, cfg, StageCache(enabled=False))
+    assert (seen[0].method, seen[0].smooth, seen[0].k) == ("adafit-lite", "always", 40)
+    assert cfg.normals.method == "pca"  # the caller's config is left as it was
