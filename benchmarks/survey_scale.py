@@ -83,10 +83,12 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--set", nargs="*", default=[], help="tile settings, e.g. normals=pca")
-    ap.add_argument("--no-baseline", action="store_true")
+    ap.add_argument("--no-baseline", action="store_true",
+                    help="skip the one-grid run (a one-grid entry already in figures.json is kept)")
+    ap.add_argument("--baseline-normals", default="", help="normals.method of the one-grid run (default: the pipelines')")
     ap.add_argument("--out", type=Path, default=ROOT / "outputs" / "survey_scale")
     args = ap.parse_args(argv)
-    from adafit.data.synthetic_survey import write_block
+    from adafit.data.synthetic_survey import SurveyBlock, side_for, write_block
     from adafit.settings import apply_assignments
     from pipelines.tiled import TileConfig, run_tiled
 
@@ -94,7 +96,12 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     laz = out / "block.laz"
     t0 = time.perf_counter()
-    blk = write_block(laz, args.points, seed=args.seed)
+    if laz.is_file() and (out / "block.json").is_file() and json.loads((out / "block.json").read_text()) == \
+            {"points": args.points, "seed": args.seed}:
+        blk = SurveyBlock.make(side_for(args.points), args.seed)  # the same seeded block (its truth), not rewritten
+    else:
+        blk = write_block(laz, args.points, seed=args.seed)
+        (out / "block.json").write_text(json.dumps({"points": args.points, "seed": args.seed}))
     gen_s = time.perf_counter() - t0
     print(f"block: {laz} ({laz.stat().st_size / 1e6:.1f} MB) in {gen_s:.1f} s", flush=True)
     cfg = TileConfig.from_dict(apply_assignments(TileConfig().to_dict(), args.set))
@@ -115,8 +122,14 @@ def main(argv=None):
                         "points_reconstructed": r["points_reconstructed"], "kept_rows": r["kept_rows"],
                         "invented_area": r["invented_area"], "data_coverage": r["data_coverage"], "seams": r["seams"],
                         "mesh": r["mesh"], "truth": truth_figures(blk, res.vertices, res.faces)}
-    print(json.dumps(figures["tiled"], indent=1), flush=True)
-    (out / "figures.json").write_text(json.dumps(figures, indent=1))
+    tiles = json.loads((out / "tiled" / "tiles.json").read_text())["tiles"]
+    figures["tiled"]["per_tile_seconds"] = [t.get("seconds", {}) for t in tiles if not t["skipped"]]
+    figures["tiled"]["tiles_cached"] = r.get("tiles_cached", 0)
+    print(json.dumps({k: v for k, v in figures["tiled"].items() if k != "per_tile_seconds"}, indent=1), flush=True)
+    old = json.loads((out / "figures.json").read_text()) if (out / "figures.json").is_file() else {}
+    if "one_grid" in old:
+        figures["one_grid"] = old["one_grid"]
+    (out / "figures.json").write_text(json.dumps(figures, indent=1, default=str))
     if not args.no_baseline:
         from adafit.data.survey import read_las
         from pipelines.reconstruct import run
@@ -124,11 +137,9 @@ def main(argv=None):
         with PeakMemory() as mem:
             t0 = time.perf_counter()
             cloud = read_las(laz)
-            settings = {"normals": {"method": cfg.normals}} if cfg.normals else {}
-            c = cloud.points[0]
-            vp = [float(c[0] * 0 + cloud.points[:, 0].mean()), float(cloud.points[:, 1].mean()),
-                  float(cloud.points[:, 2].max() + 100 * blk.side)]
-            base = run(cloud.points, viewpoint=vp, cache=False, orient={"method": "viewpoint"}, **settings)
+            settings = {"normals": {"method": args.baseline_normals}} if args.baseline_normals else {}
+            # the LAS reader's own choice for an airborne block (orient.method auto -> up), given as an array here
+            base = run(cloud.points, cache=False, orient={"method": "up"}, **settings)
             wall = time.perf_counter() - t0
         br = base.report
         figures["one_grid"] = {"wall_seconds": round(wall, 1), "peak_memory_gb": round(mem.peak / 1e9, 2),

@@ -3,7 +3,10 @@
 
 The classical rows: PCA and jet at the k chosen on the train split by ``python -m evaluation.baselines``
 (read from ``results/baselines.json``), the same with ``k="auto"``, PCA at the best single k of a grid,
-and (marked as such) the oracle: PCA at the best k of each column. Writes ``results/adafit.md`` (+ JSON).
+and (marked as such) the oracle: PCA at the best k of each column. Writes ``results/adafit.md`` (+ JSON), and for
+the first model, per split, a 3D page of the shape it errs most on, its test points coloured by angle error with the
+worst 1% marked (``outputs/normals/<name>/<split>/report.html``: :func:`evaluation.normals.worst_points_page`), indexed
+by ``results/adafit.html`` (``--no-pages``: none; ``--pages-only``: those alone, from the results file already there).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from adafit.data.root import PROJECT_ROOT
 from adafit.model.checkpoint import read_checkpoint
 from adafit.model.config import AdaFitConfig
 from adafit.model.registry import resolve_checkpoint
-from evaluation.normals import evaluate, machine_line, split_smooth
+from evaluation.normals import evaluate, machine_line, method_label, split_smooth, worst_points_page
 from evaluation.report import command_line
 
 
@@ -125,7 +128,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baselines", type=Path, default=PROJECT_ROOT / "results" / "baselines.json")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
     ap.add_argument("--name", default="adafit")
+    ap.add_argument("--pages", type=Path, default=None,
+                    help="where the worst-points pages go (default: outputs/normals/<name> beside --out)")
+    ap.add_argument("--no-pages", action="store_true", help="write no worst-points pages nor the index page")
+    ap.add_argument("--pages-only", action="store_true",
+                    help="only the worst-points pages and their index, from --out/<name>.json (no table is run)")
     args = ap.parse_args(argv)
+    pages_dir = args.pages or args.out.resolve().parent / "outputs" / "normals" / args.name
+    if args.pages_only:
+        src = args.out / f"{args.name}.json"
+        if not src.is_file():
+            raise ValueError(f"--pages-only: expected {src}, run the table first")
+        write_pages(args.models[0], args.splits, json.loads(src.read_text()), pages_dir, args.out, args.name)
+        return 0
     t0 = time.perf_counter()
     if not args.baselines.is_file():
         raise ValueError(f"{args.baselines}: expected the baseline result, run `python -m evaluation.baselines` first")
@@ -164,8 +179,25 @@ def main(argv: list[str] | None = None) -> int:
     from evaluation.report import plot_pgp
 
     plot_pgp(tables[args.splits[0]], args.out / f"{args.name}_pgp.png")
+    if not args.no_pages:
+        write_pages(args.models[0], args.splits, data, pages_dir, args.out, args.name)
     print("\n".join(md))
     return 0
+
+
+def write_pages(model: str, splits: list[str], data: dict, pages_dir: Path, out: Path, name: str) -> Path:
+    """The worst-points page of ``model`` on each split (the shape with its highest no-noise RMS in ``data``, the
+    results JSON) and their index ``out/<name>.html``."""
+    from evaluation.index_page import adafit_index
+
+    base, k = model_spec(model)
+    label = method_label(base, k)
+    rows = []
+    for sp in splits:
+        per_shape = (data.get(sp, {}).get("table", {}).get("methods", {}).get(label, {}).get("per_shape", {}).get("none"))
+        rows.append(worst_points_page(base, sp, pages_dir / sp, k=k, per_shape=per_shape or None))
+        print(f"{sp}: {rows[-1]['page']}", file=sys.stderr, flush=True)
+    return adafit_index(rows, out / f"{name}.html", source=out / f"{name}.md", model=label)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,8 @@ For each file under ``<data root>/lidar`` (LAS/LAZ airborne tiles, an E57 terres
   its point format, CRS and dimensions against the input's, and per point every input dimension (classification,
   intensity, GPS time ...) against the input row the result's ``index`` names.
 
-Writes ``results/lidar.{md,json}``.
+Writes ``results/lidar.{md,json}`` and the index page ``results/lidar.html`` (each file's row linking to its two
+runs' 3D pages, :mod:`evaluation.index_page`).
 """
 
 from __future__ import annotations
@@ -220,6 +221,9 @@ def main(argv: list[str] | None = None) -> int:
     given = sys.argv[1:] if argv is None else argv
     command = " ".join(["python -m evaluation.lidar", *given])
     write_report(rows, args.out, time.perf_counter() - t0, command)
+    from evaluation.index_page import lidar_index
+
+    lidar_index(rows, args.out.with_suffix(".html"), args.runs, source=args.out.with_suffix(".md"))
     print(f"wrote {args.out}")
     return 0
 

@@ -117,6 +117,58 @@ def evaluate(
     return table
 
 
+def worst_points_page(method: str, split: str, folder: Path, *, k: int | None = None, variant: str = "none",
+                      shape: str | None = None, per_shape: dict | None = None, share: float = 0.01,
+                      bench: Benchmark | None = None) -> dict:
+    """The 3D page (``folder/report.html``, :func:`pipelines.report_page.write_report_page`) of where ``method``
+    errs most on ``split``: the shape with the highest RMS angle error in ``variant`` (``per_shape``: shape -> RMS
+    from a table already computed, else from the cached normals; or ``shape`` given), its test points coloured by
+    their unoriented angle error (0 to the worst ``share``'s threshold), the worst ``share`` of them marked, the
+    estimated normals as glyphs and the rest of the cloud as a grey layer. Returns the row of the index page:
+    split, shape, variant, points, rms, median, p99, worst, page."""
+    from pipelines.report_page import INVENTED_RGB, write_report_page
+
+    bench = bench or Benchmark()
+    label = method_label(method, k)
+    if shape is None:
+        if per_shape is None:
+            per_shape = {}
+            for sh in bench.names(split):
+                s = bench.load(sh, variant)
+                per_shape[sh] = rms(angle_errors(cached_normals(bench, s, method, k), s.normals[s.test_idx]))
+        shape = max(per_shape, key=per_shape.get)
+    s = bench.load(shape, variant)
+    n = cached_normals(bench, s, method, k)
+    err = angle_errors(n, s.normals[s.test_idx])
+    pts = s.points[s.test_idx]
+    p_share = float(np.quantile(err, 1.0 - share))
+    worst = err >= p_share
+    order = np.argsort(-err)[:10]
+    name = f"worst {100 * share:g}% (error >= {p_share:.1f}°)"
+    figures = {
+        "cloud": {"split": split, "shape": shape, "variant": variant, "points": len(s.points), "test points": len(pts)},
+        f"{label}: unoriented angle error (°)": {
+            "RMS": round(rms(err), 3), "mean": round(float(err.mean()), 3), "median": round(float(np.median(err)), 3),
+            f"{100 * (1 - share):g}% quantile": round(p_share, 3), "largest": round(float(err.max()), 3),
+            f"points in the worst {100 * share:g}%": int(worst.sum())},
+        "the 10 worst points": {f"{i + 1}. test point {int(s.test_idx[j]):,}": f"{err[j]:.1f}°" for i, j in enumerate(order)},
+    }
+    if per_shape:
+        figures[f"RMS per shape ({variant}, °)"] = {sh: round(float(v), 2) for sh, v in
+                                                   sorted(per_shape.items(), key=lambda kv: -kv[1])}
+    page = write_report_page(
+        folder, title=f"{label}: where it errs most on the {split} split ({shape}, {variant})", points=pts,
+        point_values=err, value_label="unoriented angle error", value_unit="°", vmin=0.0, vmax=max(p_share, 1.0),
+        normals=n, extra_points={name: pts[worst], "the whole cloud": s.points}, extra_colors={name: INVENTED_RGB},
+        figures=figures, visible=["points", "extra0"], notes=[
+            f"The benchmark's {len(pts):,} test points of {shape} ({variant}) coloured by the angle between "
+            f"{label}'s normal and the true one (unoriented, as the table scores it), the worst {100 * share:g}% "
+            "marked in their own colour; the whole cloud is a grey layer, and the glyphs are the estimated normals. "
+            "The table scores normals on clouds: there is no mesh here."])
+    return {"split": split, "shape": shape, "variant": variant, "points": len(pts), "rms": rms(err),
+            "median": float(np.median(err)), "p99": p_share, "worst": int(worst.sum()), "page": str(page)}
+
+
 def machine_line() -> str:
     import os
 

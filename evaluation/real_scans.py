@@ -7,7 +7,8 @@ Open3D user would try: Open3D's PCA normals (k = 30) oriented toward the sensor 
 (else by Open3D's tangent-plane propagation), screened Poisson depth 9, and the 5% lowest-density
 vertices dropped. Both are scored without ground truth: the invented area (mesh farther than 5
 spacings from every point) and the data coverage (points within 3 spacings of the mesh).
-Writes ``results/real_scans.{md,json}`` and, for the stereo mug scan, ``results/real_scans.png``.
+Writes ``results/real_scans.{md,json}``, the index page ``results/real_scans.html`` (each scan's row linking to its
+run's 3D page, :mod:`evaluation.index_page`) and, for the stereo mug scan, ``results/real_scans.png``.
 """
 
 from __future__ import annotations
@@ -187,6 +188,9 @@ def main(argv: list[str] | None = None) -> int:
               f", invented {100 * r['support']['invented_area']:.2f}%, coverage {100 * r['support']['data_coverage']:.2f}%, "
               f"{r['seconds']:.0f} s"), file=sys.stderr, flush=True)
     write_report(rows, args.out, time.perf_counter() - t0)
+    from evaluation.index_page import real_scans_index
+
+    real_scans_index(rows, args.out.with_suffix(".html"), args.meshes, source=args.out.with_suffix(".md"))
     shown = next((p for p, r in zip(scans, rows) if r["exit_status"] == 0 and "mug" in p.name), None)
     if shown is not None:
         plot_scan_and_mesh(shown, args.meshes / shown.stem, args.out.with_suffix(".png"))

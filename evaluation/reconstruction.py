@@ -6,7 +6,10 @@ Poisson, trim); columns: netsuke, Liberty and every test mesh of the benchmark, 
 medium noise; values: symmetric surface-distance RMSE / GT diagonal. Then the denoising table
 (point-to-surface distance before and after each denoiser, medium noise), the issue's targets
 checked, and the points-only distance validated against the exact mesh distance on the test meshes.
-Writes ``results/reconstruction.{md,json,png}``.
+Writes ``results/reconstruction.{md,json,png}``, the run folder of the first source's chain for each shape and
+noise level (``outputs/reconstruction/<name>/<noise>/<shape>/``: :func:`pipelines.reconstruct.write_outputs`, with
+its 3D page; ``--no-runs`` skips them) and the index page ``results/reconstruction.html`` linking each row to its
+run's page (:mod:`evaluation.index_page`).
 """
 
 from __future__ import annotations
@@ -89,9 +92,10 @@ def plot_table(results: dict, sources: list[str], shapes: list[str], noises: lis
 
 
 def evaluate_shape(spec: str, sources: list[str], noises: list[str], cfg: PipelineConfig, denoisers: list[str],
-                   n_points: int, threads: int | None = None) -> dict:
+                   n_points: int, threads: int | None = None, runs: Path | None = None) -> dict:
     """Every cell of one shape: reconstructions per noise level and source, the denoising row, the
-    points-only check (first source, first noise level, benchmark meshes only)."""
+    points-only check (first source, first noise level, benchmark meshes only). With ``runs``, the first source's
+    run folder at each noise level is written to ``runs/<noise>/<shape>`` (after its cell is timed)."""
     if threads is not None:
         import torch
 
@@ -110,6 +114,10 @@ def evaluate_shape(spec: str, sources: list[str], noises: list[str], cfg: Pipeli
             except ValueError as exc:  # a failed solve is reported in its cell, never hidden
                 cell, rec = {"error": str(exc)}, None
             cells[noise][s] = cell
+            if rec is not None and runs is not None and s == sources[0]:
+                from pipelines.reconstruct import write_outputs
+
+                write_outputs(rec, Path(runs) / noise / src.name)
             if rec is not None and src.mesh is not None and s == sources[0] and noise == noises[0]:
                 pd = points_distance(rec.mesh.vertices, rec.mesh.faces, src.points, n_samples=cfg.eval.samples)
                 validation = {"mesh_rmse": rec.distance.rmse, "points_rmse": pd.rmse,
@@ -142,7 +150,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--name", default="reconstruction")
     ap.add_argument("--compare", type=Path, default=None, help="an earlier run's JSON: per-shape ratios of the first source")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="overrides of --config, e.g. denoise.k=30")
+    ap.add_argument("--runs", type=Path, default=None,
+                    help="where the first source's run folders go (default: outputs/reconstruction/<name> beside --out)")
+    ap.add_argument("--no-runs", action="store_true", help="write no run folders (the index page then links none)")
     args = ap.parse_args(argv)
+    runs = None if args.no_runs else (args.runs or args.out.resolve().parent / "outputs" / "reconstruction" / args.name)
     t_start = time.perf_counter()
     cfg = PipelineConfig.from_yaml(args.config).override(args.set)
     if args.samples is not None:
@@ -151,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     shapes = [resolve_shape(s, n_points=min(args.points, 1000)).name for s in specs]  # fail early on unknown names
     denoisers = args.denoisers or [f"lu:{args.sources[0]}"] + (["lu:pca"] if args.sources[0] != "pca" else []) + (
         ["cgal-jet-smooth", "cgal-bilateral"] if cgal_available() else [])
-    jobs = [(spec, args.sources, args.noise, cfg, denoisers, args.points) for spec in specs]
+    jobs = [(spec, args.sources, args.noise, cfg, denoisers, args.points, None, runs) for spec in specs]
     done: dict = {}
     with tqdm(total=len(jobs), unit="shape", miniters=1) as bar:
         if args.workers <= 1:
@@ -165,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
 
             # fresh interpreters, not forks of one that has started torch's and Open3D's thread pools
             with ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = [pool.submit(evaluate_shape, *job, threads=1) for job in jobs]
+                futures = [pool.submit(evaluate_shape, *job[:6], threads=1, runs=runs) for job in jobs]
                 for fut in as_completed(futures):
                     r = fut.result()
                     done[r["name"]] = r
@@ -188,6 +200,10 @@ def main(argv: list[str] | None = None) -> int:
                                    "reconstruction": results, "denoising": denoising, "points_vs_mesh": validation},
                                   indent=1))
     plot_table(results, rows, shapes, args.noise, args.out / f"{args.name}.png")
+    from evaluation.index_page import reconstruction_index
+
+    reconstruction_index({"reconstruction": results}, args.out / f"{args.name}.html", runs,
+                         source=args.out / f"{args.name}.md", noise_label=NOISE_LABEL)
     print("\n".join(md))
     return 0
 

@@ -14,6 +14,10 @@ Orientation agreement: share of points whose normal agrees with its face's outwa
 (units of the mesh's diagonal): truth -> mesh from area samples of the faces some ray hit (the visible
 part), mesh -> truth to the whole mesh (exact both ways); RMSE over both. Writes
 ``results/virtual_scans.{md,json}``.
+
+Besides the table: the default chain's run folder per shape and setting (``outputs/virtual_scans/<setting>/<shape>/``,
+:func:`pipelines.reconstruct.write_outputs` with its 3D page; ``--no-runs``: none) and the index page
+``results/virtual_scans.html`` linking each row to it (:mod:`evaluation.index_page`).
 """
 
 from __future__ import annotations
@@ -59,7 +63,8 @@ def visible_rmse(rec_v: np.ndarray, rec_f: np.ndarray, gt_v: np.ndarray, gt_f: n
             "rec_to_gt": float(np.sqrt(np.mean(d_rec**2)))}
 
 
-def evaluate(name: str, setting: str, cfg: PipelineConfig, cache: StageCache, bench: Benchmark) -> dict:
+def evaluate(name: str, setting: str, cfg: PipelineConfig, cache: StageCache, bench: Benchmark,
+             runs: Path | None = None) -> dict:
     mesh = bench.mesh(name)
     v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
     sensors = viewpoints(v, SETTINGS[setting])
@@ -68,6 +73,7 @@ def evaluate(name: str, setting: str, cfg: PipelineConfig, cache: StageCache, be
     row = {"shape": name, "setting": setting, "points": len(scan.points), "visible_faces": float(scan.visible_faces.mean())}
     for chain in CHAINS:
         t0 = time.perf_counter()
+        written = 0.0  # seconds spent writing the run folder, left out of the chain's
         if chain == "open3d":
             clean = stage_clean(cache, scan.points, cfg.clean)
             n, m = open3d_recipe(clean.points, scan.sensors[clean.index])
@@ -79,9 +85,15 @@ def evaluate(name: str, setting: str, cfg: PipelineConfig, cache: StageCache, be
                          viewpoint_from=None if chain != "default" else "scan")
             rec = reconstruct(src, config=cfg, cache=cache)
             agree, mv, mf, sup = rec.report.orientation_agreement, rec.mesh.vertices, rec.mesh.faces, rec.support
+            if runs is not None and chain == "default":
+                from pipelines.reconstruct import write_outputs
+
+                t1 = time.perf_counter()
+                write_outputs(rec, Path(runs) / setting / name)
+                written = time.perf_counter() - t1
         row[chain] = {"orientation_agreement": agree, **visible_rmse(mv, mf, v, f, scan.visible_faces),
                       "invented_area": sup.invented_area, "data_coverage": sup.data_coverage,
-                      "seconds": round(time.perf_counter() - t0, 1)}
+                      "seconds": round(time.perf_counter() - t0 - written, 1)}
     return row
 
 
@@ -124,7 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=PROJECT_ROOT / "configs" / "pipelines.yaml")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="pipeline config overrides")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results" / "virtual_scans.md")
+    ap.add_argument("--runs", type=Path, default=None,
+                    help="where the default chain's run folders go (default: outputs/virtual_scans beside --out's folder)")
+    ap.add_argument("--no-runs", action="store_true", help="write no run folders")
     args = ap.parse_args(argv)
+    runs = None if args.no_runs else (args.runs or args.out.resolve().parent.parent / "outputs" / "virtual_scans")
     bench = Benchmark()
     shapes = args.shapes or bench.names("test")
     cfg = PipelineConfig.from_yaml(args.config).override(args.set)
@@ -133,8 +149,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for setting in args.settings:
         for name in tqdm(shapes, desc=setting, unit="shape"):
-            rows.append(evaluate(name, setting, cfg, cache, bench))
+            rows.append(evaluate(name, setting, cfg, cache, bench, runs))
     write_report(rows, args.out, time.perf_counter() - t0, shapes)
+    from evaluation.index_page import virtual_scans_index
+
+    virtual_scans_index(rows, args.out.with_suffix(".html"), runs, chains=CHAINS, source=args.out.with_suffix(".md"))
     print(f"wrote {args.out}")
     return 0
 

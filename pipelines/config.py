@@ -159,6 +159,9 @@ class PoissonConfig:
     """The same on clouds the noise test calls noisy (where low-density vertices are mostly spurious)."""
     support_trim: float = setting(SUPPORT_TRIM_SPACINGS, check=NON_NEGATIVE)
     """Remove mesh vertices farther from the data than this many spacings; 0 keeps the whole mesh."""
+    threads: int = setting(0, check=int_in(0))
+    """Threads of the Poisson solve; 0: all cores. Open3D's threaded solve is not deterministic when the cores are
+    shared (two runs gave meshes 0.07 apart), one thread is; the tiled job uses 1 (its parallelism is the workers')."""
 
 
 @dataclass

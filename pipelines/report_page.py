@@ -277,7 +277,8 @@ def write_report_page(folder: Path, *, title: str, mesh_vertices=None, mesh_face
                       stage_seconds: dict | None = None, links: Sequence[str] = (), tiles: list[dict] | None = None,
                       max_faces: int = 500_000, max_points: int = 200_000, max_normals: int = 20_000,
                       vmin: float | None = None, vmax: float | None = None, point_colors=None,
-                      extra_points: Mapping[str, np.ndarray] | None = None, notes: Sequence[str] = (),
+                      extra_points: Mapping[str, np.ndarray] | None = None,
+                      extra_colors: Mapping[str, Sequence[int]] | None = None, notes: Sequence[str] = (),
                       invented_label: str = "invented area", camera: Mapping | None = None,
                       visible: Sequence[str] | None = None, seed: int = 0) -> Path:
     """Write ``folder/report.html``: the run in 3D, self-contained (opens from disk with no network). Returns its path.
@@ -289,6 +290,8 @@ def write_report_page(folder: Path, *, title: str, mesh_vertices=None, mesh_face
     points (n, 3): the cloud, a sample of ``max_points``; coloured by ``point_values`` (n,) on the same bar when
         given (a run without a mesh: the bar is the points'), else by ``point_colors`` (n, 3) uint8, else grey
     extra_points : more clouds by name (e.g. the noisy input of a denoising), sampled like ``points``, grey
+    extra_colors : name -> sRGB (0-255) for some of ``extra_points``: that cloud is drawn in this colour and larger,
+        with a swatch in the legend (points marked on the cloud, e.g. the worst 1% of a figure)
     normals (n, 3) of ``points``: short glyphs on a sample of ``max_normals`` (every flipped one where ``flipped``
         (n,) bool is given, up to half the glyphs), flipped ones in :data:`FLIPPED_RGB`
     figures : name -> value (a nested dict is a sub-table); stage_seconds : stage -> seconds
@@ -369,7 +372,9 @@ def write_report_page(folder: Path, *, title: str, mesh_vertices=None, mesh_face
         for name, extra in (extra_points or {}).items():
             e = np.asarray(extra, dtype=np.float64).reshape(-1, 3)
             er = rows if len(e) == len(pts) else sample_rows(len(e), max_points, seed)
-            data["extra"].append({"name": str(name), "positions": frame.encode(e[er]), "count": len(er)})
+            col = (extra_colors or {}).get(name)
+            data["extra"].append({"name": str(name), "positions": frame.encode(e[er]), "count": len(er),
+                                  "color": None if col is None else hex_rgb(col)})
             samples.append(f"{name}: {len(e):,} points; shown: " + ("all." if len(er) == len(e) else f"{len(er):,}."))
         if normals is not None:
             nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
@@ -521,6 +526,10 @@ def _page_html(*, title, data, figures, stage_seconds, links, folder, notes, sam
     if invented:
         colour_bar += (f'<div class="small"><span class="sw" style="background:{hex_rgb(INVENTED_RGB)}"></span>'
                        f"{esc(invented_label)}</div>")
+    for e in data["extra"]:
+        if e.get("color"):
+            colour_bar += (f'<div class="small"><span class="sw" style="background:{e["color"]}"></span>'
+                           f'{esc(e["name"])} (drawn larger)</div>')
     if data["normals"] is not None:
         colour_bar += f'<div class="small"><span class="sw" style="background:{hex_rgb(NORMAL_RGB)}"></span>normal'
         if data["normals"]["flipped"] is not None:
@@ -623,14 +632,14 @@ def _view_of(result) -> dict | None:
 
 
 def page_for_reconstruction(result, folder: Path, files=(), *, stage_seconds: dict | None = None,
-                            require_existing: bool = True, **kw) -> Path:
+                            require_existing: bool = True, extra_notes: Sequence[str] = (), **kw) -> Path:
     """The report page of a :class:`pipelines.reconstruct.ReconstructResult` in ``folder`` (call it last in the run
     folder's staging dir: ``files`` are linked where they exist there; ``require_existing=False`` links them all,
     for files written after the page). The mesh is coloured by its distance to the
     truth where there is one, else by its distance to the data in spacings (0-5) with the invented area (faces
     farther than 5 spacings from every point) in its own colour; the oriented cloud and its normals, flipped ones
-    marked where the source has true normals. ``stage_seconds`` default the report's; ``kw`` go to
-    :func:`write_report_page`."""
+    marked where the source has true normals. ``stage_seconds`` default the report's; ``extra_notes`` are shown
+    after the page's own notes; ``kw`` go to :func:`write_report_page`."""
     from adafit.geometry.support import INVENTED_SPACINGS
 
     r = result.report
@@ -648,6 +657,7 @@ def page_for_reconstruction(result, folder: Path, files=(), *, stage_seconds: di
         visible = ["mesh", "invented", "tiles"]
         notes.append(f"No truth for this input: the mesh is coloured by its distance to the data; the invented area "
                      f"(farther than {INVENTED_SPACINGS:g} spacings from every point) is in its own colour.")
+    notes += list(extra_notes)
     flipped = _flipped(result)
     d = r.distance or {}
     figures = {
@@ -728,3 +738,108 @@ def tiles_from_json(tiles_json: Mapping) -> list[dict]:
         out.append({"name": f"tile c{t.get('column')} r{t.get('row')}", "bounds": t["core_bounds"], "figures": figs,
                     "skipped": bool(t.get("skipped")), "link": t.get("mesh") if t.get("faces") else None})
     return out
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# pages for run folders written before the page existed
+
+
+REGENERATED_NOTE = ("This page was made afterwards from the run folder's files (report.json, the PLY/LAS files), "
+                    "not by the run itself")
+
+
+def _report_ns(report: Mapping):
+    """report.json as the attribute view the page writers read (fields a run did not record: None)."""
+    from types import SimpleNamespace
+
+    fields = ("shape", "kind", "input_rows", "points", "spacing", "denoised", "orientation", "invented_area",
+              "data_coverage", "support_trimmed_area", "distance", "rmse", "orientation_agreement", "mesh", "config",
+              "survey", "stage_seconds", "noise_width", "cleaning", "methods", "results", "distance_mode")
+    ns = SimpleNamespace(**{k: None for k in fields})
+    ns.__dict__.update(report)
+    ns.orientation = ns.orientation if ns.orientation is not None else {}
+    ns.mesh, ns.config, ns.stage_seconds = ns.mesh or {}, ns.config or {}, ns.stage_seconds or {}
+    return ns
+
+
+def page_from_run_folder(folder: Path, *, max_faces: int = 500_000) -> Path | None:
+    """Write ``report.html`` into a run folder of either job that has none, from the files the run left there,
+    recomputing nothing but the mesh's per-vertex distance to the cloud (a KD-tree query). Returns the page, or
+    None where ``folder`` is no run folder (no ``report.json``).
+
+    A reconstruction (``mesh.ply``, ``points_with_normals.ply``): the mesh coloured by its distance to the saved
+    cloud in spacings with the invented area marked, the cloud in its colours and its normals; a run with a truth
+    says that the distance to it is not stored per vertex. A denoising (``denoised.*``): the denoised cloud and its
+    normals; the noisy input and each point's displacement are not in the folder, and the page says so."""
+    folder = Path(folder)
+    rep_path = folder / "report.json"
+    if not rep_path.is_file():
+        return None
+    report = json.loads(rep_path.read_text())
+    if "methods" in report:
+        return _page_from_denoise_folder(folder, report)
+    from types import SimpleNamespace as NS
+
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from adafit.data.io import read_ply_vertices
+
+    m = trimesh.load(folder / "mesh.ply", process=False, force="mesh")
+    v = np.asarray(m.vertices, dtype=np.float64)
+    f = np.asarray(m.faces, dtype=np.int64).reshape(-1, 3)
+    cloud = read_ply_vertices(folder / "points_with_normals.ply")
+    r = _report_ns(report)
+    spacing = float(r.spacing or (r.cleaning or {}).get("spacing") or 1.0)
+    to_data = cKDTree(cloud.points).query(v, workers=-1)[0] / spacing if len(v) else np.zeros(0)
+    notes = [REGENERATED_NOTE + ": the mesh's distance to the data is measured to the saved cloud"
+             + (" (denoised)" if r.denoised else "") + "."]
+    if r.distance is not None:
+        notes.append("The distance to the truth is not stored per vertex in the run folder; a rerun of the job "
+                     "writes the page coloured by it.")
+    vp = r.orientation.get("viewpoint")
+    source = None  # the camera toward the sensor where the run was oriented toward one
+    if isinstance(vp, list) and len(vp) == 3:
+        source = NS(viewpoint=np.asarray(vp, dtype=np.float64), viewpoint_from=r.orientation.get("viewpoint_from"),
+                    normals=None, mesh=None, rows=None)
+    result = NS(report=r, mesh=NS(vertices=v, faces=f), support=NS(mesh_to_data=to_data), per_vertex=None,
+                points=cloud.points, normals=cloud.normals, colors=cloud.colors, index=np.arange(len(cloud.points)),
+                source=source)
+    files = [p.name for p in sorted(folder.iterdir()) if p.is_file() and not p.name.startswith(".")]
+    return page_for_reconstruction(result, folder, files, extra_notes=notes, max_faces=max_faces)
+
+
+def _page_from_denoise_folder(folder: Path, report: dict) -> Path:
+    from adafit.data.io import read_ply_vertices
+    from adafit.data.survey import read_survey, survey_suffix
+
+    r = _report_ns(report)
+    method = (r.methods or ["?"])[0]
+    outputs = report.get("outputs") or {}
+    name = Path(outputs.get(method, "")).name
+    path = folder / name if name and (folder / name).is_file() else next(
+        (p for p in sorted(folder.iterdir()) if p.name.startswith("denoised.")), None)
+    if path is None:
+        raise ValueError(f"{folder}: expected the denoised cloud (denoised.*) beside report.json, found none")
+    if survey_suffix(path) is not None:
+        s = read_survey(path)
+        pts = np.asarray(s.points, dtype=np.float64)
+        dims = s.dims
+        nrm = (np.stack([np.asarray(dims[k], dtype=np.float64) for k in ("NormalX", "NormalY", "NormalZ")], 1)
+               if all(k in dims for k in ("NormalX", "NormalY", "NormalZ")) else None)
+        colors = s.colors
+    else:
+        c = read_ply_vertices(path)
+        pts, nrm, colors = c.points, c.normals, c.colors
+    figures: dict = {"input": {"shape": r.shape, "kind": r.kind, "input rows": r.input_rows, "points": r.points,
+                               "spacing": (r.cleaning or {}).get("spacing"), "noise width": r.noise_width or "as scanned",
+                               "orientation": r.orientation or None}}
+    for m, row in (r.results or {}).items():
+        figures[m] = {k.replace("_", " "): val for k, val in row.items() if k != "seconds"}
+    secs = {m: float(row.get("seconds", 0.0)) for m, row in (r.results or {}).items() if m != "noisy input"}
+    notes = [REGENERATED_NOTE + f": the denoised cloud ({method}) and its normals. The noisy input and each point's "
+             "displacement are not stored in the run folder; a rerun of the job writes the page coloured by them."]
+    files = [p.name for p in sorted(folder.iterdir()) if p.is_file() and not p.name.startswith(".")]
+    return write_report_page(folder, title=f"Denoising {r.shape}", points=pts, point_colors=colors, normals=nrm,
+                             figures=figures, stage_seconds=secs, links=_existing(folder, files), notes=notes,
+                             visible=["points"])

@@ -242,11 +242,13 @@ def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cf
     then by support: vertices farther than ``cfg.support_trim`` spacings from ``data`` (default ``points``)."""
     trim = cfg.noisy_trim_quantile if noisy else cfg.trim_quantile
     data = points if data is None else data
-    key = fingerprint(points, normals, "poisson-v2", cfg.depth, cfg.scale, cfg.point_weight, trim)
+    # the thread count is in the key only when set: a threaded solve's mesh may differ from a one-thread one's
+    threads = () if cfg.threads == 0 else (("threads", cfg.threads),)
+    key = fingerprint(points, normals, "poisson-v2", cfg.depth, cfg.scale, cfg.point_weight, trim, *threads)
 
     def run():
         m = poisson_reconstruct(points, normals, depth=cfg.depth, scale=cfg.scale, point_weight=cfg.point_weight,
-                                trim_quantile=trim)
+                                trim_quantile=trim, threads=cfg.threads or -1)
         return {"v": m.vertices, "f": m.faces, "d": m.densities}
 
     out = cache.get("poisson", key, run)

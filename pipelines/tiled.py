@@ -13,8 +13,7 @@ stages use, and each tile runs the reconstruct chain (:func:`pipelines.reconstru
    ``<store>/<fingerprint>/`` keyed by (file path, size, mtime, grid, settings); a store of other settings is
    never reused, and a store is only used once its ``manifest.json`` is written (written last).
 3. **Tiles** (Dask tasks): the reconstruct chain on core + halo with thinning off, Poisson depth from the tile's
-   extent and spacing, orientation up (toward a viewpoint far above the tile where the ``up`` method does not
-   exist), density trims off (per-tile quantiles would differ between neighbours); the mesh clipped to the core.
+   extent and spacing, orientation ``up``, one Poisson thread (``poisson.threads``), density trims off (per-tile quantiles would differ between neighbours); the mesh clipped to the core.
 4. **Join**: zipped along the cuts; ``mesh.ply`` (float64, input coordinates), ``tiles/`` (each tile's mesh and
    core points with normals), ``tiles.json``, ``report.json``/``report.md``; written in a staging folder and
    moved in at the end.
@@ -81,8 +80,9 @@ class TileConfig:
     """Poisson depth; 0: ``ceil(log2(tile extent with halo / spacing))`` clamped to [depth_min, depth_max]."""
     depth_min: int = setting_(6, check=int_in(1, 12))
     depth_max: int = setting_(12, check=int_in(1, 12))
-    weld_tol: float = setting_(0.5, check=number_in(0.0))
-    """Sections of two tiles within this many spacings of each other along a cut are zipped."""
+    weld_tol: float = setting_(3.0, check=number_in(0.0))
+    """Sections of two tiles within this many spacings of each other along a cut are zippered (the strip between
+    them triangulated, :mod:`adafit.geometry.weld`); farther apart they stay open and are counted."""
     chunk_size: int = setting_(1_000_000, check=int_in(1000))
     """Points read per chunk of the partition pass."""
     classes: str = setting_("", check=_text_or_empty)
@@ -90,7 +90,7 @@ class TileConfig:
     samples: int = setting_(20_000, check=int_in(1000))
     """Surface samples per tile of the invented-area figure."""
     poisson_threads: int = setting_(1, check=int_in(0))
-    """Threads of a tile's Poisson solve; 0: all cores. Open3D's threaded solve is not deterministic when the cores
+    """``poisson.threads`` of every tile; 0: all cores. Open3D's threaded solve is not deterministic when the cores
     are shared (two workers on two cores gave meshes 0.07 apart), one thread is: the parallelism is the workers'."""
 
     @classmethod
@@ -293,26 +293,32 @@ def load_tile(store: Path, tile: int) -> tuple[np.ndarray, np.ndarray]:
 # one tile (a Dask task)
 
 
-def _orient_settings() -> tuple[dict, bool]:
-    """orient settings for airborne tiles and whether a viewpoint above the tile is needed."""
-    from pipelines.config import PipelineConfig
-
-    try:
-        PipelineConfig().updated(orient={"method": "up"})
-        return {"method": "up"}, False
-    except ValueError:
-        return {"method": "viewpoint"}, True
-
-
 def tile_settings(cfg: TileConfig, depth: int) -> dict:
-    """The section overrides of :func:`pipelines.reconstruct.run` for one tile."""
-    orient, _ = _orient_settings()
-    s = {"clean": {"max_points": 0}, "orient": orient, "denoise": {"mode": cfg.denoise},
-         "poisson": {"depth": int(depth), "trim_quantile": 0.0, "noisy_trim_quantile": 0.0},
+    """The section overrides of :func:`pipelines.reconstruct.run` for one tile: thinning off, normals up
+    (``orient.method: up``, walls from their neighbours), no density trims (per-tile quantiles would differ
+    between neighbours), Poisson depth from the tile and ``cfg.poisson_threads`` threads."""
+    s = {"clean": {"max_points": 0}, "orient": {"method": "up"}, "denoise": {"mode": cfg.denoise},
+         "poisson": {"depth": int(depth), "trim_quantile": 0.0, "noisy_trim_quantile": 0.0,
+                     "threads": int(cfg.poisson_threads)},
          "eval": {"samples": 1000}}
     if cfg.normals:
         s["normals"] = {"method": cfg.normals}
     return s
+
+
+#: A sheet within this many spacings of another sheet of the mesh (along its normal) counts as doubled.
+DOUBLED_SPACINGS = 0.5
+#: Samples of each tile's own doubled-area figure (a sheet doubled inside one tile).
+DOUBLED_TILE_SAMPLES = 10_000
+#: Samples of the doubled-area figure along the cuts (the band within one spacing of a cut).
+SEAM_SAMPLES = 100_000
+
+
+def tile_doubled_share(v: np.ndarray, f: np.ndarray, spacing: float, samples: int) -> float:
+    """Share of a tile's clipped mesh with another sheet of it within ``DOUBLED_SPACINGS * spacing``."""
+    from adafit.geometry.weld import doubled_area
+
+    return doubled_area(v, f, DOUBLED_SPACINGS * spacing, samples=samples)[0] if len(f) else 0.0
 
 
 def process_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing: float) -> dict:
@@ -323,11 +329,71 @@ def process_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing
     cfg = TileConfig.from_dict(cfg_dict)
     ix, iy = grid.ij(tile)
     try:
-        return _process_tile(Path(store), tile, grid, cfg, spacing)
+        path = tile_result_path(Path(store), tile, cfg_dict, spacing)
+        hit = _load_result(path)
+        if hit is not None:
+            return hit
+        r = _process_tile(Path(store), tile, grid, cfg, spacing)
+        _save_result(path, r)
+        # the client gets the mesh (for the weld) and the figures; the core points stay in the stored result
+        return {**{k: v for k, v in r.items() if k not in POINT_ARRAYS}, "result": str(path)}
     except Exception as exc:  # noqa: BLE001  (any failure of the chain: named once, with the tile)
         b = grid.core_bounds(tile)
         raise RuntimeError(f"tile {tile} (column {ix}, row {iy}, core x {b[0]:.3f}..{b[2]:.3f}, y {b[1]:.3f}..{b[3]:.3f}): "
                            f"{type(exc).__name__}: {exc}") from None
+
+
+#: Version of a tile's stored result (bump when the per-tile chain or the clipping changes).
+TILE_RESULT_VERSION = "tile-result-v2"
+_ARRAYS = ("v", "f", "points", "normals", "rows")
+POINT_ARRAYS = ("points", "normals", "rows")
+#: Settings of the join only: a tile's stored result is reused whatever they are.
+JOIN_SETTINGS = ("weld_tol",)
+
+
+def tile_result_path(store: Path, tile: int, cfg_dict: dict, spacing: float) -> Path:
+    """Where a tile's result is kept: ``<store>/results/<settings digest>/t<tile>.npz``, keyed by the tile
+    settings (all but :data:`JOIN_SETTINGS`), the spacing and :data:`TILE_RESULT_VERSION` (the store itself is
+    keyed by input and grid)."""
+    tile_keys = {k: v for k, v in cfg_dict.items() if k not in JOIN_SETTINGS}
+    return Path(store) / "results" / _digest(TILE_RESULT_VERSION, tile_keys, float(spacing)) / f"t{tile:05d}.npz"
+
+
+def _save_result(path: Path, r: dict) -> None:
+    """Write a tile's result atomically (a rerun after a crash recomputes only the tiles without one)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.partial.npz")
+    meta = {k: v for k, v in r.items() if k not in _ARRAYS}
+    np.savez(tmp, **{k: np.asarray(r[k]) for k in _ARRAYS}, meta=np.array(json.dumps(meta, default=_plain)))
+    os.replace(tmp, path)
+
+
+def _plain(o):
+    return o.item() if hasattr(o, "item") else str(o)
+
+
+def _load_result(path: Path) -> dict | None:
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as z:
+            r = json.loads(str(z["meta"]))
+            r.update({k: z[k] for k in _ARRAYS})
+    except (OSError, ValueError, KeyError):
+        return None
+    for k in POINT_ARRAYS:
+        r.pop(k, None)
+    r["cached"] = True
+    r["result"] = str(path)
+    return r
+
+
+def load_tile_points(r: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(core points, normals, input rows) of a tile's result (read from its stored file)."""
+    if r.get("skipped"):
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    with np.load(r["result"]) as z:
+        return z["points"], z["normals"], z["rows"]
 
 
 def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spacing: float) -> dict:
@@ -346,19 +412,7 @@ def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
                 "area": 0.0, "invented_area": 0.0, "covered": 0, "core_kept": 0, "seconds": {}}
     ext = pts.max(0) - pts.min(0)
     depth = cfg.depth or poisson_depth(float(ext.max()) * 1.1, spacing, lo=cfg.depth_min, hi=cfg.depth_max)
-    viewpoint = None
-    if _orient_settings()[1]:
-        c = 0.5 * (pts.min(0) + pts.max(0))
-        viewpoint = [float(c[0]), float(c[1]), float(pts[:, 2].max() + 100.0 * max(ext.max(), 1.0))]
-    import adafit.geometry.poisson as poisson_module
-
-    defaults = poisson_module.poisson_reconstruct.__kwdefaults__
-    saved = defaults["threads"]
-    defaults["threads"] = cfg.poisson_threads or -1  # the stage has no threads setting: this process's default
-    try:
-        res = run(pts, viewpoint=viewpoint, cache=False, **tile_settings(cfg, depth))
-    finally:
-        defaults["threads"] = saved
+    res = run(pts, cache=False, **tile_settings(cfg, depth))
     x0, y0 = grid.origin
     shift = np.array([x0, y0, 0.0])
     v_local = res.mesh.vertices - shift
@@ -377,9 +431,13 @@ def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
         invented = float((cKDTree(kept_pts).query(s, k=1)[0] > INVENTED_SPACINGS * tile_spacing).mean())
         covered = int((point_to_mesh(kept_pts[core], v, f) <= COVERAGE_SPACINGS * tile_spacing).sum())
     secs = dict(res.report.stage_seconds)
+    t1 = time.perf_counter()
+    doubled = tile_doubled_share(v, f, spacing, min(cfg.samples, DOUBLED_TILE_SAMPLES))
+    secs["doubled"] = round(time.perf_counter() - t1, 2)
     secs["tile_total"] = round(time.perf_counter() - t0, 2)
     return {**out, "skipped": False, "v": v, "f": f, "points": res.points[core], "normals": res.normals[core],
             "rows": rows[res.index[core]], "area": area, "invented_area": invented, "covered": covered,
+            "doubled_share": doubled,
             "core_kept": int(core.sum()), "spacing": tile_spacing, "depth": int(depth), "seconds": secs,
             "bounds_held": [pts.min(0).tolist(), pts.max(0).tolist()], "denoised": bool(res.report.denoised),
             "orientation": res.report.orientation["method"]}
@@ -482,6 +540,9 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
             if own[1] is not None:
                 own[1].close()
     times["tiles"] = round(time.perf_counter() - t0, 2)
+    for r in results.values():  # results stored by an earlier version lack the doubled-area figure
+        if not r["skipped"] and "doubled_share" not in r:
+            r["doubled_share"] = tile_doubled_share(r["v"], r["f"], spacing, min(cfg.samples, DOUBLED_TILE_SAMPLES))
     t0 = time.perf_counter()
     from adafit.geometry.weld import weld_tiles
 
@@ -500,16 +561,8 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
 def _report(block, grid, cfg, spacing, manifest, results, seams, v_local, faces, tile_face, times, t_start) -> dict:
     from adafit.geometry.support import _face_areas
 
-    area = _face_areas(v_local, faces) if len(faces) else np.zeros(0)
-    # doubled area: faces lying outside their own tile's core (clipping makes this zero unless it fails)
-    from adafit.geometry.tiling import rect_distance
-
-    outside = np.zeros(len(faces), dtype=bool)
-    if len(faces):  # centroid beyond its own core (a face on a cut, e.g. a sliver of the weld, is not doubled)
-        cen = v_local[faces].mean(axis=1) + np.array([grid.origin[0], grid.origin[1], 0.0])
-        for t in np.unique(tile_face):
-            sel = np.flatnonzero(tile_face == t)
-            outside[sel] = rect_distance(cen[sel], grid.core_bounds(int(t), open_border=True)) > 1e-6 * grid.size
+    total_area = sum(float(_face_areas(v_local, faces[s:s + 1_000_000]).sum()) for s in range(0, len(faces), 1_000_000))
+    seam = seam_doubled(v_local, faces, grid, spacing)
     done = [r for r in results.values() if not r["skipped"]]
     tot_area = sum(r["area"] for r in done)
     stage_sum: dict[str, float] = {}
@@ -521,16 +574,50 @@ def _report(block, grid, cfg, spacing, manifest, results, seams, v_local, faces,
         "shape": block.name, "input_rows": block.count, "kept_rows": manifest["kept_rows"],
         "points_reconstructed": kept, "spacing": spacing, "crs_wkt": block.crs_wkt,
         "grid": grid.to_dict(), "tiles": len(results), "tiles_skipped": sum(r["skipped"] for r in results.values()),
+        "tiles_cached": sum(bool(r.get("cached")) for r in results.values()),
         "halo_copies": int(sum(manifest["held"]) - sum(manifest["core"])),
         "config": cfg.to_dict(), "pipeline_settings": tile_settings(cfg, 0),
         "invented_area": (sum(r["invented_area"] * r["area"] for r in done) / tot_area) if tot_area else 0.0,
         "data_coverage": (sum(r["covered"] for r in done) / kept) if kept else 0.0,
-        "seams": {**seams._asdict(), "doubled_area": float(area[outside].sum()),
-                  "doubled_share": float(area[outside].sum() / area.sum()) if area.sum() else 0.0},
-        "mesh": {"vertices": len(v_local), "faces": len(faces), "area": float(area.sum())},
+        "seams": {**seams._asdict(), "open_share_of_cut_line": seams.open_length / seams.cut_line_length
+                  if seams.cut_line_length else 0.0, **seam},
+        "mesh": {"vertices": len(v_local), "faces": len(faces), "area": total_area},
         "stage_seconds": times, "tile_stage_seconds_sum": stage_sum,
         "depths": sorted({r["depth"] for r in done}),
+        "doubled_share": (sum(r["doubled_share"] * r["area"] for r in done) / tot_area) if tot_area else 0.0,
     }
+
+
+def seam_doubled(v: np.ndarray, f: np.ndarray, grid: TileGrid, spacing: float) -> dict:
+    """Doubled area along the cuts: the share of the mesh within one spacing (xy) of an interior cut that has
+    another sheet within ``DOUBLED_SPACINGS * spacing`` (any face, either side, the zipper's strips included;
+    :func:`adafit.geometry.weld.doubled_area`), and that band's area."""
+    from adafit.geometry.support import _face_areas
+    from adafit.geometry.weld import doubled_area
+
+    if len(f) == 0 or grid.n_tiles == 1:
+        return {"seam_band_area": 0.0, "doubled_share": 0.0, "doubled_area": 0.0}
+    near = np.zeros(len(v), dtype=bool)  # vertices within a few spacings of a cut, then their faces only
+    for axis, n in ((0, grid.nx), (1, grid.ny)):
+        if n > 1:
+            k = np.clip(np.rint(v[:, axis] / grid.size), 1, n - 1)
+            near |= np.abs(v[:, axis] - k * grid.size) <= 4 * spacing
+    f = f[near[f].any(axis=1)]
+    cen = v[f].mean(axis=1)
+    band = np.zeros(len(f), dtype=bool)
+    for axis, n in ((0, grid.nx), (1, grid.ny)):
+        if n > 1:
+            k = np.clip(np.rint(cen[:, axis] / grid.size), 1, n - 1)
+            band |= np.abs(cen[:, axis] - k * grid.size) <= spacing
+    reach = band.copy()  # faces the rays can hit: the band and one more spacing
+    for axis, n in ((0, grid.nx), (1, grid.ny)):
+        if n > 1:
+            k = np.clip(np.rint(cen[:, axis] / grid.size), 1, n - 1)
+            reach |= np.abs(cen[:, axis] - k * grid.size) <= 3 * spacing
+    sub = np.flatnonzero(reach)
+    band_area = float(_face_areas(v, f[band]).sum())
+    share, _ = doubled_area(v, f[sub], DOUBLED_SPACINGS * spacing, samples=SEAM_SAMPLES, where=band[sub])
+    return {"seam_band_area": band_area, "doubled_share": share, "doubled_area": share * band_area}
 
 
 def write_tiled(out: Path, vertices, faces, results, grid: TileGrid, report: dict, block: BlockInput) -> Path:
@@ -556,7 +643,9 @@ def write_tiled(out: Path, vertices, faces, results, grid: TileGrid, report: dic
                               "seconds": r["seconds"], "mesh": f"tiles/{name}.ply", "points": f"tiles/{name}_points.ply"})
                 if len(r["f"]):
                     write_ply(tmp / "tiles" / f"{name}.ply", r["v"] + shift, faces=r["f"])
-                write_ply(tmp / "tiles" / f"{name}_points.ply", r["points"], normals=r["normals"])
+                pts, nrm, _ = load_tile_points(r)
+                write_ply(tmp / "tiles" / f"{name}_points.ply", pts, normals=nrm)
+                del pts, nrm
             tiles.append(entry)
         (tmp / "tiles.json").write_text(json.dumps({"grid": grid.to_dict(), "crs_wkt": block.crs_wkt, "tiles": tiles},
                                                    indent=1))
@@ -576,9 +665,13 @@ def report_markdown(r: dict) -> list[str]:
             f"Grid {g['nx']} x {g['ny']} tiles of {g['size']:.2f}, halo {g['halo']:.2f} ({r['halo_copies']:,} halo copies); "
             f"Poisson depths {r['depths']}.", "",
             f"Invented area **{100 * r['invented_area']:.3f}%**, data coverage **{100 * r['data_coverage']:.3f}%**.", "",
-            f"Seams: {s['cut_length']:.1f} of mesh section along the interior cuts, {s['open_length']:.2f} left open "
-            f"({100 * s['open_share']:.3f}%); {s['welded_vertices']:,} vertices welded, largest move {s['moved_max']:.4f}; "
-            f"doubled area {100 * s['doubled_share']:.4f}%.", "",
+            f"Seams: interior cuts {s['cut_line_length']:.1f} long (xy), the mesh's section with them {s['cut_length']:.1f}; "
+            f"boundary edges left on them {s['open_length']:.2f} ({100 * s['open_share']:.3f}% of the section, "
+            f"{100 * s['open_share_of_cut_line']:.3f}% of the cut length); the zipper added {s['strip_faces']:,} faces "
+            f"({s['strip_area']:.2f} of area, widest gap closed {s['rung_max']:.3f}), largest vertex move "
+            f"{s['moved_max']:.3f}. Doubled area (another sheet within {DOUBLED_SPACINGS} spacing): "
+            f"{100 * s['doubled_share']:.4f}% of the band within one spacing of the cuts, "
+            f"{100 * r['doubled_share']:.4f}% of the whole mesh.", "",
             f"{r['mesh']['faces']:,} faces. Time: {times}. Summed over tiles: {per_tile}.", ""]
 
 

@@ -1,17 +1,29 @@
-"""Cutting per-tile meshes to their cores and welding them along the cuts (pure functions on arrays).
+"""Cutting per-tile meshes to their cores and zippering them along the cuts (pure functions on arrays).
 
 Each tile's mesh is clipped exactly along its interior core sides (:func:`clip_halfplane`: triangles that cross
 a cut are split, the new vertices lie exactly on it), so two neighbour tiles' meshes never overlap. Along a cut
-the two tiles' boundary polylines are then two nearly equal curves in the cut plane (both are the surface's
-section there, reconstructed from the same points). :func:`weld_tiles` zips them: every boundary vertex of one
-side within ``tol`` of the other side's polyline is moved onto it and the other side's edge is split there
-(T-junctions resolved both ways), so both sides end up with the same vertex sequence, and equal positions are
-merged. What is left open (the sides disagree by more than ``tol``, or there is data on one side only) is
-counted in :class:`SeamFigures`.
+the two tiles' open boundaries are then polylines in the same plane, the surface's section there as each tile
+reconstructed it (from the same points, so they differ by the two solves' discretisation: centimetres on open
+ground, up to a metre or so where a cut crosses a wall or a tree).
+
+:func:`weld_tiles` zippers them (Turk & Levoy's zippering, in the cut plane): each side's boundary edges on the
+cut are linked into ordered chains, every chain of one side is paired with the chain(s) of the other side it
+lies within ``tol`` of (nearest-segment projection both ways, same running direction), and the strip between
+two paired chains is triangulated by walking both (at each step the shorter of the two next diagonals: the
+classic contour-stitching rule). The strip's faces lie in the cut plane and use the two sides' own vertices,
+so nothing is moved and no area is doubled: where the sections agree the strip is a sliver, where they differ it
+is the vertical curtain closing the crack. Corners where four tiles meet: the cuts across y are zippered first,
+column by column; each column strip's end rung lies on the column's x side, so the x cuts then see one chain
+per column running through the corner, and zippering the columns closes the corner too.
+
+What stays open (data on one side only, or two sections farther apart than ``tol``) is measured by
+:func:`seam_lengths` and reported in :class:`SeamFigures`; :func:`doubled_area` measures the share of a mesh that
+has another sheet within a given distance along its normal.
 """
 
 from __future__ import annotations
 
+from collections import defaultdict
 from typing import NamedTuple
 
 import numpy as np
@@ -105,11 +117,18 @@ def grid_eps(grid: TileGrid) -> float:
 class SeamFigures(NamedTuple):
     """Seam figures of a welded block (lengths in input units).
 
-    cut_length : length of the mesh's section with the interior cuts (edges lying on a cut, open or welded)
+    cut_length : length of the tiles' sections with the interior cuts (their edges lying on a cut), the mean of
+        the two sides of each cut (a welded cut counts once)
     open_length : length of the boundary edges lying on an interior cut (cracks left after welding)
     open_share : open_length / cut_length
-    welded_vertices : cut vertices merged with a vertex of the neighbour tile
-    moved_max : largest move of a vertex onto the other side's polyline
+    welded_vertices : cut vertices joined to the other side by the zipper
+    moved_max : largest move of a vertex: only where two sections end together (a hole's edge, a corner, the
+        block's border), one side's end vertex is moved onto the other's (at most ``snap``)
+    cut_line_length : xy length of the interior cuts over the grid, (nx - 1) ny + (ny - 1) nx tile sides
+    strip_faces : faces the zipper added (in the cut planes)
+    strip_area : their area
+    rung_max : longest edge across a strip (the widest gap closed)
+    rung_p99 : 99th percentile of the strip's cross edges
     """
 
     cut_length: float
@@ -117,210 +136,485 @@ class SeamFigures(NamedTuple):
     open_share: float
     welded_vertices: int
     moved_max: float
+    cut_line_length: float = 0.0
+    strip_faces: int = 0
+    strip_area: float = 0.0
+    rung_max: float = 0.0
+    rung_p99: float = 0.0
 
 
 def _boundary_edges(f: np.ndarray) -> np.ndarray:
     """(b, 3) directed boundary edges (u, v, face) of a triangle mesh: edges used by one face only."""
+    f = np.asarray(f, dtype=np.int64).reshape(-1, 3)
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     fid = np.tile(np.arange(len(f)), 3)
+    if len(e) == 0:
+        return np.zeros((0, 3), dtype=np.int64)
     key = np.sort(e, axis=1)
     _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     one = cnt[inv.ravel()] == 1
     return np.column_stack([e[one], fid[one]])
 
 
-def _project(pts: np.ndarray, verts: np.ndarray, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For each point (m, d), the nearest point on the segments ``verts[edges]`` (edges (b, 2)), using the
-    segments at the 4 nearest segment vertices: (distance (m,), segment row (m,), parameter t (m,))."""
-    used = np.unique(edges)
-    tree = cKDTree(verts[used])
-    kk = min(4, len(used))
-    _, near = tree.query(pts, k=kk)
-    near = used[np.asarray(near).reshape(len(pts), kk)]
-    order = np.argsort(edges.ravel(), kind="stable")
-    flat = edges.ravel()[order]
-    starts = np.searchsorted(flat, near)
-    ends = np.searchsorted(flat, near, side="right")
-    best_d = np.full(len(pts), np.inf)
-    best_e = np.zeros(len(pts), dtype=np.int64)
-    best_t = np.zeros(len(pts))
-    width = int((ends - starts).max()) if len(pts) else 0
-    for k in range(kk):
-        for w in range(width):
-            ok = starts[:, k] + w < ends[:, k]
-            if not ok.any():
-                continue
-            rows = np.flatnonzero(ok)
-            seg = order[starts[rows, k] + w] // 2
-            a, b = verts[edges[seg, 0]], verts[edges[seg, 1]]
-            ab = b - a
-            den = np.maximum((ab * ab).sum(1), 1e-300)
-            t = np.clip(((pts[rows] - a) * ab).sum(1) / den, 0.0, 1.0)
-            d = np.linalg.norm(a + t[:, None] * ab - pts[rows], axis=1)
-            better = d < best_d[rows]
-            r = rows[better]
-            best_d[r], best_e[r], best_t[r] = d[better], seg[better], t[better]
-    return best_d, best_e, best_t
+def _plane_boundary(v: np.ndarray, f: np.ndarray, axis: int, value: float) -> np.ndarray:
+    """(b, 2) directed boundary edges of the faces ``f`` (global ids into ``v``) with both ends on the plane."""
+    if len(f) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    on = v[f, axis] == value
+    f = f[on.sum(axis=1) >= 2]
+    if len(f) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    b = _boundary_edges(f)[:, :2]
+    keep = (v[b[:, 0], axis] == value) & (v[b[:, 1], axis] == value)
+    return b[keep]
 
 
-def _split_edges(v: np.ndarray, f: np.ndarray, bedges: np.ndarray, splits: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Insert points into boundary edges: ``splits[row] = [(t, xyz), ...]`` for rows of ``bedges`` (u, v, face);
-    each split edge's face becomes a fan. Returns the new vertices and faces."""
-    if not splits:
-        return v, f
-    new_v = [v]
-    n = len(v)
-    drop = []
-    add = []
-    for row, pts in splits.items():
-        u, w_, fi = (int(x) for x in bedges[row])
-        tri = f[fi].tolist()
-        k = tri.index(u)
-        assert tri[(k + 1) % 3] == w_
-        apex = tri[(k + 2) % 3]
-        pts = sorted(pts, key=lambda p: p[0])
-        ids = []
-        for _, xyz in pts:
-            ids.append(n)
-            new_v.append(np.asarray(xyz, dtype=np.float64)[None])
-            n += 1
-        chain = [u, *ids, w_]
-        drop.append(fi)
-        add += [(chain[i], chain[i + 1], apex) for i in range(len(chain) - 1)]
-    keep = np.ones(len(f), dtype=bool)
-    keep[drop] = False
-    return np.vstack(new_v), np.vstack([f[keep], np.asarray(add, dtype=np.int64)])
+def _chains(edges: np.ndarray) -> list[tuple[np.ndarray, bool]]:
+    """Directed edges (m, 2) linked into maximal paths through vertices of one edge in and one out:
+    [(vertex ids in order, closed)], a closed loop listed once (its first vertex not repeated)."""
+    succ: dict[int, list[int]] = defaultdict(list)
+    indeg: dict[int, int] = defaultdict(int)
+    for u, w in edges.tolist():
+        succ[u].append(w)
+        indeg[w] += 1
 
+    def simple(x):
+        return indeg.get(x, 0) == 1 and len(succ.get(x, ())) == 1
 
-def _on_plane_edges(v: np.ndarray, bedges: np.ndarray, axis: int, value: float) -> np.ndarray:
-    """Rows of ``bedges`` whose two ends lie exactly on the plane ``v[axis] == value``."""
-    return np.flatnonzero((v[bedges[:, 0], axis] == value) & (v[bedges[:, 1], axis] == value))
-
-
-def _zip_pair(va, fa, vb, fb, axis: int, value: float, tol: float, snap: float):
-    """Weld tile meshes A and B along the plane: B's cut vertices onto A's polyline, then A's into B's.
-    Returns (va, fa, vb, fb, moved_max)."""
-    moved_max = 0.0
-    plane_dims = [d for d in range(3) if d != axis]
-    # B's cut vertices onto A's polyline (moved there; A's edge split where not at an A vertex)
-    ba = _boundary_edges(fa)
-    ea_rows = _on_plane_edges(va, ba, axis, value)
-    bb = _boundary_edges(fb)
-    eb_rows = _on_plane_edges(vb, bb, axis, value)
-    if len(ea_rows) == 0 or len(eb_rows) == 0:
-        return va, fa, vb, fb, moved_max
-    vb_ids = np.unique(bb[eb_rows, :2])
-    d, seg, t = _project(vb[vb_ids][:, plane_dims], va[:, plane_dims], ba[ea_rows, :2])
-    splits: dict = {}
-    vb = vb.copy()
-    for i, vid in enumerate(vb_ids.tolist()):
-        if d[i] > tol:
+    used: set[tuple[int, int]] = set()
+    out = []
+    for u in list(succ):
+        if simple(u):
             continue
-        row = ea_rows[seg[i]]
-        a0, a1 = va[ba[row, 0]], va[ba[row, 1]]
-        q = a0 + t[i] * (a1 - a0)
-        q[axis] = value
-        if np.linalg.norm(q - a0) <= snap:
-            q = a0.copy()
-        elif np.linalg.norm(q - a1) <= snap:
-            q = a1.copy()
-        else:
-            splits.setdefault(int(row), []).append((float(t[i]), q.copy()))
-        moved_max = max(moved_max, float(np.linalg.norm(q - vb[vid])))
-        vb[vid] = q
-    va, fa = _split_edges(va, fa, ba, splits)
-    # A's cut vertices (not yet matched by a B vertex) into B's polyline (B's edge split at the A vertex)
-    ba = _boundary_edges(fa)
-    ea_rows = _on_plane_edges(va, ba, axis, value)
-    bb = _boundary_edges(fb)
-    eb_rows = _on_plane_edges(vb, bb, axis, value)
-    if len(ea_rows) == 0 or len(eb_rows) == 0:
-        return va, fa, vb, fb, moved_max
-    va_ids = np.unique(ba[ea_rows, :2])
-    vb_ids = np.unique(bb[eb_rows, :2])
-    # B's cut vertices that already sit on an A vertex (exactly) are matched: they are never moved again
-    a_pos = {tuple(va[i]) for i in va_ids.tolist()}
-    matched_b = {int(i) for i in vb_ids.tolist() if tuple(vb[i]) in a_pos}
-    b_pos = {tuple(vb[i]) for i in vb_ids.tolist()}
-    d, seg, t = _project(va[va_ids][:, plane_dims], vb[:, plane_dims], bb[eb_rows, :2])
-    splits = {}
-    for i, vid in enumerate(va_ids.tolist()):
-        p = va[vid]
-        if d[i] > tol or tuple(p) in b_pos:
-            continue
-        row = eb_rows[seg[i]]
-        end = 0 if t[i] <= 0 else 1 if t[i] >= 1 else None
-        if end is not None:  # the nearest point is a B vertex: take it if it is not matched yet, else split near it
-            bid = int(bb[row, end])
-            if bid not in matched_b:
-                vb[bid] = p
-                matched_b.add(bid)
+        for w in succ[u]:
+            if (u, w) in used:
                 continue
-            t_i = 1e-6 if end == 0 else 1 - 1e-6
+            path = [u]
+            a, b = u, w
+            while True:
+                used.add((a, b))
+                path.append(b)
+                if not simple(b):
+                    break
+                a, b = b, succ[b][0]
+                if (a, b) in used:
+                    break
+            out.append((np.asarray(path, dtype=np.int64), False))
+    for u in list(succ):  # what is left: loops of simple vertices
+        w = succ[u][0] if succ[u] else None
+        if w is None or (u, w) in used:
+            continue
+        path = [u]
+        a, b = u, w
+        while (a, b) not in used:
+            used.add((a, b))
+            if b == u:
+                break
+            path.append(b)
+            a, b = b, succ[b][0]
+        out.append((np.asarray(path, dtype=np.int64), True))
+    return out
+
+
+def _segments(chains, pos):
+    """The chains' segments: start (s, 2), end (s, 2) positions, chain id (s,), index in the chain (s,)."""
+    a, b, cid, k = [], [], [], []
+    for c, (ids, closed) in enumerate(chains):
+        ids_ = np.r_[ids, ids[:1]] if closed else ids
+        if len(ids_) < 2:
+            continue
+        p = pos(ids_)
+        a.append(p[:-1])
+        b.append(p[1:])
+        cid.append(np.full(len(ids_) - 1, c))
+        k.append(np.arange(len(ids_) - 1))
+    if not a:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return np.vstack(a), np.vstack(b), np.concatenate(cid), np.concatenate(k)
+
+
+def _nearest_segment(q: np.ndarray, sa: np.ndarray, sb: np.ndarray, k: int = 8):
+    """For points q (m, 2): distance to the nearest of the segments sa -> sb (searched among the ``k`` with the
+    nearest midpoints), that segment's row and the parameter t in [0, 1] along it."""
+    m = len(q)
+    if len(sa) == 0 or m == 0:
+        return np.full(m, np.inf), np.zeros(m, dtype=np.int64), np.zeros(m)
+    mid = 0.5 * (sa + sb)
+    kk = min(k, len(sa))
+    _, idx = cKDTree(mid).query(q, k=kk)
+    idx = np.asarray(idx).reshape(m, kk)
+    a, b = sa[idx], sb[idx]
+    ab = b - a
+    den = np.maximum((ab * ab).sum(-1), 1e-300)
+    t = np.clip(((q[:, None, :] - a) * ab).sum(-1) / den, 0.0, 1.0)
+    d = np.linalg.norm(a + t[..., None] * ab - q[:, None, :], axis=-1)
+    j = d.argmin(axis=1)
+    r = np.arange(m)
+    return d[r, j], idx[r, j], t[r, j]
+
+
+def _zipper(a: np.ndarray, b: np.ndarray, pa: np.ndarray, pb: np.ndarray, order_a: np.ndarray | None = None,
+            order_b: np.ndarray | None = None) -> tuple[list, list]:
+    """Triangulate the strip between chains a (ids, positions pa) and b (pb), both running the same way;
+    a's edges are used reversed (its faces hold a_i -> a_i+1), b's as they run. Returns faces and rung lengths.
+
+    With ``order_a`` and ``order_b`` (each vertex's place along a common parameter, non-decreasing: e.g. its
+    own index on A and B's vertices' projections onto A) the two sequences are merged by that parameter, which
+    stays right however far the chains' shapes differ; without, the shorter next diagonal is taken (the classic
+    rule, fine for two close small loops)."""
+    faces = []
+    rungs = [float(np.linalg.norm(pa[0] - pb[0]))]
+    i = j = 0
+    n, m = len(a) - 1, len(b) - 1
+    while i < n or j < m:
+        if order_a is not None:
+            take_a = j >= m or (i < n and order_a[i + 1] <= order_b[j + 1])
         else:
-            t_i = float(t[i])
-        splits.setdefault(int(row), []).append((t_i, p.copy()))
-    vb, fb = _split_edges(vb, fb, bb, splits)
-    return va, fa, vb, fb, moved_max
+            take_a = j >= m or (i < n and np.linalg.norm(pa[i + 1] - pb[j]) <= np.linalg.norm(pa[i] - pb[j + 1]))
+        if take_a:
+            faces.append((a[i + 1], a[i], b[j]))
+            i += 1
+        else:
+            faces.append((b[j], b[j + 1], a[i]))
+            j += 1
+        rungs.append(float(np.linalg.norm(pa[i] - pb[j])))
+    return faces, rungs
+
+
+def _ranges(matched_idx: np.ndarray, chain_len: int) -> tuple[int, int] | None:
+    if len(matched_idx) == 0:
+        return None
+    return int(matched_idx.min()), int(min(matched_idx.max(), chain_len - 1))
+
+
+def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: float, tol: float):
+    """Zipper faces (k, 3) closing the cut plane ``v[axis] == value`` between side A (faces ``fa``, global ids
+    into ``v``, the side below the plane) and side B (``fb``, above); returns (faces, rung lengths, joined
+    vertex count, snaps): ``snaps`` lists (B vertex, A vertex) pairs at the ends of two chains that end together,
+    which the caller moves together (B's onto A's) so that no open rung is left there. See the module notes."""
+    empty = (np.zeros((0, 3), dtype=np.int64), [], 0, [])
+    ea = _plane_boundary(v, fa, axis, value)
+    eb = _plane_boundary(v, fb, axis, value)
+    if len(ea) == 0 or len(eb) == 0:
+        return empty
+    dims = [d for d in range(3) if d != axis]
+    ca = _chains(ea)
+    cb = _chains(eb[:, ::-1])  # B's edges reversed: both sides' chains run the same way
+
+    def pos(ids):
+        return v[ids][:, dims]
+
+    sa_a, sa_b, sa_c, sa_k = _segments(ca, pos)
+    sb_a, sb_b, sb_c, sb_k = _segments(cb, pos)
+    # every vertex of each side: nearest segment of the other side
+    a_ids = np.concatenate([ids for ids, _ in ca])
+    a_chain = np.concatenate([np.full(len(ids), c) for c, (ids, _) in enumerate(ca)])
+    a_pos_in = np.concatenate([np.arange(len(ids)) for ids, _ in ca])
+    b_ids = np.concatenate([ids for ids, _ in cb])
+    b_chain = np.concatenate([np.full(len(ids), c) for c, (ids, _) in enumerate(cb)])
+    b_pos_in = np.concatenate([np.arange(len(ids)) for ids, _ in cb])
+    da, rowa, ta = _nearest_segment(pos(a_ids), sb_a, sb_b)
+    db, rowb, tb = _nearest_segment(pos(b_ids), sa_a, sa_b)
+    okA = da <= tol
+    okB = db <= tol
+    pairs: dict[tuple[int, int], list] = defaultdict(lambda: [[], [], [], []])
+    for i in np.flatnonzero(okA).tolist():
+        key = (int(a_chain[i]), int(sb_c[rowa[i]]))
+        pairs[key][0].append(int(a_pos_in[i]))
+        pairs[key][2].append(float(sb_k[rowa[i]] + ta[i]))  # where on B's chain
+    for i in np.flatnonzero(okB).tolist():
+        key = (int(sa_c[rowb[i]]), int(b_chain[i]))
+        pairs[key][1].append(int(b_pos_in[i]))
+        pairs[key][3].append(float(sa_k[rowb[i]] + tb[i]))  # where on A's chain
+    faces, rungs, snaps = [], [], []
+    joined = 0
+    taken_a: dict[int, list] = defaultdict(list)
+    taken_b: dict[int, list] = defaultdict(list)
+    for (ia, ib), (ai, bj, b_at, a_at) in sorted(pairs.items()):
+        a, closed_a = ca[ia]
+        b, closed_b = cb[ib]
+        if len(ai) + len(bj) < 2:
+            continue
+        if closed_a and closed_b and len(ai) == len(a) and len(bj) == len(b):
+            # two matching loops: start B at the vertex nearest A's first, and close both
+            j0 = int(np.argmin(np.linalg.norm(pos(b) - pos(a[:1]), axis=1)))
+            bb = np.r_[b[j0:], b[:j0]]
+            aa = np.r_[a, a[:1]]
+            bb = np.r_[bb, bb[:1]]
+            f, r = _zipper(aa, bb, pos(aa), pos(bb))
+            faces += f
+            rungs += r
+            joined += len(a) + len(b)
+            continue
+        # the matched stretch of each chain, from both projections
+        cand_a = np.asarray(ai + [int(np.floor(x)) for x in a_at] + [int(np.ceil(x)) for x in a_at], dtype=np.int64)
+        cand_b = np.asarray(bj + [int(np.floor(x)) for x in b_at] + [int(np.ceil(x)) for x in b_at], dtype=np.int64)
+        ra, rb = _ranges(cand_a, len(a)), _ranges(cand_b, len(b))
+        if ra is None or rb is None:
+            continue
+        # same running direction: A's vertices land further along B as they go on
+        if len(ai) >= 3 and np.std(ai) > 0 and np.std(b_at) > 0 and np.corrcoef(ai, b_at)[0, 1] < 0:
+            continue
+        # never use an edge twice (two pairings of one chain that overlap)
+        i0, i1 = ra
+        j0, j1 = rb
+        for lo, hi in taken_a[ia]:
+            if lo <= i0 < hi:
+                i0 = hi
+            if lo < i1 <= hi:
+                i1 = lo
+        for lo, hi in taken_b[ib]:
+            if lo <= j0 < hi:
+                j0 = hi
+            if lo < j1 <= hi:
+                j1 = lo
+        if i1 - i0 < 0 or j1 - j0 < 0 or (i1 == i0 and j1 == j0):
+            continue
+        taken_a[ia].append((i0, i1))
+        taken_b[ib].append((j0, j1))
+        aa, bb = a[i0:i1 + 1], b[j0:j1 + 1]
+        # the common parameter: A's own index, and for B's vertices their projection onto A (where they have one
+        # on this chain; else interpolated between their neighbours), made non-decreasing
+        on_a = np.full(len(b), np.nan)
+        on_a[np.asarray(bj, dtype=np.int64)] = a_at
+        ob = on_a[j0:j1 + 1]
+        known = np.flatnonzero(np.isfinite(ob))
+        if len(known) == 0:  # B's stretch came from A's projections only: spread it evenly over A's
+            ob = np.linspace(i0, i1, len(bb))
+        else:
+            ob = np.interp(np.arange(len(bb)), known, ob[known])
+        ob = np.maximum.accumulate(np.clip(ob, i0, i1))
+        f, r = _zipper(aa, bb, pos(aa), pos(bb), np.arange(i0, i1 + 1, dtype=np.float64), ob)
+        faces += f
+        rungs += r
+        joined += len(aa) + len(bb)
+        # where both chains end together (a hole's edge, a corner, the block's border), B's end goes onto A's
+        if not closed_a and not closed_b:
+            if i0 == 0 and j0 == 0:
+                snaps.append((int(b[0]), int(a[0])))
+            if i1 == len(a) - 1 and j1 == len(b) - 1:
+                snaps.append((int(b[-1]), int(a[-1])))
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    return f, rungs, joined, snaps
+
+
+def _snap(v: np.ndarray, snaps: list, limit: float) -> float:
+    """Move each (b, a) pair's b onto a (in place) where they are at most ``limit`` apart; the largest move."""
+    if not snaps:
+        return 0.0
+    b, a = np.asarray(snaps, dtype=np.int64).T
+    d = np.linalg.norm(v[b] - v[a], axis=1)
+    ok = d <= limit
+    v[b[ok]] = v[a[ok]]
+    return float(d[ok].max()) if ok.any() else 0.0
 
 
 def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None):
     """Join per-tile meshes clipped to their cores (:func:`clip_to_core`, local frame): ``meshes[tile] = (v, f)``.
 
-    tol : largest gap between two tiles' sections that is zipped (e.g. half the data spacing)
-    snap : a projection this close to a vertex takes the vertex (default tol / 10)
+    tol : largest gap between two tiles' sections that the zipper closes (module notes)
+    snap : where two paired chains end together (a hole's edge, a corner, the block's border), B's end vertex is
+        moved onto A's when they are at most this far apart (default ``tol / 2``), so that no open rung is left
 
-    Returns (vertices, faces, tile_of_face, SeamFigures), vertices in the local frame.
+    Returns (vertices, faces, tile_of_face, SeamFigures), vertices in the local frame; the zipper's faces have
+    the tile below / left of their cut in ``tile_of_face``.
     """
-    snap = tol / 10 if snap is None else snap
-    ms = {t: (np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)) for t, (v, f) in meshes.items()}
-    moved_max = 0.0
-    for t in sorted(ms):
-        ix, iy = grid.ij(t)
-        for axis, nb in ((0, t + 1 if ix < grid.nx - 1 else None), (1, t + grid.nx if iy < grid.ny - 1 else None)):
-            if nb is None or nb not in ms:
-                continue
-            value = (ix + 1) * grid.size if axis == 0 else (iy + 1) * grid.size
-            va, fa = ms[t]
-            vb, fb = ms[nb]
-            if len(fa) == 0 or len(fb) == 0:
-                continue
-            va, fa, vb, fb, mm = _zip_pair(va, fa, vb, fb, axis, value, tol, snap)
-            moved_max = max(moved_max, mm)
-            ms[t], ms[nb] = (va, fa), (vb, fb)
-    vs, fs, tf = [], [], []
+    snap = tol / 2 if snap is None else float(snap)
+    tiles = [t for t in sorted(meshes) if len(meshes[t][1])]
+    vs, fs, tf, cutf = [], [], [], {}
     n = 0
-    for t in sorted(ms):
-        v, f = ms[t]
+    for t in tiles:
+        v, f = np.asarray(meshes[t][0], dtype=np.float64), np.asarray(meshes[t][1], dtype=np.int64)
+        on = np.zeros(len(v), dtype=bool)
+        ix, iy = grid.ij(t)
+        local = {"xmin": ix * grid.size, "xmax": (ix + 1) * grid.size, "ymin": iy * grid.size, "ymax": (iy + 1) * grid.size}
+        for side in grid.interior_sides(t):
+            axis, _ = SIDES[side]
+            on |= v[:, axis] == local[side]
+        cutf[t] = f[on[f].sum(axis=1) >= 2] + n
         vs.append(v)
         fs.append(f + n)
         tf.append(np.full(len(f), t, dtype=np.int64))
         n += len(v)
     v = np.vstack(vs) if vs else np.zeros((0, 3))
-    f = np.vstack(fs) if fs else np.zeros((0, 3), dtype=np.int64)
-    tile_face = np.concatenate(tf) if tf else np.zeros(0, dtype=np.int64)
-    uv, inv = np.unique(v, axis=0, return_inverse=True)
-    inv = inv.ravel()
-    welded = int(len(v) - len(uv))
-    f = inv[f]
-    good = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-    f, tile_face = f[good], tile_face[good]
-    cut, open_ = seam_lengths(uv, f, grid)
-    return uv, f, tile_face, SeamFigures(cut, open_, open_ / cut if cut > 0 else 0.0, welded, moved_max)
+    del vs
+    strips, strip_tile, rungs = [], [], []
+    joined = 0
+    moved_max = 0.0
+    column_strips: dict[int, list] = defaultdict(list)
+    empty = np.zeros((0, 3), dtype=np.int64)
+    # cuts across y, column by column (their end rungs join each column's x sides through the corners)
+    for ix in range(grid.nx):
+        for iy in range(1, grid.ny):
+            ta, tb = (iy - 1) * grid.nx + ix, iy * grid.nx + ix
+            if ta not in cutf or tb not in cutf:
+                continue
+            f, r, j, sn = zip_plane(v, cutf[ta], cutf[tb], 1, iy * grid.size, tol)
+            moved_max = max(moved_max, _snap(v, sn, snap))
+            column_strips[ix].append(f)
+            strips.append(f)
+            strip_tile.append(np.full(len(f), ta, dtype=np.int64))
+            rungs += r
+            joined += j
+    # cuts across x, whole columns at once
+    for ix in range(1, grid.nx):
+        def side(col):
+            parts = [cutf[t] for t in (iy * grid.nx + col for iy in range(grid.ny)) if t in cutf]
+            return np.vstack(parts + column_strips[col]) if parts else empty
+        fa, fb = side(ix - 1), side(ix)
+        if len(fa) == 0 or len(fb) == 0:
+            continue
+        f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol)
+        moved_max = max(moved_max, _snap(v, sn, snap))
+        strips.append(f)
+        # the tile left of the cut, by the strip's y
+        if len(f):
+            cy = v[f, 1].mean(axis=1)
+            iy = np.clip(np.floor(cy / grid.size), 0, grid.ny - 1).astype(np.int64)
+            strip_tile.append(iy * grid.nx + ix - 1)
+        rungs += r
+        joined += j
+    sf = np.vstack(strips) if strips else empty
+    faces = np.vstack(fs + [sf]) if fs else empty
+    tile_face = np.concatenate(tf + strip_tile) if tf else np.zeros(0, dtype=np.int64)
+    # cut vertices of two tiles at exactly the same place (the same section point) become one; the zipper's
+    # faces between them fall away
+    cut_v = np.unique(np.concatenate([c.ravel() for c in cutf.values()])) if cutf else np.zeros(0, dtype=np.int64)
+    if len(cut_v):
+        _, first, inv = np.unique(v[cut_v], axis=0, return_index=True, return_inverse=True)
+        rep = cut_v[first][inv.ravel()]
+        if (rep != cut_v).any():
+            remap = np.arange(len(v))
+            remap[cut_v] = rep
+            faces = remap[faces]
+            sf = remap[sf]
+            good = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+            faces, tile_face = faces[good], tile_face[good]
+            sf = sf[(sf[:, 0] != sf[:, 1]) & (sf[:, 1] != sf[:, 2]) & (sf[:, 0] != sf[:, 2])]
+            used = np.zeros(len(v), dtype=bool)
+            used[faces.ravel()] = True
+            keep_map = np.cumsum(used) - 1
+            v, faces, sf = v[used], keep_map[faces], keep_map[sf]
+            cutf = {t: keep_map[remap[c]] for t, c in cutf.items()}
+    section = seam_section(v, np.vstack([c for c in cutf.values()]) if cutf else empty, grid)
+    _, open_ = seam_lengths(v, faces, grid)
+    cut_line = grid.size * ((grid.nx - 1) * grid.ny + (grid.ny - 1) * grid.nx)
+    from adafit.geometry.support import _face_areas
+
+    r = np.asarray(rungs) if rungs else np.zeros(1)
+    figures = SeamFigures(section, open_, open_ / section if section > 0 else 0.0, int(joined), moved_max, float(cut_line),
+                          len(sf), float(_face_areas(v, sf).sum()) if len(sf) else 0.0, float(r.max()),
+                          float(np.quantile(r, 0.99)))
+    return v, faces, tile_face, figures
+
+
+def _cut_edges(v: np.ndarray, f: np.ndarray, grid: TileGrid) -> tuple[np.ndarray, np.ndarray]:
+    """(unique edges (e, 2) lying on an interior cut, their face counts (e,)) of faces ``f``."""
+    if len(f) == 0:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    planes = [(0, i * grid.size) for i in range(1, grid.nx)] + [(1, j * grid.size) for j in range(1, grid.ny)]
+    on_v = np.zeros(len(v), dtype=bool)  # vertices on any cut, then the faces with two of them (memory: no v[f])
+    for axis, c in planes:
+        on_v |= v[:, axis] == c
+    f = f[on_v[f].sum(axis=1) >= 2]
+    on_any = np.zeros(len(f), dtype=bool)
+    for axis, c in planes:
+        on_any |= (v[f, axis] == c).sum(axis=1) >= 2
+    f = f[on_any]
+    if len(f) == 0:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    ue, cnt = np.unique(e, axis=0, return_counts=True)
+    a, b = v[ue[:, 0]], v[ue[:, 1]]
+    on = np.zeros(len(ue), dtype=bool)
+    for axis, c in planes:
+        on |= (a[:, axis] == c) & (b[:, axis] == c)
+    return ue[on], cnt[on]
+
+
+def seam_section(v: np.ndarray, f: np.ndarray, grid: TileGrid) -> float:
+    """Length of the tiles' sections with the interior cuts, one side's worth: half the length of the edges of
+    the tile faces ``f`` (before welding) that lie on a cut, each side's edge counted once."""
+    ue, _ = _cut_edges(v, f, grid)
+    return 0.5 * float(np.linalg.norm(v[ue[:, 1]] - v[ue[:, 0]], axis=1).sum()) if len(ue) else 0.0
 
 
 def seam_lengths(v: np.ndarray, f: np.ndarray, grid: TileGrid) -> tuple[float, float]:
     """(cut_length, open_length) of a mesh in the grid's local frame: the length of its edges lying on an interior
     cut (x = i * size or y = j * size, 0 < i < nx, 0 < j < ny), and of those that are boundary edges."""
-    if len(f) == 0:
+    ue, cnt = _cut_edges(v, np.asarray(f, dtype=np.int64).reshape(-1, 3), grid)
+    if len(ue) == 0:
         return 0.0, 0.0
-    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    ue, cnt = np.unique(e, axis=0, return_counts=True)
-    a, b = v[ue[:, 0]], v[ue[:, 1]]
-    on = np.zeros(len(ue), dtype=bool)
-    for axis, n in ((0, grid.nx), (1, grid.ny)):
-        for i in range(1, n):
-            c = i * grid.size
-            on |= (a[:, axis] == c) & (b[:, axis] == c)
-    length = np.linalg.norm(b - a, axis=1)
-    return float(length[on].sum()), float(length[on & (cnt == 1)].sum())
+    length = np.linalg.norm(v[ue[:, 1]] - v[ue[:, 0]], axis=1)
+    return float(length.sum()), float(length[cnt == 1].sum())
+
+
+def doubled_area(v: np.ndarray, f: np.ndarray, distance: float, *, samples: int = 200_000, seed: int = 0,
+                 where=None) -> tuple[float, int]:
+    """Share of a mesh's area with another sheet of the same mesh within ``distance`` along its normal: area-
+    weighted random samples, each casting a ray both ways along its face's normal; a hit on a face that shares
+    no vertex with the sample's face, farther than ``distance / 20`` and within ``distance``, makes the sample
+    doubled. ``where``: optional (f,) bool, the faces to sample (e.g. those near the cuts); every face can be hit.
+    Returns (share, samples used)."""
+    from adafit.geometry.support import _face_areas
+
+    v = np.asarray(v, dtype=np.float64)
+    f = np.asarray(f, dtype=np.int64).reshape(-1, 3)
+    area = _face_areas(v, f)
+    pick = area > 0 if where is None else (np.asarray(where) & (area > 0))
+    if not pick.any():
+        return 0.0, 0
+    rng = np.random.default_rng(seed)
+    cand = np.flatnonzero(pick)
+    w = area[cand] / area[cand].sum()
+    src = cand[rng.choice(len(cand), size=samples, p=w)]
+    r1, r2 = rng.random((2, samples))
+    s1 = np.sqrt(r1)
+    tri = v[f[src]]
+    p = (1 - s1)[:, None] * tri[:, 0] + (s1 * (1 - r2))[:, None] * tri[:, 1] + (s1 * r2)[:, None] * tri[:, 2]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    # candidate faces: bounding spheres meeting the ray's reach (small and large faces in their own trees)
+    cen = v[f].mean(axis=1)
+    rad = np.linalg.norm(v[f] - cen[:, None, :], axis=2).max(axis=1)
+    cut = max(2.0 * float(np.median(rad)), 1e-12)
+    doubled = np.zeros(samples, dtype=bool)
+    eps = distance / 20.0
+    for group in (rad <= cut, rad > cut):
+        gid = np.flatnonzero(group)
+        if len(gid) == 0:
+            continue
+        tree = cKDTree(cen[gid])
+        reach = distance + float(rad[gid].max())
+        for s0 in range(0, samples, 20_000):
+            sl = slice(s0, min(samples, s0 + 20_000))
+            hits = tree.query_ball_point(p[sl], reach)
+            lens = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+            if lens.sum() == 0:
+                continue
+            qi = np.repeat(np.arange(sl.start, sl.stop), lens)
+            fi = gid[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if len(h)])]
+            share = (f[fi][:, :, None] == f[src[qi]][:, None, :]).any(axis=(1, 2))
+            qi, fi = qi[~share], fi[~share]
+            if len(qi) == 0:
+                continue
+            t = _ray_hit(p[qi], nrm[qi], v[f[fi]])
+            hit = np.isfinite(t) & (np.abs(t) > eps) & (np.abs(t) <= distance)
+            doubled[qi[hit]] = True
+    return float(doubled.mean()), int(samples)
+
+
+def _ray_hit(o: np.ndarray, d: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Signed distance along the line o + t d to triangle tri (m, 3, 3) (Moller-Trumbore), inf where it misses."""
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    pv = np.cross(d, e2)
+    det = (e1 * pv).sum(1)
+    ok = np.abs(det) > 1e-12 * np.maximum((e1 * e1).sum(1), 1e-300)
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    tv = o - tri[:, 0]
+    u = (tv * pv).sum(1) * inv
+    qv = np.cross(tv, e1)
+    w = (d * qv).sum(1) * inv
+    t = (e2 * qv).sum(1) * inv
+    inside = ok & (u >= 0) & (w >= 0) & (u + w <= 1)
+    return np.where(inside, t, np.inf)

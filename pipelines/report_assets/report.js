@@ -93,8 +93,8 @@ function main() {
     const p = cloud(data.points, data.points.colors, null, psize);
     layers.points = (on) => { p.visible = on; };
   }
-  data.extra.forEach((e, k) => {
-    const p = cloud(e, null, '#8a8a96', psize);
+  data.extra.forEach((e, k) => {  // grey, or in its own colour and larger: points marked on the cloud
+    const p = cloud(e, null, e.color || '#8a8a96', e.color ? 3 * psize : psize);
     layers['extra' + k] = (on) => { p.visible = on; };
   });
   if (data.normals) {

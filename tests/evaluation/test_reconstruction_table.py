@@ -31,7 +31,8 @@ def test_reconstruction_table_on_a_mesh_file(tmp_path, sphere_mesh, capsys):
     rc = table_main(["--shapes", str(sphere_mesh), "--points", "20000", "--sources", "pca", "gt", "--noise", "none", "med",
                      "--denoisers", "lu:pca", "--config", str(cfg), "--out", str(out), "--workers", "2"])
     assert rc == 0, capsys.readouterr().err
-    assert sorted(p.name for p in out.iterdir()) == ["reconstruction.json", "reconstruction.md", "reconstruction.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["reconstruction.html", "reconstruction.json", "reconstruction.md",
+                                                     "reconstruction.png"]
     res = json.loads((out / "reconstruction.json").read_text())
     cells = res["reconstruction"]
     assert cells["none"]["gt"]["ball"]["rmse"] < 0.005

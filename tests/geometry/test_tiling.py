@@ -1,5 +1,5 @@
-"""Tiles of a survey block (adafit/geometry/tiling.py), clipping and welding (adafit/geometry/weld.py) and the
-tile store (pipelines/tiled.py), each checked against brute force or an analytic truth."""
+"""Tiles of a survey block (adafit/geometry/tiling.py) and the tile store (pipelines/tiled.py), each checked
+against brute force (clipping and welding: tests/geometry/test_weld.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import pytest
 from scipy.spatial import cKDTree
 
 from adafit.geometry.tiling import TileGrid, halo_members, halo_width, plan_grid, poisson_depth, tile_of, tiles_holding
-from adafit.geometry.weld import _boundary_edges, clip_halfplane, seam_lengths, weld_tiles
 
 
 def _cloud(n=3000, seed=0, side=100.0):
@@ -107,82 +106,6 @@ def test_halo_width_and_depth():
     assert poisson_depth(10.0, 1.0) == 6 and poisson_depth(1e6, 1.0) == 12
     with pytest.raises(ValueError, match="spacing"):
         halo_width(0.0)
-
-
-# ---- clipping and welding ---------------------------------------------------------------------------------
-
-
-def _grid_mesh(nx, ny, x0, x1, y0, y1, f, jitter=0.0, seed=0):
-    """A triangulated height field z = f(x, y) on a regular (jittered inside) grid."""
-    xs, ys = np.linspace(x0, x1, nx), np.linspace(y0, y1, ny)
-    X, Y = np.meshgrid(xs, ys)
-    if jitter:
-        rng = np.random.default_rng(seed)
-        inner = np.zeros_like(X, dtype=bool)
-        inner[1:-1, 1:-1] = True
-        X = X + inner * rng.uniform(-jitter, jitter, X.shape) * (xs[1] - xs[0])
-        Y = Y + inner * rng.uniform(-jitter, jitter, Y.shape) * (ys[1] - ys[0])
-    v = np.column_stack([X.ravel(), Y.ravel(), f(X.ravel(), Y.ravel())])
-    idx = np.arange(nx * ny).reshape(ny, nx)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    faces = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
-    return v, faces
-
-
-def _area(v, f):
-    t = v[f]
-    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum()
-
-
-def test_clip_halfplane_splits_exactly():
-    v, f = _grid_mesh(21, 11, 0.0, 2.0, 0.0, 1.0, lambda x, y: 0 * x, jitter=0.3)
-    below = clip_halfplane(v, f, 0, 0.73, keep_below=True)
-    above = clip_halfplane(v, f, 0, 0.73, keep_below=False)
-    assert _area(*below) == pytest.approx(0.73, rel=1e-12)
-    assert _area(*above) == pytest.approx(2.0 - 0.73, rel=1e-12)
-    assert below[0][:, 0].max() == 0.73 and above[0][:, 0].min() == 0.73
-    # the new boundary lies on the plane and is as long as the cut
-    b = _boundary_edges(below[1])
-    on = (below[0][b[:, 0], 0] == 0.73) & (below[0][b[:, 1], 0] == 0.73)
-    assert np.linalg.norm(below[0][b[on, 0]] - below[0][b[on, 1]], axis=1).sum() == pytest.approx(1.0)
-
-
-@pytest.mark.parametrize("res_b", [(13, 17), (31, 40)])
-def test_weld_two_different_meshes_of_one_surface(res_b):
-    """A and B triangulate the same surface at different resolutions; clipped at the cut and welded, the cut is
-    closed (no boundary edge on it) and the area is the surface's."""
-    height = lambda x, y: 0.2 * x + 0.3 * np.sin(2 * y)
-    grid = TileGrid((0.0, 0.0), 1.0, 0.2, 2, 1)
-    va, fa = _grid_mesh(23, 29, -0.1, 1.3, 0.0, 1.0, height, jitter=0.3, seed=1)
-    vb, fb = _grid_mesh(*res_b, 0.7, 2.0, 0.0, 1.0, height, jitter=0.3, seed=2)
-    va, fa = clip_halfplane(va, fa, 0, 1.0, keep_below=True)
-    vb, fb = clip_halfplane(vb, fb, 0, 1.0, keep_below=False)
-    _, open_a = seam_lengths(*_join(va, fa, vb, fb), grid)
-    assert open_a > 1.5  # both sides open before welding
-    v, f, tile_face, seams = weld_tiles({0: (va, fa), 1: (vb, fb)}, grid, tol=0.05)
-    assert seams.open_length == pytest.approx(0.0, abs=1e-9)
-    assert seams.cut_length > 1.0
-    assert seams.moved_max < 0.05
-    # watertight along the cut: every edge on x = 1 has two faces
-    b = _boundary_edges(f)
-    assert not ((v[b[:, 0], 0] == 1.0) & (v[b[:, 1], 0] == 1.0)).any()
-    assert set(tile_face.tolist()) == {0, 1}
-    # the surface's area (a fine reference mesh), sliver triangles included
-    vr, fr = _grid_mesh(400, 400, -0.1, 2.0, 0.0, 1.0, height)
-    assert _area(v, f) == pytest.approx(_area(vr, fr), rel=2e-3)
-
-
-def test_weld_leaves_a_real_gap_open():
-    """Sections farther apart than the tolerance are not zipped (the figure reports them)."""
-    grid = TileGrid((0.0, 0.0), 1.0, 0.2, 2, 1)
-    va, fa = _grid_mesh(11, 11, 0.0, 1.0, 0.0, 1.0, lambda x, y: 0 * x)
-    vb, fb = _grid_mesh(11, 11, 1.0, 2.0, 0.0, 1.0, lambda x, y: 0 * x + 0.5)
-    _, _, _, seams = weld_tiles({0: (va, fa), 1: (vb, fb)}, grid, tol=0.1)
-    assert seams.open_length == pytest.approx(2.0)
-
-
-def _join(va, fa, vb, fb):
-    return np.vstack([va, vb]), np.vstack([fa, fb + len(va)])
 
 
 # ---- the tile store ---------------------------------------------------------------------------------------

@@ -259,3 +259,66 @@ def test_job_pages_from_duck_typed_results(tmp_path):
     text = rp.page_for_denoise(dres, tmp_path / "d", ["denoised.ply"]).read_text()
     assert "displacement (spacings)" in text and "noisy input" in text and "lu:pca gives no normals." in text
     assert "2.50 s" in text and "No mesh in this run." in text
+
+
+def test_pages_for_run_folders_written_before_the_page(tmp_path):
+    """page_from_run_folder: a reconstruction's and a denoising's folder (their files, their report.json) get a page
+    that says it was made afterwards and what it cannot show; a folder without report.json gets none."""
+    import json
+
+    import trimesh
+
+    from adafit.data.io import write_ply
+
+    m = trimesh.creation.icosphere(subdivisions=3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    keep = v[:, 2] < 0.5  # the cloud covers all but the cap: the cap is invented
+    pts = v[keep] * 1.001
+    run = tmp_path / "run"
+    run.mkdir()
+    write_ply(run / "mesh.ply", v, faces=f)
+    write_ply(run / "points_with_normals.ply", pts, normals=pts, colors=np.full((len(pts), 3), 200, dtype=np.uint8))
+    spacing = 0.05
+    report = {"shape": "ball", "kind": "point file", "input_rows": len(pts), "points": len(pts), "spacing": spacing,
+              "denoised": False, "invented_area": 0.1, "data_coverage": 1.0, "support_trimmed_area": 0.0,
+              "distance": None, "rmse": None, "orientation_agreement": None,
+              "orientation": {"method": "viewpoint", "viewpoint": [0.0, 0.0, 5.0], "viewpoint_from": "argument"},
+              "mesh": {"vertices": len(v), "faces": len(f)}, "config": {"poisson": {"depth": 8}},
+              "stage_seconds": {"load": 0.1, "poisson": 0.4}}
+    (run / "report.json").write_text(json.dumps(report))
+    page = rp.page_from_run_folder(run)
+    text = page.read_text()
+    assert page == run / "report.html" and "made afterwards from the run folder" in text
+    far = (nearest_distance(pts, v) / spacing)[f].mean(1) > 5
+    assert far.any() and f"Invented area: {int(far.sum()):,} of {len(f):,} faces" in text
+    assert 'href="mesh.ply"' in text and 'href="report.json"' in text and 'href="report.html"' not in text
+    assert '"direction":[' in text and "0.40 s" in text
+
+    dn = tmp_path / "denoised"
+    dn.mkdir()
+    write_ply(dn / "denoised.ply", pts, normals=pts)
+    (dn / "report.json").write_text(json.dumps({
+        "shape": "ball", "kind": "point file", "input_rows": len(pts), "points": len(pts), "methods": ["lu:pca"],
+        "cleaning": {"spacing": spacing}, "results": {"noisy input": {"seconds": 0.0}, "lu:pca": {"moved_mean": 0.3,
+                                                                                                   "seconds": 2.5}},
+        "outputs": {"lu:pca": str(dn / "denoised.ply")}}))
+    text = rp.page_from_run_folder(dn).read_text()
+    assert "No mesh in this run." in text and "not stored in the run folder" in text and "2.50 s" in text
+    assert f"Cloud: {len(pts):,} points; shown: all." in text and 'href="denoised.ply"' in text
+    assert rp.page_from_run_folder(tmp_path / "nothing") is None
+
+
+def nearest_distance(points, queries):
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points).query(queries)[0]
+
+
+def test_marked_points_have_their_own_colour_and_swatch(tmp_path):
+    pts = np.random.default_rng(0).normal(size=(300, 3))
+    page = rp.write_report_page(tmp_path, title="marks", points=pts, point_values=pts[:, 0],
+                                extra_points={"worst": pts[:3], "all": pts}, extra_colors={"worst": (230, 0, 126)},
+                                visible=["points", "extra0"])
+    text = page.read_text()
+    assert '"color":"#e6007e"' in text and '"color":null' in text and "worst (drawn larger)" in text
+    assert 'data-layer="extra0" checked' in text and 'data-layer="extra1">' in text

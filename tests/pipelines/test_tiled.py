@@ -76,8 +76,30 @@ def test_two_workers_give_the_one_worker_mesh(block, local_one, tmp_path):
     r = local_one.report
     assert r["points_reconstructed"] > 0.99 * r["kept_rows"]  # every point, no thinning
     assert r["data_coverage"] > 0.99 and r["invented_area"] < 0.01
-    assert r["seams"]["doubled_area"] == 0.0
-    assert r["seams"]["cut_length"] > 0
+    # seams: the zipper leaves (almost) nothing open on the cuts and doubles no sheet
+    s = r["seams"]
+    assert s["cut_length"] > 0 and s["cut_line_length"] > 0
+    assert s["open_share"] < 0.02 and s["doubled_share"] <= 0.001 and r["doubled_share"] <= 0.001
+    assert s["strip_faces"] > 0
+
+
+def test_a_rerun_reuses_every_tile_and_gives_the_same_mesh(block, local_one):
+    """Tile results are kept in the store (keyed by tile settings), so a rerun after a crash recomputes only
+    the missing tiles; a join setting (weld_tol) does not invalidate them."""
+    from pipelines.tiled import run_tiled
+
+    store = local_one.out.parent / "store"
+    again = run_tiled(block, None, config=_cfg(), workers=1, store_root=store)
+    assert again.report["tiles_cached"] == again.report["tiles"] - again.report["tiles_skipped"] > 0
+    _same_mesh((local_one.vertices, local_one.faces), (again.vertices, again.faces))
+    # one tile's result lost: only that one is recomputed, the mesh is the same
+    results = sorted(store.glob("*/results/*/t*.npz"))
+    results[0].unlink()
+    again = run_tiled(block, None, config=_cfg(), workers=1, store_root=store)
+    assert again.report["tiles_cached"] == again.report["tiles"] - again.report["tiles_skipped"] - 1
+    _same_mesh((local_one.vertices, local_one.faces), (again.vertices, again.faces))
+    other = run_tiled(block, None, config=_cfg().updated(weld_tol=2.0), workers=1, store_root=store)
+    assert other.report["tiles_cached"] == other.report["tiles"] - other.report["tiles_skipped"]
 
 
 def _free_port():

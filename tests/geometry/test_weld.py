@@ -1,0 +1,241 @@
+"""Clipping per-tile meshes to their cores and zippering them along the cuts (adafit/geometry/weld.py): exact
+clips, hand-made meshes of one surface, real Poisson tiles of a bumpy terrain (two tiles and a 2 x 2 corner) and
+of a sphere (the cut's section a closed loop), a real gap left open, and the doubled-area figure."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from adafit.geometry.tiling import TileGrid
+from adafit.geometry.weld import _boundary_edges, clip_halfplane, clip_to_core, doubled_area, seam_lengths, weld_tiles
+
+
+def _grid_mesh(nx, ny, x0, x1, y0, y1, f, jitter=0.0, seed=0):
+    """A triangulated height field z = f(x, y) on a regular (jittered inside) grid."""
+    xs, ys = np.linspace(x0, x1, nx), np.linspace(y0, y1, ny)
+    X, Y = np.meshgrid(xs, ys)
+    if jitter:
+        rng = np.random.default_rng(seed)
+        inner = np.zeros_like(X, dtype=bool)
+        inner[1:-1, 1:-1] = True
+        X = X + inner * rng.uniform(-jitter, jitter, X.shape) * (xs[1] - xs[0])
+        Y = Y + inner * rng.uniform(-jitter, jitter, Y.shape) * (ys[1] - ys[0])
+    v = np.column_stack([X.ravel(), Y.ravel(), f(X.ravel(), Y.ravel())])
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    faces = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+    return v, faces
+
+
+def _area(v, f):
+    t = v[f]
+    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum()
+
+
+def _join(va, fa, vb, fb):
+    return np.vstack([va, vb]), np.vstack([fa, fb + len(va)])
+
+
+def _open_on_cuts(v, f, grid):
+    """Boundary edges of the mesh lying on an interior cut (count), by the definition itself."""
+    b = _boundary_edges(f)
+    on = np.zeros(len(b), dtype=bool)
+    for axis, n in ((0, grid.nx), (1, grid.ny)):
+        for i in range(1, n):
+            c = i * grid.size
+            on |= (v[b[:, 0], axis] == c) & (v[b[:, 1], axis] == c)
+    return int(on.sum())
+
+
+def _edge_uses(f):
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, cnt = np.unique(e, axis=0, return_counts=True)
+    return cnt
+
+
+def _consistently_oriented(f):
+    """Every interior edge is used once in each direction (a consistently oriented manifold)."""
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    _, cnt = np.unique(e, axis=0, return_counts=True)
+    return cnt.max() == 1
+
+
+def _clip_box(v, f, lo, hi):
+    for axis in (0, 1):
+        v, f = clip_halfplane(v, f, axis, lo[axis], keep_below=False)
+        v, f = clip_halfplane(v, f, axis, hi[axis], keep_below=True)
+    return v, f
+
+
+# ---- exact clips and hand-made meshes --------------------------------------------------------------------
+
+
+def test_clip_halfplane_splits_exactly():
+    v, f = _grid_mesh(21, 11, 0.0, 2.0, 0.0, 1.0, lambda x, y: 0 * x, jitter=0.3)
+    below = clip_halfplane(v, f, 0, 0.73, keep_below=True)
+    above = clip_halfplane(v, f, 0, 0.73, keep_below=False)
+    assert _area(*below) == pytest.approx(0.73, rel=1e-12)
+    assert _area(*above) == pytest.approx(2.0 - 0.73, rel=1e-12)
+    assert below[0][:, 0].max() == 0.73 and above[0][:, 0].min() == 0.73
+    # the new boundary lies on the plane and is as long as the cut
+    b = _boundary_edges(below[1])
+    on = (below[0][b[:, 0], 0] == 0.73) & (below[0][b[:, 1], 0] == 0.73)
+    assert np.linalg.norm(below[0][b[on, 0]] - below[0][b[on, 1]], axis=1).sum() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("res_b", [(13, 17), (31, 40)])
+def test_weld_two_different_meshes_of_one_surface(res_b):
+    """A and B triangulate the same surface at different resolutions; clipped at the cut and welded, the cut is
+    closed (no boundary edge on it), the result is one consistently oriented manifold, the area the surface's."""
+    height = lambda x, y: 0.2 * x + 0.3 * np.sin(2 * y)
+    grid = TileGrid((0.0, 0.0), 1.0, 0.2, 2, 1)
+    va, fa = _grid_mesh(23, 29, -0.1, 1.3, 0.0, 1.0, height, jitter=0.3, seed=1)
+    vb, fb = _grid_mesh(*res_b, 0.7, 2.0, 0.0, 1.0, height, jitter=0.3, seed=2)
+    va, fa = clip_halfplane(va, fa, 0, 1.0, keep_below=True)
+    vb, fb = clip_halfplane(vb, fb, 0, 1.0, keep_below=False)
+    _, open_a = seam_lengths(*_join(va, fa, vb, fb), grid)
+    assert open_a > 1.5  # both sides open before welding
+    v, f, tile_face, seams = weld_tiles({0: (va, fa), 1: (vb, fb)}, grid, tol=0.05)
+    assert seams.open_length == pytest.approx(0.0, abs=1e-9)
+    y = np.linspace(0, 1, 10_001)
+    section = np.trapezoid(np.sqrt(1 + (0.6 * np.cos(2 * y)) ** 2), y)  # the curve z = 0.2 + 0.3 sin 2y
+    assert seams.cut_length == pytest.approx(section, rel=1e-3)  # the section, one side's worth
+    assert seams.cut_line_length == 1.0
+    assert _open_on_cuts(v, f, grid) == 0
+    assert _edge_uses(f).max() == 2 and _consistently_oriented(f)
+    assert set(tile_face.tolist()) == {0, 1}
+    # the surface's area (a fine reference mesh), the zipper's slivers included
+    vr, fr = _grid_mesh(400, 400, -0.1, 2.0, 0.0, 1.0, height)
+    assert _area(v, f) == pytest.approx(_area(vr, fr), rel=2e-3)
+
+
+def test_weld_closes_a_step_within_tol_and_leaves_a_real_gap_open():
+    """Sections farther apart than the tolerance are not zipped (the figure reports them); within it the strip
+    between them (a curtain in the cut plane) closes the cut."""
+    grid = TileGrid((0.0, 0.0), 1.0, 0.2, 2, 1)
+    va, fa = _grid_mesh(11, 11, 0.0, 1.0, 0.0, 1.0, lambda x, y: 0 * x)
+    vb, fb = _grid_mesh(11, 11, 1.0, 2.0, 0.0, 1.0, lambda x, y: 0 * x + 0.5)
+    _, _, _, seams = weld_tiles({0: (va, fa), 1: (vb, fb)}, grid, tol=0.1)
+    assert seams.open_length == pytest.approx(2.0)
+    # within the tolerance: closed along the cut, only the two end rungs (at the block's border) left open ...
+    v, f, _, seams = weld_tiles({0: (va, fa), 1: (vb, fb)}, grid, tol=0.6)
+    assert seams.open_length == pytest.approx(1.0) and _open_on_cuts(v, f, grid) == 2
+    assert seams.strip_area == pytest.approx(0.5) and 0.5 <= seams.rung_max <= math.hypot(0.5, 0.1) + 1e-9
+    assert seams.moved_max == 0.0 and _consistently_oriented(f)
+    # ... which close too where the ends may move that far (B's two end vertices onto A's)
+    v, f, _, seams = weld_tiles({0: (va, fa), 1: (vb, fb)}, grid, tol=0.6, snap=0.6)
+    assert seams.open_length == pytest.approx(0.0, abs=1e-9) and _open_on_cuts(v, f, grid) == 0
+    assert seams.moved_max == pytest.approx(0.5) and _consistently_oriented(f)
+
+
+# ---- real Poisson tiles ----------------------------------------------------------------------------------
+
+
+def _terrain(x, y):
+    return 0.15 * np.sin(3.0 * x) * np.cos(2.5 * y) + 0.05 * x
+
+
+def _terrain_cloud(n, lo, hi, seed=0):
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(lo, hi, (n, 2))
+    z = _terrain(xy[:, 0], xy[:, 1])
+    gx = 0.45 * np.cos(3.0 * xy[:, 0]) * np.cos(2.5 * xy[:, 1]) + 0.05
+    gy = -0.375 * np.sin(3.0 * xy[:, 0]) * np.sin(2.5 * xy[:, 1])
+    nrm = np.column_stack([-gx, -gy, np.ones(n)])
+    return np.column_stack([xy, z]), nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+
+
+def _poisson_tiles(pts, nrm, grid, *, depth=7, trim=True):
+    """Each tile: Poisson of its core + halo points, trimmed to the data, clipped to its core (local frame)."""
+    from adafit.geometry.poisson import poisson_reconstruct
+    from adafit.geometry.support import trim_unsupported
+    from adafit.geometry.tiling import tiles_holding
+
+    rows, tiles = tiles_holding(pts, grid)
+    shift = np.array([grid.origin[0], grid.origin[1], 0.0])
+    meshes = {}
+    for t in range(grid.n_tiles):
+        sel = rows[tiles == t]
+        m = poisson_reconstruct(pts[sel], nrm[sel], depth=depth, trim_quantile=0.0, threads=1)
+        v, f = m.vertices, m.faces
+        if trim:
+            tr = trim_unsupported(v, f, pts[sel], factor=2.0)
+            v, f = tr.vertices, tr.faces
+        meshes[t] = clip_to_core(v - shift, f, grid, t)
+    return meshes
+
+
+def _terrain_area(lo, hi, n=1200):
+    """Area of the height field over the box (a fine grid mesh)."""
+    v, f = _grid_mesh(n, n, lo[0], hi[0], lo[1], hi[1], _terrain)
+    return _area(v, f)
+
+
+@pytest.mark.parametrize("shape", [(2, 1), (2, 2)])
+def test_poisson_tiles_of_a_terrain_weld_without_a_crack(shape):
+    """Two overlapping Poisson tiles of a bumpy terrain, and a 2 x 2 block whose four tiles meet at a corner:
+    welded, no boundary edge lies on a cut (the corner included), the mesh is a consistently oriented manifold
+    along the cuts, and its area over an inner box is the terrain's."""
+    nx, ny = shape
+    grid = TileGrid((0.0, 0.0), 1.0, 0.3, nx, ny)
+    pts, nrm = _terrain_cloud(9000 * nx * ny, (-0.05, -0.05), (nx + 0.05, ny + 0.05), seed=nx + ny)
+    meshes = _poisson_tiles(pts, nrm, grid)
+    before = sum(seam_lengths(*m, grid)[1] for m in meshes.values())
+    assert before > 0.9 * (nx - 1 + ny - 1) * 2  # both sides of every cut open before the weld
+    v, f, tile_face, seams = weld_tiles(meshes, grid, tol=0.05)
+    assert _open_on_cuts(v, f, grid) == 0
+    assert seams.open_length == 0.0
+    assert seams.cut_line_length == pytest.approx((nx - 1) * ny + (ny - 1) * nx)
+    assert seams.rung_p99 < 0.01 and seams.rung_max < 0.05  # the solves agree to under a cell (1/128 of 1.6)
+    # along the cuts every edge is used by two faces, in opposite directions
+    near = np.zeros(len(f), dtype=bool)
+    for axis, n in ((0, nx), (1, ny)):
+        for i in range(1, n):
+            near |= (np.abs(v[f, axis] - i) < 0.05).any(axis=1)
+    sub = f[near]
+    e = np.concatenate([sub[:, [0, 1]], sub[:, [1, 2]], sub[:, [2, 0]]])
+    _, cnt = np.unique(e, axis=0, return_counts=True)
+    assert cnt.max() == 1
+    lo, hi = (0.1, 0.1), (nx - 0.1, ny - 0.1)
+    assert _area(*_clip_box(v, f, lo, hi)) == pytest.approx(_terrain_area(lo, hi), rel=2e-3)
+    assert set(tile_face.tolist()) == set(range(grid.n_tiles))
+
+
+def test_poisson_tiles_of_a_sphere_weld_into_a_closed_surface():
+    """A sphere cut through its centre: each half's section is a closed loop; welded, the two Poisson halves make
+    a closed surface (no boundary edge anywhere) with the sphere's area."""
+    rng = np.random.default_rng(3)
+    p = rng.normal(size=(30_000, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    grid = TileGrid((-1.5, -1.5), 1.5, 0.35, 2, 1)  # the cut is x = 0
+    meshes = _poisson_tiles(p, p.copy(), grid, depth=6, trim=False)
+    for m in meshes.values():  # each half is open at the cut only
+        assert len(_boundary_edges(m[1])) > 20
+    v, f, _, seams = weld_tiles(meshes, grid, tol=0.05)
+    assert len(_boundary_edges(f)) == 0
+    assert _consistently_oriented(f)
+    assert seams.open_length == 0.0 and seams.cut_length == pytest.approx(2 * math.pi, rel=0.02)
+    assert _area(v, f) == pytest.approx(4 * math.pi, rel=0.01)
+
+
+# ---- the doubled-area figure -----------------------------------------------------------------------------
+
+
+def test_doubled_area_finds_a_second_sheet_and_not_a_folded_one():
+    flat = lambda x, y: 0 * x
+    va, fa = _grid_mesh(41, 41, 0.0, 2.0, 0.0, 2.0, flat)
+    # a second sheet 0.1 above one quarter of it: that quarter and the sheet itself are doubled
+    vb, fb = _grid_mesh(21, 21, 0.0, 1.0, 0.0, 1.0, lambda x, y: 0 * x + 0.1)
+    v, f = _join(va, fa, vb, fb)
+    share, n = doubled_area(v, f, 0.2, samples=40_000)
+    assert n == 40_000 and share == pytest.approx(2.0 / 5.0, abs=0.01)
+    assert doubled_area(v, f, 0.05, samples=20_000)[0] == 0.0  # farther apart than the distance
+    # one sheet, bumpy and folded at right angles (a wall on the ground): nothing doubled
+    vw, fw = _grid_mesh(41, 11, 0.0, 2.0, 0.0, 0.5, lambda x, y: 0 * x)
+    vw = np.column_stack([vw[:, 0], np.full(len(vw), 2.0), vw[:, 1]])  # the wall x in [0, 2], y = 2, z in [0, .5]
+    vg, fg = _grid_mesh(41, 41, 0.0, 2.0, 0.0, 2.0, lambda x, y: 0.02 * np.sin(5 * x))
+    v, f = _join(vg, fg, vw, fw)
+    assert doubled_area(v, f, 0.2, samples=20_000)[0] < 0.002
