@@ -91,3 +91,23 @@ def test_estimate_cli_adafit_support_below_the_patch_is_one_clear_error(tmp_path
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.startswith("error:") and "support: expected" in err and "(512)" in err, err
     assert len(err.splitlines()) == 1 and not out.exists()
+
+
+def test_estimate_cli_cleans_a_raw_scan_and_no_clean_is_strict(tmp_path, capsys):
+    from adafit.data.pcd import write_pcd
+
+    pts, nrm = fibonacci_sphere(2000)
+    raw = np.concatenate([pts, pts[:300], np.full((50, 3), np.nan)])  # duplicates and NaN rows, as scanners write
+    write_pcd(tmp_path / "raw.pcd", raw)
+    out = tmp_path / "n.ply"
+    assert estimate_main([str(tmp_path / "raw.pcd"), "--method", "pca", "--k", "16", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "cleaning: 2350 rows, removed 50 non finite, 300 duplicates; 2000 points kept" in err
+    p, n = read_cloud(out)
+    assert len(p) == 2000 and np.isfinite(p).all()
+    assert np.abs((n * nrm).sum(1)).min() > 0.99  # the kept rows are the first 2000, in order
+    rc = estimate_main([str(tmp_path / "raw.pcd"), "--method", "pca", "--k", "16", "--out", str(tmp_path / "m.ply"),
+                        "--no-clean", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("error:") and "clean_cloud" in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "m.ply").exists()
