@@ -198,34 +198,15 @@ def run(source, *, viewpoint=None, noise=None, seed: int = 0, n_points: int = 10
     :class:`DenoiseResult`; nothing is written and nothing printed (:func:`write_outputs` writes a run folder).
     """
     from adafit.geometry.noise import estimate_noise
-    from pipelines.cache import StageCache
-    from pipelines.config import PipelineConfig
-    from pipelines.source import as_source, noise_width, noisy_points
-    from pipelines.stages import (
-        StageTimer,
-        is_airborne,
-        local_origin,
-        orientation_method,
-        stage_classes,
-        stage_clean,
-        stage_orient,
-    )
+    from pipelines.stages import is_airborne, local_origin, orientation_method, stage_clean, stage_orient, start_job
 
-    t_start = time.perf_counter()
-    cfg = (config or PipelineConfig()).updated(**settings) if settings else (config or PipelineConfig())
-    cache = cache if isinstance(cache, StageCache) else StageCache(enabled=bool(cache))
-    timer = StageTimer(progress)
-    methods = list(methods or [f"lu:{cfg.normals.method}"])
-    for m in methods:
+    for m in methods or ():
         if not (m.startswith("lu:") or m in ("cgal-jet-smooth", "cgal-bilateral")):
             raise ValueError(f"methods: expected lu:<normals>, cgal-jet-smooth or cgal-bilateral, got {m!r}")
-    with timer.stage("load"):
-        width = noise_width(noise)
-        src = as_source(source, n_points=n_points, truth_from_file=width > 0)
-        if viewpoint is not None:
-            src = src.with_viewpoint(viewpoint)
-        src, classes = stage_classes(src, cfg.input)
-        raw = noisy_points(src.points, width, seed)
+    job = start_job(source, viewpoint=viewpoint, noise=noise, seed=seed, n_points=n_points, config=config,
+                    progress=progress, cache=cache, settings=settings)
+    cfg, cache, timer, src, raw, width, classes, t_start = job
+    methods = list(methods or [f"lu:{cfg.normals.method}"])
     origin = local_origin(raw)
     local_src = src.translated(-origin)
     with timer.stage("clean"):

@@ -151,23 +151,12 @@ def run(source, *, viewpoint=None, noise=None, seed: int = 0, n_points: int = 10
     -------
     :class:`ReconstructResult`; nothing is written and nothing printed (:func:`write_outputs` writes a run folder).
     """
-    from pipelines.cache import StageCache
-    from pipelines.config import PipelineConfig
-    from pipelines.source import as_source, noise_width, noisy_points
-    from pipelines.stages import StageTimer, stage_classes
+    from pipelines.stages import start_job
 
-    t_start = time.perf_counter()
-    cfg = (config or PipelineConfig()).updated(**settings) if settings else (config or PipelineConfig())
-    cache = cache if isinstance(cache, StageCache) else StageCache(enabled=bool(cache))
-    timer = StageTimer(progress)
-    with timer.stage("load"):
-        width = noise_width(noise)
-        src = as_source(source, n_points=n_points, truth_from_file=width > 0)
-        if viewpoint is not None:
-            src = src.with_viewpoint(viewpoint)
-        src, classes = stage_classes(src, cfg.input)
-        points = noisy_points(src.points, width, seed)
-    return _reconstruct(src, points, cfg, cache, timer, width=width, seed=seed, t_start=t_start, classes=classes)
+    job = start_job(source, viewpoint=viewpoint, noise=noise, seed=seed, n_points=n_points, config=config,
+                    progress=progress, cache=cache, settings=settings)
+    return _reconstruct(job.src, job.points, job.cfg, job.cache, job.timer, width=job.width, seed=seed,
+                        t_start=job.t_start, classes=job.classes)
 
 
 def _reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: StageCache, timer: StageTimer, *,

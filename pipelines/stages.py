@@ -25,7 +25,7 @@ from adafit.geometry.surface_distance import (
 from adafit.geometry.validate import as_normals, as_points
 from adafit.normals import CLASSICAL, NormalsConfig, estimate_normals, k_setting
 from pipelines.cache import StageCache, fingerprint
-from pipelines.config import CleanConfig, DenoiseConfig, EvalConfig, InputConfig, OrientConfig, PoissonConfig
+from pipelines.config import CleanConfig, DenoiseConfig, EvalConfig, InputConfig, OrientConfig, PipelineConfig, PoissonConfig
 from pipelines.source import Source
 
 Progress = Callable[[int], None] | None
@@ -85,6 +85,41 @@ def local_origin(points: np.ndarray) -> np.ndarray:
     if len(p) == 0:
         raise ValueError(f"input cloud: expected finite coordinates, got none in {len(points)} rows")
     return 0.5 * (p.min(0) + p.max(0))
+
+
+class JobStart(NamedTuple):
+    """What both jobs' ``run`` begin with (:func:`start_job`): the settings, the cache, the stage timer, the source
+    (class-filtered), its points with any synthetic noise, the noise width, the class counts and the start time."""
+
+    cfg: PipelineConfig
+    cache: StageCache
+    timer: StageTimer
+    src: Source
+    points: np.ndarray
+    width: float
+    classes: dict | None
+    t_start: float
+
+
+def start_job(source, *, viewpoint, noise, seed: int, n_points: int, config: PipelineConfig | None, progress,
+              cache: bool | StageCache, settings: dict) -> JobStart:
+    """The ``load`` stage of both jobs: settings (``config`` with ``settings``' section overrides), the cache, and the
+    source resolved (:func:`pipelines.source.as_source`), given its ``viewpoint``, class-filtered and with ``noise``."""
+    from pipelines.source import as_source, noise_width, noisy_points
+
+    t_start = time.perf_counter()
+    cfg = config or PipelineConfig()
+    cfg = cfg.updated(**settings) if settings else cfg
+    cache = cache if isinstance(cache, StageCache) else StageCache(enabled=bool(cache))
+    timer = StageTimer(progress)
+    with timer.stage("load"):
+        width = noise_width(noise)
+        src = as_source(source, n_points=n_points, truth_from_file=width > 0)
+        if viewpoint is not None:
+            src = src.with_viewpoint(viewpoint)
+        src, classes = stage_classes(src, cfg.input)
+        points = noisy_points(src.points, width, seed)
+    return JobStart(cfg, cache, timer, src, points, width, classes, t_start)
 
 
 def stage_classes(src: Source, cfg: InputConfig) -> tuple[Source, dict | None]:

@@ -11,6 +11,7 @@ import yaml
 
 from adafit.constants import LABELS, TRAIN_SUPPORTS
 from adafit.data.root import PROJECT_ROOT
+from adafit.settings import apply_assignments
 
 
 @dataclass
@@ -176,24 +177,6 @@ class AdaFitConfig:
     def override(self, assignments: list[str]) -> AdaFitConfig:
         """A copy with dotted ``key=value`` overrides applied, e.g. ``train.epochs=5``."""
         return AdaFitConfig.from_dict(apply_assignments(self.to_dict(), assignments), where="overrides")
-
-
-def apply_assignments(raw: dict, assignments: list[str]) -> dict:
-    """``raw`` (a nested settings dict, changed in place and returned) with dotted ``key=value`` overrides, values as YAML."""
-    for a in assignments:
-        if "=" not in a:
-            raise ValueError(f"override: expected key=value, got {a!r}")
-        key, val = a.split("=", 1)
-        node = raw
-        parts = key.split(".")
-        for p in parts[:-1]:
-            if not isinstance(node.get(p), dict):
-                raise ValueError(f"override: unknown setting {key!r}")
-            node = node[p]
-        if parts[-1] not in node:
-            raise ValueError(f"override: unknown setting {key!r}")
-        node[parts[-1]] = yaml.safe_load(val)
-    return raw
 
 
 def resolve_config(path: str | Path) -> Path:
