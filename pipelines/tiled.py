@@ -12,11 +12,16 @@ stages use, and each tile runs the reconstruct chain (:func:`pipelines.reconstru
    appended, with its halo copies, to per-tile ``.npy`` chunk files in a store folder
    ``<store>/<fingerprint>/`` keyed by (file path, size, mtime, grid, settings); a store of other settings is
    never reused, and a store is only used once its ``manifest.json`` is written (written last).
-3. **Tiles** (Dask tasks): the reconstruct chain on core + halo with thinning off, Poisson depth from the tile's
-   extent and spacing, orientation ``up``, one Poisson thread (``poisson.threads``), density trims off (per-tile quantiles would differ between neighbours); the mesh clipped to the core.
-4. **Join**: zipped along the cuts; ``mesh.ply`` (float64, input coordinates), ``tiles/`` (each tile's mesh and
-   core points with normals), ``tiles.json``, ``report.json``/``report.md``; written in a staging folder and
-   moved in at the end.
+3. **Tiles** (Dask tasks, each result kept in ``<store>/results/`` keyed by the tile settings, so a rerun
+   after a crash recomputes only the missing tiles): the reconstruct chain on core + halo with thinning off,
+   normals ``tile.normals`` (PCA by default, see there), Poisson depth from the tile's extent and spacing,
+   orientation ``up``, one Poisson thread (``poisson.threads``), density trims off (per-tile quantiles would
+   differ between neighbours); the mesh clipped to the core.
+4. **Join**: zippered along the cuts (:func:`adafit.geometry.weld.weld_tiles`: the strip between the two
+   tiles' sections triangulated in the cut plane, the y cuts column by column first so that corners close
+   too), with the seam figures (boundary length left on the cuts, doubled area near them); ``mesh.ply``
+   (float64, input coordinates), ``tiles/`` (each tile's mesh and core points with normals), ``tiles.json``,
+   ``report.json``/``report.md``; written in a staging folder and moved in at the end.
 
 Local cluster by default (``--workers N``, one thread each); ``--scheduler tcp://host:port`` uses a running one.
 """
@@ -72,10 +77,21 @@ class TileConfig:
     """Safety factor of the automatic halo."""
     spacing: float = setting_(0.0, check=number_in(0.0))
     """Data spacing (median 8th-neighbour distance); 0: measured on the first chunk of points."""
-    normals: str = setting_("", check=_text_or_empty)
-    """normals.method of every tile; empty: the pipelines' default."""
+    normals: str = setting_("pca", check=_text_or_empty)
+    """normals.method of every tile (empty: the pipelines' default, the AdaFit model). Default ``pca`` (k auto):
+    on the 1M-point synthetic block (results/survey_scale.md) it meshes as well as AdaFit (truth -> mesh RMSE
+    0.0292 m against 0.0301 m, p90 0.0287 against 0.0290) at 1/130 of the normals' time (7.4 s against 984 s a
+    250,000-point tile on one shared thread), and only it keeps 50M points near the hour on 2 cores: AdaFit's
+    normals alone would take about 200 tiles x 984 s / 2 workers = 27 h. Airborne 2.5D surfaces at 4 pts/m^2 and
+    3 cm noise are where a plane fit is already right; AdaFit's gain is on edges and noise of object scans."""
     denoise: str = setting_("never", check=one_of("never", "always"))
     """Denoising of every tile (one decision for the block: the auto test is relative to a tile's diagonal)."""
+    support_trim: float = setting_(1.5, check=number_in(0.0))
+    """``poisson.support_trim`` of every tile: mesh vertices farther than this many spacings from the data go
+    (the pipelines' default is 3). 1.5 for airborne tiles: what a scanner above does not see (walls' middles, the
+    undersides Poisson closes beneath crowns) is where two tiles' solves disagree in topology and a cut cannot be
+    closed; trimmed at 1.5 spacings the 1M block's open seam fell from 2.65% to 0.35% of the section and the zipper's
+    strips from 98 to 25 m^2, with the same truth RMSE and 100% coverage (results/survey_scale.md)."""
     depth: int = setting_(0, check=int_in(0, 12))
     """Poisson depth; 0: ``ceil(log2(tile extent with halo / spacing))`` clamped to [depth_min, depth_max]."""
     depth_min: int = setting_(6, check=int_in(1, 12))
@@ -299,7 +315,7 @@ def tile_settings(cfg: TileConfig, depth: int) -> dict:
     between neighbours), Poisson depth from the tile and ``cfg.poisson_threads`` threads."""
     s = {"clean": {"max_points": 0}, "orient": {"method": "up"}, "denoise": {"mode": cfg.denoise},
          "poisson": {"depth": int(depth), "trim_quantile": 0.0, "noisy_trim_quantile": 0.0,
-                     "threads": int(cfg.poisson_threads)},
+                     "threads": int(cfg.poisson_threads), "support_trim": float(cfg.support_trim)},
          "eval": {"samples": 1000}}
     if cfg.normals:
         s["normals"] = {"method": cfg.normals}

@@ -134,8 +134,11 @@ def staged_dir(path: str | os.PathLike):
         _follow_umask(tmp, folder=True)
         yield tmp
         path.mkdir(parents=True, exist_ok=True)
-        for f in tmp.iterdir():
-            os.replace(f, path / f.name)
+        for f in list(tmp.iterdir()):
+            dest = path / f.name
+            if f.is_dir() and dest.is_dir():  # an earlier run's subfolder: replaced whole (moved aside, removed below)
+                os.replace(dest, tmp / f".replaced-{f.name}")
+            os.replace(f, dest)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -287,10 +287,11 @@ def _ranges(matched_idx: np.ndarray, chain_len: int) -> tuple[int, int] | None:
     return int(matched_idx.min()), int(min(matched_idx.max(), chain_len - 1))
 
 
-def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: float, tol: float):
+def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: float, tol: float, *,
+              max_edge: float | None = None):
     """Zipper faces (k, 3) closing the cut plane ``v[axis] == value`` between side A (faces ``fa``, global ids
     into ``v``, the side below the plane) and side B (``fb``, above); returns (faces, rung lengths, joined
-    vertex count, snaps): ``snaps`` lists (B vertex, A vertex) pairs at the ends of two chains that end together,
+    vertex count, snaps); strip faces with an edge longer than ``max_edge`` are left out. ``snaps`` lists (B vertex, A vertex) pairs at the ends of two chains that end together,
     which the caller moves together (B's onto A's) so that no open rung is left there. See the module notes."""
     empty = (np.zeros((0, 3), dtype=np.int64), [], 0, [])
     ea = _plane_boundary(v, fa, axis, value)
@@ -395,6 +396,13 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
             if i1 == len(a) - 1 and j1 == len(b) - 1:
                 snaps.append((int(b[-1]), int(a[-1])))
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(f) and max_edge is not None:
+        # a strip face with an edge far longer than the gap the pairing allows bridges two parts of a section
+        # that do not face each other (a crown's loop on one side, the crown and the ground on the other):
+        # it is dropped, and the cut is left open there (counted) rather than closed by a false curtain
+        p = v[f]
+        long_ = np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2).max(axis=1) > max_edge
+        f = f[~long_]
     return f, rungs, joined, snaps
 
 
@@ -409,12 +417,17 @@ def _snap(v: np.ndarray, snaps: list, limit: float) -> float:
     return float(d[ok].max()) if ok.any() else 0.0
 
 
-def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None):
+def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
+               max_edge: float | None = None):
     """Join per-tile meshes clipped to their cores (:func:`clip_to_core`, local frame): ``meshes[tile] = (v, f)``.
 
     tol : largest gap between two tiles' sections that the zipper closes (module notes)
     snap : where two paired chains end together (a hole's edge, a corner, the block's border), B's end vertex is
         moved onto A's when they are at most this far apart (default ``tol / 2``), so that no open rung is left
+    max_edge : strip faces with a longer edge are dropped (left open); default None keeps them all. On the 1M
+        block (results/survey_scale.md) dropping those over 2 tol halved nothing that matters: the boundary left
+        on the cuts went from 2.7% to 6.2% of the section while the doubled share along the cuts only went from
+        3.8% to 3.2%
 
     Returns (vertices, faces, tile_of_face, SeamFigures), vertices in the local frame; the zipper's faces have
     the tile below / left of their cut in ``tile_of_face``.
@@ -449,7 +462,7 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
             ta, tb = (iy - 1) * grid.nx + ix, iy * grid.nx + ix
             if ta not in cutf or tb not in cutf:
                 continue
-            f, r, j, sn = zip_plane(v, cutf[ta], cutf[tb], 1, iy * grid.size, tol)
+            f, r, j, sn = zip_plane(v, cutf[ta], cutf[tb], 1, iy * grid.size, tol, max_edge=max_edge)
             moved_max = max(moved_max, _snap(v, sn, snap))
             column_strips[ix].append(f)
             strips.append(f)
@@ -464,7 +477,7 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
         fa, fb = side(ix - 1), side(ix)
         if len(fa) == 0 or len(fb) == 0:
             continue
-        f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol)
+        f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol, max_edge=max_edge)
         moved_max = max(moved_max, _snap(v, sn, snap))
         strips.append(f)
         # the tile left of the cut, by the strip's y

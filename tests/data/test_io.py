@@ -124,3 +124,17 @@ def test_ply_keeps_float64_far_from_the_origin(tmp_path, rng):
     write_ply(tmp_path / "p.ply", pts, normals=np.tile([0, 0, 1.0], (50, 1)), colors=col)
     s = read_scan(tmp_path / "p.ply")
     assert np.array_equal(s.points, pts) and np.array_equal(s.colors, col)
+
+
+def test_staged_dir_replaces_an_earlier_runs_subfolders(tmp_path):
+    from adafit.data.io import staged_dir
+
+    out = tmp_path / "run"
+    for text in ("first", "second"):
+        with staged_dir(out) as tmp:
+            (tmp / "tiles").mkdir()
+            (tmp / "tiles" / f"{text}.txt").write_text(text)
+            (tmp / "mesh.txt").write_text(text)
+    assert sorted(p.name for p in (out / "tiles").iterdir()) == ["second.txt"]
+    assert (out / "mesh.txt").read_text() == "second"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no staging folder left

@@ -121,7 +121,9 @@ def test_far_from_the_origin_gives_the_same_mesh_up_to_the_shift():
     from pipelines.source import Source
 
     pts, _nrm = fibonacci_sphere(5000, rng=np.random.default_rng(5))
-    cfg = PipelineConfig().override(["normals.method=pca", "normals.k=16", "poisson.depth=6", "eval.samples=5000"])
+    # one Poisson thread: the threaded solver is not deterministic on a busy machine
+    cfg = PipelineConfig().override(["normals.method=pca", "normals.k=16", "poisson.depth=6", "eval.samples=5000",
+                                     "poisson.threads=1"])
     shift = np.array([5e5, 5e6, 0.0])
     meshes = []
     for off in (np.zeros(3), shift):

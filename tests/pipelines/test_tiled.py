@@ -210,3 +210,32 @@ def test_a_failing_tile_is_raised_once_naming_it(block, tmp_path):
         run_tiled(block, tmp_path / "bad", config=cfg, workers=1, store_root=tmp_path / "store")
     assert "no-such-method" in str(exc.value)
     assert not (tmp_path / "bad").exists()
+
+
+def test_tile_settings_are_product_settings(monkeypatch):
+    """A tile runs the product's own settings (orient.method up, poisson.threads 1), no patched defaults, and
+    poisson.threads reaches the solver."""
+    from pipelines import stages
+    from pipelines.cache import StageCache
+    from pipelines.config import PipelineConfig
+    from pipelines.tiled import TileConfig, tile_settings
+
+    s = tile_settings(TileConfig(), 9)
+    cfg = PipelineConfig().updated(**s)
+    assert cfg.orient.method == "up" and cfg.poisson.threads == 1 and cfg.poisson.depth == 9
+    assert cfg.poisson.support_trim == 1.5 and cfg.normals.method == "pca" and cfg.clean.max_points == 0
+    seen = {}
+    real = stages.poisson_reconstruct
+
+    def spy(*a, **kw):
+        seen.update(kw)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(stages, "poisson_reconstruct", spy)
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(2000, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    for threads, expect in ((1, 1), (0, -1)):
+        pc = PipelineConfig().updated(poisson={"depth": 5, "threads": threads, "support_trim": 0.0}).poisson
+        stages.stage_poisson(StageCache(enabled=False), p, p.copy(), pc)
+        assert seen["threads"] == expect
