@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import os
 import signal
 import sys
 import threading
@@ -43,6 +44,18 @@ def _interrupted() -> None:
     print("interrupted", file=sys.stderr)
 
 
+def _end_interrupted(main: Callable, status: int) -> int:
+    """Say ``interrupted`` and give ``status``. A command run as the program (``python -m ...``) then ends at once:
+    its clean-up has run, and finalising the interpreter while native thread pools (OpenMP, Open3D) are still
+    unwinding from the interrupt can crash it (seen as SIGSEGV after SIGTERM in about one run in twenty)."""
+    _interrupted()
+    if getattr(main, "__module__", None) == "__main__":
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
+
+
 def cli_main(main: Callable[[list[str] | None], int]) -> Callable[[list[str] | None], int]:
     """Decorate a CLI's ``main(argv) -> int``: ``ValueError`` -> ``error: <message>`` and exit 2;
     ``RuntimeError`` / ``OSError`` -> ``failed: <message>`` and exit 1; SIGINT / SIGTERM -> ``interrupted``
@@ -61,11 +74,9 @@ def cli_main(main: Callable[[list[str] | None], int]) -> Callable[[list[str] | N
             print(f"failed: {type(exc).__name__}: {exc}", file=sys.stderr)
             return FAILURE
         except KeyboardInterrupt:
-            _interrupted()
-            return INTERRUPTED
+            return _end_interrupted(main, INTERRUPTED)
         except Terminated:
-            _interrupted()
-            return TERMINATED
+            return _end_interrupted(main, TERMINATED)
         finally:
             if main_thread:
                 signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)

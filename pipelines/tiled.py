@@ -636,8 +636,14 @@ def seam_doubled(v: np.ndarray, f: np.ndarray, grid: TileGrid, spacing: float) -
     return {"seam_band_area": band_area, "doubled_share": share, "doubled_area": share * band_area}
 
 
-def write_tiled(out: Path, vertices, faces, results, grid: TileGrid, report: dict, block: BlockInput) -> Path:
-    """Write the run folder atomically (staging folder, then moved in)."""
+#: Core points shown on the report page, spread over the tiles.
+PAGE_POINTS = 200_000
+
+
+def write_tiled(out: Path, vertices, faces, results, grid: TileGrid, report: dict, block: BlockInput, *,
+                report_page: bool = True) -> Path:
+    """Write the run folder atomically (staging folder, then moved in); with ``report_page`` also ``report.html``, the
+    mesh in 3D coloured by height with a sample of the core points and the tile grid, each tile's figures on hover."""
     from adafit.data.io import staged_dir, write_ply
 
     t0 = time.perf_counter()
@@ -646,6 +652,8 @@ def write_tiled(out: Path, vertices, faces, results, grid: TileGrid, report: dic
         write_ply(tmp / "mesh.ply", vertices, faces=faces)
         (tmp / "tiles").mkdir()
         tiles = []
+        sample, per_tile = [], max(1, PAGE_POINTS // max(len(results), 1))
+        rng = np.random.default_rng(0)
         for t in sorted(results):
             r = results[t]
             ix, iy = grid.ij(t)
@@ -661,11 +669,27 @@ def write_tiled(out: Path, vertices, faces, results, grid: TileGrid, report: dic
                     write_ply(tmp / "tiles" / f"{name}.ply", r["v"] + shift, faces=r["f"])
                 pts, nrm, _ = load_tile_points(r)
                 write_ply(tmp / "tiles" / f"{name}_points.ply", pts, normals=nrm)
+                if len(pts):
+                    sample.append(pts[rng.choice(len(pts), min(per_tile, len(pts)), replace=False)])
                 del pts, nrm
             tiles.append(entry)
         (tmp / "tiles.json").write_text(json.dumps({"grid": grid.to_dict(), "crs_wkt": block.crs_wkt, "tiles": tiles},
                                                    indent=1))
         report["stage_seconds"]["write"] = round(time.perf_counter() - t0, 2)
+        if report_page:
+            from pipelines.report_page import tiles_from_json, write_report_page
+
+            t1 = time.perf_counter()
+            z = vertices[:, 2] - (vertices[:, 2].min() if len(vertices) else 0.0)
+            figures = {k: report[k] for k in ("input_rows", "kept_rows", "points_reconstructed", "spacing", "invented_area",
+                                              "data_coverage", "doubled_share") if k in report}
+            write_report_page(tmp, title=f"Tiled reconstruction of {report.get('shape', out.name)}", mesh_vertices=vertices,
+                              mesh_faces=faces, mesh_values=z, value_label="height above the lowest vertex",
+                              value_unit="m", points=np.concatenate(sample) if sample else None,
+                              figures={**figures, "seams": report.get("seams", {})}, stage_seconds=report["stage_seconds"],
+                              links=["mesh.ply", "tiles.json", "report.json", "report.md"],
+                              tiles=tiles_from_json({"tiles": tiles}))
+            report["stage_seconds"]["report_page"] = round(time.perf_counter() - t1, 2)
         (tmp / "report.json").write_text(json.dumps(report, indent=1))
         (tmp / "report.md").write_text("\n".join(report_markdown(report)))
     return out

@@ -73,6 +73,8 @@ def test_two_workers_give_the_one_worker_mesh(block, local_one, tmp_path):
     assert "UTM zone 32N" in tiles["crs_wkt"]
     for t in tiles["tiles"]:
         assert (local_one.out / t["mesh"]).is_file() and (local_one.out / t["points"]).is_file()
+    page = (local_one.out / "report.html").read_text()  # the 3D page, with the tile grid's overview
+    assert "Tiled reconstruction" in page and page.count("tile c") >= local_one.grid.n_tiles
     r = local_one.report
     assert r["points_reconstructed"] > 0.99 * r["kept_rows"]  # every point, no thinning
     assert r["data_coverage"] > 0.99 and r["invented_area"] < 0.01
