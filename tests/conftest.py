@@ -42,3 +42,28 @@ def shared_root():
     if not (root / "meshes").is_dir():
         pytest.skip("data root has no meshes/")
     return root
+
+
+#: Job flags that keep a test run small: PCA normals, a coarse Poisson grid, few distance samples, no progress.
+FAST = ["--normals", "pca", "--k", "16", "--depth", "6", "--samples", "20000", "--quiet"]
+
+
+def torus_samples(n, rng, big=1.0, small=0.35):
+    """Area-uniform samples of a torus (radii ``big``, ``small``) with their exact outward normals."""
+    u, v = rng.uniform(0, 2 * np.pi, (2, n))
+    # area-uniform: accept v with probability proportional to (big + small cos v)
+    keep = rng.uniform(0, big + small, n) < big + small * np.cos(v)
+    u, v = u[keep], v[keep]
+    c = np.stack([np.cos(u), np.sin(u), np.zeros_like(u)], 1)
+    nrm = np.stack([np.cos(v) * np.cos(u), np.cos(v) * np.sin(u), np.sin(v)], 1)
+    return big * c + small * nrm, nrm, (big, small)
+
+
+@pytest.fixture
+def sphere_mesh(tmp_path):
+    """An icosphere of radius 3 as an OBJ file."""
+    import trimesh
+
+    path = tmp_path / "ball.obj"
+    trimesh.creation.icosphere(subdivisions=4, radius=3.0).export(path)
+    return path

@@ -4,19 +4,8 @@ import json
 
 import numpy as np
 import pytest
-import trimesh
 
 from pipelines.config import PipelineConfig
-
-FAST = ["--normals", "pca", "--k", "16", "--depth", "6", "--samples", "20000", "--quiet"]
-
-
-
-@pytest.fixture
-def sphere_mesh(tmp_path):
-    path = tmp_path / "ball.obj"
-    trimesh.creation.icosphere(subdivisions=4, radius=3.0).export(path)
-    return path
 
 
 def test_reconstruction_table_on_a_mesh_file(tmp_path, sphere_mesh, capsys):

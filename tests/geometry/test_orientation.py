@@ -4,17 +4,7 @@ import numpy as np
 import pytest
 
 from adafit.geometry.orientation import average_unoriented, orient_normals
-from tests.conftest import fibonacci_sphere
-
-
-def torus_samples(n, rng, big=1.0, small=0.35):
-    u, v = rng.uniform(0, 2 * np.pi, (2, n))
-    # area-uniform: accept v with probability proportional to (big + small cos v)
-    keep = rng.uniform(0, big + small, n) < big + small * np.cos(v)
-    u, v = u[keep], v[keep]
-    c = np.stack([np.cos(u), np.sin(u), np.zeros_like(u)], 1)
-    nrm = np.stack([np.cos(v) * np.cos(u), np.cos(v) * np.sin(u), np.sin(v)], 1)
-    return big * c + small * nrm, nrm, (big, small)
+from tests.conftest import fibonacci_sphere, torus_samples
 
 
 def box_surface(lo, hi, density, rng):

@@ -3,23 +3,11 @@
 import json
 
 import numpy as np
-import pytest
-import trimesh
 
 from adafit.data.io import read_scan, write_cloud
 from adafit.data.pcd import write_pcd
 from pipelines.denoise import main as denoise_main
 from tests.conftest import fibonacci_sphere
-
-FAST = ["--normals", "pca", "--k", "16", "--depth", "6", "--samples", "20000", "--quiet"]
-
-
-
-@pytest.fixture
-def sphere_mesh(tmp_path):
-    path = tmp_path / "ball.obj"
-    trimesh.creation.icosphere(subdivisions=4, radius=3.0).export(path)
-    return path
 
 
 def test_denoise_noisy_sphere_file(tmp_path, sphere_mesh, capsys):

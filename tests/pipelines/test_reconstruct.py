@@ -9,17 +9,7 @@ import trimesh
 from adafit.data.io import read_scan, write_cloud
 from adafit.data.pcd import write_pcd
 from pipelines.reconstruct import main as reconstruct_main
-from tests.conftest import fibonacci_sphere
-
-FAST = ["--normals", "pca", "--k", "16", "--depth", "6", "--samples", "20000", "--quiet"]
-
-
-
-@pytest.fixture
-def sphere_mesh(tmp_path):
-    path = tmp_path / "ball.obj"
-    trimesh.creation.icosphere(subdivisions=4, radius=3.0).export(path)
-    return path
+from tests.conftest import FAST, fibonacci_sphere
 
 
 def test_reconstruct_mesh_file(tmp_path, sphere_mesh, capsys):
