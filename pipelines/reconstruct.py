@@ -233,11 +233,20 @@ def _reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: St
             "mode": dist.mode, "rmse": dist.rmse, "hausdorff": dist.hausdorff, "coverage": dist.coverage,
             "gt_to_rec": dist.gt_to_rec._asdict(), "rec_to_gt": dist.rec_to_gt._asdict()},
         mesh={"vertices": len(mesh.vertices), "faces": len(mesh.faces), "colored": mesh_colors is not None},
-        classes=classes, survey=survey_summary(src), notes=list(src.notes),
+        classes=classes, survey=survey_summary(src), notes=[*src.notes, *thinning_note(clean)],
         stage_seconds=dict(timer.times), cached_stages=sorted(set(cache.hits)),
         wall_seconds=round(time.perf_counter() - t_start, 2))
     return ReconstructResult(world, mesh_colors, pts + origin, oriented, colors, src.input_rows(clean.index), report,
                              support, per_vertex, dist, src)
+
+
+def thinning_note(clean) -> list[str]:
+    """The report's note when cleaning thinned the cloud (``clean.max_points``): how much, and what keeps every point."""
+    n = clean.removed.get("thinned", 0)
+    if not n:
+        return []
+    return [f"{n:,} points were voxel-thinned away (voxel {clean.voxel:.4g}, clean.max_points); the invented area and "
+            "coverage are measured against the kept points only; python -m pipelines.tiled reconstructs every point"]
 
 
 def run_name(result: ReconstructResult) -> str:

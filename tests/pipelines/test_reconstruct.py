@@ -222,3 +222,17 @@ def test_a_negative_point_count_is_refused_before_any_work(tmp_path, sphere_mesh
     rc = reconstruct_main(["--shape", str(sphere_mesh), "--points", "-5", "--out", str(tmp_path / "r"), "--quiet"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err == "error: --points: expected at least 16 points to sample from a mesh, got -5"
+
+
+def test_a_thinned_cloud_says_so_in_its_report():
+    from pipelines.reconstruct import run
+
+    pts, _ = fibonacci_sphere(3000, rng=np.random.default_rng(2))
+    res = run(pts, cache=False, normals={"method": "pca", "k": 16}, clean={"max_points": 1000}, poisson={"depth": 6},
+              eval={"samples": 5000})
+    thinned = res.report.cleaning["removed"]["thinned"]
+    assert thinned > 0 and len(res.points) <= 1000
+    assert res.report.notes == [f"{thinned:,} points were voxel-thinned away (voxel {res.report.cleaning['thinning_voxel']:.4g}, "
+                                "clean.max_points); the invented area and coverage are measured against the kept points "
+                                "only; python -m pipelines.tiled reconstructs every point"]
+    assert run(pts, cache=False, normals={"method": "pca", "k": 16}, poisson={"depth": 6}, eval={"samples": 5000}).report.notes == []
