@@ -67,3 +67,34 @@ def sphere_mesh(tmp_path):
     path = tmp_path / "ball.obj"
     trimesh.creation.icosphere(subdivisions=4, radius=3.0).export(path)
     return path
+
+
+def organised_scan(tmp_path, rng):
+    """A 60 x 50 organised 'depth image' of a tilted plane seen from the origin, with NaN holes and colours."""
+    u, v = np.meshgrid(np.linspace(-0.4, 0.4, 60), np.linspace(-0.3, 0.3, 50))
+    depth = 2.0 + 0.3 * u
+    pts = np.stack([u * depth, v * depth, depth], axis=-1).reshape(-1, 3)
+    pts[rng.random(len(pts)) < 0.2] = np.nan
+    col = rng.integers(0, 256, size=(len(pts), 3)).astype(np.uint8)
+    path = tmp_path / "scan.pcd"
+    from adafit.data.pcd import write_pcd
+
+    write_pcd(path, pts, colors=col, width=60, height=50)
+    return path, pts, col
+
+
+def box_surface(lo, hi, density, rng):
+    """Points uniformly on the faces of the box [lo, hi] (about ``density`` per unit area) and their outward normals."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    pts, nrm = [], []
+    for ax in range(3):
+        other = [a for a in range(3) if a != ax]
+        for side, value in ((-1.0, lo[ax]), (1.0, hi[ax])):
+            m = int(np.prod(hi[other] - lo[other]) * density)
+            q = rng.uniform(lo, hi, size=(m, 3))
+            q[:, ax] = value
+            nn = np.zeros((m, 3))
+            nn[:, ax] = side
+            pts.append(q)
+            nrm.append(nn)
+    return np.concatenate(pts), np.concatenate(nrm)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from evaluation.metrics import angle_errors
-from tests.geometry.test_orientation import box_surface
+from tests.conftest import box_surface
 
 
 def test_decided_by_step_matches_a_naive_walk_over_the_probe_pairs(rng):

@@ -4,24 +4,7 @@ import numpy as np
 import pytest
 
 from adafit.geometry.orientation import average_unoriented, orient_normals
-from tests.conftest import fibonacci_sphere, torus_samples
-
-
-def box_surface(lo, hi, density, rng):
-    """Points uniformly on the faces of the box [lo, hi] (about ``density`` per unit area) and their outward normals."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    pts, nrm = [], []
-    for ax in range(3):
-        other = [a for a in range(3) if a != ax]
-        for side, value in ((-1.0, lo[ax]), (1.0, hi[ax])):
-            m = int(np.prod(hi[other] - lo[other]) * density)
-            q = rng.uniform(lo, hi, size=(m, 3))
-            q[:, ax] = value
-            nn = np.zeros((m, 3))
-            nn[:, ax] = side
-            pts.append(q)
-            nrm.append(nn)
-    return np.concatenate(pts), np.concatenate(nrm)
+from tests.conftest import box_surface, fibonacci_sphere, torus_samples
 
 
 def test_orientation_closed_shapes(rng):

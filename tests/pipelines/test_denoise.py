@@ -5,9 +5,8 @@ import json
 import numpy as np
 
 from adafit.data.io import read_scan, write_cloud
-from adafit.data.pcd import write_pcd
 from pipelines.denoise import main as denoise_main
-from tests.conftest import fibonacci_sphere
+from tests.conftest import fibonacci_sphere, organised_scan
 
 
 def test_denoise_noisy_sphere_file(tmp_path, sphere_mesh, capsys):
@@ -30,17 +29,6 @@ def test_denoise_never_overwrites_its_input(tmp_path, capsys):
     assert "would overwrite the input" in capsys.readouterr().err
     assert inp.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == [inp.name]
 
-
-def organised_scan(tmp_path, rng):
-    """A 60 x 50 organised 'depth image' of a tilted plane seen from the origin, with NaN holes and colours."""
-    u, v = np.meshgrid(np.linspace(-0.4, 0.4, 60), np.linspace(-0.3, 0.3, 50))
-    depth = 2.0 + 0.3 * u
-    pts = np.stack([u * depth, v * depth, depth], axis=-1).reshape(-1, 3)
-    pts[rng.random(len(pts)) < 0.2] = np.nan
-    col = rng.integers(0, 256, size=(len(pts), 3)).astype(np.uint8)
-    path = tmp_path / "scan.pcd"
-    write_pcd(path, pts, colors=col, width=60, height=50)
-    return path, pts, col
 
 
 def test_denoise_a_users_file_adds_no_noise(tmp_path, rng, capsys):

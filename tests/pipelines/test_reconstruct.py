@@ -9,7 +9,7 @@ import trimesh
 from adafit.data.io import read_scan, write_cloud
 from adafit.data.pcd import write_pcd
 from pipelines.reconstruct import main as reconstruct_main
-from tests.conftest import FAST, fibonacci_sphere
+from tests.conftest import FAST, fibonacci_sphere, organised_scan
 
 
 def test_reconstruct_mesh_file(tmp_path, sphere_mesh, capsys):
@@ -91,17 +91,6 @@ def test_reconstruct_set_overrides(tmp_path, sphere_mesh, capsys):
     assert rc == 2 and "unknown setting 'poisson.depht'" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
 
-
-def organised_scan(tmp_path, rng):
-    """A 60 x 50 organised 'depth image' of a tilted plane seen from the origin, with NaN holes and colours."""
-    u, v = np.meshgrid(np.linspace(-0.4, 0.4, 60), np.linspace(-0.3, 0.3, 50))
-    depth = 2.0 + 0.3 * u
-    pts = np.stack([u * depth, v * depth, depth], axis=-1).reshape(-1, 3)
-    pts[rng.random(len(pts)) < 0.2] = np.nan
-    col = rng.integers(0, 256, size=(len(pts), 3)).astype(np.uint8)
-    path = tmp_path / "scan.pcd"
-    write_pcd(path, pts, colors=col, width=60, height=50)
-    return path, pts, col
 
 
 def test_far_from_the_origin_gives_the_same_mesh_up_to_the_shift():
