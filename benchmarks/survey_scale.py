@@ -77,6 +77,37 @@ def truth_figures(blk, vertices, faces, n=200_000, margin=10.0):
             "within_0.1m": float((d <= 0.1).mean()), "samples": n}
 
 
+def truth_figures_of_run(blk, folder: Path, n=200_000, margin=10.0):
+    """:func:`truth_figures` of a tiled run's ``mesh.ply``, read as a memory map and searched tile by tile (each truth
+    point against the faces of its tile, its eight neighbours and the zipper's strips, from ``tiles.json``'s
+    ``faces_in_mesh_ply``): the exact distance to the whole mesh wherever the nearest face is within a tile of the
+    point, without holding the block's mesh."""
+    from adafit.data.io import read_ply_mesh
+    from adafit.geometry.surface_distance import point_to_mesh
+    from adafit.geometry.tiling import TileGrid, tile_of
+
+    v, f = read_ply_mesh(folder / "mesh.ply", mmap=True)
+    info = json.loads((folder / "tiles.json").read_text())
+    grid = TileGrid.from_dict(info["grid"])
+    ranges = {t["tile"]: t["faces_in_mesh_ply"] for t in info["tiles"] if t.get("faces_in_mesh_ply")}
+    strips = np.arange(max((b for _, b in ranges.values()), default=0), len(f))
+    tp = blk.truth_points(n, seed=7, margin=margin)
+    shift = np.asarray(blk.origin)
+    owner = tile_of(tp, grid)
+    d = np.full(n, np.inf)
+    for t in np.unique(owner):
+        ix, iy = grid.ij(int(t))
+        near = [j * grid.nx + i for j in range(iy - 1, iy + 2) for i in range(ix - 1, ix + 2)
+                if 0 <= i < grid.nx and 0 <= j < grid.ny and j * grid.nx + i in ranges]
+        idx = np.concatenate([np.arange(*ranges[k]) for k in near] + [strips])
+        fs = np.asarray(f[idx], dtype=np.int64)
+        ids, inv = np.unique(fs, return_inverse=True)
+        sel = owner == t
+        d[sel] = point_to_mesh(tp[sel] - shift, np.asarray(v[ids]) - shift, inv.reshape(-1, 3))
+    return {"rmse": float(np.sqrt((d**2).mean())), "p90": float(np.quantile(d, 0.9)), "p99": float(np.quantile(d, 0.99)),
+            "within_0.1m": float((d <= 0.1).mean()), "samples": n}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--points", type=int, default=1_000_000)
@@ -121,7 +152,7 @@ def main(argv=None):
                         "grid": r["grid"], "tiles": r["tiles"], "halo_copies": r["halo_copies"], "depths": r["depths"],
                         "points_reconstructed": r["points_reconstructed"], "kept_rows": r["kept_rows"],
                         "invented_area": r["invented_area"], "data_coverage": r["data_coverage"], "seams": r["seams"],
-                        "mesh": r["mesh"], "truth": truth_figures(blk, res.vertices, res.faces)}
+                        "mesh": r["mesh"], "truth": truth_figures_of_run(blk, out / "tiled")}
     tiles = json.loads((out / "tiled" / "tiles.json").read_text())["tiles"]
     figures["tiled"]["per_tile_seconds"] = [t.get("seconds", {}) for t in tiles if not t["skipped"]]
     figures["tiled"]["tiles_cached"] = r.get("tiles_cached", 0)

@@ -280,7 +280,8 @@ def write_report_page(folder: Path, *, title: str, mesh_vertices=None, mesh_face
                       extra_points: Mapping[str, np.ndarray] | None = None,
                       extra_colors: Mapping[str, Sequence[int]] | None = None, notes: Sequence[str] = (),
                       invented_label: str = "invented area", camera: Mapping | None = None,
-                      visible: Sequence[str] | None = None, seed: int = 0) -> Path:
+                      visible: Sequence[str] | None = None, seed: int = 0,
+                      shown_of: tuple[int, str] | None = None) -> Path:
     """Write ``folder/report.html``: the run in 3D, self-contained (opens from disk with no network). Returns its path.
 
     mesh_vertices (v, 3), mesh_faces (f, 3), mesh_values (v,): the mesh coloured by ``mesh_values`` (viridis over
@@ -305,6 +306,8 @@ def write_report_page(folder: Path, *, title: str, mesh_vertices=None, mesh_face
         (default: mesh, invented and tiles with a mesh, else the points); a page URL's ``#layers=mesh,normals``
         overrides it
     notes : lines shown under the title (what is missing, what the colours mean)
+    shown_of : (the full mesh's face count, how it was decimated) where the mesh given is already a decimated
+        copy (a tiled run's, decimated tile by tile); the page says so
     """
     from adafit.data.io import atomic_path
 
@@ -341,6 +344,8 @@ def write_report_page(folder: Path, *, title: str, mesh_vertices=None, mesh_face
     if has_mesh:
         n_faces_full = len(f)
         dv, df, dvals, dmask, how = decimate(v, f, vals, fmask, max_faces)
+        if shown_of is not None:
+            n_faces_full, how = int(shown_of[0]), (shown_of[1] if how == "none" else f"{shown_of[1]}, then {how}")
         cols = value_colors(dvals, lo, hi) if dvals is not None else np.tile(np.uint8(MISSING_RGB), (len(dv), 1))
         inv = np.zeros(len(df), dtype=bool) if dmask is None else np.asarray(dmask, dtype=bool)
         order = np.argsort(inv, kind="stable")  # the invented faces last: one draw group each

@@ -348,11 +348,10 @@ def process_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing
         path = tile_result_path(Path(store), tile, cfg_dict, spacing)
         hit = _load_result(path)
         if hit is not None:
-            return hit
+            return _for_client(hit, path, grid, cached=True)
         r = _process_tile(Path(store), tile, grid, cfg, spacing)
         _save_result(path, r)
-        # the client gets the mesh (for the weld) and the figures; the core points stay in the stored result
-        return {**{k: v for k, v in r.items() if k not in POINT_ARRAYS}, "result": str(path)}
+        return _for_client(r, path, grid)
     except Exception as exc:  # noqa: BLE001  (any failure of the chain: named once, with the tile)
         b = grid.core_bounds(tile)
         raise RuntimeError(f"tile {tile} (column {ix}, row {iy}, core x {b[0]:.3f}..{b[2]:.3f}, y {b[1]:.3f}..{b[3]:.3f}): "
@@ -360,9 +359,8 @@ def process_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing
 
 
 #: Version of a tile's stored result (bump when the per-tile chain or the clipping changes).
-TILE_RESULT_VERSION = "tile-result-v2"
+TILE_RESULT_VERSION = "tile-result-v3"
 _ARRAYS = ("v", "f", "points", "normals", "rows")
-POINT_ARRAYS = ("points", "normals", "rows")
 #: Settings of the join only: a tile's stored result is reused whatever they are.
 JOIN_SETTINGS = ("weld_tol",)
 
@@ -389,19 +387,44 @@ def _plain(o):
 
 
 def _load_result(path: Path) -> dict | None:
+    """A stored tile result's figures and mesh (its points stay on disk), or None where there is none."""
     if not path.is_file():
         return None
     try:
         with np.load(path) as z:
             r = json.loads(str(z["meta"]))
-            r.update({k: z[k] for k in _ARRAYS})
+            r.update({k: z[k] for k in ("v", "f")})
     except (OSError, ValueError, KeyError):
         return None
-    for k in POINT_ARRAYS:
-        r.pop(k, None)
-    r["cached"] = True
-    r["result"] = str(path)
     return r
+
+
+def _for_client(r: dict, path: Path, grid: TileGrid, cached: bool = False) -> dict:
+    """What a tile task hands the client: the figures and the mesh's :class:`~adafit.geometry.weld.CutPiece` (the
+    mesh and the core points stay in the stored result, which the join reads tile by tile)."""
+    from adafit.geometry.weld import cut_piece
+
+    out = {k: v for k, v in r.items() if k not in _ARRAYS}
+    out["piece"] = cut_piece(r["v"], r["f"], grid, int(r["tile"]))
+    out["n_faces"] = len(r["f"])
+    out["result"] = str(path)
+    out["cached"] = cached
+    return out
+
+
+def load_tile_mesh(r: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (v, 3) local frame, faces (f, 3)) of a tile's clipped mesh (read from its stored result)."""
+    if r.get("skipped"):
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    with np.load(r["result"]) as z:
+        return z["v"], z["f"]
+
+
+def load_tile_faces(r: dict) -> np.ndarray:
+    if r.get("skipped"):
+        return np.zeros((0, 3), dtype=np.int64)
+    with np.load(r["result"]) as z:
+        return z["f"]
 
 
 def load_tile_points(r: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -465,14 +488,22 @@ def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
 
 @dataclass
 class TiledResult:
-    """vertices (v, 3) float64 input coordinates, faces (f, 3), tile_of_face (f,), report (dict), grid, out."""
+    """The tiled job's outcome: ``report`` (dict, as report.json), ``grid``, ``out`` (the run folder, or None).
+    The mesh (float64, input coordinates) is ``out/mesh.ply`` when a folder was written (it is never held
+    whole), else in memory: :meth:`mesh` gives it either way."""
 
-    vertices: np.ndarray
-    faces: np.ndarray
-    tile_of_face: np.ndarray
     report: dict
     grid: TileGrid
     out: Path | None
+    _mesh: tuple[np.ndarray, np.ndarray] | None = None
+
+    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """(vertices (v, 3) float64 input coordinates, faces (f, 3) int64) of the joined mesh."""
+        if self._mesh is not None:
+            return self._mesh
+        from adafit.data.io import read_ply_mesh
+
+        return read_ply_mesh(self.out / "mesh.ply")  # the exact file: no vertex merging
 
 
 SCHEDULER_TIMEOUT_S = 10
@@ -495,9 +526,10 @@ def _client(scheduler: str | None, workers: int):
 
 def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | None = None, scheduler: str | None = None,
               workers: int = 2, store_root: str | Path | None = None,
-              progress: Callable[[str], None] | None = None, client=None) -> TiledResult:
+              progress: Callable[[str], None] | None = None, client=None, report_page: bool = True) -> TiledResult:
     """Reconstruct a survey block in tiles (module notes). ``source``: a .las/.laz/.npy path or an (n, 3) array;
-    ``out``: the output folder (None: nothing written); ``scheduler``: a Dask scheduler address (else a local
+    ``out``: the output folder (None: nothing written, the mesh returned in memory; a folder: the mesh is streamed
+    to ``mesh.ply`` tile by tile and never held whole); ``report_page``: write ``report.html`` too; ``scheduler``: a Dask scheduler address (else a local
     cluster of ``workers`` one-thread processes); ``client``: an existing ``distributed.Client`` (wins);
     ``store_root``: where tile stores live (default ``.cache/tiles``); ``progress``: called with one line per event."""
     from adafit.data.root import PROJECT_ROOT
@@ -549,36 +581,173 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
             results[t] = r
             ix, iy = grid.ij(t)
             say(f"tile {len(results)}/{len(tiles)} (column {ix}, row {iy}): {r['core_kept']:,} core points, "
-                f"{len(r['f']):,} faces, {r['seconds'].get('tile_total', 0.0):.1f} s")
+                f"{r['n_faces']:,} faces, {r['seconds'].get('tile_total', 0.0):.1f} s")
     finally:
         if own is not None:
             own[0].close()
             if own[1] is not None:
                 own[1].close()
     times["tiles"] = round(time.perf_counter() - t0, 2)
-    for r in results.values():  # results stored by an earlier version lack the doubled-area figure
-        if not r["skipped"] and "doubled_share" not in r:
-            r["doubled_share"] = tile_doubled_share(r["v"], r["f"], spacing, min(cfg.samples, DOUBLED_TILE_SAMPLES))
+    from adafit.data.io import staged_dir
+
     t0 = time.perf_counter()
-    from adafit.geometry.weld import weld_tiles
+    done = {t: r for t, r in results.items() if not r["skipped"]}
+    from adafit.geometry.weld import JoinedMesh, plan_join
 
-    meshes = {t: (r["v"], r["f"]) for t, r in results.items() if len(r["f"])}
-    v_local, faces, tile_face, seams = weld_tiles(meshes, grid, tol=cfg.weld_tol * spacing)
-    vertices = v_local + np.array([grid.origin[0], grid.origin[1], 0.0])
+    plan = plan_join({t: r["piece"] for t, r in done.items()}, grid, tol=cfg.weld_tol * spacing)
+    join = JoinedMesh(plan)
+    for t in plan.tiles:  # first pass: which vertices are used, how many faces stay
+        join.count(t, load_tile_faces(done[t]))
     times["weld"] = round(time.perf_counter() - t0, 2)
-    report = _report(block, grid, cfg, spacing, manifest, results, seams, v_local, faces, tile_face, times, t_start)
-    out_path = None
-    if out is not None:
-        out_path = write_tiled(Path(out), vertices, faces, results, grid, report, block)
-    report["wall_seconds"] = round(time.perf_counter() - t_start, 2)
-    return TiledResult(vertices, faces, tile_face, report, grid, out_path)
+    say(f"join: {join.n_vertices:,} vertices, {join.n_faces:,} faces; open on the cuts "
+        f"{plan.figures.open_length:.2f} of {plan.figures.cut_length:.2f}")
+    if out is None:
+        sink = _MeshCollector(join.n_vertices, join.n_faces)
+        joined = _write_joined(join, done, grid, spacing, sink)
+        report = _report(block, grid, cfg, spacing, manifest, results, plan.figures, joined, times)
+        report["wall_seconds"] = round(time.perf_counter() - t_start, 2)
+        return TiledResult(report, grid, None, sink.mesh())
+    out = Path(out)
+    with staged_dir(out) as tmp:
+        t0 = time.perf_counter()
+        from adafit.data.io import PlyMeshWriter
+
+        with PlyMeshWriter(tmp / "mesh.ply", join.n_vertices, join.n_faces) as sink:
+            joined = _write_joined(join, done, grid, spacing, sink)
+        times["write_mesh"] = round(time.perf_counter() - t0, 2)
+        report = _report(block, grid, cfg, spacing, manifest, results, plan.figures, joined, times)
+        write_tiled(tmp, joined, results, grid, report, block, report_page=report_page, progress=say)
+        report["wall_seconds"] = round(time.perf_counter() - t_start, 2)
+        (tmp / "report.json").write_text(json.dumps(report, indent=1))
+    return TiledResult(report, grid, out)
 
 
-def _report(block, grid, cfg, spacing, manifest, results, seams, v_local, faces, tile_face, times, t_start) -> dict:
+class _MeshCollector:
+    """The :class:`~adafit.data.io.PlyMeshWriter` interface, into memory (a block small enough to return)."""
+
+    def __init__(self, n_vertices: int, n_faces: int):
+        self.v: list[np.ndarray] = []
+        self.f: list[np.ndarray] = []
+
+    def add_vertices(self, v):
+        self.v.append(np.asarray(v, dtype=np.float64))
+
+    def add_faces(self, f):
+        self.f.append(np.asarray(f, dtype=np.int64))
+
+    def mesh(self):
+        return (np.vstack(self.v) if self.v else np.zeros((0, 3)),
+                np.vstack(self.f) if self.f else np.zeros((0, 3), dtype=np.int64))
+
+
+#: Faces of the report page's mesh (each tile's mesh decimated to its share by vertex clustering).
+PAGE_FACES = 500_000
+
+
+@dataclass
+class Joined:
+    """What writing the joined mesh measured on the way: its sizes and area, each tile's faces' place in it, the band
+    of faces along the cuts (for the doubled-area figure) and the page's decimated mesh (input coordinates)."""
+
+    n_vertices: int
+    n_faces: int
+    area: float
+    face_ranges: dict
+    seam: dict
+    page_mesh: tuple
+    page_how: str
+
+
+def _write_joined(join, done: dict, grid: TileGrid, spacing: float, sink) -> Joined:
+    """Second pass over the tiles: every tile's joined vertices (input coordinates), then every tile's faces and the
+    strips, into ``sink``; on the way the area, the band along the cuts and the page's mesh."""
     from adafit.geometry.support import _face_areas
+    from pipelines.report_page import cluster_vertices
 
-    total_area = sum(float(_face_areas(v_local, faces[s:s + 1_000_000]).sum()) for s in range(0, len(faces), 1_000_000))
-    seam = seam_doubled(v_local, faces, grid, spacing)
+    plan = join.plan
+    shift = np.array([grid.origin[0], grid.origin[1], 0.0])
+    starts = {}
+    n = 0
+    total_area = sum(done[t]["area"] for t in plan.tiles) or 1.0
+    voxel = float(np.sqrt(2.0 * total_area / PAGE_FACES) * 1.1)
+    page_v, page_f, page_n, decimated = [], [], 0, False
+    for t in plan.tiles:
+        v, f = load_tile_mesh(done[t])
+        jv = join.vertices(t, v)
+        starts[t] = n
+        n += len(jv)
+        sink.add_vertices(jv + shift)
+        if len(f) > PAGE_FACES // max(len(plan.tiles), 1):  # the page: each tile decimated at one voxel
+            dv, df, _, _ = cluster_vertices(v, f, voxel)
+            decimated = True
+        else:
+            dv, df = v, f
+        page_v.append(dv + shift)
+        page_f.append(df + page_n)
+        page_n += len(dv)
+    cut_ids, cut_pos = join.cut_vertices()
+    band_f, band_ids, band_pos = [], [], []
+    area = 0.0
+    face_ranges = {}
+    f0 = 0
+
+    def positions(ids, t, jv):
+        own = (ids >= starts[t]) & (ids < starts[t] + len(jv)) if t is not None else np.zeros(len(ids), dtype=bool)
+        p = np.empty((len(ids), 3))
+        if own.any():
+            p[own] = jv[ids[own] - starts[t]]
+        if (~own).any():
+            p[~own] = cut_pos[np.searchsorted(cut_ids, ids[~own])]
+        return p
+
+    def take(faces, t, jv):
+        nonlocal area
+        if len(faces) == 0:
+            return
+        p = positions(faces.ravel(), t, jv).reshape(-1, 3, 3)
+        area += float(_face_areas(p.reshape(-1, 3), np.arange(3 * len(faces)).reshape(-1, 3)).sum())
+        near = _near_cut(p.reshape(-1, 3), grid, spacing).reshape(-1, 3).any(axis=1)
+        if near.any():
+            band_f.append(faces[near])
+            band_ids.append(faces[near].ravel())
+            band_pos.append(p[near].reshape(-1, 3))
+
+    for t in plan.tiles:
+        v, f = load_tile_mesh(done[t])
+        jv = join.vertices(t, v)
+        jf = join.faces(t, f)
+        sink.add_faces(jf)
+        face_ranges[t] = (f0, f0 + len(jf))
+        f0 += len(jf)
+        take(jf, t, jv)
+        del v, f, jv, jf
+    strips = join.strip_faces()
+    sink.add_faces(strips)
+    take(strips, None, None)
+    seam = {"seam_band_area": 0.0, "doubled_share": 0.0, "doubled_area": 0.0}
+    if band_f:
+        ids, first = np.unique(np.concatenate(band_ids), return_index=True)
+        bv = np.concatenate(band_pos)[first]
+        bf = np.searchsorted(ids, np.vstack(band_f))
+        seam = seam_doubled(bv, bf, grid, spacing)
+    page = (np.vstack(page_v) if page_v else np.zeros((0, 3)),
+            np.vstack(page_f) if page_f else np.zeros((0, 3), dtype=np.int64))
+    how = (f"vertex clustering of each tile (voxel {voxel:.4g}; the zipper's strips not shown)" if decimated else
+           "each tile's mesh (the zipper's strips not shown)")
+    return Joined(join.n_vertices, join.n_faces, area, face_ranges, seam, page, how)
+
+
+def _near_cut(v: np.ndarray, grid: TileGrid, spacing: float) -> np.ndarray:
+    """(v,) bool: within 4 spacings (xy) of an interior cut (the faces :func:`seam_doubled` looks at)."""
+    near = np.zeros(len(v), dtype=bool)
+    for axis, n in ((0, grid.nx), (1, grid.ny)):
+        if n > 1:
+            k = np.clip(np.rint(v[:, axis] / grid.size), 1, n - 1)
+            near |= np.abs(v[:, axis] - k * grid.size) <= 4 * spacing
+    return near
+
+
+def _report(block, grid, cfg, spacing, manifest, results, seams, joined: Joined, times) -> dict:
     done = [r for r in results.values() if not r["skipped"]]
     tot_area = sum(r["area"] for r in done)
     stage_sum: dict[str, float] = {}
@@ -596,8 +765,8 @@ def _report(block, grid, cfg, spacing, manifest, results, seams, v_local, faces,
         "invented_area": (sum(r["invented_area"] * r["area"] for r in done) / tot_area) if tot_area else 0.0,
         "data_coverage": (sum(r["covered"] for r in done) / kept) if kept else 0.0,
         "seams": {**seams._asdict(), "open_share_of_cut_line": seams.open_length / seams.cut_line_length
-                  if seams.cut_line_length else 0.0, **seam},
-        "mesh": {"vertices": len(v_local), "faces": len(faces), "area": total_area},
+                  if seams.cut_line_length else 0.0, **joined.seam},
+        "mesh": {"vertices": joined.n_vertices, "faces": joined.n_faces, "area": joined.area},
         "stage_seconds": times, "tile_stage_seconds_sum": stage_sum,
         "depths": sorted({r["depth"] for r in done}),
         "doubled_share": (sum(r["doubled_share"] * r["area"] for r in done) / tot_area) if tot_area else 0.0,
@@ -640,59 +809,61 @@ def seam_doubled(v: np.ndarray, f: np.ndarray, grid: TileGrid, spacing: float) -
 PAGE_POINTS = 200_000
 
 
-def write_tiled(out: Path, vertices, faces, results, grid: TileGrid, report: dict, block: BlockInput, *,
-                report_page: bool = True) -> Path:
-    """Write the run folder atomically (staging folder, then moved in); with ``report_page`` also ``report.html``, the
-    mesh in 3D coloured by height with a sample of the core points and the tile grid, each tile's figures on hover."""
-    from adafit.data.io import staged_dir, write_ply
+def write_tiled(tmp: Path, joined: Joined, results, grid: TileGrid, report: dict, block: BlockInput, *,
+                report_page: bool = True, progress: Callable[[str], None] | None = None) -> None:
+    """Write the rest of the run folder into the staging folder ``tmp`` (``mesh.ply`` is already there): ``tiles/``
+    (each tile's mesh and core points with normals), ``tiles.json``, ``report.md`` and, with ``report_page``,
+    ``report.html`` (the mesh in 3D coloured by height, decimated per tile, a sample of the core points and the
+    tile grid, each tile's figures on hover). Tile by tile: nothing holds the block."""
+    from adafit.data.io import write_ply
 
     t0 = time.perf_counter()
     shift = np.array([grid.origin[0], grid.origin[1], 0.0])
-    with staged_dir(out) as tmp:
-        write_ply(tmp / "mesh.ply", vertices, faces=faces)
-        (tmp / "tiles").mkdir()
-        tiles = []
-        sample, per_tile = [], max(1, PAGE_POINTS // max(len(results), 1))
-        rng = np.random.default_rng(0)
-        for t in sorted(results):
-            r = results[t]
-            ix, iy = grid.ij(t)
-            name = f"tile_c{ix:03d}_r{iy:03d}"
-            entry = {"tile": t, "column": ix, "row": iy, "core_bounds": list(grid.core_bounds(t)),
-                     "held_points": r["held"], "core_rows": r["core_rows_in"], "core_points_kept": r["core_kept"],
-                     "faces": len(r["f"]), "skipped": r["skipped"], "crs_wkt": block.crs_wkt}
-            if not r["skipped"]:
-                entry.update({"depth": r["depth"], "spacing": r["spacing"], "held_bounds": r["bounds_held"],
-                              "invented_area": r["invented_area"], "coverage": r["covered"] / max(r["core_kept"], 1),
-                              "seconds": r["seconds"], "mesh": f"tiles/{name}.ply", "points": f"tiles/{name}_points.ply"})
-                if len(r["f"]):
-                    write_ply(tmp / "tiles" / f"{name}.ply", r["v"] + shift, faces=r["f"])
-                pts, nrm, _ = load_tile_points(r)
-                write_ply(tmp / "tiles" / f"{name}_points.ply", pts, normals=nrm)
-                if len(pts):
-                    sample.append(pts[rng.choice(len(pts), min(per_tile, len(pts)), replace=False)])
-                del pts, nrm
-            tiles.append(entry)
-        (tmp / "tiles.json").write_text(json.dumps({"grid": grid.to_dict(), "crs_wkt": block.crs_wkt, "tiles": tiles},
-                                                   indent=1))
-        report["stage_seconds"]["write"] = round(time.perf_counter() - t0, 2)
-        if report_page:
-            from pipelines.report_page import tiles_from_json, write_report_page
+    (tmp / "tiles").mkdir()
+    tiles = []
+    sample, per_tile = [], max(1, PAGE_POINTS // max(len(results), 1))
+    rng = np.random.default_rng(0)
+    for t in sorted(results):
+        r = results[t]
+        ix, iy = grid.ij(t)
+        name = f"tile_c{ix:03d}_r{iy:03d}"
+        entry = {"tile": t, "column": ix, "row": iy, "core_bounds": list(grid.core_bounds(t)),
+                 "held_points": r["held"], "core_rows": r["core_rows_in"], "core_points_kept": r["core_kept"],
+                 "faces": r["n_faces"], "skipped": r["skipped"], "crs_wkt": block.crs_wkt}
+        if not r["skipped"]:
+            entry.update({"depth": r["depth"], "spacing": r["spacing"], "held_bounds": r["bounds_held"],
+                          "invented_area": r["invented_area"], "coverage": r["covered"] / max(r["core_kept"], 1),
+                          "seconds": r["seconds"], "mesh": f"tiles/{name}.ply", "points": f"tiles/{name}_points.ply"})
+            if t in joined.face_ranges:
+                entry["faces_in_mesh_ply"] = list(joined.face_ranges[t])
+            v, f = load_tile_mesh(r)
+            if len(f):
+                write_ply(tmp / "tiles" / f"{name}.ply", v + shift, faces=f)
+            pts, nrm, _ = load_tile_points(r)
+            write_ply(tmp / "tiles" / f"{name}_points.ply", pts, normals=nrm)
+            if len(pts):
+                sample.append(pts[rng.choice(len(pts), min(per_tile, len(pts)), replace=False)])
+            del v, f, pts, nrm
+        tiles.append(entry)
+    (tmp / "tiles.json").write_text(json.dumps({"grid": grid.to_dict(), "crs_wkt": block.crs_wkt, "tiles": tiles},
+                                               indent=1))
+    report["stage_seconds"]["write"] = round(time.perf_counter() - t0, 2)
+    if report_page:
+        from pipelines.report_page import tiles_from_json, write_report_page
 
-            t1 = time.perf_counter()
-            z = vertices[:, 2] - (vertices[:, 2].min() if len(vertices) else 0.0)
-            figures = {k: report[k] for k in ("input_rows", "kept_rows", "points_reconstructed", "spacing", "invented_area",
-                                              "data_coverage", "doubled_share") if k in report}
-            write_report_page(tmp, title=f"Tiled reconstruction of {report.get('shape', out.name)}", mesh_vertices=vertices,
-                              mesh_faces=faces, mesh_values=z, value_label="height above the lowest vertex",
-                              value_unit="m", points=np.concatenate(sample) if sample else None,
-                              figures={**figures, "seams": report.get("seams", {})}, stage_seconds=report["stage_seconds"],
-                              links=["mesh.ply", "tiles.json", "report.json", "report.md"],
-                              tiles=tiles_from_json({"tiles": tiles}))
-            report["stage_seconds"]["report_page"] = round(time.perf_counter() - t1, 2)
-        (tmp / "report.json").write_text(json.dumps(report, indent=1))
-        (tmp / "report.md").write_text("\n".join(report_markdown(report)))
-    return out
+        t1 = time.perf_counter()
+        pv, pf = joined.page_mesh
+        z = pv[:, 2] - (pv[:, 2].min() if len(pv) else 0.0)
+        figures = {k: report[k] for k in ("input_rows", "kept_rows", "points_reconstructed", "spacing", "invented_area",
+                                          "data_coverage", "doubled_share") if k in report}
+        write_report_page(tmp, title=f"Tiled reconstruction of {report.get('shape', tmp.name)}", mesh_vertices=pv,
+                          mesh_faces=pf, mesh_values=z, value_label="height above the lowest vertex",
+                          value_unit="m", points=np.concatenate(sample) if sample else None,
+                          figures={**figures, "seams": report.get("seams", {})}, stage_seconds=report["stage_seconds"],
+                          links=["mesh.ply", "tiles.json", "report.json", "report.md"],
+                          tiles=tiles_from_json({"tiles": tiles}), shown_of=(joined.n_faces, joined.page_how))
+        report["stage_seconds"]["report_page"] = round(time.perf_counter() - t1, 2)
+    (tmp / "report.md").write_text("\n".join(report_markdown(report)))
 
 
 def report_markdown(r: dict) -> list[str]:
@@ -740,6 +911,7 @@ def _cli():
         ap.add_argument("--store", type=Path, default=None, help="folder of tile stores (default .cache/tiles)")
         ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="tile settings, e.g. budget=100000 normals=pca")
         ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
+        ap.add_argument("--no-report-page", action="store_true", help="do not write report.html")
         args = ap.parse_args(argv)
         if args.workers < 1:
             raise ValueError(f"--workers: expected at least 1, got {args.workers}")
@@ -749,7 +921,7 @@ def _cli():
         cfg = TileConfig.from_dict(apply_assignments(raw, [a.removeprefix("tile.") for a in args.set]))
         say = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
         res = run_tiled(args.shape, args.out, config=cfg, scheduler=args.scheduler, workers=args.workers,
-                        store_root=args.store, progress=say)
+                        store_root=args.store, progress=say, report_page=not args.no_report_page)
         r = res.report
         print(f"{r['shape']}: {r['tiles']} tiles, invented area {100 * r['invented_area']:.3f}%, data coverage "
               f"{100 * r['data_coverage']:.3f}%, open seam {100 * r['seams']['open_share']:.3f}%; wrote {res.out}")

@@ -533,6 +533,27 @@ def read_mesh(path):
     return mesh
 
 
+_PLY_WRITE_TYPES = {"<f8": "double", "<f4": "float", "u1": "uchar"}
+#: Largest vertex index a PLY face list holds (``int`` indices).
+PLY_MAX_INDEX = 2**31 - 1
+
+
+def _ply_header_bytes(n_vertices: int, cols, n_faces: int | None) -> bytes:
+    head = ["ply", "format binary_little_endian 1.0", f"element vertex {n_vertices}"]
+    head += [f"property {_PLY_WRITE_TYPES[t]} {c}" for c, t in cols]
+    if n_faces is not None:
+        head += [f"element face {n_faces}", "property list uchar int vertex_indices"]
+    head.append("end_header")
+    return ("\n".join(head) + "\n").encode("ascii")
+
+
+def _face_bytes(faces: np.ndarray) -> bytes:
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    frec = np.empty(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    frec["n"], frec["i"] = 3, f
+    return frec.tobytes()
+
+
 def write_ply(path, points: np.ndarray, *, normals: np.ndarray | None = None, colors: np.ndarray | None = None,
               faces: np.ndarray | None = None) -> None:
     """Binary PLY with float64 vertices (coordinates far from the origin keep their precision), float32
@@ -552,20 +573,116 @@ def write_ply(path, points: np.ndarray, *, normals: np.ndarray | None = None, co
     if colors is not None:
         c = np.asarray(colors, dtype=np.uint8).reshape(n, 3)
         rec["red"], rec["green"], rec["blue"] = c[:, 0], c[:, 1], c[:, 2]
-    names = {"<f8": "double", "<f4": "float", "u1": "uchar"}
-    head = ["ply", "format binary_little_endian 1.0", f"element vertex {n}"]
-    head += [f"property {names[t]} {c}" for c, t in cols]
-    if faces is not None:
-        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-        head += [f"element face {len(f)}", "property list uchar int vertex_indices"]
-    head.append("end_header")
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        fh.write(("\n".join(head) + "\n").encode("ascii"))
+        fh.write(_ply_header_bytes(n, cols, None if faces is None else len(np.asarray(faces).reshape(-1, 3))))
         fh.write(rec.tobytes())
         if faces is not None:
-            frec = np.empty(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
-            frec["n"], frec["i"] = 3, f
-            fh.write(frec.tobytes())
+            fh.write(_face_bytes(faces))
+
+
+class PlyMeshWriter:
+    """A triangle mesh written to a binary PLY piece by piece (float64 vertices, the layout of :func:`write_ply`),
+    for meshes no process holds whole: the sizes are given first (they go in the header), then every vertex
+    block in order, then every face block. Atomic: the file appears at ``path`` only when :meth:`close` finds
+    exactly the announced sizes written; otherwise (an exception, a short write) nothing is left.
+
+    Example::
+
+        with PlyMeshWriter(path, n_vertices, n_faces) as out:
+            for v in vertex_blocks:
+                out.add_vertices(v)
+            for f in face_blocks:
+                out.add_faces(f)
+    """
+
+    def __init__(self, path, n_vertices: int, n_faces: int):
+        if n_vertices < 0 or n_faces < 0:
+            raise ValueError(f"PlyMeshWriter: expected sizes >= 0, got {n_vertices} vertices, {n_faces} faces")
+        if n_vertices > PLY_MAX_INDEX + 1:
+            raise ValueError(f"PlyMeshWriter: expected at most {PLY_MAX_INDEX + 1:,} vertices (a PLY face's int "
+                             f"indices), got {n_vertices:,}; write the tiles' meshes instead")
+        self.path = Path(path)
+        self.n_vertices, self.n_faces = int(n_vertices), int(n_faces)
+        self._v = self._f = 0
+        self._ctx = atomic_path(self.path)
+        self._fh = open(self._ctx.__enter__(), "wb")  # noqa: SIM115  (closed by close(), which also places the file)
+        self._fh.write(_ply_header_bytes(self.n_vertices, [("x", "<f8"), ("y", "<f8"), ("z", "<f8")], self.n_faces))
+
+    def add_vertices(self, vertices: np.ndarray) -> None:
+        if self._f:
+            raise ValueError("PlyMeshWriter: expected every vertex before the first face")
+        v = np.ascontiguousarray(vertices, dtype="<f8").reshape(-1, 3)
+        if self._v + len(v) > self.n_vertices:
+            raise ValueError(f"PlyMeshWriter: expected {self.n_vertices:,} vertices, got more")
+        self._fh.write(v.tobytes())
+        self._v += len(v)
+
+    def add_faces(self, faces: np.ndarray) -> None:
+        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        if self._v != self.n_vertices:
+            raise ValueError(f"PlyMeshWriter: expected {self.n_vertices:,} vertices before the faces, got {self._v:,}")
+        if len(f) and (f.min() < 0 or f.max() >= self.n_vertices):
+            raise ValueError(f"PlyMeshWriter: expected vertex indices in [0, {self.n_vertices}), got {f.min()} .. {f.max()}")
+        if self._f + len(f) > self.n_faces:
+            raise ValueError(f"PlyMeshWriter: expected {self.n_faces:,} faces, got more")
+        self._fh.write(_face_bytes(f))
+        self._f += len(f)
+
+    def close(self, failed: BaseException | None = None) -> None:
+        if self._fh is None:
+            return
+        fh, self._fh = self._fh, None
+        fh.close()
+        short = failed is None and (self._v, self._f) != (self.n_vertices, self.n_faces)
+        err = failed or (ValueError(f"PlyMeshWriter: expected {self.n_vertices:,} vertices and {self.n_faces:,} faces, "
+                                    f"got {self._v:,} and {self._f:,}") if short else None)
+        if err is None:
+            self._ctx.__exit__(None, None, None)
+            return
+        self._ctx.__exit__(type(err), err, err.__traceback__)  # removes the temporary file
+        if short:
+            raise err
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(exc)
+
+
+def read_ply_mesh(path, *, mmap: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (v, 3) float64, faces (f, 3) int32) of a binary PLY mesh in the layout :class:`PlyMeshWriter` and
+    :func:`write_ply` (without normals or colours) write; with ``mmap`` the arrays are read-only views of the file
+    (a mesh larger than memory). Any other layout: ``ValueError`` (use :func:`read_mesh`)."""
+    path = require_regular_file(path, "mesh file")
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    end = head.find(b"end_header\n")
+    lines = head[:end].decode("ascii", "replace").split("\n") if end > 0 else []
+    nv = nf = None
+    props = []
+    for line in lines:
+        w = line.split()
+        if w[:2] == ["element", "vertex"]:
+            nv = int(w[2])
+        elif w[:2] == ["element", "face"]:
+            nf = int(w[2])
+        elif w[:1] == ["property"]:
+            props.append(" ".join(w[1:]))
+    want = ["double x", "double y", "double z", "list uchar int vertex_indices"]
+    if lines[:2] != ["ply", "format binary_little_endian 1.0"] or props != want or nv is None or nf is None:
+        raise ValueError(f"{path}: expected a binary PLY mesh of double x, y, z and int faces, got header {lines}")
+    off = end + len("end_header\n")
+    size = off + 24 * nv + 13 * nf
+    if os.path.getsize(path) != size:
+        raise ValueError(f"{path}: expected {size:,} bytes for {nv:,} vertices and {nf:,} faces, got "
+                         f"{os.path.getsize(path):,}")
+    vrec = np.memmap(path, dtype="<f8", mode="r", offset=off, shape=(nv, 3)) if nv else np.zeros((0, 3))
+    frec = (np.memmap(path, dtype=[("n", "u1"), ("i", "<i4", (3,))], mode="r", offset=off + 24 * nv, shape=(nf,))
+            if nf else np.zeros(0, dtype=[("n", "u1"), ("i", "<i4", (3,))]))
+    if mmap:
+        return vrec, frec["i"]
+    return np.array(vrec), np.array(frec["i"])
 
 
 def write_cloud(path, points: np.ndarray, normals: np.ndarray | None = None, colors: np.ndarray | None = None) -> None:

@@ -417,9 +417,70 @@ def _snap(v: np.ndarray, snaps: list, limit: float) -> float:
     return float(d[ok].max()) if ok.any() else 0.0
 
 
-def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
-               max_edge: float | None = None):
-    """Join per-tile meshes clipped to their cores (:func:`clip_to_core`, local frame): ``meshes[tile] = (v, f)``.
+class CutPiece(NamedTuple):
+    """What the join needs of one tile's clipped mesh (:func:`cut_piece`): its cut faces (two or more vertices on
+    one of the tile's interior sides) and their vertices; the rest of the mesh stays where it is.
+
+    ids : (c,) int64, those vertices' ids in the tile's mesh, sorted
+    vertices : (c, 3) float64, their positions (local frame)
+    faces : (k, 3) int64, the cut faces, indices into ``ids``
+    n_vertices, n_faces : the tile mesh's sizes
+    """
+
+    ids: np.ndarray
+    vertices: np.ndarray
+    faces: np.ndarray
+    n_vertices: int
+    n_faces: int
+
+
+def cut_piece(vertices: np.ndarray, faces: np.ndarray, grid: TileGrid, tile: int) -> CutPiece:
+    """The :class:`CutPiece` of tile ``tile``'s mesh clipped to its core (:func:`clip_to_core`, local frame)."""
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    on = np.zeros(len(v), dtype=bool)
+    ix, iy = grid.ij(tile)
+    local = {"xmin": ix * grid.size, "xmax": (ix + 1) * grid.size, "ymin": iy * grid.size, "ymax": (iy + 1) * grid.size}
+    for side in grid.interior_sides(tile):
+        axis, _ = SIDES[side]
+        on |= v[:, axis] == local[side]
+    cf = f[on[f].sum(axis=1) >= 2] if len(f) else f
+    ids = np.unique(cf)
+    return CutPiece(ids, v[ids], np.searchsorted(ids, cf).reshape(-1, 3), len(v), len(f))
+
+
+class JoinPlan(NamedTuple):
+    """The join of a block's tiles, computed from their :class:`CutPiece` s only (:func:`plan_join`).
+
+    tiles : tile ids with faces, in order (the joined mesh lists their vertices and faces in this order, then the
+        strips)
+    start : (len(tiles) + 1,) int64, where each tile's cut vertices begin in ``positions``
+    ids : per tile (same order), the cut vertices' ids in the tile's mesh
+    positions : (c, 3) float64, the cut vertices after the end snaps (local frame)
+    rep : (c,) int64, the cut vertex each one becomes (cut vertices of two tiles at exactly the same place become
+        the first of them)
+    strips : (s, 3) int64, the zipper's faces (indices into ``positions``, through ``rep``, none degenerate)
+    strip_tile : (s,) int64, the tile below / left of each strip face's cut
+    n_vertices : (len(tiles),) int64, each tile mesh's vertex count
+    figures : the :class:`SeamFigures`
+    """
+
+    tiles: list
+    start: np.ndarray
+    ids: list
+    positions: np.ndarray
+    rep: np.ndarray
+    strips: np.ndarray
+    strip_tile: np.ndarray
+    n_vertices: np.ndarray
+    figures: SeamFigures
+
+
+def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
+              max_edge: float | None = None) -> JoinPlan:
+    """Zipper the cuts of a block whose tiles' meshes are clipped to their cores: ``pieces[tile]`` is the tile's
+    :class:`CutPiece`. The tiles' meshes are not needed: only their cut faces take part (module notes), so the
+    plan of a block of any size fits in memory, and :class:`JoinedMesh` applies it tile by tile.
 
     tol : largest gap between two tiles' sections that the zipper closes (module notes)
     snap : where two paired chains end together (a hole's edge, a corner, the block's border), B's end vertex is
@@ -428,34 +489,18 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
         block (results/survey_scale.md) dropping those over 2 tol halved nothing that matters: the boundary left
         on the cuts went from 2.7% to 6.2% of the section while the doubled share along the cuts only went from
         3.8% to 3.2%
-
-    Returns (vertices, faces, tile_of_face, SeamFigures), vertices in the local frame; the zipper's faces have
-    the tile below / left of their cut in ``tile_of_face``.
     """
     snap = tol / 2 if snap is None else float(snap)
-    tiles = [t for t in sorted(meshes) if len(meshes[t][1])]
-    vs, fs, tf, cutf = [], [], [], {}
-    n = 0
-    for t in tiles:
-        v, f = np.asarray(meshes[t][0], dtype=np.float64), np.asarray(meshes[t][1], dtype=np.int64)
-        on = np.zeros(len(v), dtype=bool)
-        ix, iy = grid.ij(t)
-        local = {"xmin": ix * grid.size, "xmax": (ix + 1) * grid.size, "ymin": iy * grid.size, "ymax": (iy + 1) * grid.size}
-        for side in grid.interior_sides(t):
-            axis, _ = SIDES[side]
-            on |= v[:, axis] == local[side]
-        cutf[t] = f[on[f].sum(axis=1) >= 2] + n
-        vs.append(v)
-        fs.append(f + n)
-        tf.append(np.full(len(f), t, dtype=np.int64))
-        n += len(v)
-    v = np.vstack(vs) if vs else np.zeros((0, 3))
-    del vs
+    tiles = [t for t in sorted(pieces) if pieces[t].n_faces]
+    sizes = [len(pieces[t].ids) for t in tiles]
+    start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    empty = np.zeros((0, 3), dtype=np.int64)
+    v = np.vstack([pieces[t].vertices for t in tiles]) if tiles else np.zeros((0, 3))
+    cutf = {t: pieces[t].faces + start[i] for i, t in enumerate(tiles)}
     strips, strip_tile, rungs = [], [], []
     joined = 0
     moved_max = 0.0
     column_strips: dict[int, list] = defaultdict(list)
-    empty = np.zeros((0, 3), dtype=np.int64)
     # cuts across y, column by column (their end rungs join each column's x sides through the corners)
     for ix in range(grid.nx):
         for iy in range(1, grid.ny):
@@ -480,37 +525,26 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
         f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol, max_edge=max_edge)
         moved_max = max(moved_max, _snap(v, sn, snap))
         strips.append(f)
-        # the tile left of the cut, by the strip's y
-        if len(f):
+        if len(f):  # the tile left of the cut, by the strip's y
             cy = v[f, 1].mean(axis=1)
             iy = np.clip(np.floor(cy / grid.size), 0, grid.ny - 1).astype(np.int64)
             strip_tile.append(iy * grid.nx + ix - 1)
         rungs += r
         joined += j
     sf = np.vstack(strips) if strips else empty
-    faces = np.vstack(fs + [sf]) if fs else empty
-    tile_face = np.concatenate(tf + strip_tile) if tf else np.zeros(0, dtype=np.int64)
+    st = np.concatenate(strip_tile) if strip_tile else np.zeros(0, dtype=np.int64)
     # cut vertices of two tiles at exactly the same place (the same section point) become one; the zipper's
     # faces between them fall away
-    cut_v = np.unique(np.concatenate([c.ravel() for c in cutf.values()])) if cutf else np.zeros(0, dtype=np.int64)
-    if len(cut_v):
-        _, first, inv = np.unique(v[cut_v], axis=0, return_index=True, return_inverse=True)
-        rep = cut_v[first][inv.ravel()]
-        if (rep != cut_v).any():
-            remap = np.arange(len(v))
-            remap[cut_v] = rep
-            faces = remap[faces]
-            sf = remap[sf]
-            good = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
-            faces, tile_face = faces[good], tile_face[good]
-            sf = sf[(sf[:, 0] != sf[:, 1]) & (sf[:, 1] != sf[:, 2]) & (sf[:, 0] != sf[:, 2])]
-            used = np.zeros(len(v), dtype=bool)
-            used[faces.ravel()] = True
-            keep_map = np.cumsum(used) - 1
-            v, faces, sf = v[used], keep_map[faces], keep_map[sf]
-            cutf = {t: keep_map[remap[c]] for t, c in cutf.items()}
-    section = seam_section(v, np.vstack([c for c in cutf.values()]) if cutf else empty, grid)
-    _, open_ = seam_lengths(v, faces, grid)
+    rep = np.arange(len(v), dtype=np.int64)
+    if len(v):
+        _, first, inv = np.unique(v, axis=0, return_index=True, return_inverse=True)
+        rep = first[inv.ravel()].astype(np.int64)
+    sf = rep[sf]
+    good = _not_degenerate(sf)
+    sf, st = sf[good], st[good]
+    cf = rep[np.vstack(list(cutf.values()))] if cutf else empty
+    section = seam_section(v, cf, grid)
+    _, open_ = seam_lengths(v, np.vstack([cf[_not_degenerate(cf)], sf]), grid)
     cut_line = grid.size * ((grid.nx - 1) * grid.ny + (grid.ny - 1) * grid.nx)
     from adafit.geometry.support import _face_areas
 
@@ -518,7 +552,168 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
     figures = SeamFigures(section, open_, open_ / section if section > 0 else 0.0, int(joined), moved_max, float(cut_line),
                           len(sf), float(_face_areas(v, sf).sum()) if len(sf) else 0.0, float(r.max()),
                           float(np.quantile(r, 0.99)))
-    return v, faces, tile_face, figures
+    return JoinPlan(tiles, start, [pieces[t].ids for t in tiles], v, rep, sf, st,
+                    np.asarray([pieces[t].n_vertices for t in tiles], dtype=np.int64), figures)
+
+
+def _not_degenerate(f: np.ndarray) -> np.ndarray:
+    return (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+
+
+class JoinedMesh:
+    """The joined mesh of a :class:`JoinPlan`, produced tile by tile so that no process holds the block's mesh.
+
+    Its vertices are the tiles' vertices in tile order (each tile's in its own order), the cut vertices at their
+    snapped positions, minus those merged into another tile's and any no face uses; its faces are the tiles'
+    faces in the same order (renumbered; faces left degenerate by a merge dropped), then the strips. Two passes
+    over the tiles' faces: :meth:`count` each tile's faces (any order of tiles), then :meth:`vertices` and
+    :meth:`faces` of each tile; :attr:`n_vertices` and :attr:`n_faces` are known between the two (a file header).
+
+    Example (in memory; :func:`weld_tiles`)::
+
+        plan = plan_join({t: cut_piece(v, f, grid, t) for t, (v, f) in meshes.items()}, grid, tol=tol)
+        join = JoinedMesh(plan)
+        for t in plan.tiles:
+            join.count(t, meshes[t][1])
+        parts = [join.vertices(t, meshes[t][0]) for t in plan.tiles]
+    """
+
+    def __init__(self, plan: JoinPlan):
+        self.plan = plan
+        self._row = {t: i for i, t in enumerate(plan.tiles)}
+        self._old_start = np.concatenate([[0], np.cumsum(plan.n_vertices)]).astype(np.int64)
+        tile_of_cut = np.repeat(np.arange(len(plan.tiles)), np.diff(plan.start))
+        ids = np.concatenate(plan.ids) if plan.ids else np.zeros(0, dtype=np.int64)
+        self._cut_old = self._old_start[tile_of_cut] + ids  # old global id of each cut vertex
+        self._used = np.zeros(int(self._old_start[-1]), dtype=bool)
+        self._kept_faces = np.zeros(len(plan.tiles), dtype=np.int64)
+        self._counted = np.zeros(len(plan.tiles), dtype=bool)
+        self._new_start: np.ndarray | None = None
+        self._cut_new: np.ndarray | None = None
+        self._used[self._cut_old[plan.strips.ravel()]] = True
+
+    def _keys(self, tile: int, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """Faces as old global vertex ids (cut vertices as their representative's) and which entries are cut
+        vertices (their index into the plan's cut vertices, -1 if not)."""
+        i = self._row[tile]
+        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        if len(f) and (f.min() < 0 or f.max() >= self.plan.n_vertices[i]):
+            raise ValueError(f"tile {tile}: expected face indices in [0, {self.plan.n_vertices[i]}), got "
+                             f"{f.min()} .. {f.max()}")
+        ids = self.plan.ids[i]
+        pos = np.searchsorted(ids, f)
+        is_cut = pos < len(ids)
+        is_cut[is_cut] = ids[pos[is_cut]] == f[is_cut]
+        cut = np.where(is_cut, self.plan.start[i] + pos, -1)
+        cut[is_cut] = self.plan.rep[cut[is_cut]]
+        key = f + self._old_start[i]
+        key[is_cut] = self._cut_old[cut[is_cut]]
+        return key, cut, i
+
+    def count(self, tile: int, faces: np.ndarray) -> None:
+        """First pass: note which vertices tile ``tile``'s faces (its clipped mesh's, as in its :class:`CutPiece`)
+        use and how many faces it keeps."""
+        key, _, i = self._keys(tile, faces)
+        good = _not_degenerate(key)
+        self._used[key[good].ravel()] = True
+        self._kept_faces[i] = int(good.sum())
+        self._counted[i] = True
+
+    def _finish(self) -> None:
+        if self._new_start is not None:
+            return
+        if not self._counted.all():
+            missing = [t for t, c in zip(self.plan.tiles, self._counted) if not c]
+            raise ValueError(f"JoinedMesh: expected count() for every tile first, missing {missing[:5]}")
+        per = np.add.reduceat(self._used, self._old_start[:-1]) if len(self.plan.tiles) else np.zeros(0, np.int64)
+        per = np.where(self.plan.n_vertices > 0, per, 0)
+        self._new_start = np.concatenate([[0], np.cumsum(per)]).astype(np.int64)
+        self._cut_new = np.full(len(self._cut_old), -1, dtype=np.int64)
+        tile_of_cut = np.repeat(np.arange(len(self.plan.tiles)), np.diff(self.plan.start))
+        for i in range(len(self.plan.tiles)):
+            sl = slice(self.plan.start[i], self.plan.start[i + 1])
+            if sl.start == sl.stop:
+                continue
+            used = self._used[self._old_start[i]:self._old_start[i + 1]]
+            local_new = np.cumsum(used) - 1
+            ids = self.plan.ids[i]
+            self._cut_new[sl] = np.where(used[ids], self._new_start[i] + local_new[ids], -1)
+        del tile_of_cut
+
+    @property
+    def n_vertices(self) -> int:
+        self._finish()
+        return int(self._new_start[-1])
+
+    @property
+    def n_faces(self) -> int:
+        self._finish()
+        return int(self._kept_faces.sum()) + len(self.plan.strips)
+
+    def face_start(self, tile: int) -> int:
+        """Index of tile ``tile``'s first face in the joined mesh (its faces are contiguous)."""
+        self._finish()
+        return int(self._kept_faces[:self._row[tile]].sum())
+
+    def vertices(self, tile: int, vertices: np.ndarray) -> np.ndarray:
+        """Second pass: tile ``tile``'s vertices in the joined mesh (m, 3), in order."""
+        self._finish()
+        i = self._row[tile]
+        v = np.array(vertices, dtype=np.float64).reshape(-1, 3)
+        if len(v) != self.plan.n_vertices[i]:
+            raise ValueError(f"tile {tile}: expected {self.plan.n_vertices[i]} vertices, got {len(v)}")
+        v[self.plan.ids[i]] = self.plan.positions[self.plan.start[i]:self.plan.start[i + 1]]
+        return v[self._used[self._old_start[i]:self._old_start[i + 1]]]
+
+    def faces(self, tile: int, faces: np.ndarray) -> np.ndarray:
+        """Second pass: tile ``tile``'s faces in the joined mesh's vertex ids (k, 3)."""
+        self._finish()
+        key, cut, i = self._keys(tile, faces)
+        good = _not_degenerate(key)
+        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)[good]
+        cut = cut[good]
+        local_new = np.cumsum(self._used[self._old_start[i]:self._old_start[i + 1]]) - 1
+        out = self._new_start[i] + local_new[f]
+        is_cut = cut >= 0
+        out[is_cut] = self._cut_new[cut[is_cut]]
+        return out
+
+    def cut_vertices(self) -> tuple[np.ndarray, np.ndarray]:
+        """(ids (c,) sorted, positions (c, 3) local frame) of the cut vertices in the joined mesh: the only vertices
+        a tile's faces or the strips can share with another tile."""
+        self._finish()
+        keep = self._cut_new >= 0
+        ids = self._cut_new[keep]
+        order = np.argsort(ids)
+        return ids[order], self.plan.positions[keep][order]
+
+    def strip_faces(self) -> np.ndarray:
+        """The zipper's faces (s, 3) in the joined mesh's vertex ids (they come after every tile's faces)."""
+        self._finish()
+        return self._cut_new[self.plan.strips].reshape(-1, 3)
+
+
+def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
+               max_edge: float | None = None):
+    """Join per-tile meshes clipped to their cores (:func:`clip_to_core`, local frame) in memory:
+    ``meshes[tile] = (v, f)``; :func:`plan_join` and :class:`JoinedMesh` (which a block too large to hold uses
+    tile by tile), with their ``tol``, ``snap`` and ``max_edge``.
+
+    Returns (vertices, faces, tile_of_face, SeamFigures), vertices in the local frame; the zipper's faces have
+    the tile below / left of their cut in ``tile_of_face``.
+    """
+    pieces = {t: cut_piece(v, f, grid, t) for t, (v, f) in meshes.items()}
+    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge)
+    join = JoinedMesh(plan)
+    for t in plan.tiles:
+        join.count(t, meshes[t][1])
+    vs = [join.vertices(t, meshes[t][0]) for t in plan.tiles]
+    fs = [join.faces(t, meshes[t][1]) for t in plan.tiles]
+    tf = [np.full(len(f), t, dtype=np.int64) for t, f in zip(plan.tiles, fs)]
+    v = np.vstack(vs) if vs else np.zeros((0, 3))
+    faces = np.vstack(fs + [join.strip_faces()]) if fs else np.zeros((0, 3), dtype=np.int64)
+    tile_face = np.concatenate(tf + [plan.strip_tile]) if tf else np.zeros(0, dtype=np.int64)
+    return v, faces, tile_face, plan.figures
 
 
 def _cut_edges(v: np.ndarray, f: np.ndarray, grid: TileGrid) -> tuple[np.ndarray, np.ndarray]:

@@ -5,12 +5,25 @@ of a sphere (the cut's section a closed loop), a real gap left open, and the dou
 from __future__ import annotations
 
 import math
+from collections import defaultdict
 
 import numpy as np
 import pytest
 
 from adafit.geometry.tiling import TileGrid
-from adafit.geometry.weld import _boundary_edges, clip_halfplane, clip_to_core, doubled_area, seam_lengths, weld_tiles
+from adafit.geometry.weld import (
+    SIDES,
+    SeamFigures,
+    _boundary_edges,
+    _snap,
+    clip_halfplane,
+    clip_to_core,
+    doubled_area,
+    seam_lengths,
+    seam_section,
+    weld_tiles,
+    zip_plane,
+)
 
 
 def _grid_mesh(nx, ny, x0, x1, y0, y1, f, jitter=0.0, seed=0):
@@ -220,6 +233,120 @@ def test_poisson_tiles_of_a_sphere_weld_into_a_closed_surface():
     assert _consistently_oriented(f)
     assert seams.open_length == 0.0 and seams.cut_length == pytest.approx(2 * math.pi, rel=0.02)
     assert _area(v, f) == pytest.approx(4 * math.pi, rel=0.01)
+
+
+# ---- the tile-by-tile join against the join in one array ----------------------------------------------------
+
+
+def _weld_in_one_array(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
+                       max_edge: float | None = None):
+    """The join as first written: every tile's mesh in one vertex array, zippered and merged there (the slow,
+    obviously-equal version of the tile-by-tile join)."""
+    snap = tol / 2 if snap is None else float(snap)
+    tiles = [t for t in sorted(meshes) if len(meshes[t][1])]
+    vs, fs, tf, cutf = [], [], [], {}
+    n = 0
+    for t in tiles:
+        v, f = np.asarray(meshes[t][0], dtype=np.float64), np.asarray(meshes[t][1], dtype=np.int64)
+        on = np.zeros(len(v), dtype=bool)
+        ix, iy = grid.ij(t)
+        local = {"xmin": ix * grid.size, "xmax": (ix + 1) * grid.size, "ymin": iy * grid.size, "ymax": (iy + 1) * grid.size}
+        for side in grid.interior_sides(t):
+            axis, _ = SIDES[side]
+            on |= v[:, axis] == local[side]
+        cutf[t] = f[on[f].sum(axis=1) >= 2] + n
+        vs.append(v)
+        fs.append(f + n)
+        tf.append(np.full(len(f), t, dtype=np.int64))
+        n += len(v)
+    v = np.vstack(vs) if vs else np.zeros((0, 3))
+    del vs
+    strips, strip_tile, rungs = [], [], []
+    joined = 0
+    moved_max = 0.0
+    column_strips: dict[int, list] = defaultdict(list)
+    empty = np.zeros((0, 3), dtype=np.int64)
+    # cuts across y, column by column (their end rungs join each column's x sides through the corners)
+    for ix in range(grid.nx):
+        for iy in range(1, grid.ny):
+            ta, tb = (iy - 1) * grid.nx + ix, iy * grid.nx + ix
+            if ta not in cutf or tb not in cutf:
+                continue
+            f, r, j, sn = zip_plane(v, cutf[ta], cutf[tb], 1, iy * grid.size, tol, max_edge=max_edge)
+            moved_max = max(moved_max, _snap(v, sn, snap))
+            column_strips[ix].append(f)
+            strips.append(f)
+            strip_tile.append(np.full(len(f), ta, dtype=np.int64))
+            rungs += r
+            joined += j
+    # cuts across x, whole columns at once
+    for ix in range(1, grid.nx):
+        def side(col):
+            parts = [cutf[t] for t in (iy * grid.nx + col for iy in range(grid.ny)) if t in cutf]
+            return np.vstack(parts + column_strips[col]) if parts else empty
+        fa, fb = side(ix - 1), side(ix)
+        if len(fa) == 0 or len(fb) == 0:
+            continue
+        f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol, max_edge=max_edge)
+        moved_max = max(moved_max, _snap(v, sn, snap))
+        strips.append(f)
+        # the tile left of the cut, by the strip's y
+        if len(f):
+            cy = v[f, 1].mean(axis=1)
+            iy = np.clip(np.floor(cy / grid.size), 0, grid.ny - 1).astype(np.int64)
+            strip_tile.append(iy * grid.nx + ix - 1)
+        rungs += r
+        joined += j
+    sf = np.vstack(strips) if strips else empty
+    faces = np.vstack(fs + [sf]) if fs else empty
+    tile_face = np.concatenate(tf + strip_tile) if tf else np.zeros(0, dtype=np.int64)
+    # cut vertices of two tiles at exactly the same place (the same section point) become one; the zipper's
+    # faces between them fall away
+    cut_v = np.unique(np.concatenate([c.ravel() for c in cutf.values()])) if cutf else np.zeros(0, dtype=np.int64)
+    if len(cut_v):
+        _, first, inv = np.unique(v[cut_v], axis=0, return_index=True, return_inverse=True)
+        rep = cut_v[first][inv.ravel()]
+        if (rep != cut_v).any():
+            remap = np.arange(len(v))
+            remap[cut_v] = rep
+            faces = remap[faces]
+            sf = remap[sf]
+            good = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+            faces, tile_face = faces[good], tile_face[good]
+            sf = sf[(sf[:, 0] != sf[:, 1]) & (sf[:, 1] != sf[:, 2]) & (sf[:, 0] != sf[:, 2])]
+            used = np.zeros(len(v), dtype=bool)
+            used[faces.ravel()] = True
+            keep_map = np.cumsum(used) - 1
+            v, faces, sf = v[used], keep_map[faces], keep_map[sf]
+            cutf = {t: keep_map[remap[c]] for t, c in cutf.items()}
+    section = seam_section(v, np.vstack([c for c in cutf.values()]) if cutf else empty, grid)
+    _, open_ = seam_lengths(v, faces, grid)
+    cut_line = grid.size * ((grid.nx - 1) * grid.ny + (grid.ny - 1) * grid.nx)
+    from adafit.geometry.support import _face_areas
+
+    r = np.asarray(rungs) if rungs else np.zeros(1)
+    figures = SeamFigures(section, open_, open_ / section if section > 0 else 0.0, int(joined), moved_max, float(cut_line),
+                          len(sf), float(_face_areas(v, sf).sum()) if len(sf) else 0.0, float(r.max()),
+                          float(np.quantile(r, 0.99)))
+    return v, faces, tile_face, figures
+
+
+@pytest.mark.parametrize("shape,tol,snap", [((2, 2), 0.05, None), ((3, 2), 0.05, None), ((3, 2), 0.3, 0.3)])
+def test_tile_by_tile_join_equals_the_join_in_one_array(shape, tol, snap):
+    """The join from the tiles' cut pieces only (plan_join + JoinedMesh, as the tiled job runs it) gives exactly the
+    mesh of the first version, which held every tile's mesh in one array: same vertices, faces, tiles of faces and
+    figures (the 3 x 2 case with a wide snap merges vertices of two tiles)."""
+    nx, ny = shape
+    grid = TileGrid((0.0, 0.0), 1.0, 0.3, nx, ny)
+    pts, nrm = _terrain_cloud(6000 * nx * ny, (-0.05, -0.05), (nx + 0.05, ny + 0.05), seed=nx + ny)
+    meshes = _poisson_tiles(pts, nrm, grid, depth=6)
+    ref = _weld_in_one_array(meshes, grid, tol=tol, snap=snap)
+    got = weld_tiles(meshes, grid, tol=tol, snap=snap)
+    for a, b in zip(ref[:3], got[:3]):
+        assert a.shape == b.shape and np.array_equal(a, b)
+    assert tuple(ref[3]) == tuple(got[3])
+    if snap:
+        assert len(got[0]) < sum(len(m[0]) for m in meshes.values())  # some cut vertices were merged
 
 
 # ---- the doubled-area figure -----------------------------------------------------------------------------

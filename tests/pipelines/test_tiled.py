@@ -63,10 +63,10 @@ def test_two_workers_give_the_one_worker_mesh(block, local_one, tmp_path):
 
     two = run_tiled(block, tmp_path / "run", config=_cfg(), workers=2, store_root=tmp_path / "store")
     assert local_one.grid.n_tiles >= 4
-    _same_mesh((local_one.vertices, local_one.faces), (two.vertices, two.faces))
+    _same_mesh(local_one.mesh(), two.mesh())
     # what was written: float64 mesh in input coordinates, per-tile files, tiles.json with the CRS
     v, f = _read_mesh(local_one.out / "mesh.ply")
-    _same_mesh((v, f), (two.vertices, two.faces))
+    _same_mesh((v, f), two.mesh())
     assert v[:, 0].min() > 499_990 and v[:, 1].min() > 5_399_990
     tiles = json.loads((local_one.out / "tiles.json").read_text())
     assert len(tiles["tiles"]) == local_one.grid.n_tiles
@@ -93,13 +93,13 @@ def test_a_rerun_reuses_every_tile_and_gives_the_same_mesh(block, local_one):
     store = local_one.out.parent / "store"
     again = run_tiled(block, None, config=_cfg(), workers=1, store_root=store)
     assert again.report["tiles_cached"] == again.report["tiles"] - again.report["tiles_skipped"] > 0
-    _same_mesh((local_one.vertices, local_one.faces), (again.vertices, again.faces))
+    _same_mesh(local_one.mesh(), again.mesh())
     # one tile's result lost: only that one is recomputed, the mesh is the same
     results = sorted(store.glob("*/results/*/t*.npz"))
     results[0].unlink()
     again = run_tiled(block, None, config=_cfg(), workers=1, store_root=store)
     assert again.report["tiles_cached"] == again.report["tiles"] - again.report["tiles_skipped"] - 1
-    _same_mesh((local_one.vertices, local_one.faces), (again.vertices, again.faces))
+    _same_mesh(local_one.mesh(), again.mesh())
     other = run_tiled(block, None, config=_cfg().updated(weld_tol=2.0), workers=1, store_root=store)
     assert other.report["tiles_cached"] == other.report["tiles"] - other.report["tiles_skipped"]
 
@@ -169,7 +169,7 @@ def test_external_cluster_gives_the_local_mesh(block, local_one, tmp_path):
         cluster.close()
     assert p.returncode == 0, err
     assert "tile 1/" in err and "wrote" in out
-    _same_mesh(_read_mesh(tmp_path / "ext" / "mesh.ply"), (local_one.vertices, local_one.faces))
+    _same_mesh(_read_mesh(tmp_path / "ext" / "mesh.ply"), local_one.mesh())
 
 
 def test_worker_killed_mid_run_still_gives_the_whole_mesh(block, local_one, tmp_path):
@@ -189,7 +189,7 @@ def test_worker_killed_mid_run_still_gives_the_whole_mesh(block, local_one, tmp_
     finally:
         cluster.close()
     assert p.returncode == 0, "".join(lines) + err
-    _same_mesh(_read_mesh(tmp_path / "kill" / "mesh.ply"), (local_one.vertices, local_one.faces))
+    _same_mesh(_read_mesh(tmp_path / "kill" / "mesh.ply"), local_one.mesh())
 
 
 def test_scheduler_that_does_not_answer_is_one_error_line(block, tmp_path):
@@ -241,3 +241,30 @@ def test_tile_settings_are_product_settings(monkeypatch):
         pc = PipelineConfig().updated(poisson={"depth": 5, "threads": threads, "support_trim": 0.0}).poisson
         stages.stage_poisson(StageCache(enabled=False), p, p.copy(), pc)
         assert seen["threads"] == expect
+
+
+def test_the_streamed_join_measures_what_the_whole_mesh_gives(block, local_one):
+    """The job writes mesh.ply tile by tile and measures the seams from the faces along the cuts only; on the whole
+    mesh (read back from mesh.ply with trimesh) the area, the doubled share along the cuts and the open length
+    are the same, and each tile's faces are where tiles.json says they are in mesh.ply."""
+    from adafit.geometry.support import _face_areas
+    from adafit.geometry.tiling import tile_of
+    from adafit.geometry.weld import seam_lengths
+    from pipelines.tiled import seam_doubled
+
+    v, f = _read_mesh(local_one.out / "mesh.ply")
+    g = local_one.grid
+    r = local_one.report
+    local = v - np.array([g.origin[0], g.origin[1], 0.0])
+    assert r["mesh"]["faces"] == len(f) and r["mesh"]["vertices"] == len(v)
+    assert r["mesh"]["area"] == pytest.approx(float(_face_areas(v, f).sum()), rel=1e-9)
+    whole = seam_doubled(local, f, g, r["spacing"])
+    assert whole["doubled_share"] == pytest.approx(r["seams"]["doubled_share"], abs=1e-12)
+    assert whole["seam_band_area"] == pytest.approx(r["seams"]["seam_band_area"], rel=1e-6)
+    assert seam_lengths(local, f, g)[1] == pytest.approx(r["seams"]["open_length"], rel=1e-6, abs=1e-9)
+    assert len(np.unique(f, axis=0)) == len(f) and np.bincount(f.ravel(), minlength=len(v)).min() > 0
+    tiles = json.loads((local_one.out / "tiles.json").read_text())["tiles"]
+    for t in tiles:
+        if t.get("faces_in_mesh_ply"):
+            a, b = t["faces_in_mesh_ply"]
+            assert (tile_of(v[f[a:b]].mean(axis=1), g) == t["tile"]).all()  # clipped to the core: centroids inside
