@@ -54,6 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--smooth", default=None,
                     help="filter the normals over 256 neighbours: auto (default; only on a cloud whose noise fills such "
                          "a neighbourhood), always or never")
+    ap.add_argument("--classes", default=None,
+                    help="survey input: ASPRS classes to keep, 2,6 or ground,building (default: every class but the "
+                         "noise classes 7 and 18)")
     ap.add_argument("--no-clean", action="store_true",
                     help="take the file as it is: non-finite rows or duplicates are then an error")
     ap.add_argument("--device", default="auto")
@@ -74,6 +77,17 @@ def main(argv: list[str] | None = None) -> int:
     out_survey = survey_suffix(out)
     if out_survey in (".copc.laz", ".e57"):
         raise ValueError(f"--out: expected a .las or .laz survey output (COPC and E57 are not written), got {out}")
+    classes = None
+    if args.classes is not None:
+        if survey is None:
+            raise ValueError(f"--classes: keeps ASPRS classes of a survey file; expected a .las, .laz, .copc.laz or "
+                             f".e57 input, got {args.input}")
+        from adafit.data.survey import parse_classes
+
+        try:
+            classes = parse_classes(args.classes)
+        except ValueError as exc:
+            raise ValueError(f"--classes: {exc}") from None
     if out_survey is not None and survey is None:
         raise ValueError(f"--out: a LAS/LAZ output keeps a survey file's dimensions; expected a .las, .laz, .copc.laz "
                          f"or .e57 input, got {args.input}")
@@ -101,15 +115,29 @@ def main(argv: list[str] | None = None) -> int:
         rows, colors = scan.points, scan.colors
     import numpy as np
 
-    points, index = rows, np.arange(len(rows))
+    index = np.arange(len(rows))
+    if cloud is not None and "classification" in cloud.dims:
+        from adafit.data.survey import class_filter
+
+        try:
+            keep, counts = class_filter(cloud.dims["classification"], classes)
+        except ValueError as exc:
+            raise ValueError(f"--classes: {exc}") from None
+        index = np.flatnonzero(keep)
+        if not args.quiet:
+            print(f"classes: kept {counts['kept']}, dropped {counts['dropped'] or 'none'} (class: points)", file=sys.stderr)
+    elif classes is not None:
+        raise ValueError(f"--classes: expected a survey file with a classification, {args.input} has none")
+    points = rows[index]
     if not args.no_clean:
-        cleaned = clean_cloud(rows, max_points=0)
-        index = cleaned.index
-        points = rows[index] if cloud is not None else cleaned.points  # a survey file's rows exactly as stored
-        colors = None if colors is None else colors[index]
+        cleaned = clean_cloud(points, max_points=0)
+        # a survey file's rows exactly as stored
+        points = points[cleaned.index] if cloud is not None else cleaned.points
+        index = index[cleaned.index]
         removed = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in cleaned.removed.items() if v) or "nothing"
         if not args.quiet:
             print(f"cleaning: {len(rows)} rows, removed {removed}; {len(points)} points kept", file=sys.stderr)
+    colors = None if colors is None else colors[index]
     with tqdm(total=len(points), unit="pt", unit_scale=True, disable=args.quiet, desc=cfg.method, file=sys.stderr) as bar:
         normals = estimate_normals(points, cfg.method, k=cfg.k, smooth=cfg.smooth, device=args.device,
                                    batch_size=args.batch_size, progress=bar.update)

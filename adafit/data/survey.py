@@ -210,7 +210,8 @@ def _las_errors() -> tuple[type[BaseException], ...]:
 
 
 def _crs_wkt(header: Any) -> str | None:
-    """WKT of the header's CRS: the WKT (E)VLR text, else GeoTIFF keys via pyproj if installed, else None."""
+    """WKT of the header's CRS: the WKT (E)VLR text, else the GeoTIFF keys' CRS (laspy's ``parse_crs``, through
+    pyproj), else None."""
     from laspy.vlrs.known import GeoKeyDirectoryVlr, WktCoordinateSystemVlr
 
     records = list(header.vlrs) + list(header.evlrs or [])
@@ -218,11 +219,12 @@ def _crs_wkt(header: Any) -> str | None:
         if isinstance(rec, WktCoordinateSystemVlr) and rec.string.strip():
             return rec.string.strip()
     if any(isinstance(rec, GeoKeyDirectoryVlr) for rec in records):
+        import pyproj
+
         try:
-            import pyproj  # noqa: F401  (optional: only to turn GeoTIFF keys into WKT)
-        except ImportError:
-            return None
-        crs = header.parse_crs()
+            crs = header.parse_crs()
+        except pyproj.exceptions.CRSError:
+            return None  # keys pyproj cannot resolve (a user-defined CRS): the file has no CRS we can state
         return None if crs is None else crs.to_wkt()
     return None
 

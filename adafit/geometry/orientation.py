@@ -247,6 +247,30 @@ def orient_to_viewpoint(points: np.ndarray, normals: np.ndarray, viewpoint, *, k
     return Orientation(normals * s[:, None], np.abs(cos))
 
 
+def clamp_to_visible(points: np.ndarray, normals: np.ndarray, viewpoint) -> np.ndarray:
+    """Oriented unit normals (n, 3) of points (n, 3) seen from ``viewpoint`` (3,) or (n, 3), each turned, where it
+    faces away from its sensor, the least angle that makes it face it: ``n - c s`` renormalised, ``s`` the unit line
+    of sight and ``c = n . s < 0`` (then ``n . s`` is 0 up to rounding; a normal that faces its sensor is kept).
+
+    A scanner only records the front of a surface, so a seen point's true normal makes at most 90 degrees with its
+    line of sight; this is the projection onto that set. Whenever the estimate is within 90 degrees of the truth,
+    it never increases the angle to it (for the truth t and the projection p of n: n . t <= p . t).
+    """
+    vp = np.asarray(viewpoint, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    sight = vp - np.asarray(points, dtype=np.float64)
+    sight = sight / np.maximum(np.linalg.norm(sight, axis=1, keepdims=True), 1e-300)
+    c = (n * sight).sum(1)
+    away = c < 0
+    out = n.copy()
+    if away.any():
+        m = n[away] - c[away, None] * sight[away]
+        norm = np.linalg.norm(m, axis=1, keepdims=True)
+        # a normal pointing straight away (m = 0): the sign is the only thing wrong with it
+        out[away] = np.where(norm > 1e-12, m / np.maximum(norm, 1e-300), -n[away])
+    return out
+
+
 #: ``up`` orientation: a normal with ``|n_z|`` at least this is turned to ``n_z > 0`` outright (slopes up to
 #: 72.5 degrees); flatter-than-vertical ones are left to the propagation from their neighbours.
 UP_MIN_Z = 0.3

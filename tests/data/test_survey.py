@@ -582,3 +582,21 @@ def test_wkt_in_an_evlr_is_read_and_written_back(tmp_path):
     back = S.read_las(tmp_path / "evlr_out.laz")
     assert back.crs_wkt == WKT and len(back.header.evlrs) == 1
     assert np.array_equal(back.points[:, 2], np.arange(10.0)[::-1] * 3)
+
+
+def test_geotiff_crs_keys_are_stated_as_wkt_and_kept(tmp_path):
+    """A LAS 1.2 file whose CRS is GeoTIFF keys (EPSG:32632, as laspy writes them for point format 3): the cloud's
+    CRS is that one, as WKT (the mesh's .prj), and the keys go back out verbatim."""
+    import pyproj
+
+    hdr = laspy.LasHeader(point_format=3, version="1.2")
+    hdr.add_crs(pyproj.CRS.from_epsg(32632))
+    las = laspy.LasData(hdr)
+    las.x, las.y, las.z = 500_000 + np.arange(50.0), 5_400_000 + np.arange(50.0) * 2, np.arange(50.0)
+    las.write(tmp_path / "keys.las")
+    cloud = S.read_las(tmp_path / "keys.las")
+    assert pyproj.CRS.from_wkt(cloud.crs_wkt).to_epsg() == 32632
+    S.write_las(tmp_path / "keys_out.las", cloud, cloud.points, np.arange(50))
+    back = laspy.read(tmp_path / "keys_out.las")
+    assert [(v.user_id, v.record_id, bytes(v.record_data_bytes())) for v in back.header.vlrs] == \
+        [(v.user_id, v.record_id, bytes(v.record_data_bytes())) for v in laspy.read(tmp_path / "keys.las").header.vlrs]

@@ -176,6 +176,8 @@ def test_estimate_las_round_trips_every_kept_point_and_dim(tmp_path, las_tile, c
     for dim in src.point_format.dimension_names:
         assert np.array_equal(np.asarray(back[dim]), np.asarray(src[dim])[rows]), dim
     assert {"NormalX", "NormalY", "NormalZ"} <= set(back.point_format.extra_dimension_names)
+    assert not set(np.asarray(back.classification).tolist()) & {7, 18}  # noise classes dropped by default
+    assert len(rows) == len(src.points) - 10 - N_DUPLICATES  # the 10 noise points and the duplicates, nothing else
     xyz = tmp_path / "c.xyz"
     np.savetxt(xyz, tile()[0])
     assert estimate_main([str(xyz), "--out", str(tmp_path / "x.las"), "--quiet"]) == 2  # LAS out needs a survey input
@@ -319,3 +321,29 @@ def test_orient_up_on_terrain_with_a_vertical_wall():
     assert abs((alone[:, 0] < 0).mean() - 0.5) > 0.49
     with pytest.raises(ValueError, match="min_z"):
         orient_up(pts, nrm, min_z=0.0)
+
+
+def test_estimate_keeps_the_classes_asked_for(tmp_path, las_tile, capsys):
+    """``--classes ground,6`` writes the ground and building rows only (each as stored); an unknown name, classes the
+    file does not have, or --classes on a plain cloud end in one line, exit 2, nothing written."""
+    from adafit.estimate import main as estimate_main
+
+    path, src = las_tile
+    out = tmp_path / "ground.las"
+    assert estimate_main([str(path), "--out", str(out), "--method", "pca", "--k", "16", "--classes", "ground,6",
+                          "--quiet"]) == 0, capsys.readouterr().err
+    back = laspy.read(out)
+    rows = rows_by_gps(src, back)
+    src_cls = np.asarray(src.classification)
+    assert set(np.asarray(back.classification).tolist()) == {2, 6}
+    assert np.array_equal(np.asarray(back.classification), src_cls[rows])
+    wanted = np.flatnonzero(np.isin(src_cls, (2, 6)))
+    assert set(rows.tolist()) <= set(wanted.tolist()) and len(rows) >= len(wanted) - N_DUPLICATES
+    for bad, says in ((["--classes", "lava"], "--classes"), (["--classes", "9"], "classes 9: expected classes that leave")):
+        assert estimate_main([str(path), "--out", str(tmp_path / "bad.las"), "--method", "pca", *bad, "--quiet"]) == 2
+        assert says in one_error_line(capsys)
+    xyz = tmp_path / "c.xyz"
+    np.savetxt(xyz, tile()[0])
+    assert estimate_main([str(xyz), "--classes", "2", "--quiet"]) == 2
+    assert "--classes: keeps ASPRS classes of a survey file" in one_error_line(capsys)
+    assert not (tmp_path / "bad.las").exists() and not (tmp_path / "c_normals.ply").exists()

@@ -1,0 +1,67 @@
+"""The shared LAS/LAZ survey files through the tiled job (pipelines.tiled), as one tile and cut into several.
+
+    python benchmarks/lidar_tiled.py            # writes outputs/lidar_tiled/<file>/<budget>/ and figures.json
+
+Per file and tile budget: the grid, invented area and data coverage (against every kept point), the seam
+figures, and the wall time; the untiled figures of the same files are in results/lidar.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=ROOT / "outputs" / "lidar_tiled")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    from adafit.data.root import data_root
+    from pipelines.tiled import TileConfig, run_tiled
+
+    rows = []
+    for path in sorted((data_root() / "lidar").iterdir()):
+        if not path.name.lower().endswith((".las", ".laz")):
+            continue
+        import laspy
+
+        with laspy.open(path) as r:
+            n = int(r.header.point_count)
+        for budget in (TileConfig().budget, max(1000, n // 4)):
+            cfg = TileConfig(budget=budget)
+            t0 = time.perf_counter()
+            res = run_tiled(path, args.out / path.stem / str(budget), config=cfg, workers=args.workers,
+                            store_root=args.out / "store")
+            r = res.report
+            rows.append({"file": path.name, "budget": budget, "grid": [r["grid"]["nx"], r["grid"]["ny"]],
+                         "tiles": r["tiles"] - r["tiles_skipped"], "kept_rows": r["kept_rows"],
+                         "points_reconstructed": r["points_reconstructed"], "invented_area": r["invented_area"],
+                         "data_coverage": r["data_coverage"], "open_share": r["seams"]["open_share"],
+                         "cut_length": r["seams"]["cut_length"], "open_length": r["seams"]["open_length"],
+                         "doubled_share": r["doubled_share"], "seam_doubled_share": r["seams"]["doubled_share"],
+                         "wall_seconds": round(time.perf_counter() - t0, 1)})
+            print(json.dumps(rows[-1]), flush=True)
+    fig = {"command": "python benchmarks/lidar_tiled.py", "machine": {"platform": platform.platform(),
+           "python": platform.python_version(), "cpus": __import__("os").cpu_count()}, "rows": rows}
+    (args.out / "figures.json").write_text(json.dumps(fig, indent=1))
+    print("| file | tile budget | grid | points reconstructed | invented area | data coverage | open on the cuts | "
+          "doubled (whole / along cuts) | s |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['file']} | {r['budget']:,} | {r['grid'][0]} x {r['grid'][1]} | {r['points_reconstructed']:,} of "
+              f"{r['kept_rows']:,} | {100 * r['invented_area']:.2f}% | {100 * r['data_coverage']:.2f}% | "
+              f"{r['open_length']:.1f} of {r['cut_length']:.1f} ({100 * r['open_share']:.2f}%) | "
+              f"{100 * r['doubled_share']:.3f}% / {100 * r['seam_doubled_share']:.2f}% | {r['wall_seconds']} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
