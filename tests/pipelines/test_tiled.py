@@ -268,3 +268,28 @@ def test_the_streamed_join_measures_what_the_whole_mesh_gives(block, local_one):
         if t.get("faces_in_mesh_ply"):
             a, b = t["faces_in_mesh_ply"]
             assert (tile_of(v[f[a:b]].mean(axis=1), g) == t["tile"]).all()  # clipped to the core: centroids inside
+
+
+def test_reconstruct_hands_a_large_survey_file_to_the_tiled_job(block, tmp_path):
+    """``python -m pipelines.reconstruct`` on a LAZ above clean.max_points reconstructs every point in tiles (not a
+    thinned grid), with tile settings from --set tile.*; --tile never keeps the one grid; a one-grid flag or a bad
+    --tile value is one error line, exit 2, nothing written."""
+    base = [sys.executable, "-m", "pipelines.reconstruct", "--shape", str(block), "--quiet", "--no-report-page"]
+    p = subprocess.run([*base, "--out", str(tmp_path / "auto"), "--set", "clean.max_points=15000", "tile.budget=5000",
+                        "tile.normals=pca"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    r = json.loads((tmp_path / "auto" / "report.json").read_text())
+    assert r["tiles"] >= 4 and r["points_reconstructed"] > 0.99 * r["kept_rows"] > 15000
+    assert (tmp_path / "auto" / "tiles.json").is_file() and "every point" in p.stdout
+    p = subprocess.run([*base, "--out", str(tmp_path / "one"), "--set", "clean.max_points=15000", "--normals", "pca",
+                        "--tile", "never"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    one = json.loads((tmp_path / "one" / "report.json").read_text())
+    assert one["points"] <= 15000 and not (tmp_path / "one" / "tiles.json").exists()  # thinned, as asked
+    for extra, says in ((["--tile", "-3"], "--tile: expected auto, never or a tile size > 0"),
+                        (["--tile", "100", "--depth", "9"], "--depth: applies to a one-grid run"),
+                        (["--tile", "100", "--set", "poisson.depth=9"], "--set poisson.depth=9: a tiled run takes")):
+        p = subprocess.run([*base, "--out", str(tmp_path / "bad"), *extra], cwd=ROOT, capture_output=True, text=True,
+                           timeout=120)
+        assert p.returncode == 2 and says in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+        assert not (tmp_path / "bad").exists()
