@@ -17,11 +17,15 @@ stages use, and each tile runs the reconstruct chain (:func:`pipelines.reconstru
    normals ``tile.normals`` (PCA by default, see there), Poisson depth from the tile's extent and spacing,
    orientation ``up``, one Poisson thread (``poisson.threads``), density trims off (per-tile quantiles would
    differ between neighbours); the mesh clipped to the core.
-4. **Join**: zippered along the cuts (:func:`adafit.geometry.weld.weld_tiles`: the strip between the two
-   tiles' sections triangulated in the cut plane, the y cuts column by column first so that corners close
-   too), with the seam figures (boundary length left on the cuts, doubled area near them); ``mesh.ply``
-   (float64, input coordinates), ``tiles/`` (each tile's mesh and core points with normals), ``tiles.json``,
-   ``report.json``/``report.md``; written in a staging folder and moved in at the end.
+4. **Join**, streamed: each tile task hands the client only its mesh's cut faces
+   (:class:`adafit.geometry.weld.CutPiece`); :func:`adafit.geometry.weld.plan_join` zippers the cuts from those
+   (the strip between the two tiles' sections triangulated in the cut plane, the y cuts column by column first so
+   that corners close too) and :class:`adafit.geometry.weld.JoinedMesh` renumbers the tiles' meshes one at a time,
+   read back from their stored results, into ``mesh.ply`` (float64, input coordinates;
+   :class:`adafit.data.io.PlyMeshWriter`): no process holds the block's mesh. The seam figures (boundary length
+   left on the cuts, doubled area near them) come from the faces along the cuts. Also ``tiles/`` (each tile's mesh
+   and core points with normals), ``tiles.json`` (with each tile's faces in ``mesh.ply``), ``report.json`` /
+   ``report.md`` and ``report.html``; written in a staging folder and moved in at the end.
 
 Local cluster by default (``--workers N``, one thread each); ``--scheduler tcp://host:port`` uses a running one.
 """
@@ -519,9 +523,22 @@ def _client(scheduler: str | None, workers: int):
         except (OSError, TimeoutError) as exc:
             raise ValueError(f"--scheduler {scheduler}: expected a Dask scheduler, none answered within "
                              f"{SCHEDULER_TIMEOUT_S} s ({type(exc).__name__})") from None
-    cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=None,
+    import importlib.util
+
+    # the dashboard needs bokeh (the ``dashboard`` extra): a free port on 127.0.0.1 where it is installed
+    dashboard = "127.0.0.1:0" if importlib.util.find_spec("bokeh") is not None else None
+    cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=dashboard,
                            host="127.0.0.1", silence_logs=40)
     return Client(cluster), cluster
+
+
+def dashboard_link(client) -> str | None:
+    """The Dask dashboard's address of ``client``'s scheduler, where it serves one."""
+    try:
+        services = client.scheduler_info().get("services", {})
+    except (OSError, TimeoutError):
+        return None
+    return client.dashboard_link if "dashboard" in services else None
 
 
 def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | None = None, scheduler: str | None = None,
@@ -563,6 +580,9 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
     if client is None:
         client, own = _client(scheduler, workers)
         own = (client, own)
+    link = dashboard_link(client)
+    say(f"dask: {len(client.scheduler_info().get('workers', {}))} workers" +
+        (f", dashboard {link}" if link else " (no dashboard: pip install 'adafit-normals[dashboard]' for one)"))
     results: dict[int, dict] = {}
     try:
         from distributed import as_completed

@@ -247,10 +247,16 @@ def orient_to_viewpoint(points: np.ndarray, normals: np.ndarray, viewpoint, *, k
     return Orientation(normals * s[:, None], np.abs(cos))
 
 
+#: What :func:`clamp_to_visible` leaves of the cosine of a normal it turns: just above 0, so that rounding never
+#: leaves it facing away.
+HORIZON_COS = 1e-9
+
+
 def clamp_to_visible(points: np.ndarray, normals: np.ndarray, viewpoint) -> np.ndarray:
     """Oriented unit normals (n, 3) of points (n, 3) seen from ``viewpoint`` (3,) or (n, 3), each turned, where it
     faces away from its sensor, the least angle that makes it face it: ``n - c s`` renormalised, ``s`` the unit line
-    of sight and ``c = n . s < 0`` (then ``n . s`` is 0 up to rounding; a normal that faces its sensor is kept).
+    of sight and ``c = n . s < 0`` (then ``n . s`` is :data:`HORIZON_COS`, a rounding guard; a normal that faces its
+    sensor is kept).
 
     A scanner only records the front of a surface, so a seen point's true normal makes at most 90 degrees with its
     line of sight; this is the projection onto that set. Whenever the estimate is within 90 degrees of the truth,
@@ -264,7 +270,7 @@ def clamp_to_visible(points: np.ndarray, normals: np.ndarray, viewpoint) -> np.n
     away = c < 0
     out = n.copy()
     if away.any():
-        m = n[away] - c[away, None] * sight[away]
+        m = n[away] - (c[away, None] - HORIZON_COS) * sight[away]
         norm = np.linalg.norm(m, axis=1, keepdims=True)
         # a normal pointing straight away (m = 0): the sign is the only thing wrong with it
         out[away] = np.where(norm > 1e-12, m / np.maximum(norm, 1e-300), -n[away])

@@ -6,7 +6,9 @@ the two tiles' open boundaries are then polylines in the same plane, the surface
 reconstructed it (from the same points, so they differ by the two solves' discretisation: centimetres on open
 ground, up to a metre or so where a cut crosses a wall or a tree).
 
-:func:`weld_tiles` zippers them (Turk & Levoy's zippering, in the cut plane): each side's boundary edges on the
+:func:`plan_join` zippers them from each tile's cut faces alone (:class:`CutPiece`; :class:`JoinedMesh` then
+renumbers the tiles' meshes one at a time, and :func:`weld_tiles` does both in memory; Turk & Levoy's zippering,
+in the cut plane): each side's boundary edges on the
 cut are linked into ordered chains, every chain of one side is paired with the chain(s) of the other side it
 lies within ``tol`` of (nearest-segment projection both ways, same running direction), and the strip between
 two paired chains is triangulated by walking both (at each step the shorter of the two next diagonals: the

@@ -34,22 +34,22 @@ def test_pieces_give_the_bytes_of_the_whole_mesh(tmp_path):
 
 def test_a_short_or_failed_write_leaves_no_file(tmp_path):
     v, f = _mesh()
-    with pytest.raises(ValueError, match="expected 50 vertices and 80 faces, got 50 and 40"):
-        with PlyMeshWriter(tmp_path / "short.ply", len(v), len(f)) as out:
-            out.add_vertices(v)
-            out.add_faces(f[:40])
-    with pytest.raises(RuntimeError, match="boom"):
-        with PlyMeshWriter(tmp_path / "failed.ply", len(v), len(f)) as out:
-            out.add_vertices(v)
-            raise RuntimeError("boom")
-    with pytest.raises(ValueError, match="before the faces"):
-        with PlyMeshWriter(tmp_path / "order.ply", len(v), len(f)) as out:
-            out.add_vertices(v[:10])
-            out.add_faces(f)
-    with pytest.raises(ValueError, match=r"indices in \[0, 50\)"):
-        with PlyMeshWriter(tmp_path / "index.ply", len(v), 1) as out:
-            out.add_vertices(v)
-            out.add_faces([[0, 1, 50]])
+    short = PlyMeshWriter(tmp_path / "short.ply", len(v), len(f))
+    with pytest.raises(ValueError, match="expected 50 vertices and 80 faces, got 50 and 40"), short as out:
+        out.add_vertices(v)
+        out.add_faces(f[:40])
+    failed = PlyMeshWriter(tmp_path / "failed.ply", len(v), len(f))
+    with pytest.raises(RuntimeError, match="boom"), failed as out:
+        out.add_vertices(v)
+        raise RuntimeError("boom")
+    order = PlyMeshWriter(tmp_path / "order.ply", len(v), len(f))
+    with pytest.raises(ValueError, match="before the faces"), order as out:
+        out.add_vertices(v[:10])
+        out.add_faces(f)
+    index = PlyMeshWriter(tmp_path / "index.ply", len(v), 1)
+    with pytest.raises(ValueError, match=r"indices in \[0, 50\)"), index as out:
+        out.add_vertices(v)
+        out.add_faces([[0, 1, 50]])
     assert list(tmp_path.iterdir()) == []  # no file, no temporary left
 
 

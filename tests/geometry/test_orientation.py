@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from adafit.geometry.orientation import average_unoriented, orient_normals
+from adafit.geometry.orientation import HORIZON_COS, average_unoriented, clamp_to_visible, orient_normals
 from tests.conftest import box_surface, fibonacci_sphere, torus_samples
 
 
@@ -193,3 +193,37 @@ def test_orientation_toward_a_viewpoint_on_a_hemisphere(rng):
     assert ((inward * nrm).sum(1) < 0).mean() > 0.99
     with pytest.raises(ValueError, match="viewpoint"):
         orient_normals(pts, flipped, method="viewpoint", viewpoint=[0, 0])
+
+
+def test_clamp_to_visible_turns_a_facing_away_normal_onto_the_horizon():
+    """Sensor straight above: a normal tilted 20 degrees below the horizon comes out on it, same azimuth; a normal
+    facing the sensor is kept as it is; one pointing straight away is flipped."""
+    p = np.zeros((3, 3))
+    a = np.radians(20)
+    n = np.array([[np.cos(a) * np.cos(1.0), np.cos(a) * np.sin(1.0), -np.sin(a)], [0.6, 0.0, 0.8], [0.0, 0.0, -1.0]])
+    out = clamp_to_visible(p, n, [0.0, 0.0, 100.0])
+    assert out[0] == pytest.approx([np.cos(1.0), np.sin(1.0), 0.0], abs=1e-8) and HORIZON_COS <= out[0, 2] < 1e-8
+    assert np.array_equal(out[1], n[1])
+    assert out[2] == pytest.approx([0.0, 0.0, 1.0])
+
+
+def test_clamp_to_visible_never_moves_a_normal_away_from_a_truth_the_sensor_could_see(rng):
+    """For random sensors, truths facing them and estimates within 90 degrees of the truth: every clamped estimate
+    faces its sensor and is no farther from the truth than before (the projection onto the visible hemisphere)."""
+    m = 200_000
+    p = rng.normal(size=(m, 3))
+    vp = p + rng.normal(size=(m, 3)) * 5
+    s = (vp - p) / np.linalg.norm(vp - p, axis=1, keepdims=True)
+    t = rng.normal(size=(m, 3))
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    t *= np.where((t * s).sum(1) < 0, -1.0, 1.0)[:, None]  # the truth faces the sensor
+    n = t + rng.normal(scale=0.6, size=(m, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    keep = (n * t).sum(1) >= 0
+    n, t, s, p, vp = n[keep], t[keep], s[keep], p[keep], vp[keep]
+    out = clamp_to_visible(p, n, vp)
+    assert ((out * s).sum(1) > 0).all() and np.allclose(np.linalg.norm(out, axis=1), 1.0)
+    away = (n * s).sum(1) < 0
+    assert away.mean() > 0.1  # the case is exercised
+    assert ((out * t).sum(1) >= (n * t).sum(1) - 1e-12).all()
+    assert ((out * t).sum(1)[away] > (n * t).sum(1)[away]).mean() > 0.99

@@ -169,6 +169,11 @@ def test_external_cluster_gives_the_local_mesh(block, local_one, tmp_path):
         cluster.close()
     assert p.returncode == 0, err
     assert "tile 1/" in err and "wrote" in out
+    import importlib.util
+
+    # the scheduler serves a dashboard (--dashboard-address :0) where bokeh is installed, and the CLI prints it
+    has_bokeh = importlib.util.find_spec("bokeh") is not None
+    assert ("dask: 2 workers, dashboard http://127.0.0.1:" if has_bokeh else "dask: 2 workers (no dashboard") in err
     _same_mesh(_read_mesh(tmp_path / "ext" / "mesh.ply"), local_one.mesh())
 
 
@@ -276,13 +281,13 @@ def test_reconstruct_hands_a_large_survey_file_to_the_tiled_job(block, tmp_path)
     --tile value is one error line, exit 2, nothing written."""
     base = [sys.executable, "-m", "pipelines.reconstruct", "--shape", str(block), "--quiet", "--no-report-page"]
     p = subprocess.run([*base, "--out", str(tmp_path / "auto"), "--set", "clean.max_points=15000", "tile.budget=5000",
-                        "tile.normals=pca"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+                        "tile.normals=pca"], cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert p.returncode == 0, p.stderr
     r = json.loads((tmp_path / "auto" / "report.json").read_text())
     assert r["tiles"] >= 4 and r["points_reconstructed"] > 0.99 * r["kept_rows"] > 15000
     assert (tmp_path / "auto" / "tiles.json").is_file() and "every point" in p.stdout
     p = subprocess.run([*base, "--out", str(tmp_path / "one"), "--set", "clean.max_points=15000", "--normals", "pca",
-                        "--tile", "never"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+                        "--tile", "never"], cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert p.returncode == 0, p.stderr
     one = json.loads((tmp_path / "one" / "report.json").read_text())
     assert one["points"] <= 15000 and not (tmp_path / "one" / "tiles.json").exists()  # thinned, as asked
@@ -290,6 +295,25 @@ def test_reconstruct_hands_a_large_survey_file_to_the_tiled_job(block, tmp_path)
                         (["--tile", "100", "--depth", "9"], "--depth: applies to a one-grid run"),
                         (["--tile", "100", "--set", "poisson.depth=9"], "--set poisson.depth=9: a tiled run takes")):
         p = subprocess.run([*base, "--out", str(tmp_path / "bad"), *extra], cwd=ROOT, capture_output=True, text=True,
-                           timeout=120)
+                           timeout=120, check=False)
         assert p.returncode == 2 and says in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
         assert not (tmp_path / "bad").exists()
+
+
+def test_tile_normals_are_the_untiled_normals(block, local_one):
+    """Every core point's normal, computed on its tile with the halo, is the normal the same chain gives on the whole
+    cloud at once (the halo holds every neighbourhood the stages use): equal to float32 storage, cuts included."""
+    from adafit.data.io import read_cloud
+    from adafit.data.survey import read_las
+    from pipelines.reconstruct import run
+    from pipelines.tiled import tile_settings
+
+    cfg = _cfg()
+    whole = run(read_las(block).points, cache=False, **tile_settings(cfg, 7))
+    where = {tuple(p): i for i, p in enumerate(whole.points.tolist())}
+    pts, nrm = zip(*(read_cloud(f) for f in sorted((local_one.out / "tiles").glob("*_points.ply"))))
+    pts, nrm = np.vstack(pts), np.vstack(nrm)
+    idx = np.array([where.get(tuple(p), -1) for p in pts.tolist()])
+    assert (idx >= 0).mean() > 0.999  # the same points survive cleaning
+    got, want = nrm[idx >= 0], whole.normals[idx[idx >= 0]]
+    assert np.abs(got - want).max() < 1e-6
