@@ -933,6 +933,9 @@ def _cli():
         ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
         ap.add_argument("--no-report-page", action="store_true", help="do not write report.html")
         args = ap.parse_args(argv)
+        from pipelines.cli import check_out_dir
+
+        check_out_dir(args.out, [Path(args.shape)])  # an unwritable or wrong --out ends here, before any work
         if args.workers < 1:
             raise ValueError(f"--workers: expected at least 1, got {args.workers}")
         raw = TileConfig().to_dict()

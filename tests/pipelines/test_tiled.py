@@ -317,3 +317,34 @@ def test_tile_normals_are_the_untiled_normals(block, local_one):
     assert (idx >= 0).mean() > 0.999  # the same points survive cleaning
     got, want = nrm[idx >= 0], whole.normals[idx[idx >= 0]]
     assert np.abs(got - want).max() < 1e-6
+
+
+def test_a_full_disk_while_writing_the_mesh_leaves_nothing_half_written(block, local_one, tmp_path, monkeypatch, capsys):
+    """The disk fills while mesh.ply is streamed: one ``failed:`` line, exit 1, no run folder and no staging left;
+    a finished run folder written before is left as it was. An --out that cannot be written is refused first."""
+    import errno
+
+    from adafit.data import io
+    from pipelines import tiled
+
+    def full(self, faces):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    done = tmp_path / "done"
+    import shutil
+
+    shutil.copytree(local_one.out, done)
+    before = {p.name: p.stat().st_mtime_ns for p in done.iterdir()}
+    monkeypatch.setattr(io.PlyMeshWriter, "add_faces", full)
+    args = ["--shape", str(block), "--store", str(local_one.out.parent / "store"), "--set", *SETTINGS, "--quiet"]
+    assert tiled.main([*args, "--out", str(tmp_path / "new")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("failed:") and "No space left" in err[0]
+    assert not (tmp_path / "new").exists()
+    assert tiled.main([*args, "--out", str(done)]) == 1
+    assert {p.name: p.stat().st_mtime_ns for p in done.iterdir()} == before  # the finished run untouched
+    assert [p.name for p in tmp_path.iterdir() if "staging" in p.name] == []
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    assert tiled.main([*args, "--out", str(afile / "run")]) == 2  # --out under a file: refused before any work
+    assert "--out: expected a folder that can be written" in capsys.readouterr().err
