@@ -541,19 +541,11 @@ def dashboard_link(client) -> str | None:
     return client.dashboard_link if "dashboard" in services else None
 
 
-def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | None = None, scheduler: str | None = None,
-              workers: int = 2, store_root: str | Path | None = None,
-              progress: Callable[[str], None] | None = None, client=None, report_page: bool = True) -> TiledResult:
-    """Reconstruct a survey block in tiles (module notes). ``source``: a .las/.laz/.npy path or an (n, 3) array;
-    ``out``: the output folder (None: nothing written, the mesh returned in memory; a folder: the mesh is streamed
-    to ``mesh.ply`` tile by tile and never held whole); ``report_page``: write ``report.html`` too; ``scheduler``: a Dask scheduler address (else a local
-    cluster of ``workers`` one-thread processes); ``client``: an existing ``distributed.Client`` (wins);
-    ``store_root``: where tile stores live (default ``.cache/tiles``); ``progress``: called with one line per event."""
+def _prepare(source, cfg: TileConfig, store_root, say, *, halo: Callable[[float], float] | None = None):
+    """Plan and partition (module notes 1-2): (block, grid, spacing, store, manifest, times). ``halo``: the halo
+    width from the spacing (default :func:`adafit.geometry.tiling.halo_width` with ``cfg.halo_margin``)."""
     from adafit.data.root import PROJECT_ROOT
 
-    cfg = config or TileConfig()
-    say = progress or (lambda s: None)
-    t_start = time.perf_counter()
     times: dict[str, float] = {}
     block = open_block(source)
     classes = None
@@ -563,8 +555,9 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
         classes = parse_classes(cfg.classes)
     t0 = time.perf_counter()
     spacing = cfg.spacing or sample_spacing(block, cfg.chunk_size, classes)
-    halo = cfg.halo or halo_width(spacing, k=HALO_K, poisson_cells=HALO_POISSON_CELLS, margin=cfg.halo_margin)
-    grid = plan_grid(block.lo[:2], block.hi[:2], spacing, n_points=block.count, budget=cfg.budget, halo=halo,
+    width = cfg.halo or (halo(spacing) if halo is not None else
+                         halo_width(spacing, k=HALO_K, poisson_cells=HALO_POISSON_CELLS, margin=cfg.halo_margin))
+    grid = plan_grid(block.lo[:2], block.hi[:2], spacing, n_points=block.count, budget=cfg.budget, halo=width,
                      size=cfg.size or None)
     times["plan"] = round(time.perf_counter() - t0, 2)
     say(f"plan: {grid.nx} x {grid.ny} tiles of {grid.size:.2f}, halo {grid.halo:.2f}, spacing {spacing:.4g}")
@@ -574,6 +567,14 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
     store = partition(block, grid, store_root, key_parts, chunk_size=cfg.chunk_size, classes=classes, progress=say)
     manifest = json.loads((store / "manifest.json").read_text())
     times["partition"] = round(time.perf_counter() - t0, 2)
+    return block, grid, spacing, store, manifest, times
+
+
+def _run_tiles(task, kind: str, block, grid: TileGrid, cfg: TileConfig, spacing: float, store: Path, manifest: dict,
+               times: dict, say, line, *, scheduler, workers: int, client) -> dict[int, dict]:
+    """Every tile with core points as a Dask task ``task(store, tile, grid, cfg, spacing)`` (keyed by ``kind``, tile
+    and settings), on ``client`` or a new one; progress one line per tile (``line(result)``). Returns
+    {tile: result}; the first failing tile cancels the rest and is raised (named by the task)."""
     tiles = [t for t in range(grid.n_tiles) if manifest["core"][t] > 0]
     t0 = time.perf_counter()
     own = None
@@ -587,8 +588,8 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
     try:
         from distributed import as_completed
 
-        futures = {client.submit(process_tile, str(store), t, grid.to_dict(), cfg.to_dict(), spacing,
-                                 key=f"tile-{store.name}-{t}-{_digest(cfg.to_dict())}", pure=False, retries=0): t
+        futures = {client.submit(task, str(store), t, grid.to_dict(), cfg.to_dict(), spacing,
+                                 key=f"{kind}-{store.name}-{t}-{_digest(cfg.to_dict())}", pure=False, retries=0): t
                    for t in tiles}
         for fut in as_completed(list(futures)):
             t = futures[fut]
@@ -600,14 +601,34 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
                 raise
             results[t] = r
             ix, iy = grid.ij(t)
-            say(f"tile {len(results)}/{len(tiles)} (column {ix}, row {iy}): {r['core_kept']:,} core points, "
-                f"{r['n_faces']:,} faces, {r['seconds'].get('tile_total', 0.0):.1f} s")
+            say(f"{kind} {len(results)}/{len(tiles)} (column {ix}, row {iy}): {line(r)}")
     finally:
         if own is not None:
             own[0].close()
             if own[1] is not None:
                 own[1].close()
     times["tiles"] = round(time.perf_counter() - t0, 2)
+    return results
+
+
+def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | None = None, scheduler: str | None = None,
+              workers: int = 2, store_root: str | Path | None = None,
+              progress: Callable[[str], None] | None = None, client=None, report_page: bool = True) -> TiledResult:
+    """Reconstruct a survey block in tiles (module notes). ``source``: a .las/.laz/.npy path or an (n, 3) array;
+    ``out``: the output folder (None: nothing written, the mesh returned in memory; a folder: the mesh is streamed
+    to ``mesh.ply`` tile by tile and never held whole); ``report_page``: write ``report.html`` too; ``scheduler``: a Dask scheduler address (else a local
+    cluster of ``workers`` one-thread processes); ``client``: an existing ``distributed.Client`` (wins);
+    ``store_root``: where tile stores live (default ``.cache/tiles``); ``progress``: called with one line per event."""
+    cfg = config or TileConfig()
+    say = progress or (lambda s: None)
+    t_start = time.perf_counter()
+    block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say)
+
+    def line(r):
+        return f"{r['core_kept']:,} core points, {r['n_faces']:,} faces, {r['seconds'].get('tile_total', 0.0):.1f} s"
+
+    results = _run_tiles(process_tile, "tile", block, grid, cfg, spacing, store, manifest, times, say, line,
+                         scheduler=scheduler, workers=workers, client=client)
     from adafit.data.io import staged_dir
 
     t0 = time.perf_counter()
@@ -932,6 +953,8 @@ def _cli():
         ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="tile settings, e.g. budget=100000 normals=pca")
         ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
         ap.add_argument("--no-report-page", action="store_true", help="do not write report.html")
+        ap.add_argument("--denoise", action="store_true",
+                        help="denoise instead (pipelines.tiled_denoise): denoised.las/.laz of every point, no mesh")
         args = ap.parse_args(argv)
         from pipelines.cli import check_out_dir
 
@@ -943,6 +966,15 @@ def _cli():
 
         cfg = TileConfig.from_dict(apply_assignments(raw, [a.removeprefix("tile.") for a in args.set]))
         say = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+        if args.denoise:
+            from pipelines.tiled_denoise import run_tiled_denoise
+
+            res = run_tiled_denoise(args.shape, args.out, config=cfg, scheduler=args.scheduler, workers=args.workers,
+                                    store_root=args.store, progress=say, report_page=not args.no_report_page)
+            r = res.report
+            print(f"{r['shape']}: {r['tiles']} tiles, {r['points_denoised']:,} points denoised (moved {r['moved_spacings']['mean']:.3f} "
+                  f"spacings on average); wrote {res.out / r['written']['file']}")
+            return 0
         res = run_tiled(args.shape, args.out, config=cfg, scheduler=args.scheduler, workers=args.workers,
                         store_root=args.store, progress=say, report_page=not args.no_report_page)
         r = res.report

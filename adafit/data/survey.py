@@ -75,6 +75,7 @@ __all__ = [
     "read_survey",
     "survey_suffix",
     "write_las",
+    "rewrite_las",
 ]
 
 #: File suffixes the survey readers take (``.copc.laz`` is read as LAZ).
@@ -630,18 +631,33 @@ def _intensity_u16(values: np.ndarray, full: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(scaled), 0, 65535).astype(np.uint16)
 
 
+def _las_copy_header(header: Any) -> Any:
+    """A copy of a LAS header for a written file: COPC's octree records and the laszip VLR dropped (the file
+    written has no octree; laspy writes its own laszip VLR)."""
+    from laspy.vlrs.vlrlist import VLRList
+
+    hdr = header.copy()
+    hdr.vlrs = [v for v in hdr.vlrs if getattr(v, "user_id", "") not in ("copc", "laszip encoded")]
+    if hdr.evlrs is not None:
+        hdr.evlrs = VLRList([v for v in hdr.evlrs if getattr(v, "user_id", "") != "copc"])
+    return hdr
+
+
+def _add_normal_dims(hdr: Any) -> None:
+    import laspy
+
+    have = set(hdr.point_format.extra_dimension_names)
+    missing = [n for n in _NORMAL_DIMS if n not in have]
+    if missing:
+        hdr.add_extra_dims([laspy.ExtraBytesParams(name=n, type=np.float32, description="surface normal") for n in missing])
+
+
 def _output_header(cloud: SurveyCloud, points: np.ndarray, normals: bool) -> Any:
     """A laspy header for the output: a copy of the source's, or LAS 1.4 format 7/6 for E57."""
     import laspy
 
     if cloud.header is not None:
-        from laspy.vlrs.vlrlist import VLRList
-
-        hdr = cloud.header.copy()
-        # COPC records describe an octree the written file does not have; laspy writes its own laszip VLR.
-        hdr.vlrs = [v for v in hdr.vlrs if getattr(v, "user_id", "") not in ("copc", "laszip encoded")]
-        if hdr.evlrs is not None:
-            hdr.evlrs = VLRList([v for v in hdr.evlrs if getattr(v, "user_id", "") != "copc"])
+        hdr = _las_copy_header(cloud.header)
     else:
         hdr = laspy.LasHeader(version="1.4", point_format=7 if cloud.colors is not None else 6)
         lo = np.floor(points.min(axis=0))
@@ -662,10 +678,7 @@ def _output_header(cloud: SurveyCloud, points: np.ndarray, normals: bool) -> Any
     if params:
         hdr.add_extra_dims(params)
     if normals:
-        have = set(hdr.point_format.extra_dimension_names)
-        missing = [n for n in _NORMAL_DIMS if n not in have]
-        if missing:
-            hdr.add_extra_dims([laspy.ExtraBytesParams(name=n, type=np.float32, description="surface normal") for n in missing])
+        _add_normal_dims(hdr)
     return hdr
 
 
@@ -788,6 +801,80 @@ def write_las(
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def rewrite_las(path: str | os.PathLike, source: str | os.PathLike, rows_of_chunk, *, chunk_size: int = 1_000_000) -> int:
+    """Write a LAS/LAZ whose rows are some of ``source``'s rows, moved, with normals, streaming: chunk by chunk
+    through the source (laspy's chunk iterator), so that no process holds the cloud. ``rows_of_chunk(first, m)``
+    says, for the source rows ``first .. first + m``, which are written (``keep`` (m,) bool) and their coordinates
+    (k, 3) and normals (k, 3) (k = keep.sum()). Every other dimension is the source row's as stored; the header is
+    the source's (point format, version, scales, offsets, VLRs and EVLRs, COPC's octree records dropped) with
+    ``NormalX/Y/Z`` float32 extra bytes, as :func:`write_las`. Atomic, as :func:`write_las`. Returns the rows written.
+    """
+    import laspy
+
+    path, source = Path(path), Path(source)
+    suf = survey_suffix(path)
+    if suf not in (".las", ".laz"):
+        raise ValueError(f"{path}: expected an output ending in .las or .laz (COPC and E57 are not written), got {path.name!r}")
+    tmp = _atomic_target(path)
+    errors = _las_errors()
+    written = 0
+    try:
+        with laspy.open(source) as reader:
+            hdr = _las_copy_header(reader.header)
+            _add_normal_dims(hdr)
+            scales = np.asarray(hdr.scales, dtype=np.float64)
+            offsets = np.asarray(hdr.offsets, dtype=np.float64)
+            names = list(reader.header.point_format.dimension_names)
+            extra = set(reader.header.point_format.extra_dimension_names)
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # mode & ~umask, like open()
+            with os.fdopen(fd, "wb") as fh, laspy.LasWriter(fh, header=hdr, do_compress=suf == ".laz",
+                                                           closefd=False) as writer:
+                first = 0
+                for chunk in reader.chunk_iterator(chunk_size):
+                    m = len(chunk)
+                    if m == 0:
+                        break
+                    keep, pts, nrm = rows_of_chunk(first, m)
+                    keep = np.asarray(keep, dtype=bool)
+                    k = int(keep.sum())
+                    pts, nrm = np.asarray(pts, dtype=np.float64).reshape(-1, 3), np.asarray(nrm).reshape(-1, 3)
+                    if keep.shape != (m,) or len(pts) != k or len(nrm) != k or not np.isfinite(pts).all():
+                        raise ValueError(f"rows_of_chunk({first}, {m}): expected ({m},) keep and ({k}, 3) finite "
+                                         f"points and normals, got {keep.shape}, {pts.shape}, {nrm.shape}")
+                    first += m
+                    if k == 0:
+                        continue
+                    raw = np.rint((pts - offsets) / scales)
+                    i32 = np.iinfo(np.int32)
+                    if raw.min() < i32.min or raw.max() > i32.max:
+                        raise ValueError(f"{path}: expected coordinates the scale {scales.tolist()} and offset "
+                                         f"{offsets.tolist()} can store (32-bit integers)")
+                    rec = laspy.ScaleAwarePointRecord.zeros(k, header=hdr)
+                    for name in names:
+                        if name in _XYZ:
+                            continue
+                        if name in extra:  # raw, as stored (a scaled extra dimension keeps its integers)
+                            rec.array[name] = np.asarray(chunk.array[name])[keep]
+                        else:  # bit fields (classification in formats 0-5, return numbers ...) through laspy
+                            rec[name] = np.asarray(chunk[name])[keep]
+                    for j, axis in enumerate(_XYZ):
+                        rec.array[axis] = raw[:, j].astype(np.int32)
+                    for j, name in enumerate(_NORMAL_DIMS):
+                        rec.array[name] = nrm[:, j].astype(np.float32)
+                    writer.write_points(rec)
+                    written += k
+                if hdr.evlrs:
+                    writer.write_evlrs(hdr.evlrs)
+        os.replace(tmp, path)
+    except errors as exc:
+        tmp.unlink(missing_ok=True)
+        raise ValueError(f"{path}: expected a writable LAS/LAZ output, got {type(exc).__name__}: {exc}") from exc
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return written
 
 
 # --------------------------------------------------------------------------------------------------

@@ -50,6 +50,20 @@ def halo_width(spacing: float, *, k: int = HALO_K, poisson_cells: float = HALO_P
     return float(margin * spacing * (math.sqrt(k / 8.0) + poisson_cells))
 
 
+def denoise_halo_width(spacing: float, *, rounds: int, iterations: int, k_update: int, k_normals: int = HALO_K,
+                       margin: float = HALO_MARGIN) -> float:
+    """Halo width (input units) of tiled denoising, where a point's final position and normal must come out as
+    untiled: each round's normals reach ``r_kn = s sqrt(k_normals / 8)``, each of its ``iterations`` updates moves a
+    point by its ``k_update`` neighbours' current positions (``r_ku`` further per iteration), and the output's
+    normals reach ``r_kn`` again: ``margin * s * ((rounds + 1) sqrt(k_normals / 8) + rounds * iterations *
+    sqrt(k_update / 8))`` (module notes; 1.5 * (16 + 15 * 1.58) s = 60 s by default)."""
+    if rounds < 1 or iterations < 1 or k_update < 1:
+        raise ValueError(f"denoise_halo_width: expected rounds, iterations, k_update >= 1, got {rounds}, {iterations}, "
+                         f"{k_update}")
+    reach = (rounds + 1) * math.sqrt(k_normals / 8.0) + rounds * iterations * math.sqrt(k_update / 8.0)
+    return halo_width(spacing, k=8, poisson_cells=reach - 1.0, margin=margin)
+
+
 @dataclass(frozen=True)
 class TileGrid:
     """A regular xy grid: ``origin`` (x0, y0), square tiles of ``size``, ``halo`` around each, ``nx`` x ``ny`` tiles."""

@@ -600,3 +600,29 @@ def test_geotiff_crs_keys_are_stated_as_wkt_and_kept(tmp_path):
     back = laspy.read(tmp_path / "keys_out.las")
     assert [(v.user_id, v.record_id, bytes(v.record_data_bytes())) for v in back.header.vlrs] == \
         [(v.user_id, v.record_id, bytes(v.record_data_bytes())) for v in laspy.read(tmp_path / "keys.las").header.vlrs]
+
+
+@pytest.mark.parametrize("fmt,version,suffix", [(3, "1.2", ".las"), (6, "1.4", ".laz")])
+def test_rewrite_las_streams_what_write_las_writes(tmp_path, fmt, version, suffix):
+    """Chunk by chunk through the source (chunks of 700 rows), some rows kept, moved and given normals: the file holds
+    exactly what write_las writes from the whole cloud (every dimension, header, VLRs)."""
+    src = tmp_path / f"src{suffix}"
+    make_las(src, fmt=fmt, version=version, n=3000)
+    cloud = S.read_las(src)
+    rng = np.random.default_rng(3)
+    keep = rng.random(len(cloud)) < 0.7
+    moved = cloud.points + rng.normal(scale=0.01, size=cloud.points.shape)
+    nrm = rng.normal(size=cloud.points.shape)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    rows = np.flatnonzero(keep)
+    S.write_las(tmp_path / f"whole{suffix}", cloud, moved[rows], rows, normals=nrm[rows])
+
+    def rows_of_chunk(first, m):
+        k = keep[first:first + m]
+        return k, moved[first:first + m][k], nrm[first:first + m][k]
+
+    assert S.rewrite_las(tmp_path / f"streamed{suffix}", src, rows_of_chunk, chunk_size=700) == len(rows)
+    a, b = laspy.read(tmp_path / f"whole{suffix}"), laspy.read(tmp_path / f"streamed{suffix}")
+    assert a.header.point_format.id == b.header.point_format.id == fmt and a.header.point_count == b.header.point_count
+    assert [(v.user_id, v.record_id) for v in a.header.vlrs] == [(v.user_id, v.record_id) for v in b.header.vlrs]
+    assert np.array_equal(a.points.array, b.points.array)

@@ -348,3 +348,43 @@ def test_a_full_disk_while_writing_the_mesh_leaves_nothing_half_written(block, l
     afile.write_text("")
     assert tiled.main([*args, "--out", str(afile / "run")]) == 2  # --out under a file: refused before any work
     assert "--out: expected a folder that can be written" in capsys.readouterr().err
+
+
+def test_tiled_denoising_moves_every_point_as_untiled_and_writes_the_las(tmp_path):
+    """Denoised in tiles (halo from the update's reach): every kept point's position equals the untiled chain's
+    (pipelines.denoise.run on the whole cloud, same settings) to 1e-9 m, its normal to float32; the LAS written
+    (streamed through the input) holds every kept row once, with the input's dimensions as stored, the new
+    coordinates and NormalX/Y/Z; a rerun reuses every tile."""
+    import laspy
+
+    from adafit.data.survey import read_las
+    from pipelines.denoise import run
+    from pipelines.tiled_denoise import denoise_tile_settings, run_tiled_denoise
+
+    from adafit.data.synthetic_survey import write_block
+
+    block = tmp_path / "wide.laz"  # wider than the denoise halo (about 50 m here): a corner tile lacks the far side
+    write_block(block, 120_000, seed=6)
+    cfg = _cfg().updated(size=60.0)
+    store = tmp_path / "store"
+    mem = run_tiled_denoise(block, None, config=cfg, workers=2, store_root=store)
+    assert mem.report["tiles"] - mem.report["tiles_skipped"] >= 9
+    g = mem.grid
+    assert 2 * g.size + g.halo < (g.nx * g.size)  # a corner tile's core and halo leave out the opposite tiles' cores
+    cloud = read_las(block)
+    whole = run(cloud.points, cache=False, **denoise_tile_settings(cfg))
+    order = np.argsort(whole.index)
+    assert np.array_equal(mem.rows, whole.index[order])  # the same points kept
+    assert np.abs(mem.points - whole.points[order]).max() < 1e-9
+    assert np.abs(mem.normals - whole.normals[order]).max() < 1e-6
+    res = run_tiled_denoise(block, tmp_path / "run", config=cfg, workers=1, store_root=store)
+    assert res.report["tiles_cached"] == res.report["tiles"] - res.report["tiles_skipped"]
+    src, back = laspy.read(block), laspy.read(tmp_path / "run" / "denoised.laz")
+    assert back.header.point_format.id == src.header.point_format.id and len(back.points) == len(mem.rows)
+    for dim in src.point_format.dimension_names:
+        if dim not in ("X", "Y", "Z"):
+            assert np.array_equal(np.asarray(back[dim]), np.asarray(src[dim])[mem.rows]), dim
+    xyz = np.column_stack([np.asarray(back.x), np.asarray(back.y), np.asarray(back.z)])
+    assert np.abs(xyz - mem.points).max() <= 0.5 * float(np.max(src.header.scales)) + 1e-9
+    assert {"NormalX", "NormalY", "NormalZ"} <= set(back.point_format.extra_dimension_names)
+    assert (tmp_path / "run" / "report.html").is_file() and "Tiled denoising" in (tmp_path / "run" / "report.md").read_text()
