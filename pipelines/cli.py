@@ -11,6 +11,7 @@ before the jobs import torch, scipy or Open3D.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Iterator
@@ -48,7 +49,93 @@ def job_parser(prog: str, doc: str | None, *, script: str, examples: list[str]) 
     ap.add_argument("--no-cache", action="store_true", help="recompute every stage")
     ap.add_argument("--no-report-page", action="store_true", help="write no report.html (the 3D page)")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    ap.add_argument("--tile", default="auto",
+                    help="LAS/LAZ surveys: auto (default: in tiles over Dask above clean.max_points points, every point "
+                         "kept), a tile size in the file's units (always in tiles), or never (one cloud, thinned)")
+    ap.add_argument("--workers", type=int, default=2, help="tiled runs: local Dask workers (one thread each)")
+    ap.add_argument("--scheduler", default=None, help="tiled runs: address of a running Dask scheduler (tcp://host:port)")
     return ap
+
+
+def split_tile_args(args: argparse.Namespace) -> tuple[float | str, list[str]]:
+    """``--tile`` checked (auto, never or a size > 0) and the ``--set tile.*`` assignments taken out of ``args.set``."""
+    value = args.tile
+    if value in ("auto", "never"):
+        size: float | str = value
+    else:
+        try:
+            size = float(value)
+        except ValueError:
+            size = float("nan")
+        if not (math.isfinite(size) and size > 0):
+            raise ValueError(f"--tile: expected auto, never or a tile size > 0 (the file's units), got {value!r}")
+    tile_sets = [a for a in args.set if a.startswith("tile.")]
+    args.set = [a for a in args.set if not a.startswith("tile.")]
+    return size, tile_sets
+
+
+def goes_tiled(shape: Path, tile, cfg, tile_sets: list[str]) -> bool:
+    """Whether a job's command line hands its input to the tiled job: a LAS/LAZ file with ``--tile METRES``, or with
+    ``--tile auto`` above ``clean.max_points`` points (its header's count). Tile settings on a one-cloud run, or
+    ``--tile METRES`` on another input, are refused."""
+    from adafit.data.survey import survey_suffix
+
+    tiled = False
+    if tile != "never" and survey_suffix(shape) in (".las", ".laz", ".copc.laz"):
+        if tile != "auto":
+            tiled = True
+        else:
+            import laspy
+
+            try:
+                with laspy.open(shape) as reader:
+                    count = int(reader.header.point_count)
+            except (laspy.errors.LaspyException, OSError):
+                count = 0  # the one-cloud reader reports what is wrong with the file
+            tiled = 0 < cfg.clean.max_points < count
+    elif tile not in ("auto", "never"):
+        raise ValueError(f"--tile {tile:g}: tiles a LAS/LAZ survey file, got {shape}")
+    if tile_sets and not tiled:
+        raise ValueError(f"--set {tile_sets[0]}: tile settings apply to a tiled run (a LAS/LAZ above clean.max_points "
+                         f"points, or --tile METRES), this one is one cloud")
+    return tiled
+
+
+def tiled_job_args(args: argparse.Namespace, shape: Path, tile, tile_sets: list[str], cfg, *, job: str,
+                   one_grid: tuple[str, ...]):
+    """(TileConfig, out folder, progress) of a job handing ``shape`` to the tiled job: ``--tile``'s size, the
+    classes and ``--normals``, then ``--set tile.*``; one-cloud flags and settings are refused by name."""
+    import sys
+
+    from adafit.data.root import PROJECT_ROOT
+    from adafit.settings import apply_assignments
+    from pipelines.tiled import TileConfig
+
+    for name in one_grid:
+        if getattr(args, name, None) not in (None, False):
+            raise ValueError(f"--{name}: applies to a one-cloud run; {shape.name} is processed in tiles "
+                             f"(--tile never: one cloud, thinned; --set tile.<name>=... sets the tiles' settings)")
+    other = [a for a in args.set if a.split("=")[0].strip() not in ("clean.max_points", "input.classes")]
+    if other:
+        raise ValueError(f"--set {other[0]}: a tiled run takes tile.<name>=... settings (pipelines.tiled.TileConfig), "
+                         "and of the one-cloud settings only clean.max_points and input.classes")
+    raw = TileConfig().to_dict()
+    if tile != "auto":
+        raw["size"] = float(tile)
+    if cfg.input.classes is not None:
+        raw["classes"] = ",".join(str(c) for c in cfg.input.classes)
+    if args.normals is not None:
+        raw["normals"] = args.normals
+    tcfg = TileConfig.from_dict(apply_assignments(raw, [a.removeprefix("tile.") for a in tile_sets]))
+    if args.workers < 1:
+        raise ValueError(f"--workers: expected at least 1, got {args.workers}")
+    out = args.out or PROJECT_ROOT / "outputs" / job / f"{shape.name.split('.')[0]}_tiled"
+    say = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    if say:
+        say(f"{shape.name}: above clean.max_points={cfg.clean.max_points:,} points" if tile == "auto" else
+            f"{shape.name}: --tile {tile:g}")
+        say("every point, in tiles over Dask (pipelines.tiled; --tile never thins to one cloud instead)")
+    return tcfg, out, say
 
 
 #: Common flags and the setting each one sets.

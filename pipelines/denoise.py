@@ -30,7 +30,17 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from adafit.cli import cli_main
-from pipelines.cli import COMMON_FLAGS, StderrProgress, check_out_dir, config_from_args, flag_errors, job_parser
+from pipelines.cli import (
+    COMMON_FLAGS,
+    StderrProgress,
+    check_out_dir,
+    config_from_args,
+    flag_errors,
+    goes_tiled,
+    job_parser,
+    split_tile_args,
+    tiled_job_args,
+)
 from pipelines.reconstruct import survey_markdown, survey_summary
 from pipelines.source import Source, check_shape
 
@@ -385,7 +395,19 @@ def main(argv: list[str] | None = None) -> int:
     is_file = check_shape(args.shape) is not None  # a bad path or suffix ends here, before the heavy imports
     shape = Path(args.shape)
     check_out_dir(args.out, [shape])
+    tile_size, tile_sets = split_tile_args(args)
     cfg = config_from_args(args, FLAGS)
+    if goes_tiled(shape, tile_size, cfg, tile_sets):
+        from pipelines.tiled_denoise import run_tiled_denoise
+
+        tcfg, out, say = tiled_job_args(args, shape, tile_size, tile_sets, cfg, job="denoise",
+                                        one_grid=("noise", "viewpoint", "rounds", "iterations", "methods", "k", "config"))
+        res = run_tiled_denoise(shape, out, config=tcfg, scheduler=args.scheduler, workers=args.workers, progress=say,
+                                report_page=not args.no_report_page)
+        r = res.report
+        print(f"{r['shape']}: {r['tiles']} tiles, every point ({r['points_denoised']:,}) denoised, moved "
+              f"{r['moved_spacings']['mean']:.3f} spacings on average; wrote {res.out / r['written']['file']}")
+        return 0
     # a user's file is denoised as it is; the benchmark's shapes get its medium noise unless told otherwise
     noise = args.noise if args.noise is not None else (None if is_file else "med")
     methods = args.methods or (None if is_file else default_methods(cfg.normals.method))

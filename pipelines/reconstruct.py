@@ -8,7 +8,8 @@ otherwise, and airborne tiles are oriented ``up``.
 
 A LAS/LAZ survey above ``clean.max_points`` points is not thinned: the command line hands it to the tiled job
 (:func:`pipelines.tiled.run_tiled`: every point, in tiles over Dask; ``--tile METRES`` sets the tile size and tiles
-any survey file, ``--tile never`` thins instead). :func:`run` itself is the one-grid chain that every tile runs.
+any survey file, ``--tile never`` thins instead; :func:`pipelines.cli.goes_tiled`). :func:`run` itself is the
+one-grid chain that every tile runs. ``pipelines.denoise`` does the same with the tiled denoising.
 """
 
 from __future__ import annotations
@@ -25,7 +26,17 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from adafit.cli import cli_main
-from pipelines.cli import COMMON_FLAGS, StderrProgress, check_out_dir, config_from_args, flag_errors, job_parser
+from pipelines.cli import (
+    COMMON_FLAGS,
+    StderrProgress,
+    check_out_dir,
+    config_from_args,
+    flag_errors,
+    goes_tiled,
+    job_parser,
+    split_tile_args,
+    tiled_job_args,
+)
 from pipelines.source import Source, check_shape
 
 if TYPE_CHECKING:  # the heavy modules (scipy, Open3D, torch) are imported when a job runs
@@ -392,24 +403,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--orient", default=None, help="orient.method: auto, viewpoint, exterior, mst, up or reference")
     ap.add_argument("--depth", default=None, help="poisson.depth (1-12)")
     ap.add_argument("--samples", default=None, help="eval.samples")
-    ap.add_argument("--tile", default="auto",
-                    help="LAS/LAZ surveys: auto (default: in tiles over Dask above clean.max_points points, every point "
-                         "kept), a tile size in the file's units (always in tiles), or never (one grid, thinned)")
-    ap.add_argument("--workers", type=int, default=2, help="tiled runs: local Dask workers (one thread each)")
-    ap.add_argument("--scheduler", default=None, help="tiled runs: address of a running Dask scheduler (tcp://host:port)")
     args = ap.parse_args(argv)
     check_shape(args.shape)  # a bad path or suffix ends here, before the heavy imports
     shape = Path(args.shape)
     check_out_dir(args.out, [shape])
-    tile_size = _tile_flag(args.tile)
-    tile_sets = [a for a in args.set if a.startswith("tile.")]
-    args.set = [a for a in args.set if not a.startswith("tile.")]
+    tile_size, tile_sets = split_tile_args(args)
     cfg = config_from_args(args, FLAGS)
-    if _tiled(shape, tile_size, cfg):
+    if goes_tiled(shape, tile_size, cfg, tile_sets):
         return _main_tiled(args, shape, tile_size, tile_sets, cfg)
-    if tile_sets:
-        raise ValueError(f"--set {tile_sets[0]}: tile settings apply to a tiled run (a LAS/LAZ above clean.max_points "
-                         f"points, or --tile METRES), this one is one grid")
     with flag_errors(args, FLAGS):
         result = run(args.shape, viewpoint=args.viewpoint, noise=args.noise, seed=args.seed, n_points=args.points,
                      config=cfg, progress=StderrProgress(args.quiet), cache=not args.no_cache)
@@ -425,74 +426,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _tile_flag(value: str) -> float | str:
-    if value in ("auto", "never"):
-        return value
-    try:
-        size = float(value)
-    except ValueError:
-        size = float("nan")
-    if not np.isfinite(size) or size <= 0:
-        raise ValueError(f"--tile: expected auto, never or a tile size > 0 (the file's units), got {value!r}")
-    return size
-
-
-def _tiled(shape: Path, tile, cfg) -> bool:
-    """Whether the command line hands this input to the tiled job: a LAS/LAZ file with ``--tile METRES``, or with
-    ``--tile auto`` above ``clean.max_points`` points (its header's count)."""
-    from adafit.data.survey import survey_suffix
-
-    if tile == "never":
-        return False
-    if survey_suffix(shape) not in (".las", ".laz", ".copc.laz"):
-        if tile != "auto":
-            raise ValueError(f"--tile {tile:g}: tiles a LAS/LAZ survey file, got {shape}")
-        return False
-    if tile != "auto":
-        return True
-    import laspy
-
-    try:
-        with laspy.open(shape) as reader:
-            count = int(reader.header.point_count)
-    except (laspy.errors.LaspyException, OSError):
-        return False  # the one-grid reader reports what is wrong with the file
-    return 0 < cfg.clean.max_points < count
-
-
-#: Flags of the one-grid chain that a tiled run does not take (each tile's settings are the tiled job's).
-ONE_GRID_FLAGS = ("noise", "viewpoint", "depth", "rounds", "orient", "samples", "denoise", "k", "config")
-
-
 def _main_tiled(args, shape: Path, tile, tile_sets: list[str], cfg) -> int:
-    from adafit.data.root import PROJECT_ROOT
-    from adafit.settings import apply_assignments
-    from pipelines.tiled import TileConfig, run_tiled
+    from pipelines.tiled import run_tiled
 
-    for name in ONE_GRID_FLAGS:
-        if getattr(args, name, None) not in (None, False):
-            raise ValueError(f"--{name}: applies to a one-grid run; {shape.name} is reconstructed in tiles "
-                             f"(--tile never: one grid, thinned; --set tile.<name>=... sets the tiles' settings)")
-    other = [a for a in args.set if a.split("=")[0].strip() not in ("clean.max_points", "input.classes")]
-    if other:
-        raise ValueError(f"--set {other[0]}: a tiled run takes tile.<name>=... settings (pipelines.tiled.TileConfig), "
-                         "and of the one-grid settings only clean.max_points and input.classes")
-    raw = TileConfig().to_dict()
-    if tile != "auto":
-        raw["size"] = float(tile)
-    if cfg.input.classes is not None:
-        raw["classes"] = ",".join(str(c) for c in cfg.input.classes)
-    if args.normals is not None:
-        raw["normals"] = args.normals
-    tcfg = TileConfig.from_dict(apply_assignments(raw, [a.removeprefix("tile.") for a in tile_sets]))
-    if args.workers < 1:
-        raise ValueError(f"--workers: expected at least 1, got {args.workers}")
-    out = args.out or PROJECT_ROOT / "outputs" / "reconstruct" / f"{shape.name.split('.')[0]}_tiled"
-    say = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
-    if say:
-        say(f"{shape.name}: above clean.max_points={cfg.clean.max_points:,} points" if tile == "auto" else
-            f"{shape.name}: --tile {tile:g}")
-        say("reconstructing every point in tiles (pipelines.tiled; --tile never thins to one grid instead)")
+    tcfg, out, say = tiled_job_args(args, shape, tile, tile_sets, cfg, job="reconstruct", one_grid=ONE_GRID_FLAGS)
     res = run_tiled(shape, out, config=tcfg, scheduler=args.scheduler, workers=args.workers, progress=say,
                     report_page=not args.no_report_page)
     r = res.report
@@ -500,6 +437,10 @@ def _main_tiled(args, shape: Path, tile, tile_sets: list[str], cfg) -> int:
           f"{100 * r['invented_area']:.2f}%, data coverage {100 * r['data_coverage']:.2f}%, open on the cuts "
           f"{100 * r['seams']['open_share']:.2f}%; wrote {res.out}")
     return 0
+
+
+#: Flags of the one-grid chain that a tiled run does not take (each tile's settings are the tiled job's).
+ONE_GRID_FLAGS = ("noise", "viewpoint", "depth", "rounds", "orient", "samples", "denoise", "k", "config")
 
 
 if __name__ == "__main__":

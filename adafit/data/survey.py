@@ -73,9 +73,9 @@ __all__ = [
     "read_e57",
     "read_las",
     "read_survey",
+    "rewrite_las",
     "survey_suffix",
     "write_las",
-    "rewrite_las",
 ]
 
 #: File suffixes the survey readers take (``.copc.laz`` is read as LAZ).

@@ -277,8 +277,9 @@ def test_the_streamed_join_measures_what_the_whole_mesh_gives(block, local_one):
 
 def test_reconstruct_hands_a_large_survey_file_to_the_tiled_job(block, tmp_path):
     """``python -m pipelines.reconstruct`` on a LAZ above clean.max_points reconstructs every point in tiles (not a
-    thinned grid), with tile settings from --set tile.*; --tile never keeps the one grid; a one-grid flag or a bad
-    --tile value is one error line, exit 2, nothing written."""
+    thinned grid), with tile settings from --set tile.*; --tile never keeps the one grid; ``pipelines.denoise``
+    denoises every point in tiles; a one-grid flag or a bad --tile value is one error line, exit 2, nothing
+    written."""
     base = [sys.executable, "-m", "pipelines.reconstruct", "--shape", str(block), "--quiet", "--no-report-page"]
     p = subprocess.run([*base, "--out", str(tmp_path / "auto"), "--set", "clean.max_points=15000", "tile.budget=5000",
                         "tile.normals=pca"], cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
@@ -291,8 +292,14 @@ def test_reconstruct_hands_a_large_survey_file_to_the_tiled_job(block, tmp_path)
     assert p.returncode == 0, p.stderr
     one = json.loads((tmp_path / "one" / "report.json").read_text())
     assert one["points"] <= 15000 and not (tmp_path / "one" / "tiles.json").exists()  # thinned, as asked
+    p = subprocess.run([sys.executable, "-m", "pipelines.denoise", "--shape", str(block), "--quiet", "--no-report-page",
+                        "--out", str(tmp_path / "denoised"), "--set", "clean.max_points=15000", "tile.normals=pca"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
+    assert p.returncode == 0, p.stderr
+    d = json.loads((tmp_path / "denoised" / "report.json").read_text())
+    assert d["points_denoised"] > 0.99 * d["kept_rows"] > 15000 and (tmp_path / "denoised" / "denoised.laz").is_file()
     for extra, says in ((["--tile", "-3"], "--tile: expected auto, never or a tile size > 0"),
-                        (["--tile", "100", "--depth", "9"], "--depth: applies to a one-grid run"),
+                        (["--tile", "100", "--depth", "9"], "--depth: applies to a one-cloud run"),
                         (["--tile", "100", "--set", "poisson.depth=9"], "--set poisson.depth=9: a tiled run takes")):
         p = subprocess.run([*base, "--out", str(tmp_path / "bad"), *extra], cwd=ROOT, capture_output=True, text=True,
                            timeout=120, check=False)
@@ -358,10 +365,9 @@ def test_tiled_denoising_moves_every_point_as_untiled_and_writes_the_las(tmp_pat
     import laspy
 
     from adafit.data.survey import read_las
+    from adafit.data.synthetic_survey import write_block
     from pipelines.denoise import run
     from pipelines.tiled_denoise import denoise_tile_settings, run_tiled_denoise
-
-    from adafit.data.synthetic_survey import write_block
 
     block = tmp_path / "wide.laz"  # wider than the denoise halo (about 50 m here): a corner tile lacks the far side
     write_block(block, 120_000, seed=6)
