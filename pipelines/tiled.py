@@ -581,7 +581,11 @@ def _run_tiles(task, kind: str, block, grid: TileGrid, cfg: TileConfig, spacing:
     if client is None:
         client, own = _client(scheduler, workers)
         own = (client, own)
-    link = dashboard_link(client)
+    import importlib.util
+
+    # a local cluster's dashboard pages need bokeh here; a running scheduler's are its own business
+    local = own is not None and own[1] is not None
+    link = dashboard_link(client) if (not local or importlib.util.find_spec("bokeh") is not None) else None
     say(f"dask: {len(client.scheduler_info().get('workers', {}))} workers" +
         (f", dashboard {link}" if link else " (no dashboard: pip install 'adafit-normals[dashboard]' for one)"))
     results: dict[int, dict] = {}
@@ -747,11 +751,14 @@ def _write_joined(join, done: dict, grid: TileGrid, spacing: float, sink) -> Joi
             return
         p = positions(faces.ravel(), t, jv).reshape(-1, 3, 3)
         area += float(_face_areas(p.reshape(-1, 3), np.arange(3 * len(faces)).reshape(-1, 3)).sum())
+        # the faces seam_doubled looks at: a vertex within 4 spacings of a cut and the centroid within 3
         near = _near_cut(p.reshape(-1, 3), grid, spacing).reshape(-1, 3).any(axis=1)
+        near[near] = _near_cut(p[near].mean(axis=1), grid, spacing, reach=SEAM_REACH_SPACINGS)
         if near.any():
+            ids, first = np.unique(faces[near].ravel(), return_index=True)
             band_f.append(faces[near])
-            band_ids.append(faces[near].ravel())
-            band_pos.append(p[near].reshape(-1, 3))
+            band_ids.append(ids)
+            band_pos.append(p[near].reshape(-1, 3)[first])
 
     for t in plan.tiles:
         v, f = load_tile_mesh(done[t])
@@ -778,13 +785,19 @@ def _write_joined(join, done: dict, grid: TileGrid, spacing: float, sink) -> Joi
     return Joined(join.n_vertices, join.n_faces, area, face_ranges, seam, page, how)
 
 
-def _near_cut(v: np.ndarray, grid: TileGrid, spacing: float) -> np.ndarray:
-    """(v,) bool: within 4 spacings (xy) of an interior cut (the faces :func:`seam_doubled` looks at)."""
+#: :func:`seam_doubled`: faces with a vertex within this many spacings (xy) of a cut are looked at ...
+SEAM_NEAR_SPACINGS = 4.0
+#: ... and of those, the ones whose centroid is within this many can be hit by a sample's ray.
+SEAM_REACH_SPACINGS = 3.0
+
+
+def _near_cut(v: np.ndarray, grid: TileGrid, spacing: float, reach: float = SEAM_NEAR_SPACINGS) -> np.ndarray:
+    """(v,) bool: within ``reach`` spacings (xy) of an interior cut (the faces :func:`seam_doubled` looks at)."""
     near = np.zeros(len(v), dtype=bool)
     for axis, n in ((0, grid.nx), (1, grid.ny)):
         if n > 1:
             k = np.clip(np.rint(v[:, axis] / grid.size), 1, n - 1)
-            near |= np.abs(v[:, axis] - k * grid.size) <= 4 * spacing
+            near |= np.abs(v[:, axis] - k * grid.size) <= reach * spacing
     return near
 
 
@@ -827,7 +840,7 @@ def seam_doubled(v: np.ndarray, f: np.ndarray, grid: TileGrid, spacing: float) -
     for axis, n in ((0, grid.nx), (1, grid.ny)):
         if n > 1:
             k = np.clip(np.rint(v[:, axis] / grid.size), 1, n - 1)
-            near |= np.abs(v[:, axis] - k * grid.size) <= 4 * spacing
+            near |= np.abs(v[:, axis] - k * grid.size) <= SEAM_NEAR_SPACINGS * spacing
     f = f[near[f].any(axis=1)]
     cen = v[f].mean(axis=1)
     band = np.zeros(len(f), dtype=bool)
@@ -839,7 +852,7 @@ def seam_doubled(v: np.ndarray, f: np.ndarray, grid: TileGrid, spacing: float) -
     for axis, n in ((0, grid.nx), (1, grid.ny)):
         if n > 1:
             k = np.clip(np.rint(cen[:, axis] / grid.size), 1, n - 1)
-            reach |= np.abs(cen[:, axis] - k * grid.size) <= 3 * spacing
+            reach |= np.abs(cen[:, axis] - k * grid.size) <= SEAM_REACH_SPACINGS * spacing
     sub = np.flatnonzero(reach)
     band_area = float(_face_areas(v, f[band]).sum())
     share, _ = doubled_area(v, f[sub], DOUBLED_SPACINGS * spacing, samples=SEAM_SAMPLES, where=band[sub])

@@ -224,12 +224,16 @@ MIN_GRID_AGREEMENT = 0.65
 
 def orient_to_viewpoint(points: np.ndarray, normals: np.ndarray, viewpoint, *, k: int = ORIENT_K, iterations: int = 50,
                         vote_weight: float = 1.0) -> Orientation:
-    """Normals (n, 3) of points (n, 3) turned toward the sensor at ``viewpoint`` (3,) or (n, 3) (one per point).
+    """Normals (n, 3) of points (n, 3) turned toward the sensor at ``viewpoint`` (3,) or (n, 3) (one per point): the
+    sensor that recorded each point.
 
     Each point votes with the cosine between its normal and its line of sight; the votes and the
     kNN graph's agreement are combined as in the exterior method (iterated conditional modes), so a
-    point seen edge-on, whose cosine is near zero, takes the sign of its neighbours.
-    confidence : |cosine| of each point.
+    point seen edge-on, whose cosine is near zero, takes the sign of its neighbours. A normal that then still
+    faces away from its sensor (seen nearly edge-on, its estimate tipped past the line of sight) is turned onto
+    the horizon (:func:`clamp_to_visible`): a sensor records only the front of a surface, and the turn never
+    takes an estimate with the right sign farther from the truth (``research/reports/visibility_clamp_*.md``).
+    confidence : |cosine| of each point (before the turn).
     """
     vp = np.asarray(viewpoint, dtype=np.float64)
     if vp.shape not in ((3,), points.shape) or not np.isfinite(vp).all():
@@ -244,7 +248,7 @@ def orient_to_viewpoint(points: np.ndarray, normals: np.ndarray, viewpoint, *, k
         return Orientation(normals * np.where(cos < 0, -1.0, 1.0)[:, None], np.abs(cos))
     i, j = knn_graph(points, min(k, n - 1))
     s = _propagate(n, normals, i, j, np.where(cos < 0, -1.0, 1.0), cos, k, iterations, vote_weight)
-    return Orientation(normals * s[:, None], np.abs(cos))
+    return Orientation(clamp_to_visible(points, normals * s[:, None], vp), np.abs(cos))
 
 
 #: What :func:`clamp_to_visible` leaves of the cosine of a normal it turns: just above 0, so that rounding never

@@ -6,8 +6,8 @@ onto the horizon (``adafit.geometry.orientation.clamp_to_visible``) help or hurt
 Each mesh of the split is scanned (``adafit.data.virtual_scan``: a 320 x 240 pinhole camera per view, depth noise
 0.1% of the range), its normals estimated with the pipelines' default model, oriented toward each point's sensor
 (``orient_normals(method="viewpoint")``), then three ways of ending: the propagated signs as they are (the method
-today), the same with the facing-away normals clamped to the horizon, and each normal's sign set by its own line of
-sight alone (a per-point flip). Against the hit face's normal (turned to the side the sensor saw): mean angle error,
+before the turn), the same with the facing-away normals turned onto the horizon (the method now), and each
+normal's sign set by its own line of sight alone (a per-point flip). Against the hit face's normal (turned to the side the sensor saw): mean angle error,
 the share wrong by more than 90 degrees, and the share facing the sensor, for all points and for those the sensor
 saw at grazing incidence (true cosine < 0.1). Writes ``research/reports/visibility_clamp_<split>.md``.
 """
@@ -66,8 +66,11 @@ def main(argv: list[str] | None = None) -> int:
             truth = scan.normals * np.where((scan.normals * sight).sum(1) < 0, -1.0, 1.0)[:, None]
             grazing = (truth * sight).sum(1) < 0.1
             est = estimate_normals(p)
-            oriented = orient_normals(p, est, method="viewpoint", viewpoint=scan.sensors).normals
-            ways = {"as_is": oriented, "clamped": clamp_to_visible(p, oriented, scan.sensors),
+            clamped = orient_normals(p, est, method="viewpoint", viewpoint=scan.sensors).normals
+            # the propagated signs alone: the turn moves a normal by less than 90 degrees, so its sign is kept
+            as_is = est * np.where((est * clamped).sum(1) < 0, -1.0, 1.0)[:, None]
+            assert np.allclose(clamp_to_visible(p, as_is, scan.sensors), clamped)
+            ways = {"as_is": as_is, "clamped": clamped,
                     "flip": est * np.where((est * sight).sum(1) < 0, -1.0, 1.0)[:, None]}
             row = {"mesh": path.stem, "view": view, "points": len(p), "raw_front": raw_front,
                    "grazing": float(grazing.mean())}

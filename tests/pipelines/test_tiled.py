@@ -169,11 +169,7 @@ def test_external_cluster_gives_the_local_mesh(block, local_one, tmp_path):
         cluster.close()
     assert p.returncode == 0, err
     assert "tile 1/" in err and "wrote" in out
-    import importlib.util
-
-    # the scheduler serves a dashboard (--dashboard-address :0) where bokeh is installed, and the CLI prints it
-    has_bokeh = importlib.util.find_spec("bokeh") is not None
-    assert ("dask: 2 workers, dashboard http://127.0.0.1:" if has_bokeh else "dask: 2 workers (no dashboard") in err
+    assert "dask: 2 workers, dashboard http://127.0.0.1:" in err  # the scheduler's (--dashboard-address :0)
     _same_mesh(_read_mesh(tmp_path / "ext" / "mesh.ply"), local_one.mesh())
 
 
