@@ -398,15 +398,12 @@ def main(argv: list[str] | None = None) -> int:
     tile_size, tile_sets = split_tile_args(args)
     cfg = config_from_args(args, FLAGS)
     if goes_tiled(shape, tile_size, cfg, tile_sets):
-        from pipelines.tiled_denoise import run_tiled_denoise
+        from pipelines.tiled_denoise import run_tiled_denoise, summary_line
 
         tcfg, out, say = tiled_job_args(args, shape, tile_size, tile_sets, cfg, job="denoise",
                                         one_grid=("noise", "viewpoint", "rounds", "iterations", "methods", "k", "config"))
-        res = run_tiled_denoise(shape, out, config=tcfg, scheduler=args.scheduler, workers=args.workers, progress=say,
-                                report_page=not args.no_report_page)
-        r = res.report
-        print(f"{r['shape']}: {r['tiles']} tiles, every point ({r['points_denoised']:,}) denoised, moved "
-              f"{r['moved_spacings']['mean']:.3f} spacings on average; wrote {res.out / r['written']['file']}")
+        print(summary_line(run_tiled_denoise(shape, out, config=tcfg, scheduler=args.scheduler, workers=args.workers,
+                                             progress=say, report_page=not args.no_report_page)))
         return 0
     # a user's file is denoised as it is; the benchmark's shapes get its medium noise unless told otherwise
     noise = args.noise if args.noise is not None else (None if is_file else "med")

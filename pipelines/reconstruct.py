@@ -427,15 +427,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main_tiled(args, shape: Path, tile, tile_sets: list[str], cfg) -> int:
-    from pipelines.tiled import run_tiled
+    from pipelines.tiled import run_tiled, summary_line
 
     tcfg, out, say = tiled_job_args(args, shape, tile, tile_sets, cfg, job="reconstruct", one_grid=ONE_GRID_FLAGS)
-    res = run_tiled(shape, out, config=tcfg, scheduler=args.scheduler, workers=args.workers, progress=say,
-                    report_page=not args.no_report_page)
-    r = res.report
-    print(f"{r['shape']}: {r['tiles']} tiles, every point ({r['points_reconstructed']:,}); invented area "
-          f"{100 * r['invented_area']:.2f}%, data coverage {100 * r['data_coverage']:.2f}%, open on the cuts "
-          f"{100 * r['seams']['open_share']:.2f}%; wrote {res.out}")
+    print(summary_line(run_tiled(shape, out, config=tcfg, scheduler=args.scheduler, workers=args.workers,
+                                 progress=say, report_page=not args.no_report_page)))
     return 0
 
 

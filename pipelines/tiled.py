@@ -920,6 +920,14 @@ def write_tiled(tmp: Path, joined: Joined, results, grid: TileGrid, report: dict
     (tmp / "report.md").write_text("\n".join(report_markdown(report)))
 
 
+def summary_line(res: TiledResult) -> str:
+    """The command lines' one line on a tiled reconstruction."""
+    r = res.report
+    return (f"{r['shape']}: {r['tiles']} tiles, every point ({r['points_reconstructed']:,}); invented area "
+            f"{100 * r['invented_area']:.2f}%, data coverage {100 * r['data_coverage']:.2f}%, open on the cuts "
+            f"{100 * r['seams']['open_share']:.2f}%; wrote {res.out}")
+
+
 def report_markdown(r: dict) -> list[str]:
     g, s = r["grid"], r["seams"]
     times = ", ".join(f"{k} {v:.1f} s" for k, v in r["stage_seconds"].items())
@@ -980,19 +988,13 @@ def _cli():
         cfg = TileConfig.from_dict(apply_assignments(raw, [a.removeprefix("tile.") for a in args.set]))
         say = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
         if args.denoise:
-            from pipelines.tiled_denoise import run_tiled_denoise
-
-            res = run_tiled_denoise(args.shape, args.out, config=cfg, scheduler=args.scheduler, workers=args.workers,
-                                    store_root=args.store, progress=say, report_page=not args.no_report_page)
-            r = res.report
-            print(f"{r['shape']}: {r['tiles']} tiles, {r['points_denoised']:,} points denoised (moved {r['moved_spacings']['mean']:.3f} "
-                  f"spacings on average); wrote {res.out / r['written']['file']}")
-            return 0
-        res = run_tiled(args.shape, args.out, config=cfg, scheduler=args.scheduler, workers=args.workers,
-                        store_root=args.store, progress=say, report_page=not args.no_report_page)
-        r = res.report
-        print(f"{r['shape']}: {r['tiles']} tiles, invented area {100 * r['invented_area']:.3f}%, data coverage "
-              f"{100 * r['data_coverage']:.3f}%, open seam {100 * r['seams']['open_share']:.3f}%; wrote {res.out}")
+            from pipelines.tiled_denoise import run_tiled_denoise as runner
+            from pipelines.tiled_denoise import summary_line as line
+        else:
+            runner, line = run_tiled, summary_line
+        res = runner(args.shape, args.out, config=cfg, scheduler=args.scheduler, workers=args.workers,
+                     store_root=args.store, progress=say, report_page=not args.no_report_page)
+        print(line(res))
         return 0
 
     return entry

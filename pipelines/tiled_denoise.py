@@ -230,6 +230,13 @@ def _page(folder: Path, report: dict, done: list[dict], name: str) -> None:
                              f"{PAGE_SAMPLE:,} a tile), coloured by how far each moved."])
 
 
+def summary_line(res: TiledDenoiseResult) -> str:
+    """The command lines' one line on a tiled denoising."""
+    r = res.report
+    return (f"{r['shape']}: {r['tiles']} tiles, every point ({r['points_denoised']:,}) denoised, moved "
+            f"{r['moved_spacings']['mean']:.3f} spacings on average; wrote {res.out / r['written']['file']}")
+
+
 def report_markdown(r: dict) -> list[str]:
     g, m = r["grid"], r["moved_spacings"]
     times = ", ".join(f"{k} {v:.1f} s" for k, v in r["stage_seconds"].items())

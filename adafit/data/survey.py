@@ -50,6 +50,7 @@ Decisions worth knowing
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import uuid
@@ -785,12 +786,25 @@ def write_las(
         for j, name in enumerate(_NORMAL_DIMS):
             rec.array[name] = normals[:, j].astype(np.float32)
 
+    with _las_writer(path, hdr) as writer:
+        writer.write_points(rec)
+    return path
+
+
+@contextlib.contextmanager
+def _las_writer(path: Path, hdr: Any):
+    """A ``laspy.LasWriter`` (compressed for ``.laz``) into a temporary file beside ``path``, moved onto ``path``
+    with the mode the umask gives when the block ends (the header's EVLRs written last); laspy's errors as one
+    ``ValueError``, and nothing left behind on any failure."""
+    import laspy
+
     tmp = _atomic_target(path)
     errors = _las_errors()
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # mode & ~umask, like open()
-        with os.fdopen(fd, "wb") as fh, laspy.LasWriter(fh, header=hdr, do_compress=suf == ".laz", closefd=False) as writer:
-            writer.write_points(rec)
+        with os.fdopen(fd, "wb") as fh, laspy.LasWriter(fh, header=hdr, do_compress=survey_suffix(path) == ".laz",
+                                                       closefd=False) as writer:
+            yield writer
             if hdr.evlrs:
                 writer.write_evlrs(hdr.evlrs)
         os.replace(tmp, path)
@@ -800,7 +814,6 @@ def write_las(
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return path
 
 
 def rewrite_las(path: str | os.PathLike, source: str | os.PathLike, rows_of_chunk, *, chunk_size: int = 1_000_000) -> int:
@@ -817,63 +830,49 @@ def rewrite_las(path: str | os.PathLike, source: str | os.PathLike, rows_of_chun
     suf = survey_suffix(path)
     if suf not in (".las", ".laz"):
         raise ValueError(f"{path}: expected an output ending in .las or .laz (COPC and E57 are not written), got {path.name!r}")
-    tmp = _atomic_target(path)
-    errors = _las_errors()
     written = 0
-    try:
-        with laspy.open(source) as reader:
-            hdr = _las_copy_header(reader.header)
-            _add_normal_dims(hdr)
-            scales = np.asarray(hdr.scales, dtype=np.float64)
-            offsets = np.asarray(hdr.offsets, dtype=np.float64)
-            names = list(reader.header.point_format.dimension_names)
-            extra = set(reader.header.point_format.extra_dimension_names)
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # mode & ~umask, like open()
-            with os.fdopen(fd, "wb") as fh, laspy.LasWriter(fh, header=hdr, do_compress=suf == ".laz",
-                                                           closefd=False) as writer:
-                first = 0
-                for chunk in reader.chunk_iterator(chunk_size):
-                    m = len(chunk)
-                    if m == 0:
-                        break
-                    keep, pts, nrm = rows_of_chunk(first, m)
-                    keep = np.asarray(keep, dtype=bool)
-                    k = int(keep.sum())
-                    pts, nrm = np.asarray(pts, dtype=np.float64).reshape(-1, 3), np.asarray(nrm).reshape(-1, 3)
-                    if keep.shape != (m,) or len(pts) != k or len(nrm) != k or not np.isfinite(pts).all():
-                        raise ValueError(f"rows_of_chunk({first}, {m}): expected ({m},) keep and ({k}, 3) finite "
-                                         f"points and normals, got {keep.shape}, {pts.shape}, {nrm.shape}")
-                    first += m
-                    if k == 0:
+    with laspy.open(source) as reader:
+        hdr = _las_copy_header(reader.header)
+        _add_normal_dims(hdr)
+        scales = np.asarray(hdr.scales, dtype=np.float64)
+        offsets = np.asarray(hdr.offsets, dtype=np.float64)
+        names = list(reader.header.point_format.dimension_names)
+        extra = set(reader.header.point_format.extra_dimension_names)
+        with _las_writer(path, hdr) as writer:
+            first = 0
+            for chunk in reader.chunk_iterator(chunk_size):
+                m = len(chunk)
+                if m == 0:
+                    break
+                keep, pts, nrm = rows_of_chunk(first, m)
+                keep = np.asarray(keep, dtype=bool)
+                k = int(keep.sum())
+                pts, nrm = np.asarray(pts, dtype=np.float64).reshape(-1, 3), np.asarray(nrm).reshape(-1, 3)
+                if keep.shape != (m,) or len(pts) != k or len(nrm) != k or not np.isfinite(pts).all():
+                    raise ValueError(f"rows_of_chunk({first}, {m}): expected ({m},) keep and ({k}, 3) finite "
+                                     f"points and normals, got {keep.shape}, {pts.shape}, {nrm.shape}")
+                first += m
+                if k == 0:
+                    continue
+                raw = np.rint((pts - offsets) / scales)
+                i32 = np.iinfo(np.int32)
+                if raw.min() < i32.min or raw.max() > i32.max:
+                    raise ValueError(f"{path}: expected coordinates the scale {scales.tolist()} and offset "
+                                     f"{offsets.tolist()} can store (32-bit integers)")
+                rec = laspy.ScaleAwarePointRecord.zeros(k, header=hdr)
+                for name in names:
+                    if name in _XYZ:
                         continue
-                    raw = np.rint((pts - offsets) / scales)
-                    i32 = np.iinfo(np.int32)
-                    if raw.min() < i32.min or raw.max() > i32.max:
-                        raise ValueError(f"{path}: expected coordinates the scale {scales.tolist()} and offset "
-                                         f"{offsets.tolist()} can store (32-bit integers)")
-                    rec = laspy.ScaleAwarePointRecord.zeros(k, header=hdr)
-                    for name in names:
-                        if name in _XYZ:
-                            continue
-                        if name in extra:  # raw, as stored (a scaled extra dimension keeps its integers)
-                            rec.array[name] = np.asarray(chunk.array[name])[keep]
-                        else:  # bit fields (classification in formats 0-5, return numbers ...) through laspy
-                            rec[name] = np.asarray(chunk[name])[keep]
-                    for j, axis in enumerate(_XYZ):
-                        rec.array[axis] = raw[:, j].astype(np.int32)
-                    for j, name in enumerate(_NORMAL_DIMS):
-                        rec.array[name] = nrm[:, j].astype(np.float32)
-                    writer.write_points(rec)
-                    written += k
-                if hdr.evlrs:
-                    writer.write_evlrs(hdr.evlrs)
-        os.replace(tmp, path)
-    except errors as exc:
-        tmp.unlink(missing_ok=True)
-        raise ValueError(f"{path}: expected a writable LAS/LAZ output, got {type(exc).__name__}: {exc}") from exc
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+                    if name in extra:  # raw, as stored (a scaled extra dimension keeps its integers)
+                        rec.array[name] = np.asarray(chunk.array[name])[keep]
+                    else:  # bit fields (classification in formats 0-5, return numbers ...) through laspy
+                        rec[name] = np.asarray(chunk[name])[keep]
+                for j, axis in enumerate(_XYZ):
+                    rec.array[axis] = raw[:, j].astype(np.int32)
+                for j, name in enumerate(_NORMAL_DIMS):
+                    rec.array[name] = nrm[:, j].astype(np.float32)
+                writer.write_points(rec)
+                written += k
     return written
 
 
