@@ -39,7 +39,8 @@ def job_parser(prog: str, doc: str | None, *, script: str, examples: list[str]) 
     ap.add_argument("--seed", type=int, default=0, help="seed of the synthetic noise")
     ap.add_argument("--points", type=int, default=100_000, help="points sampled from a mesh given by path")
     ap.add_argument("--viewpoint", nargs="+", default=None, metavar="X",
-                    help="sensor position x y z (input coordinates): normals are turned toward it")
+                    help="position x y z (input coordinates) of the sensor that recorded the cloud: normals are "
+                         "turned toward it")
     ap.add_argument("--normals", default=None, help="normals.method: adafit-lite (default), pca, jet, open3d, ... or reference")
     ap.add_argument("--k", default=None, help="normals.k: neighbourhood size or auto")
     ap.add_argument("--config", type=Path, default=None, help="a YAML preset of settings (e.g. configs/pipelines.yaml)")
