@@ -2,8 +2,8 @@
 
     python benchmarks/peak_memory.py PID OUT.json UNTIL_FILE
 
-Writes ``{"peak_gb", "seconds", "done"}`` to OUT.json as it goes (the method of ``survey_scale.PeakMemory``, for a
-run already started, e.g. to read a long run's peak before its benchmark ends).
+Writes ``{"peak_gb", "seconds", "done"}`` to OUT.json every 10 s and at the end (``survey_scale.PeakMemory`` on a run
+already started, e.g. to read a long run's peak before its benchmark ends).
 """
 
 from __future__ import annotations
@@ -12,30 +12,21 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def main(argv=None) -> int:
-    import psutil
+    from survey_scale import PeakMemory
 
     pid, out, until = (argv or sys.argv[1:])[:3]
-    proc = psutil.Process(int(pid))
-    peak, t0 = 0, time.time()
-    while not os.path.exists(until):
-        total = 0
-        try:
-            for p in [proc, *proc.children(recursive=True)]:
-                try:
-                    total += p.memory_info().rss
-                except psutil.Error:
-                    pass
-        except psutil.Error:
-            break
-        peak = max(peak, total)
-        with open(out, "w") as fh:
-            json.dump({"peak_gb": peak / 1e9, "seconds": time.time() - t0}, fh)
-        time.sleep(0.5)
-    with open(out, "w") as fh:
-        json.dump({"peak_gb": peak / 1e9, "seconds": time.time() - t0, "done": True}, fh)
+    t0 = time.time()
+    with PeakMemory(pid=int(pid)) as mem:
+        while not os.path.exists(until):
+            Path(out).write_text(json.dumps({"peak_gb": mem.peak / 1e9, "seconds": time.time() - t0}))
+            time.sleep(10)
+    Path(out).write_text(json.dumps({"peak_gb": mem.peak / 1e9, "seconds": time.time() - t0, "done": True}))
     return 0
 
 

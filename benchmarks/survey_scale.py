@@ -26,12 +26,12 @@ sys.path.insert(0, str(ROOT))
 
 
 class PeakMemory:
-    """Peak resident memory of this process and its children (sampled)."""
+    """Peak resident memory of this process (or the process ``pid``) and its children (sampled)."""
 
-    def __init__(self, every=0.5):
+    def __init__(self, every=0.5, pid: int | None = None):
         import psutil
 
-        self.proc = psutil.Process()
+        self.proc = psutil.Process(pid)
         self.every = every
         self.peak = 0
         self._stop = threading.Event()
