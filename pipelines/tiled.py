@@ -424,13 +424,6 @@ def load_tile_mesh(r: dict) -> tuple[np.ndarray, np.ndarray]:
         return z["v"], z["f"]
 
 
-def load_tile_faces(r: dict) -> np.ndarray:
-    if r.get("skipped"):
-        return np.zeros((0, 3), dtype=np.int64)
-    with np.load(r["result"]) as z:
-        return z["f"]
-
-
 def load_tile_points(r: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(core points, normals, input rows) of a tile's result (read from its stored file)."""
     if r.get("skipped"):
@@ -642,7 +635,7 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
     plan = plan_join({t: r["piece"] for t, r in done.items()}, grid, tol=cfg.weld_tol * spacing)
     join = JoinedMesh(plan)
     for t in plan.tiles:  # first pass: which vertices are used, how many faces stay
-        join.count(t, load_tile_faces(done[t]))
+        join.count(t, load_tile_mesh(done[t])[1])
     times["weld"] = round(time.perf_counter() - t0, 2)
     say(f"join: {join.n_vertices:,} vertices, {join.n_faces:,} faces; open on the cuts "
         f"{plan.figures.open_length:.2f} of {plan.figures.cut_length:.2f}")
@@ -706,7 +699,6 @@ class Joined:
 def _write_joined(join, done: dict, grid: TileGrid, spacing: float, sink) -> Joined:
     """Second pass over the tiles: every tile's joined vertices (input coordinates), then every tile's faces and the
     strips, into ``sink``; on the way the area, the band along the cuts and the page's mesh."""
-    from adafit.geometry.support import _face_areas
     from pipelines.report_page import cluster_vertices
 
     plan = join.plan
@@ -750,7 +742,7 @@ def _write_joined(join, done: dict, grid: TileGrid, spacing: float, sink) -> Joi
         if len(faces) == 0:
             return
         p = positions(faces.ravel(), t, jv).reshape(-1, 3, 3)
-        area += float(_face_areas(p.reshape(-1, 3), np.arange(3 * len(faces)).reshape(-1, 3)).sum())
+        area += 0.5 * float(np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum())
         # the faces seam_doubled looks at: a vertex within 4 spacings of a cut and the centroid within 3
         near = _near_cut(p.reshape(-1, 3), grid, spacing).reshape(-1, 3).any(axis=1)
         near[near] = _near_cut(p[near].mean(axis=1), grid, spacing, reach=SEAM_REACH_SPACINGS)

@@ -631,7 +631,6 @@ class JoinedMesh:
         per = np.where(self.plan.n_vertices > 0, per, 0)
         self._new_start = np.concatenate([[0], np.cumsum(per)]).astype(np.int64)
         self._cut_new = np.full(len(self._cut_old), -1, dtype=np.int64)
-        tile_of_cut = np.repeat(np.arange(len(self.plan.tiles)), np.diff(self.plan.start))
         for i in range(len(self.plan.tiles)):
             sl = slice(self.plan.start[i], self.plan.start[i + 1])
             if sl.start == sl.stop:
@@ -640,7 +639,6 @@ class JoinedMesh:
             local_new = np.cumsum(used) - 1
             ids = self.plan.ids[i]
             self._cut_new[sl] = np.where(used[ids], self._new_start[i] + local_new[ids], -1)
-        del tile_of_cut
 
     @property
     def n_vertices(self) -> int:
@@ -651,11 +649,6 @@ class JoinedMesh:
     def n_faces(self) -> int:
         self._finish()
         return int(self._kept_faces.sum()) + len(self.plan.strips)
-
-    def face_start(self, tile: int) -> int:
-        """Index of tile ``tile``'s first face in the joined mesh (its faces are contiguous)."""
-        self._finish()
-        return int(self._kept_faces[:self._row[tile]].sum())
 
     def vertices(self, tile: int, vertices: np.ndarray) -> np.ndarray:
         """Second pass: tile ``tile``'s vertices in the joined mesh (m, 3), in order."""
