@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from adafit.cli import cli_main
+from adafit.geometry.knn import query_threads
 from pipelines.cli import (
     COMMON_FLAGS,
     StderrProgress,
@@ -227,7 +228,7 @@ def _reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: St
     if colors is not None:
         from scipy.spatial import cKDTree
 
-        mesh_colors = colors[cKDTree(data).query(mesh.vertices, workers=-1)[1]]
+        mesh_colors = colors[cKDTree(data).query(mesh.vertices, workers=query_threads())[1]]
     world = PoissonMesh(mesh.vertices + origin, mesh.faces, mesh.densities)
     agreement = orientation_agreement(oriented, ref_normals)
     vp = None if src.viewpoint is None else ("per point" if src.viewpoint.ndim == 2 else [float(v) for v in src.viewpoint])

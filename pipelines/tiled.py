@@ -39,6 +39,7 @@ import shutil
 import sys
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -563,47 +564,73 @@ def _prepare(source, cfg: TileConfig, store_root, say, *, halo: Callable[[float]
     return block, grid, spacing, store, manifest, times
 
 
-def _run_tiles(task, kind: str, block, grid: TileGrid, cfg: TileConfig, spacing: float, store: Path, manifest: dict,
-               times: dict, say, line, *, scheduler, workers: int, client) -> dict[int, dict]:
-    """Every tile with core points as a Dask task ``task(store, tile, grid, cfg, spacing)`` (keyed by ``kind``, tile
-    and settings), on ``client`` or a new one; progress one line per tile (``line(result)``). Returns
-    {tile: result}; the first failing tile cancels the rest and is raised (named by the task)."""
-    tiles = [t for t in range(grid.n_tiles) if manifest["core"][t] > 0]
-    t0 = time.perf_counter()
-    own = None
-    if client is None:
-        client, own = _client(scheduler, workers)
-        own = (client, own)
+#: What a tile task imports (the reconstruct chain, torch, Open3D): every worker imports them while the client
+#: partitions, so that no worker's first tile waits for them.
+TILE_MODULES = ("pipelines.reconstruct", "adafit.normals", "adafit.geometry.poisson", "open3d")
+
+
+def _import_tile_modules() -> None:
+    import importlib
+
+    for name in TILE_MODULES:
+        importlib.import_module(name)
+
+
+@contextmanager
+def job_client(scheduler: str | None, workers: int, client=None, say: Callable[[str], None] | None = None):
+    """The ``distributed.Client`` a tiled job's tiles run on: ``client`` (left open), else one of the scheduler at
+    ``scheduler`` or of a new local cluster of ``workers`` one-thread processes (closed on leaving). Each of its
+    workers is given a first task that imports the tile chain (:data:`TILE_MODULES`), not waited for; the dashboard
+    address is said where there is one."""
     import importlib.util
 
-    # a local cluster's dashboard pages need bokeh here; a running scheduler's are its own business
-    local = own is not None and own[1] is not None
-    link = dashboard_link(client) if (not local or importlib.util.find_spec("bokeh") is not None) else None
-    say(f"dask: {len(client.scheduler_info().get('workers', {}))} workers" +
-        (f", dashboard {link}" if link else " (no dashboard: pip install 'adafit-normals[dashboard]' for one)"))
-    results: dict[int, dict] = {}
+    say = say or (lambda s: None)
+    own = None
+    if client is None:
+        client, cluster = _client(scheduler, workers)
+        own = (client, cluster)
     try:
-        from distributed import as_completed
+        from distributed import fire_and_forget
 
-        futures = {client.submit(task, str(store), t, grid.to_dict(), cfg.to_dict(), spacing,
-                                 key=f"{kind}-{store.name}-{t}-{_digest(cfg.to_dict())}", pure=False, retries=0): t
-                   for t in tiles}
-        for fut in as_completed(list(futures)):
-            t = futures[fut]
-            try:
-                r = fut.result()
-            except RuntimeError:
-                for other in futures:
-                    other.cancel()
-                raise
-            results[t] = r
-            ix, iy = grid.ij(t)
-            say(f"{kind} {len(results)}/{len(tiles)} (column {ix}, row {iy}): {line(r)}")
+        for w in client.scheduler_info().get("workers", {}):
+            fire_and_forget(client.submit(_import_tile_modules, workers=[w], allow_other_workers=False, pure=False))
+        # a local cluster's dashboard pages need bokeh here; a running scheduler's are its own business
+        local = own is not None and own[1] is not None
+        link = dashboard_link(client) if (not local or importlib.util.find_spec("bokeh") is not None) else None
+        say(f"dask: {len(client.scheduler_info().get('workers', {}))} workers" +
+            (f", dashboard {link}" if link else " (no dashboard: pip install 'adafit-normals[dashboard]' for one)"))
+        yield client
     finally:
         if own is not None:
             own[0].close()
             if own[1] is not None:
                 own[1].close()
+
+
+def _run_tiles(task, kind: str, grid: TileGrid, cfg: TileConfig, spacing: float, store: Path, manifest: dict,
+               times: dict, say, line, client) -> dict[int, dict]:
+    """Every tile with core points as a Dask task ``task(store, tile, grid, cfg, spacing)`` (keyed by ``kind``, tile
+    and settings) on ``client``; progress one line per tile (``line(result)``). Returns {tile: result}; the first
+    failing tile cancels the rest and is raised (named by the task)."""
+    from distributed import as_completed
+
+    tiles = [t for t in range(grid.n_tiles) if manifest["core"][t] > 0]
+    t0 = time.perf_counter()
+    results: dict[int, dict] = {}
+    futures = {client.submit(task, str(store), t, grid.to_dict(), cfg.to_dict(), spacing,
+                             key=f"{kind}-{store.name}-{t}-{_digest(cfg.to_dict())}", pure=False, retries=0): t
+               for t in tiles}
+    for fut in as_completed(list(futures)):
+        t = futures[fut]
+        try:
+            r = fut.result()
+        except RuntimeError:
+            for other in futures:
+                other.cancel()
+            raise
+        results[t] = r
+        ix, iy = grid.ij(t)
+        say(f"{kind} {len(results)}/{len(tiles)} (column {ix}, row {iy}): {line(r)}")
     times["tiles"] = round(time.perf_counter() - t0, 2)
     return results
 
@@ -619,13 +646,13 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
     cfg = config or TileConfig()
     say = progress or (lambda s: None)
     t_start = time.perf_counter()
-    block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say)
 
     def line(r):
         return f"{r['core_kept']:,} core points, {r['n_faces']:,} faces, {r['seconds'].get('tile_total', 0.0):.1f} s"
 
-    results = _run_tiles(process_tile, "tile", block, grid, cfg, spacing, store, manifest, times, say, line,
-                         scheduler=scheduler, workers=workers, client=client)
+    with job_client(scheduler, workers, client, say) as cl:
+        block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say)
+        results = _run_tiles(process_tile, "tile", grid, cfg, spacing, store, manifest, times, say, line, cl)
     from adafit.data.io import staged_dir
 
     t0 = time.perf_counter()
@@ -729,11 +756,12 @@ def _write_joined(join, done: dict, grid: TileGrid, spacing: float, sink) -> Joi
     f0 = 0
 
     def positions(ids, t, jv):
-        own = (ids >= starts[t]) & (ids < starts[t] + len(jv)) if t is not None else np.zeros(len(ids), dtype=bool)
-        p = np.empty((len(ids), 3))
-        if own.any():
-            p[own] = jv[ids[own] - starts[t]]
-        if (~own).any():
+        if t is None:
+            return cut_pos[np.searchsorted(cut_ids, ids)]
+        local = ids - starts[t]
+        own = (local >= 0) & (local < len(jv))
+        p = jv[np.where(own, local, 0)] if len(jv) else np.empty((len(ids), 3))
+        if not own.all():
             p[~own] = cut_pos[np.searchsorted(cut_ids, ids[~own])]
         return p
 

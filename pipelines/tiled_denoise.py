@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from adafit.geometry.tiling import TileGrid, denoise_halo_width, tile_of
-from pipelines.tiled import MIN_TILE_POINTS, TileConfig, _digest, _prepare, _run_tiles, load_tile
+from pipelines.tiled import MIN_TILE_POINTS, TileConfig, _digest, _prepare, _run_tiles, job_client, load_tile
 
 #: Version of a tile's stored denoise result (bump when the per-tile chain changes).
 DENOISE_RESULT_VERSION = "denoise-result-v1"
@@ -135,16 +135,16 @@ def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConf
     cfg = config or TileConfig()
     say = progress or (lambda s: None)
     t_start = time.perf_counter()
-    block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say, halo=denoise_halo(cfg))
-    is_las = block.path is not None and block.path.name.lower().endswith((".las", ".laz"))
-    if out is not None and not is_las:
-        raise ValueError(f"source: a tiled denoising writes LAS/LAZ; expected a .las or .laz input, got {block.name}")
 
     def line(r):
         return f"{r['core_kept']:,} core points, {r['seconds'].get('tile_total', 0.0):.1f} s"
 
-    results = _run_tiles(process_denoise_tile, "tile", block, grid, cfg, spacing, store, manifest, times, say, line,
-                         scheduler=scheduler, workers=workers, client=client)
+    if out is not None and not (isinstance(source, (str, Path)) and str(source).lower().endswith((".las", ".laz"))):
+        got = Path(source).name if isinstance(source, (str, Path)) else f"an array {np.shape(source)}"
+        raise ValueError(f"source: a tiled denoising writes LAS/LAZ; expected a .las or .laz input, got {got}")
+    with job_client(scheduler, workers, client, say) as cl:
+        block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say, halo=denoise_halo(cfg))
+        results = _run_tiles(process_denoise_tile, "tile", grid, cfg, spacing, store, manifest, times, say, line, cl)
     report = _report(block, grid, cfg, spacing, manifest, results, times)
     done = [results[t] for t in sorted(results) if not results[t]["skipped"]]
     if out is None:

@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from adafit.geometry.knn import query_threads
+
 #: Neighbours of the update, the point itself included (Lu et al. use 15; 20 was better with AdaFit normals on the
 #: train meshes at medium noise, ``research/reports/pipeline_tuning_rounds_adafit.md``).
 UPDATE_K = 20
@@ -35,7 +37,7 @@ def normal_guided_update(points: np.ndarray, normals: np.ndarray, *, k: int = UP
         raise ValueError(f"normal_guided_update: expected points and normals of equal shape (N, 3), got {p.shape} and {n.shape}")
     if not 1 <= k <= len(p):
         raise ValueError(f"normal_guided_update: expected 1 <= k <= {len(p)}, got {k}")
-    idx = cKDTree(p).query(p, k=k, workers=-1)[1] if neighbours is None else neighbours
+    idx = cKDTree(p).query(p, k=k, workers=query_threads())[1] if neighbours is None else neighbours
     if idx.ndim == 1:
         idx = idx[:, None]
     nj = n[idx]  # (n, k, 3)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import NamedTuple
 
 import numpy as np
@@ -19,7 +20,21 @@ class KNN(NamedTuple):
     idx: np.ndarray
 
 
-def knn_points(points: np.ndarray, queries: np.ndarray, k: int, *, tree: cKDTree | None = None, workers: int = -1) -> KNN:
+def query_threads() -> int:
+    """Threads for a KD-tree query (scipy's ``workers``): ``OMP_NUM_THREADS`` where it is set, as a Dask worker sets
+    it (to 1: tasks side by side then do not oversubscribe the cores), else every core (-1)."""
+    raw = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if not raw:
+        return -1
+    try:
+        n = int(raw)
+    except ValueError:
+        raise ValueError(f"OMP_NUM_THREADS: expected a whole number of threads, got {raw!r}") from None
+    return n if n >= 1 else -1
+
+
+def knn_points(points: np.ndarray, queries: np.ndarray, k: int, *, tree: cKDTree | None = None,
+               workers: int | None = None) -> KNN:
     """The ``k`` nearest cloud points of each query, nearest first (a query in the cloud finds itself).
 
     Parameters
@@ -28,13 +43,13 @@ def knn_points(points: np.ndarray, queries: np.ndarray, k: int, *, tree: cKDTree
     queries : (m, 3) float
     k : number of neighbours, 1 <= k <= n
     tree : a KD-tree already built on ``points``
-    workers : threads for the query (-1: all)
+    workers : threads for the query (-1: all; None: :func:`query_threads`)
     """
     n = len(points)
     if not 1 <= k <= n:
         raise ValueError(f"knn_points: expected 1 <= k <= number of points ({n}), got k={k}")
     tree = cKDTree(points) if tree is None else tree
-    dists, idx = tree.query(queries, k=k, workers=workers)
+    dists, idx = tree.query(queries, k=k, workers=query_threads() if workers is None else workers)
     if k == 1:
         dists, idx = dists[:, None], idx[:, None]
     return KNN(np.asarray(dists, dtype=np.float64), np.asarray(idx, dtype=np.int64))

@@ -31,7 +31,7 @@ def extract_patches(
     *,
     tree: cKDTree | None = None,
     dtype: torch.dtype = torch.float64,
-    workers: int = -1,
+    workers: int | None = None,
     sources: np.ndarray | None = None,
 ) -> Patches:
     """The ``k``-nearest-neighbour patch of every query index.
@@ -46,7 +46,7 @@ def extract_patches(
     k : neighbours per patch (the query point included)
     tree : KD-tree on ``points`` (on ``points[sources]`` with ``sources``) to reuse
     dtype : dtype of the returned tensors
-    workers : threads of the kNN search (-1: all)
+    workers : threads of the kNN search (-1: all; None: :func:`adafit.geometry.knn.query_threads`)
     sources : (s,) distinct int indices of the points neighbours are drawn from, s >= k; None: all
     """
     if sources is None:

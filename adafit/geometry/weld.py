@@ -777,26 +777,34 @@ def doubled_area(v: np.ndarray, f: np.ndarray, distance: float, *, samples: int 
     p = (1 - s1)[:, None] * tri[:, 0] + (s1 * (1 - r2))[:, None] * tri[:, 1] + (s1 * r2)[:, None] * tri[:, 2]
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
-    # candidate faces: bounding spheres meeting the ray's reach (small and large faces in their own trees)
+    # candidate faces: bounding spheres meeting the ray's reach; faces binned by their sphere's radius (quantiles),
+    # each bin in its own tree searched as far as its largest radius needs
     cen = v[f].mean(axis=1)
     rad = np.linalg.norm(v[f] - cen[:, None, :], axis=2).max(axis=1)
-    cut = max(2.0 * float(np.median(rad)), 1e-12)
+    edges = np.unique(np.quantile(rad, [0.5, 0.9, 0.99, 0.999]))
+    bins = np.searchsorted(edges, rad)
     doubled = np.zeros(samples, dtype=bool)
     eps = distance / 20.0
-    for group in (rad <= cut, rad > cut):
-        gid = np.flatnonzero(group)
+    for b in range(len(edges) + 1):
+        gid = np.flatnonzero(bins == b)
         if len(gid) == 0:
             continue
         tree = cKDTree(cen[gid])
         reach = distance + float(rad[gid].max())
         for s0 in range(0, samples, 20_000):
             sl = slice(s0, min(samples, s0 + 20_000))
-            hits = tree.query_ball_point(p[sl], reach)
-            lens = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
-            if lens.sum() == 0:
+            pairs = cKDTree(p[sl]).sparse_distance_matrix(tree, reach, output_type="ndarray")
+            if len(pairs) == 0:
                 continue
-            qi = np.repeat(np.arange(sl.start, sl.stop), lens)
-            fi = gid[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if len(h)])]
+            qi = sl.start + pairs["i"].astype(np.int64)
+            fi = gid[pairs["j"]]
+            # a face the ray meets within ``distance`` has its bounding sphere across the ray's line, its centre at
+            # most rad from the line and at most distance + rad along it: the rest cannot be hit
+            dc = cen[fi] - p[qi]
+            along = (dc * nrm[qi]).sum(axis=1)
+            r_f = rad[fi] * (1.0 + 1e-9) + 1e-12
+            near = ((dc * dc).sum(axis=1) - along * along <= r_f * r_f) & (np.abs(along) <= distance + r_f)
+            qi, fi = qi[near], fi[near]
             share = (f[fi][:, :, None] == f[src[qi]][:, None, :]).any(axis=(1, 2))
             qi, fi = qi[~share], fi[~share]
             if len(qi) == 0:

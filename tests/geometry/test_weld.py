@@ -367,3 +367,46 @@ def test_doubled_area_finds_a_second_sheet_and_not_a_folded_one():
     vg, fg = _grid_mesh(41, 41, 0.0, 2.0, 0.0, 2.0, lambda x, y: 0.02 * np.sin(5 * x))
     v, f = _join(vg, fg, vw, fw)
     assert doubled_area(v, f, 0.2, samples=20_000)[0] < 0.002
+
+
+def _doubled_by_brute_force(v, f, distance, samples, seed=0):
+    """doubled_area by its definition: the same samples (the same draws from the same generator), each ray tested
+    against every face that shares no vertex with its own, by solving o + t d = a + u (b - a) + w (c - a)."""
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    rng = np.random.default_rng(seed)
+    cand = np.flatnonzero(area > 0)
+    src = cand[rng.choice(len(cand), size=samples, p=area[cand] / area[cand].sum())]
+    r1, r2 = rng.random((2, samples))
+    s1 = np.sqrt(r1)
+    tri = v[f[src]]
+    p = (1 - s1)[:, None] * tri[:, 0] + (s1 * (1 - r2))[:, None] * tri[:, 1] + (s1 * r2)[:, None] * tri[:, 2]
+    d = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    a, e1, e2 = v[f[:, 0]], v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
+    doubled = 0
+    for i in range(samples):
+        other = ~np.isin(f, f[src[i]]).any(axis=1)
+        m = np.stack([-np.broadcast_to(d[i], e1.shape), e1, e2], axis=2)[other]  # (k, 3, 3): [t, u, w]
+        ok = np.abs(np.linalg.det(m)) > 1e-12
+        tuw = np.linalg.solve(m[ok], (p[i] - a[other][ok])[:, :, None])[:, :, 0]
+        t, u, w = tuw.T
+        inside = (u >= 0) & (w >= 0) & (u + w <= 1) & (np.abs(t) > distance / 20) & (np.abs(t) <= distance)
+        doubled += bool(inside.any())
+    return doubled / samples
+
+
+def test_doubled_area_equals_its_definition_on_crossing_sheets():
+    # three bumpy sheets at odd angles crossing and running close to each other, and a few large triangles: every
+    # face size and direction the candidate search has to keep
+    rng = np.random.default_rng(4)
+    v, f = _grid_mesh(15, 15, 0.0, 1.0, 0.0, 1.0, lambda x, y: 0.03 * np.sin(7 * x) * np.cos(5 * y), jitter=0.3)
+    for k in range(2):
+        vb, fb = _grid_mesh(11, 9, -0.2, 1.2, -0.1, 0.9, lambda x, y: 0.02 * np.cos(6 * x + y), jitter=0.3, seed=k)
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)) * [1.0, 1.0, 0.15] + np.eye(3) * 3)
+        v, f = _join(v, f, vb @ q.T + rng.uniform(-0.05, 0.1, 3), fb)
+    big = rng.uniform(-0.2, 1.2, (6, 3)) * [1, 1, 0.2] + [0, 0, 0.08]
+    v, f = _join(v, f, big, np.array([[0, 1, 2], [3, 4, 5]]))
+    for distance in (0.06, 0.15):
+        got, n = doubled_area(v, f, distance, samples=1500, seed=3)
+        assert n == 1500 and 0.02 < got < 0.98  # a real test: some rays hit another sheet and some do not
+        assert got == pytest.approx(_doubled_by_brute_force(v, f, distance, 1500, seed=3), abs=1.5 / 1500)

@@ -390,3 +390,14 @@ def test_tiled_denoising_moves_every_point_as_untiled_and_writes_the_las(tmp_pat
     assert np.abs(xyz - mem.points).max() <= 0.5 * float(np.max(src.header.scales)) + 1e-9
     assert {"NormalX", "NormalY", "NormalZ"} <= set(back.point_format.extra_dimension_names)
     assert (tmp_path / "run" / "report.html").is_file() and "Tiled denoising" in (tmp_path / "run" / "report.md").read_text()
+
+
+def test_tiled_denoising_to_a_folder_refuses_what_it_cannot_write_back(tmp_path):
+    # refused before any cluster starts or any point is read: the output is LAS/LAZ, written through the input
+    from pipelines.tiled_denoise import run_tiled_denoise
+
+    with pytest.raises(ValueError, match=r"expected a \.las or \.laz input, got an array \(10, 3\)"):
+        run_tiled_denoise(np.zeros((10, 3)), tmp_path / "run", scheduler="tcp://127.0.0.1:1")
+    with pytest.raises(ValueError, match=r"expected a \.las or \.laz input, got cloud\.npy"):
+        run_tiled_denoise(tmp_path / "cloud.npy", tmp_path / "run", scheduler="tcp://127.0.0.1:1")
+    assert not (tmp_path / "run").exists()

@@ -1,0 +1,43 @@
+"""k-nearest neighbours (adafit/geometry/knn.py): the query against a brute-force search, and the threads a query
+uses, from ``OMP_NUM_THREADS`` as a Dask worker sets it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from adafit.geometry.knn import knn_points, query_threads
+
+
+def test_knn_points_equals_brute_force():
+    rng = np.random.default_rng(0)
+    pts, q = rng.normal(size=(500, 3)), rng.normal(size=(40, 3))
+    got = knn_points(pts, q, 7)
+    d = np.linalg.norm(q[:, None] - pts[None], axis=2)
+    want = np.argsort(d, axis=1)[:, :7]
+    assert np.array_equal(got.idx, want)
+    assert np.allclose(got.dists, np.take_along_axis(d, want, axis=1))
+
+
+@pytest.mark.parametrize(("value", "threads"), [(None, -1), ("", -1), ("1", 1), (" 3 ", 3), ("0", -1)])
+def test_query_threads_follows_omp_num_threads(monkeypatch, value, threads):
+    if value is None:
+        monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    else:
+        monkeypatch.setenv("OMP_NUM_THREADS", value)
+    assert query_threads() == threads
+
+
+def test_query_threads_refuses_a_bad_omp_num_threads(monkeypatch):
+    monkeypatch.setenv("OMP_NUM_THREADS", "two")
+    with pytest.raises(ValueError, match="OMP_NUM_THREADS: expected a whole number of threads, got 'two'"):
+        query_threads()
+
+
+def test_a_dask_worker_queries_with_one_thread():
+    # tile tasks side by side on a machine's cores must not each take every core
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                      host="127.0.0.1") as cluster, Client(cluster) as client:
+        assert client.submit(query_threads, pure=False).result() == 1
