@@ -53,7 +53,10 @@ def job_parser(prog: str, doc: str | None, *, script: str, examples: list[str]) 
     ap.add_argument("--tile", default="auto",
                     help="LAS/LAZ surveys: auto (default: in tiles over Dask above clean.max_points points, every point "
                          "kept), a tile size in the file's units (always in tiles), or never (one cloud, thinned)")
-    ap.add_argument("--workers", type=int, default=2, help="tiled runs: local Dask workers (one thread each)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="tiled runs: local Dask workers, one thread each (default: one per core of this machine)")
+    ap.add_argument("--worker-memory", default="auto",
+                    help="tiled runs: each local worker's memory limit, e.g. 4GB (default auto: the machine's shared)")
     ap.add_argument("--scheduler", default=None, help="tiled runs: address of a running Dask scheduler (tcp://host:port)")
     return ap
 
@@ -110,7 +113,7 @@ def tiled_job_args(args: argparse.Namespace, shape: Path, tile, tile_sets: list[
 
     from adafit.data.root import PROJECT_ROOT
     from adafit.settings import apply_assignments
-    from pipelines.tiled import TileConfig
+    from pipelines.tiled import TileConfig, worker_memory_limit
 
     for name in one_grid:
         if getattr(args, name, None) not in (None, False):
@@ -128,8 +131,9 @@ def tiled_job_args(args: argparse.Namespace, shape: Path, tile, tile_sets: list[
     if args.normals is not None:
         raw["normals"] = args.normals
     tcfg = TileConfig.from_dict(apply_assignments(raw, [a.removeprefix("tile.") for a in tile_sets]))
-    if args.workers < 1:
+    if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers: expected at least 1, got {args.workers}")
+    worker_memory_limit(args.worker_memory)
     out = args.out or PROJECT_ROOT / "outputs" / job / f"{shape.name.split('.')[0]}_tiled"
     say = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     if say:

@@ -404,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         tcfg, out, say = tiled_job_args(args, shape, tile_size, tile_sets, cfg, job="denoise",
                                         one_grid=("noise", "viewpoint", "rounds", "iterations", "methods", "k", "config"))
         print(summary_line(run_tiled_denoise(shape, out, config=tcfg, scheduler=args.scheduler, workers=args.workers,
-                                             progress=say, report_page=not args.no_report_page)))
+                                             progress=say, report_page=not args.no_report_page,
+                                             worker_memory=args.worker_memory)))
         return 0
     # a user's file is denoised as it is; the benchmark's shapes get its medium noise unless told otherwise
     noise = args.noise if args.noise is not None else (None if is_file else "med")

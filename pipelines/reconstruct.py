@@ -432,7 +432,8 @@ def _main_tiled(args, shape: Path, tile, tile_sets: list[str], cfg) -> int:
 
     tcfg, out, say = tiled_job_args(args, shape, tile, tile_sets, cfg, job="reconstruct", one_grid=ONE_GRID_FLAGS)
     print(summary_line(run_tiled(shape, out, config=tcfg, scheduler=args.scheduler, workers=args.workers,
-                                 progress=say, report_page=not args.no_report_page)))
+                                 progress=say, report_page=not args.no_report_page,
+                                 worker_memory=args.worker_memory)))
     return 0
 
 

@@ -507,9 +507,39 @@ class TiledResult:
 SCHEDULER_TIMEOUT_S = 10
 
 
-def _client(scheduler: str | None, workers: int):
+def machine_cores() -> int:
+    """The cores this process may run on (its CPU affinity): the default number of local workers."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # no sched_getaffinity on this platform
+        return max(1, os.cpu_count() or 1)
+
+
+def worker_memory_limit(value) -> str | int:
+    """A local cluster worker's memory limit (``--worker-memory``): ``"auto"`` (Dask's: the machine's memory shared
+    by the workers) or a size (``"4GB"``, ``"512MiB"``, bytes) of at least 256 MiB, as bytes. Over 95% of it the
+    worker is restarted and its tile retried elsewhere (``distributed.worker.memory``)."""
+    if value is None or str(value).strip().lower() == "auto":
+        return "auto"
+    from dask.utils import parse_bytes
+
+    try:
+        n = int(parse_bytes(value)) if isinstance(value, str) else int(value)
+    except (ValueError, TypeError):
+        raise ValueError(f"--worker-memory: expected auto or a size such as 4GB, got {value!r}") from None
+    if n < 256 * 2**20:
+        raise ValueError(f"--worker-memory: expected at least 256MiB for a worker, got {value!r}")
+    return n
+
+
+def _client(scheduler: str | None, workers: int | None, worker_memory="auto"):
     """A ``dask.distributed`` client: of the scheduler at ``scheduler`` or of a new local cluster."""
     from distributed import Client, LocalCluster
+
+    memory = worker_memory_limit(worker_memory)
+    if scheduler and memory != "auto":
+        raise ValueError("--worker-memory: sets a local cluster's workers; those of --scheduler have their own "
+                         "(dask worker --memory-limit)")
 
     if scheduler:
         try:
@@ -521,7 +551,8 @@ def _client(scheduler: str | None, workers: int):
 
     # the dashboard needs bokeh (the ``dashboard`` extra): a free port on 127.0.0.1 where it is installed
     dashboard = "127.0.0.1:0" if importlib.util.find_spec("bokeh") is not None else None
-    cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=dashboard,
+    cluster = LocalCluster(n_workers=int(workers or machine_cores()), threads_per_worker=1, processes=True,
+                           memory_limit=memory, dashboard_address=dashboard,
                            host="127.0.0.1", silence_logs=40)
     return Client(cluster), cluster
 
@@ -577,9 +608,11 @@ def _import_tile_modules() -> None:
 
 
 @contextmanager
-def job_client(scheduler: str | None, workers: int, client=None, say: Callable[[str], None] | None = None):
+def job_client(scheduler: str | None, workers: int | None, client=None, say: Callable[[str], None] | None = None,
+               worker_memory="auto"):
     """The ``distributed.Client`` a tiled job's tiles run on: ``client`` (left open), else one of the scheduler at
-    ``scheduler`` or of a new local cluster of ``workers`` one-thread processes (closed on leaving). Each of its
+    ``scheduler`` or of a new local cluster of ``workers`` one-thread processes (None: one per core,
+    :func:`machine_cores`; each with ``worker_memory``, :func:`worker_memory_limit`; closed on leaving). Each of its
     workers is given a first task that imports the tile chain (:data:`TILE_MODULES`), not waited for; the dashboard
     address is said where there is one."""
     import importlib.util
@@ -587,7 +620,7 @@ def job_client(scheduler: str | None, workers: int, client=None, say: Callable[[
     say = say or (lambda s: None)
     own = None
     if client is None:
-        client, cluster = _client(scheduler, workers)
+        client, cluster = _client(scheduler, workers, worker_memory)
         own = (client, cluster)
     try:
         from distributed import fire_and_forget
@@ -612,7 +645,7 @@ def _run_tiles(task, kind: str, grid: TileGrid, cfg: TileConfig, spacing: float,
     """Every tile with core points as a Dask task ``task(store, tile, grid, cfg, spacing)`` (keyed by ``kind``, tile
     and settings) on ``client``; progress one line per tile (``line(result)``). Returns {tile: result}; the first
     failing tile cancels the rest and is raised (named by the task)."""
-    from distributed import as_completed
+    from distributed import KilledWorker, as_completed
 
     tiles = [t for t in range(grid.n_tiles) if manifest["core"][t] > 0]
     t0 = time.perf_counter()
@@ -624,9 +657,15 @@ def _run_tiles(task, kind: str, grid: TileGrid, cfg: TileConfig, spacing: float,
         t = futures[fut]
         try:
             r = fut.result()
-        except RuntimeError:
+        except (RuntimeError, KilledWorker) as exc:
             for other in futures:
                 other.cancel()
+            if isinstance(exc, KilledWorker):  # its workers died under it (killed, or over their memory limit)
+                ix, iy = grid.ij(t)
+                b = grid.core_bounds(t)
+                raise RuntimeError(f"tile {t} (column {ix}, row {iy}, core x {b[0]:.3f}..{b[2]:.3f}, y {b[1]:.3f}.."
+                                   f"{b[3]:.3f}): every worker that ran it died ({exc}); a larger --worker-memory "
+                                   "or a smaller tile.budget may help") from None
             raise
         results[t] = r
         ix, iy = grid.ij(t)
@@ -636,12 +675,14 @@ def _run_tiles(task, kind: str, grid: TileGrid, cfg: TileConfig, spacing: float,
 
 
 def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | None = None, scheduler: str | None = None,
-              workers: int = 2, store_root: str | Path | None = None,
-              progress: Callable[[str], None] | None = None, client=None, report_page: bool = True) -> TiledResult:
+              workers: int | None = None, store_root: str | Path | None = None,
+              progress: Callable[[str], None] | None = None, client=None, report_page: bool = True,
+              worker_memory="auto") -> TiledResult:
     """Reconstruct a survey block in tiles (module notes). ``source``: a .las/.laz/.npy path or an (n, 3) array;
     ``out``: the output folder (None: nothing written, the mesh returned in memory; a folder: the mesh is streamed
     to ``mesh.ply`` tile by tile and never held whole); ``report_page``: write ``report.html`` too; ``scheduler``: a Dask scheduler address (else a local
-    cluster of ``workers`` one-thread processes); ``client``: an existing ``distributed.Client`` (wins);
+    cluster of ``workers`` one-thread processes, default one per core, each limited to ``worker_memory``:
+    :func:`worker_memory_limit`); ``client``: an existing ``distributed.Client`` (wins);
     ``store_root``: where tile stores live (default ``.cache/tiles``); ``progress``: called with one line per event."""
     cfg = config or TileConfig()
     say = progress or (lambda s: None)
@@ -650,7 +691,7 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
     def line(r):
         return f"{r['core_kept']:,} core points, {r['n_faces']:,} faces, {r['seconds'].get('tile_total', 0.0):.1f} s"
 
-    with job_client(scheduler, workers, client, say) as cl:
+    with job_client(scheduler, workers, client, say, worker_memory) as cl:
         block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say)
         results = _run_tiles(process_tile, "tile", grid, cfg, spacing, store, manifest, times, say, line, cl)
     from adafit.data.io import staged_dir
@@ -988,7 +1029,10 @@ def _cli():
         ])
         ap.add_argument("--shape", required=True, help="a .las, .laz or .npy (n, 3) file")
         ap.add_argument("--out", type=Path, required=True, help="output folder")
-        ap.add_argument("--workers", type=int, default=2, help="local cluster workers (one thread each)")
+        ap.add_argument("--workers", type=int, default=None,
+                        help="local cluster workers, one thread each (default: one per core of this machine)")
+        ap.add_argument("--worker-memory", default="auto",
+                        help="each local worker's memory limit, e.g. 4GB (default auto: the machine's shared by the workers)")
         ap.add_argument("--scheduler", default=None, help="address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
         ap.add_argument("--store", type=Path, default=None, help="folder of tile stores (default .cache/tiles)")
         ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="tile settings, e.g. budget=100000 normals=pca")
@@ -1000,8 +1044,9 @@ def _cli():
         from pipelines.cli import check_out_dir
 
         check_out_dir(args.out, [Path(args.shape)])  # an unwritable or wrong --out ends here, before any work
-        if args.workers < 1:
+        if args.workers is not None and args.workers < 1:
             raise ValueError(f"--workers: expected at least 1, got {args.workers}")
+        worker_memory_limit(args.worker_memory)
         raw = TileConfig().to_dict()
         from adafit.settings import apply_assignments
 
@@ -1013,7 +1058,8 @@ def _cli():
         else:
             runner, line = run_tiled, summary_line
         res = runner(args.shape, args.out, config=cfg, scheduler=args.scheduler, workers=args.workers,
-                     store_root=args.store, progress=say, report_page=not args.no_report_page)
+                     store_root=args.store, progress=say, report_page=not args.no_report_page,
+                     worker_memory=args.worker_memory)
         print(line(res))
         return 0
 

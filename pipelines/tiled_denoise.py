@@ -125,9 +125,9 @@ class TiledDenoiseResult:
 
 
 def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConfig | None = None,
-                      scheduler: str | None = None, workers: int = 2, store_root: str | Path | None = None,
+                      scheduler: str | None = None, workers: int | None = None, store_root: str | Path | None = None,
                       progress: Callable[[str], None] | None = None, client=None,
-                      report_page: bool = True) -> TiledDenoiseResult:
+                      report_page: bool = True, worker_memory="auto") -> TiledDenoiseResult:
     """Denoise a survey block in tiles (module notes). ``source``: a .las/.laz path (written back as LAS/LAZ) or, with
     ``out=None``, also an ``.npy`` path or (n, 3) array; the other arguments as :func:`pipelines.tiled.run_tiled`."""
     from adafit.data.io import staged_dir
@@ -142,7 +142,7 @@ def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConf
     if out is not None and not (isinstance(source, (str, Path)) and str(source).lower().endswith((".las", ".laz"))):
         got = Path(source).name if isinstance(source, (str, Path)) else f"an array {np.shape(source)}"
         raise ValueError(f"source: a tiled denoising writes LAS/LAZ; expected a .las or .laz input, got {got}")
-    with job_client(scheduler, workers, client, say) as cl:
+    with job_client(scheduler, workers, client, say, worker_memory) as cl:
         block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say, halo=denoise_halo(cfg))
         results = _run_tiles(process_denoise_tile, "tile", grid, cfg, spacing, store, manifest, times, say, line, cl)
     report = _report(block, grid, cfg, spacing, manifest, results, times)

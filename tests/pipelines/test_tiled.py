@@ -296,7 +296,9 @@ def test_reconstruct_hands_a_large_survey_file_to_the_tiled_job(block, tmp_path)
     assert d["points_denoised"] > 0.99 * d["kept_rows"] > 15000 and (tmp_path / "denoised" / "denoised.laz").is_file()
     for extra, says in ((["--tile", "-3"], "--tile: expected auto, never or a tile size > 0"),
                         (["--tile", "100", "--depth", "9"], "--depth: applies to a one-cloud run"),
-                        (["--tile", "100", "--set", "poisson.depth=9"], "--set poisson.depth=9: a tiled run takes")):
+                        (["--tile", "100", "--set", "poisson.depth=9"], "--set poisson.depth=9: a tiled run takes"),
+                        (["--tile", "100", "--worker-memory", "lots"],
+                         "--worker-memory: expected auto or a size such as 4GB, got 'lots'")):
         p = subprocess.run([*base, "--out", str(tmp_path / "bad"), *extra], cwd=ROOT, capture_output=True, text=True,
                            timeout=120, check=False)
         assert p.returncode == 2 and says in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
@@ -401,3 +403,60 @@ def test_tiled_denoising_to_a_folder_refuses_what_it_cannot_write_back(tmp_path)
     with pytest.raises(ValueError, match=r"expected a \.las or \.laz input, got cloud\.npy"):
         run_tiled_denoise(tmp_path / "cloud.npy", tmp_path / "run", scheduler="tcp://127.0.0.1:1")
     assert not (tmp_path / "run").exists()
+
+
+def test_the_local_cluster_has_a_worker_per_core_each_given_the_tile_chain_first():
+    from pipelines.tiled import TILE_MODULES, job_client
+
+    def has_tile_modules(names=TILE_MODULES):  # sent by value (a local function): the worker imports nothing for it
+        import sys
+
+        return all(m in sys.modules for m in names)
+
+    said = []
+    with job_client(None, None, say=said.append) as client:
+        workers = client.scheduler_info()["workers"]
+        assert len(workers) == len(os.sched_getaffinity(0))
+        assert said and said[0].startswith(f"dask: {len(workers)} workers")
+        deadline = time.monotonic() + 60
+        while not all(client.run(has_tile_modules).values()) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert all(client.run(has_tile_modules).values())  # imported before any tile was asked for
+        assert all(v == 1 for v in client.run(lambda: int(os.environ["OMP_NUM_THREADS"])).values())
+
+
+def test_worker_memory_limits_are_read_as_dask_reads_them():
+    from pipelines.tiled import _client, worker_memory_limit
+
+    assert worker_memory_limit(None) == worker_memory_limit(" Auto ") == "auto"
+    assert worker_memory_limit("4GB") == 4_000_000_000 and worker_memory_limit("512MiB") == 512 * 2**20
+    for bad, says in (("lots", "expected auto or a size such as 4GB, got 'lots'"),
+                      ("100MB", "expected at least 256MiB for a worker, got '100MB'")):
+        with pytest.raises(ValueError, match=f"--worker-memory: {says}"):
+            worker_memory_limit(bad)
+    with pytest.raises(ValueError, match="those of --scheduler have their own"):
+        _client("tcp://127.0.0.1:1", 2, "4GB")  # refused before any connection is tried
+
+
+def test_a_tile_whose_workers_die_is_one_error_naming_it():
+    # a tile that takes its worker down every time (a crash, or the nanny killing it over its memory limit): the
+    # scheduler gives up after distributed.scheduler.allowed-failures deaths, and the job names the tile once
+    import dask
+    from distributed import Client, LocalCluster
+
+    from adafit.geometry.tiling import TileGrid
+    from pipelines.tiled import TileConfig, _run_tiles
+
+    def task(store, tile, grid, cfg, spacing):  # sent by value; the worker dies in it
+        import os
+        import signal
+
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    grid = TileGrid((0.0, 0.0), 10.0, 1.0, 2, 1)
+    with (dask.config.set({"distributed.scheduler.allowed-failures": 0}),
+          LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                       host="127.0.0.1") as cluster, Client(cluster) as client,
+          pytest.raises(RuntimeError, match=r"^tile 0 \(column 0, row 0, core x .*every worker that ran it died")):
+        _run_tiles(task, "test", grid, TileConfig(), 1.0, Path("store"), {"core": [5, 0]}, {}, lambda s: None,
+                   lambda r: "", client)
