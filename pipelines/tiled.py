@@ -640,6 +640,27 @@ def job_client(scheduler: str | None, workers: int | None, client=None, say: Cal
                 own[1].close()
 
 
+def _duration(seconds: float) -> str:
+    s = round(float(seconds))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60} s" if s % 60 else f"{s // 60} min"
+    return f"{s // 3600} h {s % 3600 // 60} min"
+
+
+def progress_bar(done: int, total: int, elapsed: float, width: int = 20) -> str:
+    """``[#####               ] 25%, 30 s, about 1 min 30 s left``: ``done`` of ``total`` tiles after ``elapsed``
+    seconds, the time left from the mean so far."""
+    if total < 1 or not 0 <= done <= total:
+        raise ValueError(f"progress_bar: expected 0 <= done <= total and total >= 1, got {done} of {total}")
+    filled = int(width * done / total)
+    text = f"[{'#' * filled}{' ' * (width - filled)}] {100 * done // total}%, {_duration(elapsed)}"
+    if 0 < done < total:
+        text += f", about {_duration(elapsed / done * (total - done))} left"
+    return text
+
+
 def _run_tiles(task, kind: str, grid: TileGrid, cfg: TileConfig, spacing: float, store: Path, manifest: dict,
                times: dict, say, line, client) -> dict[int, dict]:
     """Every tile with core points as a Dask task ``task(store, tile, grid, cfg, spacing)`` (keyed by ``kind``, tile
@@ -669,7 +690,8 @@ def _run_tiles(task, kind: str, grid: TileGrid, cfg: TileConfig, spacing: float,
             raise
         results[t] = r
         ix, iy = grid.ij(t)
-        say(f"{kind} {len(results)}/{len(tiles)} (column {ix}, row {iy}): {line(r)}")
+        bar = progress_bar(len(results), len(tiles), time.perf_counter() - t0)
+        say(f"{kind} {len(results)}/{len(tiles)} {bar} (column {ix}, row {iy}): {line(r)}")
     times["tiles"] = round(time.perf_counter() - t0, 2)
     return results
 

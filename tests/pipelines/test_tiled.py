@@ -460,3 +460,14 @@ def test_a_tile_whose_workers_die_is_one_error_naming_it():
           pytest.raises(RuntimeError, match=r"^tile 0 \(column 0, row 0, core x .*every worker that ran it died")):
         _run_tiles(task, "test", grid, TileConfig(), 1.0, Path("store"), {"core": [5, 0]}, {}, lambda s: None,
                    lambda r: "", client)
+
+
+def test_progress_bar_over_tiles():
+    from pipelines.tiled import progress_bar
+
+    assert progress_bar(4, 16, 30.0) == "[#####               ] 25%, 30 s, about 1 min 30 s left"
+    assert progress_bar(0, 3, 0.4) == "[                    ] 0%, 0 s"
+    assert progress_bar(3, 3, 7384.0) == "[####################] 100%, 2 h 3 min"
+    assert progress_bar(1, 3, 61.0, width=6) == "[##    ] 33%, 1 min 1 s, about 2 min 2 s left"
+    with pytest.raises(ValueError, match="expected 0 <= done <= total and total >= 1, got 5 of 4"):
+        progress_bar(5, 4, 1.0)
