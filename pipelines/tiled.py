@@ -342,13 +342,19 @@ def tile_doubled_share(v: np.ndarray, f: np.ndarray, spacing: float, samples: in
     return doubled_area(v, f, DOUBLED_SPACINGS * spacing, samples=samples)[0] if len(f) else 0.0
 
 
+def tile_label(grid: TileGrid, tile: int) -> str:
+    """How an error names a tile: ``tile 5 (column 1, row 1, core x 250.000..500.000, y 250.000..500.000)``."""
+    ix, iy = grid.ij(tile)
+    b = grid.core_bounds(tile)
+    return f"tile {tile} (column {ix}, row {iy}, core x {b[0]:.3f}..{b[2]:.3f}, y {b[1]:.3f}..{b[3]:.3f})"
+
+
 def process_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing: float) -> dict:
     """Reconstruct one tile and clip it to its core. Returns the clipped mesh in the grid's local frame
     (x - x0, y - y0, z), the core points (input coordinates) with normals and rows, and the tile's figures.
     Any failure is raised as ``RuntimeError`` naming the tile and its bounds."""
     grid = TileGrid.from_dict(grid_dict)
     cfg = TileConfig.from_dict(cfg_dict)
-    ix, iy = grid.ij(tile)
     try:
         path = tile_result_path(Path(store), tile, cfg_dict, spacing)
         hit = _load_result(path)
@@ -358,9 +364,7 @@ def process_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing
         _save_result(path, r)
         return _for_client(r, path, grid)
     except Exception as exc:  # noqa: BLE001  (any failure of the chain: named once, with the tile)
-        b = grid.core_bounds(tile)
-        raise RuntimeError(f"tile {tile} (column {ix}, row {iy}, core x {b[0]:.3f}..{b[2]:.3f}, y {b[1]:.3f}..{b[3]:.3f}): "
-                           f"{type(exc).__name__}: {exc}") from None
+        raise RuntimeError(f"{tile_label(grid, tile)}: {type(exc).__name__}: {exc}") from None
 
 
 #: Version of a tile's stored result (bump when the per-tile chain or the clipping changes).
@@ -625,12 +629,13 @@ def job_client(scheduler: str | None, workers: int | None, client=None, say: Cal
     try:
         from distributed import fire_and_forget
 
-        for w in client.scheduler_info().get("workers", {}):
+        workers_now = client.scheduler_info().get("workers", {})
+        for w in workers_now:
             fire_and_forget(client.submit(_import_tile_modules, workers=[w], allow_other_workers=False, pure=False))
         # a local cluster's dashboard pages need bokeh here; a running scheduler's are its own business
         local = own is not None and own[1] is not None
         link = dashboard_link(client) if (not local or importlib.util.find_spec("bokeh") is not None) else None
-        say(f"dask: {len(client.scheduler_info().get('workers', {}))} workers" +
+        say(f"dask: {len(workers_now)} workers" +
             (f", dashboard {link}" if link else " (no dashboard: pip install 'adafit-normals[dashboard]' for one)"))
         yield client
     finally:
@@ -682,11 +687,8 @@ def _run_tiles(task, kind: str, grid: TileGrid, cfg: TileConfig, spacing: float,
             for other in futures:
                 other.cancel()
             if isinstance(exc, KilledWorker):  # its workers died under it (killed, or over their memory limit)
-                ix, iy = grid.ij(t)
-                b = grid.core_bounds(t)
-                raise RuntimeError(f"tile {t} (column {ix}, row {iy}, core x {b[0]:.3f}..{b[2]:.3f}, y {b[1]:.3f}.."
-                                   f"{b[3]:.3f}): every worker that ran it died ({exc}); a larger --worker-memory "
-                                   "or a smaller tile.budget may help") from None
+                raise RuntimeError(f"{tile_label(grid, t)}: every worker that ran it died ({exc}); a larger "
+                                   "--worker-memory or a smaller tile.budget may help") from None
             raise
         results[t] = r
         ix, iy = grid.ij(t)

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from adafit.geometry.tiling import TileGrid, denoise_halo_width, tile_of
-from pipelines.tiled import MIN_TILE_POINTS, TileConfig, _digest, _prepare, _run_tiles, job_client, load_tile
+from pipelines.tiled import MIN_TILE_POINTS, TileConfig, _digest, _prepare, _run_tiles, job_client, load_tile, tile_label
 
 #: Version of a tile's stored denoise result (bump when the per-tile chain changes).
 DENOISE_RESULT_VERSION = "denoise-result-v1"
@@ -62,7 +62,6 @@ def process_denoise_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict,
     client gets the figures and the path). Any failure is raised as ``RuntimeError`` naming the tile."""
     grid = TileGrid.from_dict(grid_dict)
     cfg = TileConfig.from_dict(cfg_dict)
-    ix, iy = grid.ij(tile)
     try:
         path = _result_path(Path(store), tile, cfg_dict, spacing)
         if path.is_file():
@@ -78,9 +77,7 @@ def process_denoise_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict,
         os.replace(tmp, path)
         return {**r, "result": str(path), "cached": False}
     except Exception as exc:  # noqa: BLE001  (any failure of the chain: named once, with the tile)
-        b = grid.core_bounds(tile)
-        raise RuntimeError(f"tile {tile} (column {ix}, row {iy}, core x {b[0]:.3f}..{b[2]:.3f}, y {b[1]:.3f}..{b[3]:.3f}): "
-                           f"{type(exc).__name__}: {exc}") from None
+        raise RuntimeError(f"{tile_label(grid, tile)}: {type(exc).__name__}: {exc}") from None
 
 
 def _denoise_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spacing: float):
