@@ -126,7 +126,7 @@ def evaluate_shape(spec: str, sources: list[str], noises: list[str], cfg: Pipeli
     before = surface_distance(noisy, src)
     row = {"noisy input": {"mean": float(before.mean()), "rmse": float(np.sqrt(np.mean(before**2)))}}
     for m in denoisers:
-        d = surface_distance(denoise_with(m, noisy, cfg, cache), src)
+        d = surface_distance(denoise_with(m, noisy, cfg, cache)[0], src)
         row[m] = {"mean": float(d.mean()), "rmse": float(np.sqrt(np.mean(d**2)))}
     return {"name": src.name, "cells": cells, "validation": validation, "denoising": row}
 

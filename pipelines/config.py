@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from adafit.geometry.cleaning import MAX_POINTS, MERGE_TOLERANCE, OUTLIER_GLOBAL_RATIO, OUTLIER_K, OUTLIER_RATIO
-from adafit.geometry.denoise import UPDATE_ITERATIONS, UPDATE_K
+from adafit.geometry.denoise import MAX_MOVE, MAX_NOISE_RATIO, NOISE_QUANTILE, RANGE_NORMAL_ANGLE, UPDATE_ITERATIONS, UPDATE_K
 from adafit.geometry.orientation import (
     EXTERIOR_PROBE_STEPS,
     EXTERIOR_VOXEL_FACTORS,
@@ -94,7 +94,8 @@ def _pipeline_normals() -> NormalsConfig:
 
 @dataclass
 class DenoiseConfig:
-    """The normal-guided position update of Lu et al. 2020 (:func:`adafit.geometry.denoise.normal_guided_update`)."""
+    """The normal-guided position update of Lu et al. 2020, where the noise can explain a move
+    (:func:`adafit.geometry.denoise.surface_test`, :func:`adafit.geometry.denoise.guarded_update`)."""
 
     mode: str = setting("auto", check=one_of("auto", "always", "never"))
     """always, never, or auto: denoise when the noise test finds the cloud noisy (``auto_threshold``)."""
@@ -107,11 +108,22 @@ class DenoiseConfig:
     """Neighbours of the update, the point itself included."""
     iterations: int = setting(UPDATE_ITERATIONS, check=int_in(1))
     """Position-update iterations per round."""
-    k_wide: int = setting(0, check=int_in(0))
-    """When > k: each round also runs the update with this many neighbours and keeps its result wherever it
-    lands within ``max_disagreement`` noise thicknesses of the K result; 0 turns it off."""
-    max_disagreement: float = setting(1.5, check=POSITIVE)
-    """In units of the input cloud's neighbourhood thickness (:func:`adafit.geometry.noise.estimate_noise`)."""
+    classes: tuple | None = setting(None, check=class_codes)
+    """A classified input's ASPRS classes that are denoised (codes or names, ``"2,6"``, ``"ground,building"``); None
+    (default): every class but vegetation (3, 4, 5) and wires and towers (13, 14, 15), whose returns are no surface. Each class is denoised against its
+    own points only (0 and 1, never classified and unclassified, together)."""
+    max_noise_ratio: float = setting(MAX_NOISE_RATIO, check=POSITIVE)
+    """A point moves only where its K-neighbourhood is a resolved surface: a plane explains it to within this many
+    times its class's noise level (:func:`adafit.geometry.denoise.surface_test`)."""
+    noise_quantile: float = setting(NOISE_QUANTILE, check=number_in(0.0, 1.0, lo_open=True, hi_open=True))
+    """A class's noise level: this quantile of its neighbourhoods' plane residuals (the flattest show the sensor)."""
+    max_move: float = setting(MAX_MOVE, check=POSITIVE)
+    """No point moves farther than this many times its neighbourhood's noise estimate (its plane residual)."""
+    direction: str = setting("auto", check=one_of("auto", "free"))
+    """``auto``: along the range where the sensor is known (vertical for airborne LAS/LAZ, the ray to a viewpoint or
+    an E57 pose), free elsewhere; ``free``: the update's own direction everywhere."""
+    range_angle: float = setting(RANGE_NORMAL_ANGLE, check=number_in(0.0, 90.0, lo_open=True))
+    """Along a range, only neighbours whose normals lie within this many degrees of the point's count."""
 
 
 @dataclass

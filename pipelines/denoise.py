@@ -46,9 +46,10 @@ from pipelines.reconstruct import survey_markdown, survey_summary
 from pipelines.source import Source, check_shape
 
 if TYPE_CHECKING:  # the heavy modules (scipy, Open3D, torch) are imported when a job runs
+    from adafit.geometry.denoise import SurfaceTest
     from pipelines.cache import StageCache
     from pipelines.config import PipelineConfig
-    from pipelines.stages import ProgressEvent
+    from pipelines.stages import DenoisePlan, ProgressEvent
 
 
 def surface_distance(points: np.ndarray, src: Source) -> np.ndarray:
@@ -97,30 +98,77 @@ def stage_denoise(*args, **kwargs):
 
 
 def denoise_with(method: str, noisy: np.ndarray, cfg: PipelineConfig, cache: StageCache, progress=None, *,
-                 with_normals: bool = False):
-    """Denoised points by one method: ``lu:<normals>`` (e.g. ``lu:adafit-lite``), ``cgal-jet-smooth``, ``cgal-bilateral``.
-
-    With ``with_normals``: (points, unoriented normals of the denoised points or None for CGAL's methods).
-    """
+                 plan: DenoisePlan | None = None, levels: dict | None = None):
+    """Denoised points by one method: ``lu:<normals>`` (e.g. ``lu:adafit-lite``; the guarded update of
+    :func:`pipelines.stages.stage_denoise` with ``plan``'s groups and range directions), ``cgal-jet-smooth``,
+    ``cgal-bilateral`` (CGAL's, as they come: comparisons). Returns (points, unoriented normals or None for CGAL's
+    methods, the surface test or None)."""
     from adafit.geometry.denoise import cgal_bilateral_smooth, cgal_jet_smooth
     from adafit.normals import NormalsConfig
     from pipelines.cache import fingerprint
 
     if method.startswith("lu:"):
         ncfg = dataclasses.replace(cfg.normals, method=method[3:])  # the config's other normals settings stand
-        n = stage_normals(cache, noisy, ncfg, progress=progress)
-        p, n = stage_denoise(cache, noisy, n, ncfg, cfg.denoise, progress=progress)
-        return (p, n) if with_normals else p
+        groups = None if plan is None else plan.groups
+        one_group = groups is None or bool((groups == 0).all())
+        n = stage_normals(cache, noisy, ncfg, progress=progress) if one_group else None
+        return stage_denoise(cache, noisy, n, ncfg, cfg.denoise, groups=groups,
+                             directions=None if plan is None else plan.directions, levels=levels, progress=progress)
     if method == "cgal-jet-smooth":
         key = fingerprint(noisy, method, 30)
         p = cache.get("cgal-smooth", key, lambda: {"p": cgal_jet_smooth(noisy, k=30)})["p"]
-        return (p, None) if with_normals else p
+        return p, None, None
     if method == "cgal-bilateral":
         n = stage_normals(cache, noisy, NormalsConfig(method="pca", k=cfg.normals.k, smooth="never"))
         key = fingerprint(noisy, n, method, cfg.denoise.k)
         p = cache.get("cgal-smooth", key, lambda: {"p": cgal_bilateral_smooth(noisy, n, k=cfg.denoise.k)})["p"]
-        return (p, None) if with_normals else p
+        return p, None, None
     raise ValueError(f"methods: expected lu:<normals>, cgal-jet-smooth or cgal-bilateral, got {method!r}")
+
+
+def held_notes(test) -> list[str]:
+    """The report's note when the surface test left nothing to move (not a failure: the cloud is returned as it came)."""
+    from adafit.geometry.denoise import HELD_REASONS
+
+    if test is None or (test.held == 0).any():
+        return []
+    why = ", ".join(f"{int((test.held == r).sum()):,} {w}" for r, w in HELD_REASONS.items() if (test.held == r).any())
+    return [f"nothing was denoised: no point passed the surface test ({why})"]
+
+
+def class_label(code: int | None) -> str:
+    """A class's name in reports: ``"2 ground"`` for an ASPRS code, ``"all"`` for an unclassified cloud."""
+    from adafit.data.survey import ASPRS_CLASSES
+
+    names = {v: k for k, v in ASPRS_CLASSES.items()}
+    return "all" if code is None else f"{code} {names.get(int(code), 'class')}".replace("_", " ")
+
+
+def move_figures(before: np.ndarray, after: np.ndarray, classes: np.ndarray | None, test=None) -> dict:
+    """Per class (:func:`class_label`; one ``all`` without classes): points, how far they moved in the input's units
+    (median, p99, max), how many were held and why (:data:`adafit.geometry.denoise.HELD_REASONS`), and with the
+    surface test its noise level and the largest move in noise estimates (never above ``denoise.max_move``)."""
+    from adafit.geometry.denoise import HELD_REASONS
+
+    moved = np.linalg.norm(np.asarray(after) - np.asarray(before), axis=1)
+    codes = [None] if classes is None else [int(c) for c in np.unique(classes)]
+    out = {}
+    for code in codes:
+        rows = np.ones(len(moved), bool) if code is None else np.asarray(classes) == code
+        m = moved[rows]
+        row = {"points": int(rows.sum()), "moved_median": float(np.median(m)) if len(m) else 0.0,
+               "moved_p99": float(np.quantile(m, 0.99)) if len(m) else 0.0, "moved_max": float(m.max()) if len(m) else 0.0}
+        if test is not None:
+            held = test.held[rows]
+            row["held"] = {why: int((held == r).sum()) for r, why in HELD_REASONS.items() if (held == r).any()}
+            live = held == 0
+            row["noise_level"] = float(test.level[rows].max()) if rows.any() else 0.0
+            row["noise_median"] = float(np.median(test.noise[rows][live])) if live.any() else None
+            est = test.noise[rows]
+            ratio = np.where(est > 0, m / np.where(est > 0, est, 1.0), np.where(m > 0, np.inf, 0.0))
+            row["moved_per_noise_max"] = float(ratio.max()) if len(ratio) else 0.0
+        out[class_label(code)] = row
+    return out
 
 
 def default_methods(normals: str) -> list[str]:
@@ -141,6 +189,7 @@ class DenoiseReport:
     classes : a LAS/LAZ input's class filter, ``{"kept": {code: n}, "dropped": {code: n}}``, else None
     survey : a survey input's format, point format, version, invalid rows, dimensions and CRS, else None
     orientation : the orientation method of the output normals
+    direction : how the points were allowed to move: ``vertical`` (airborne), ``along the ray to the viewpoint``, ``free``
     """
 
     shape: str
@@ -160,6 +209,7 @@ class DenoiseReport:
     survey: dict | None = None
     notes: list = field(default_factory=list)
     orientation: str | None = None
+    direction: str | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -175,6 +225,7 @@ class DenoiseResult:
     clouds : every method's (points, normals or None, per-point distance to the truth or None)
     noisy : (n, 3) the cleaned input the methods started from; before : (n,) its distance to the truth, or None
     report : the figures (:class:`DenoiseReport`)
+    test : the first method's surface test (:class:`adafit.geometry.denoise.SurfaceTest`), None for CGAL's
     """
 
     points: np.ndarray
@@ -186,11 +237,13 @@ class DenoiseResult:
     before: np.ndarray | None
     report: DenoiseReport
     source: Source | None = None
+    test: SurfaceTest | None = None
 
 
 def run(source, *, viewpoint=None, noise=None, seed: int = 0, n_points: int = 100_000, methods: list[str] | None = None,
         config: PipelineConfig | None = None, progress: Callable[[ProgressEvent], None] | None = None,
-        cache: bool | StageCache = True, **settings) -> DenoiseResult:
+        cache: bool | StageCache = True, classes: np.ndarray | None = None, airborne: bool | None = None,
+        noise_levels: dict | None = None, **settings) -> DenoiseResult:
     """Denoise a cloud: clean -> normals -> the normal-guided update of Lu et al. 2020 -> oriented normals.
 
     Parameters
@@ -203,31 +256,35 @@ def run(source, *, viewpoint=None, noise=None, seed: int = 0, n_points: int = 10
     methods : ``lu:<normals>`` (the update driven by those normals), ``cgal-jet-smooth``, ``cgal-bilateral``;
         default ``lu:<normals.method>``
     config, progress, cache, settings : as :func:`pipelines.reconstruct.run`
+    classes : (n,) ASPRS codes of an array ``source``'s points (a survey file's own are read from it)
+    airborne : whether the moves run vertically (None: LAS/LAZ wider than high, :func:`pipelines.stages.is_airborne`)
+    noise_levels : {group: level} of the surface test, given (a tiled run's, from the whole survey), else measured
 
     Returns
     -------
     :class:`DenoiseResult`; nothing is written and nothing printed (:func:`write_outputs` writes a run folder).
     """
     from adafit.geometry.noise import estimate_noise
-    from pipelines.stages import is_airborne, local_origin, orientation_method, stage_clean, stage_orient, start_job
+    from pipelines.stages import denoise_plan, is_airborne, orientation_method, stage_orient, start_job
 
     for m in methods or ():
         if not (m.startswith("lu:") or m in ("cgal-jet-smooth", "cgal-bilateral")):
             raise ValueError(f"methods: expected lu:<normals>, cgal-jet-smooth or cgal-bilateral, got {m!r}")
     job = start_job(source, viewpoint=viewpoint, noise=noise, seed=seed, n_points=n_points, config=config,
                     progress=progress, cache=cache, settings=settings)
-    cfg, cache, timer, src, raw, width, classes, t_start = job
+    cfg, cache, timer, src, raw, width, class_counts, t_start = job
+    if classes is not None and np.shape(classes) != (len(raw),):
+        raise ValueError(f"classes: expected one class per input point ({len(raw)},), got {np.shape(classes)}")
     methods = list(methods or [f"lu:{cfg.normals.method}"])
-    origin = local_origin(raw)
-    local_src = src.translated(-origin)
     with timer.stage("clean"):
-        clean = stage_clean(cache, raw - origin, cfg.clean)
+        origin, local_src, clean, codes = cleaned_input(src, raw, cfg, cache, classes)
     noisy = clean.points
     colors = None if src.colors is None else src.colors[clean.index]
     vp = local_src.viewpoint
     if vp is not None and vp.ndim == 2:
         vp = vp[clean.index]
-    airborne = is_airborne(noisy, src, cfg.orient.up_extent_ratio)
+    airborne = is_airborne(noisy, src, cfg.orient.up_extent_ratio) if airborne is None else airborne
+    plan = denoise_plan(noisy, codes, cfg.denoise, viewpoint=vp, airborne=airborne)
     truth_pts = local_src.points[np.isfinite(local_src.points).all(1)] if local_src.has_truth else None
     rows: dict = {"noisy input": {"seconds": 0.0, "thickness": estimate_noise(noisy).thickness / clean.spacing}}
     before = None
@@ -235,14 +292,16 @@ def run(source, *, viewpoint=None, noise=None, seed: int = 0, n_points: int = 10
         before = surface_distance(noisy, local_src)
         rows["noisy input"].update({"mean": float(before.mean()), "rmse": float(np.sqrt((before**2).mean())),
                                     "chamfer": chamfer(noisy, truth_pts, local_src.diagonal)})
-    clouds = {}
+    clouds, tests = {}, {}
     for m in methods:
         t0 = time.perf_counter()
         with timer.stage(m, len(noisy) * (1 + cfg.denoise.rounds)) as prog:
-            out, nrm = denoise_with(m, noisy, cfg, cache, progress=prog, with_normals=True)
+            out, nrm, test = denoise_with(m, noisy, cfg, cache, progress=prog, plan=plan, levels=noise_levels)
             if nrm is not None:
                 nrm = stage_orient(cache, out, nrm, cfg.orient, viewpoint=vp, airborne=airborne)
         row = no_truth_figures(noisy, out, clean.spacing)
+        row["classes"] = move_figures(noisy, out, codes, test)
+        tests[m] = test
         d = None
         if local_src.has_truth:
             d = surface_distance(out, local_src)
@@ -258,11 +317,57 @@ def run(source, *, viewpoint=None, noise=None, seed: int = 0, n_points: int = 10
         frame_origin=[float(v) for v in origin],
         distance_mode=None if not local_src.has_truth else
         ("exact point-to-mesh" if src.mesh is not None else "nearest reference point"),
-        results=rows, wall_seconds=round(time.perf_counter() - t_start, 2), classes=classes, survey=survey_summary(src), notes=list(src.notes),
+        results=rows, wall_seconds=round(time.perf_counter() - t_start, 2), classes=class_counts, survey=survey_summary(src),
+        notes=list(src.notes) + held_notes(tests[methods[0]]),
+        direction="free" if plan.directions is None else "along the ray to the viewpoint" if vp is not None else "vertical",
         orientation=orientation_method(cfg.orient, vp, airborne=airborne))
     first = clouds[methods[0]]
     return DenoiseResult(first[0], first[1], colors, src.input_rows(clean.index), clouds, noisy + origin, before, report,
-                         src)
+                         src, tests[methods[0]])
+
+
+def cleaned_input(src: Source, raw: np.ndarray, cfg: PipelineConfig, cache: StageCache, classes: np.ndarray | None):
+    """The cleaning stage of :func:`run` in a frame centred on the cloud: (origin (3,), the source in that frame, the
+    cleaned cloud, each kept point's class or None); ``classes``: an array source's own (n,)."""
+    from pipelines.stages import local_origin, point_classes, stage_clean
+
+    origin = local_origin(raw)
+    clean = stage_clean(cache, raw - origin, cfg.clean)
+    codes = point_classes(src, clean.index) if classes is None else np.asarray(classes)[clean.index]
+    return origin, src.translated(-origin), clean, codes
+
+
+def noise_histograms(source, core: np.ndarray, *, classes: np.ndarray | None = None,
+                     config: PipelineConfig | None = None, **settings) -> dict[int, np.ndarray]:
+    """Per denoising group, the :func:`adafit.geometry.denoise.noise_histogram` of the surface test's noise estimates
+    of the points ``core`` (n,) bool, on the cloud :func:`run` would denoise with the same arguments: a survey's tiles'
+    histograms add up to the whole cloud's, and the levels taken from their sum (:func:`noise_levels`) are the ones
+    an untiled run measures."""
+    from adafit.geometry.denoise import group_neighbours, neighbourhood_shape, noise_histogram
+    from pipelines.stages import denoise_groups, start_job
+
+    job = start_job(source, viewpoint=None, noise=None, seed=0, n_points=100_000, config=config, progress=None,
+                    cache=False, settings=settings)
+    cfg, cache, _, src, raw = job[:5]
+    _, _, clean, codes = cleaned_input(src, raw, cfg, cache, classes)
+    groups = denoise_groups(codes, len(clean.points), cfg.denoise)
+    noise = neighbourhood_shape(clean.points, group_neighbours(clean.points, groups, cfg.denoise.k)).noise
+    keep = np.asarray(core, dtype=bool)[clean.index]
+    return {int(g): noise_histogram(noise[keep & (groups == g)]) for g in np.unique(groups[groups >= 0])}
+
+
+def noise_levels(histograms: list[dict[int, np.ndarray]], *, config: PipelineConfig | None = None) -> dict[int, float]:
+    """The surface test's noise level of each group from parts' :func:`noise_histograms` (summed): the
+    ``denoise.noise_quantile``, for the groups of at least ``denoise.k`` points."""
+    from adafit.geometry.denoise import noise_level
+    from pipelines.config import PipelineConfig
+
+    d = (config or PipelineConfig()).denoise
+    total: dict[int, np.ndarray] = {}
+    for part in histograms:
+        for g, h in part.items():
+            total[int(g)] = total.get(int(g), 0) + np.asarray(h)
+    return {g: noise_level(h, d.noise_quantile) for g, h in sorted(total.items()) if h.sum() >= d.k}
 
 
 def output_suffix(survey_format: str | None) -> str:
@@ -336,12 +441,31 @@ def report_markdown(report: dict) -> list[str]:
             f"{'synthetic noise width ' + str(report['noise_width']) if report['noise_width'] else 'as scanned'}")
     removed = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in report["cleaning"]["removed"].items() if v) or "nothing"
     orient = f" Output normals oriented {report['orientation']}." if report.get("orientation") else ""
+    orient += f" Points move {report['direction']}." if report.get("direction") else ""
+    notes = [f"Note: {n}." for n in report.get("notes", []) if n.startswith("nothing was denoised")]
     md = [head, "", f"{report['input_rows']} input rows; cleaning removed {removed}; spacing {spacing:.4g}. Lu et al. "
           f"update: {dn['rounds']} rounds x {dn['iterations']} iterations, K = {dn['k']}.{orient}", "",
           *[ln.replace(" (`mesh.prj`)", " (kept in the output's VLRs)") for ln in survey_markdown(report)],
-          "Without ground truth: how far the points moved and the thickness (RMS distance of 16 neighbours to their "
-          "plane), in spacings.", "", "| method | moved mean | moved p95 | thickness before | thickness after | seconds |",
-          "|---|---|---|---|---|---|"]
+          *([*notes, ""] if notes else []),
+          "How far the points moved, per class, in the input's units; held: points not moved, and why (a point "
+          f"moves only where a plane explains its {dn['k']} nearest of its class to within {dn['max_noise_ratio']:g} "
+          f"times the class's noise level, the {dn['noise_quantile']:g} quantile of those residuals, and never farther "
+          f"than {dn['max_move']:g} times its own).", ""]
+    for m in report["methods"]:
+        per = rows[m].get("classes", {})
+        md += ([f"**{m}**", ""] if len(report["methods"]) > 1 else []) + [
+                "| class | points | moved median | moved p99 | moved max | held | noise level | max move / noise |",
+                "|---|---|---|---|---|---|---|---|"]
+        for label, c in per.items():
+            held = ", ".join(f"{v:,} {k}" for k, v in c.get("held", {}).items()) or "none"
+            lv = f"{c['noise_level']:.4g}" if c.get("noise_level") else "-"
+            ratio = f"{c['moved_per_noise_max']:.2f}" if "moved_per_noise_max" in c else "-"
+            md.append(f"| {label} | {c['points']:,} | {c['moved_median']:.4g} | {c['moved_p99']:.4g} | "
+                      f"{c['moved_max']:.4g} | {held} | {lv} | {ratio} |")
+        md.append("")
+    md += ["Secondary, in spacings: mean and p95 move, and the thickness (RMS distance of 16 neighbours to their plane; "
+           "flattening lowers it whether or not it removed noise).", "",
+           "| method | moved mean | moved p95 | thickness before | thickness after | seconds |", "|---|---|---|---|---|---|"]
     for m in report["methods"]:
         r = rows[m]
         md.append(f"| {m} | {r['moved_mean']:.3f} | {r['moved_p95']:.3f} | {r['thickness_before']:.3f} | "
@@ -420,11 +544,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{report.shape}: point-to-surface distance ({report.distance_mode}), / diagonal")
             for m, r in report.results.items():
                 print(f"  {m:>18}: mean {r['mean']:.5f}  RMSE {r['rmse']:.5f}  Chamfer {r['chamfer']:.5f}  ({r['seconds']} s)")
-        print(f"{report.shape}: in spacings of the input cloud")
         for m, r in report.results.items():
-            if m != "noisy input":
-                print(f"  {m:>18}: moved mean {r['moved_mean']:.3f} (p95 {r['moved_p95']:.3f}), thickness "
-                      f"{r['thickness_before']:.3f} -> {r['thickness_after']:.3f}  ({r['seconds']} s)")
+            if m == "noisy input":
+                continue
+            print(f"{report.shape}, {m}: moved, in the input's units ({r['seconds']} s)")
+            for label, c in r["classes"].items():
+                held = sum(c.get("held", {}).values())
+                print(f"  {label:>20}: {c['points']:,} points, median {c['moved_median']:.4g}, p99 {c['moved_p99']:.4g}, "
+                      f"max {c['moved_max']:.4g}; {held:,} held")
     print(f"wrote {out}")
     return 0
 

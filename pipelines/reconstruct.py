@@ -181,11 +181,13 @@ def _reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: St
     cloud and returned in the input's coordinates."""
     from adafit.geometry.poisson import PoissonMesh
     from pipelines.stages import (
+        denoise_plan,
         is_airborne,
         local_origin,
         noise_decision,
         orientation_agreement,
         orientation_method,
+        point_classes,
         stage_clean,
         stage_denoise,
         stage_evaluate,
@@ -206,13 +208,15 @@ def _reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: St
         normals = stage_normals(cache, data, cfg.normals, reference=ref_normals, progress=prog)
     decision = noise_decision(data, cfg.denoise)
     pts = data
-    if decision.denoise:
-        with timer.stage("denoise", len(data) * cfg.denoise.rounds) as prog:
-            pts, normals = stage_denoise(cache, data, normals, cfg.normals, cfg.denoise, progress=prog)
     viewpoint = local_src.viewpoint
     if viewpoint is not None and viewpoint.ndim == 2:  # one sensor position per input row
         viewpoint = viewpoint[clean.index]
     airborne = is_airborne(data, src, cfg.orient.up_extent_ratio)
+    if decision.denoise:
+        plan = denoise_plan(data, point_classes(src, clean.index), cfg.denoise, viewpoint=viewpoint, airborne=airborne)
+        with timer.stage("denoise", len(data) * cfg.denoise.rounds) as prog:
+            pts, normals, _ = stage_denoise(cache, data, normals, cfg.normals, cfg.denoise, groups=plan.groups,
+                                            directions=plan.directions, progress=prog)
     method = orientation_method(cfg.orient, viewpoint, airborne=airborne)
     with timer.stage("orient"):
         oriented = stage_orient(cache, pts, normals, cfg.orient, reference=ref_normals, viewpoint=viewpoint,

@@ -10,7 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from adafit.geometry.cleaning import CleanedCloud, clean_cloud
-from adafit.geometry.denoise import feature_safe_update, normal_guided_update
+from adafit.geometry.denoise import SurfaceTest, group_neighbours, guarded_update, surface_test
 from adafit.geometry.noise import NoiseEstimate, estimate_noise
 from adafit.geometry.orientation import ORIENTATION_VERSION, orient_normals
 from adafit.geometry.poisson import PoissonMesh, poisson_reconstruct
@@ -118,6 +118,8 @@ def start_job(source, *, viewpoint, noise, seed: int, n_points: int, config: Pip
         if viewpoint is not None:
             src = src.with_viewpoint(viewpoint)
         src, classes = stage_classes(src, cfg.input)
+        if cfg.denoise.classes is not None:
+            check_denoise_classes(point_classes(src, np.arange(len(src.points))), cfg.denoise)
         points = noisy_points(src.points, width, seed)
     return JobStart(cfg, cache, timer, src, points, width, classes, t_start)
 
@@ -203,26 +205,133 @@ def noise_decision(points: np.ndarray, cfg: DenoiseConfig) -> NoiseDecision:
     return NoiseDecision(bool(noisy), bool(noisy if cfg.mode == "auto" else cfg.mode == "always"), est)
 
 
-def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray, ncfg: NormalsConfig, cfg: DenoiseConfig,
-                  *, progress: Progress = None) -> tuple[np.ndarray, np.ndarray]:
-    """``cfg.rounds`` rounds of the normal-guided update (feature-safe with ``cfg.k_wide``); returns the
-    moved points and their last normals."""
-    if cfg.k_wide and cfg.k_wide <= cfg.k:
-        raise ValueError(f"denoise.k_wide: expected 0 or more than denoise.k ({cfg.k}), got {cfg.k_wide}")
-    scale = estimate_noise(points).thickness if cfg.k_wide else 0.0
-    p, n = points, normals
+class DenoiseOutcome(NamedTuple):
+    """What :func:`stage_denoise` returns: the moved points (n, 3), their normals (n, 3, unoriented; estimated on the
+    moved cloud) and the surface test of the input (:class:`adafit.geometry.denoise.SurfaceTest`: who moved, why the
+    others stayed, each neighbourhood's noise estimate and bound)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    test: SurfaceTest
+
+
+def denoise_groups(classes: np.ndarray | None, n: int, cfg: DenoiseConfig) -> np.ndarray:
+    """The denoising group of each point (its neighbourhoods' class), -1 where its class is not denoised.
+
+    classes : (n,) ASPRS codes or None (no classes: one group). ``cfg.classes`` None: every class but vegetation and
+    wires (:data:`adafit.data.survey.VEGETATION_CLASSES`, :data:`adafit.data.survey.WIRE_CLASSES`); codes 0 and 1
+    (never classified, unclassified) form one group.
+    """
+    from adafit.data.survey import VEGETATION_CLASSES, WIRE_CLASSES
+
+    if classes is None:
+        return np.zeros(n, dtype=np.int64)
+    c = np.asarray(classes).astype(np.int64)
+    chosen = np.isin(c, cfg.classes) if cfg.classes is not None else ~np.isin(c, VEGETATION_CLASSES + WIRE_CLASSES)
+    return np.where(chosen, np.where(c == 0, 1, c), -1)
+
+
+def check_denoise_classes(classes: np.ndarray | None, cfg: DenoiseConfig) -> None:
+    """``cfg.classes`` against a cloud's classes (n,) or None: a ``ValueError`` naming what the file has when it names
+    a class the file lacks, or the input has no classes at all."""
+    if cfg.classes is None:
+        return
+    if classes is None:
+        raise ValueError(f"setting denoise.classes: expected a classified input (LAS/LAZ) to denoise classes "
+                         f"{','.join(map(str, cfg.classes))} of, got one without classes")
+    present = {int(c): int(m) for c, m in zip(*np.unique(classes, return_counts=True))}
+    missing = [c for c in cfg.classes if c not in present]
+    if missing:
+        raise ValueError(f"setting denoise.classes: expected classes the input has, got {','.join(map(str, cfg.classes))}"
+                         f" (no points of {','.join(map(str, missing))}); the input has classes {present}")
+
+
+def range_directions(points: np.ndarray, cfg: DenoiseConfig, *, viewpoint: np.ndarray | None = None,
+                     airborne: bool = False) -> np.ndarray | None:
+    """(n, 3) unit range directions of ``points``, or None (``cfg.direction`` free, or no sensor known): the ray from
+    the ``viewpoint`` ((3,) or (n, 3)) where one is known, else vertical for ``airborne`` data."""
+    if cfg.direction == "free":
+        return None
+    if viewpoint is not None:
+        d = np.asarray(points, dtype=np.float64) - np.asarray(viewpoint, dtype=np.float64)
+        norm = np.linalg.norm(d, axis=1, keepdims=True)
+        return np.where(norm > 0, d / np.where(norm > 0, norm, 1.0), np.array([0.0, 0.0, 1.0]))
+    if airborne:
+        return np.tile(np.array([0.0, 0.0, 1.0]), (len(points), 1))
+    return None
+
+
+def point_classes(src: Source, index: np.ndarray) -> np.ndarray | None:
+    """The ASPRS class (m,) of each of the source's rows ``index`` (after cleaning), or None for an unclassified input."""
+    cls = None if src.survey is None else src.survey.dims.get("classification")
+    return None if cls is None else np.asarray(cls)[src.input_rows(index)]
+
+
+class DenoisePlan(NamedTuple):
+    """Where and how the denoising may move points: groups (n,) (:func:`denoise_groups`), directions (n, 3) or None
+    (:func:`range_directions`)."""
+
+    groups: np.ndarray
+    directions: np.ndarray | None
+
+
+def denoise_plan(points: np.ndarray, classes: np.ndarray | None, cfg: DenoiseConfig, *,
+                 viewpoint: np.ndarray | None = None, airborne: bool = False) -> DenoisePlan:
+    """:func:`check_denoise_classes`, then the groups and range directions of ``points`` (n, 3)."""
+    check_denoise_classes(classes, cfg)
+    return DenoisePlan(denoise_groups(classes, len(points), cfg),
+                       range_directions(points, cfg, viewpoint=viewpoint, airborne=airborne))
+
+
+def group_normals(cache: StageCache, points: np.ndarray, groups: np.ndarray, cfg: NormalsConfig, min_points: int, *,
+                  progress: Progress = None) -> np.ndarray:
+    """Normals (n, 3) of each group of at least ``min_points`` points estimated from its own points (zeros
+    elsewhere): a roof's normals never see the crown above it."""
+    out = np.zeros((len(points), 3))
+    for label in np.unique(groups[groups >= 0]):
+        rows = np.flatnonzero(groups == label)
+        if len(rows) >= min_points:
+            out[rows] = stage_normals(cache, points[rows], cfg, progress=progress)
+    return out
+
+
+def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray | None, ncfg: NormalsConfig,
+                  cfg: DenoiseConfig, *, groups: np.ndarray | None = None, directions: np.ndarray | None = None,
+                  levels: dict | None = None, progress: Progress = None) -> DenoiseOutcome:
+    """``cfg.rounds`` rounds of the guarded normal-guided update: each point within its own group
+    (:func:`denoise_groups`; None: one group), along ``directions`` (:func:`range_directions`) where given, only
+    where its neighbourhood is a resolved surface and never farther from the input than ``cfg.max_move`` noise
+    estimates (:func:`adafit.geometry.denoise.surface_test`; ``levels``: {group: noise level} given, as a tiled run
+    does). ``normals``: the input's normals, used when there is one group (else estimated per group)."""
+    n_pts = len(points)
+    groups = np.zeros(n_pts, dtype=np.int64) if groups is None else np.asarray(groups, dtype=np.int64)
+    if groups.shape != (n_pts,):
+        raise ValueError(f"stage_denoise: expected groups ({n_pts},), got {groups.shape}")
+    one_group = bool((groups == 0).all())
+    min_points = cfg.k
+
+    def update_normals(p):
+        if one_group and p is points and normals is not None:
+            return np.asarray(normals, dtype=np.float64)
+        return group_normals(cache, p, groups, ncfg, min_points, progress=progress) if ncfg.method != "reference" \
+            else np.asarray(normals, dtype=np.float64)
+
+    n = update_normals(points)
+    test = surface_test(points, groups, k=cfg.k, levels=levels, max_noise_ratio=cfg.max_noise_ratio,
+                        quantile=cfg.noise_quantile, max_move=cfg.max_move, min_points=min_points, normals=n,
+                        directions=directions)
+    p = points
     for r in range(cfg.rounds):
-        if cfg.k_wide:
-            key = fingerprint(p, n, cfg.k, cfg.iterations, cfg.k_wide, scale, cfg.max_disagreement)
-            p = cache.get("denoise", key, lambda p=p, n=n: {"p": feature_safe_update(
-                p, n, k=cfg.k, k_wide=cfg.k_wide, iterations=cfg.iterations, scale=scale,
-                max_disagreement=cfg.max_disagreement)})["p"]
-        else:
-            key = fingerprint(p, n, cfg.k, cfg.iterations)
-            p = cache.get("denoise", key, lambda p=p, n=n: {"p": normal_guided_update(p, n, k=cfg.k, iterations=cfg.iterations)})["p"]
-        if ncfg.method != "reference":
-            n = stage_normals(cache, p, ncfg, progress=progress)
-    return p, n
+        nbr = test.neighbours if r == 0 else group_neighbours(p, groups, cfg.k)
+        key = fingerprint(p, n, nbr, test.limit, None if directions is None else directions, cfg.iterations,
+                          cfg.range_angle, points)
+        p = cache.get("denoise", key, lambda p=p, n=n, nbr=nbr: {"p": guarded_update(
+            p, n, nbr, test.limit, iterations=cfg.iterations, directions=directions, range_angle=cfg.range_angle,
+            start=points)})["p"]
+        if r + 1 < cfg.rounds:
+            n = update_normals(p)
+    out_normals = stage_normals(cache, p, ncfg, progress=progress) if ncfg.method != "reference" else n
+    return DenoiseOutcome(p, out_normals, test)
 
 
 def orientation_method(cfg: OrientConfig, viewpoint: np.ndarray | None, *, airborne: bool = False) -> str:

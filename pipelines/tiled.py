@@ -58,7 +58,7 @@ from adafit.geometry.tiling import (
 from adafit.settings import build, int_in, number_in, one_of, to_dict
 from adafit.settings import setting as setting_
 
-STORE_VERSION = "tiles-v1"
+STORE_VERSION = "tiles-v2"
 MIN_TILE_POINTS = 64
 
 
@@ -154,11 +154,12 @@ class BlockInput:
     array: np.ndarray | None = None
 
     def chunks(self, chunk_size: int, classes: tuple[int, ...] | None = None):
-        """Yield (first_row, points (m, 3) float64, keep (m,) bool) over the input, ``chunk_size`` at a time."""
+        """Yield (first_row, points (m, 3) float64, keep (m,) bool, classes (m,) uint8 or None) over the input,
+        ``chunk_size`` at a time (classes: a LAS/LAZ file's ASPRS classification, None without one)."""
         if self.array is not None:
             for s in range(0, len(self.array), chunk_size):
                 p = self.array[s:s + chunk_size]
-                yield s, p, np.isfinite(p).all(axis=1)
+                yield s, p, np.isfinite(p).all(axis=1), None
             return
         import laspy
 
@@ -176,10 +177,11 @@ class BlockInput:
                 for j, axis in enumerate("XYZ"):
                     p[:, j] = np.asarray(chunk.array[axis]) * scales[j] + offsets[j]
                 keep = np.ones(m, dtype=bool)
+                cls = None
                 if "classification" in chunk.point_format.dimension_names:
-                    cls = np.asarray(chunk.classification)
+                    cls = np.asarray(chunk.classification).astype(np.uint8)
                     keep = np.isin(cls, classes) if classes is not None else ~np.isin(cls, NOISE_CLASSES)
-                yield row, p, keep
+                yield row, p, keep, cls
                 row += m
 
 
@@ -235,7 +237,7 @@ def sample_spacing(block: BlockInput, chunk_size: int, classes) -> float:
     """Spacing of the first chunk of kept points (at most 200,000)."""
     from adafit.geometry.support import point_spacing
 
-    for _, p, keep in block.chunks(min(chunk_size, 200_000), classes):
+    for _, p, keep, _ in block.chunks(min(chunk_size, 200_000), classes):
         q = p[keep]
         q = np.unique(q[np.isfinite(q).all(axis=1)], axis=0)
         if len(q) > 16:
@@ -250,7 +252,8 @@ def sample_spacing(block: BlockInput, chunk_size: int, classes) -> float:
 def partition(block: BlockInput, grid: TileGrid, store_root: Path, key_parts: dict, *, chunk_size: int, classes,
               progress: Callable[[str], None] | None = None) -> Path:
     """Write (or reuse) the tile store of ``block`` on ``grid``: ``<store_root>/<fingerprint>/t<tile>/`` with
-    ``p<chunk>.npy`` (m, 3) float64 and ``r<chunk>.npy`` (m,) int64 input rows; ``manifest.json`` last."""
+    ``p<chunk>.npy`` (m, 3) float64, ``r<chunk>.npy`` (m,) int64 input rows and, for a classified file,
+    ``c<chunk>.npy`` (m,) uint8 classes; ``manifest.json`` last."""
     key = _digest(STORE_VERSION, block.identity, grid.to_dict(), key_parts)
     store = Path(store_root) / key
     if (store / "manifest.json").is_file():
@@ -263,7 +266,7 @@ def partition(block: BlockInput, grid: TileGrid, store_root: Path, key_parts: di
     cores = np.zeros(grid.n_tiles, dtype=np.int64)
     kept = 0
     try:
-        for ci, (first, p, keep) in enumerate(block.chunks(chunk_size, classes)):
+        for ci, (first, p, keep, cls) in enumerate(block.chunks(chunk_size, classes)):
             rows = np.flatnonzero(keep & np.isfinite(p).all(axis=1))
             kept += len(rows)
             pr, tr = tiles_holding(p[rows], grid)
@@ -281,6 +284,8 @@ def partition(block: BlockInput, grid: TileGrid, store_root: Path, key_parts: di
                 sel = rows[pr[seg]]
                 np.save(d / f"p{ci:05d}.npy", np.ascontiguousarray(p[sel], dtype=np.float64))
                 np.save(d / f"r{ci:05d}.npy", (first + sel).astype(np.int64))
+                if cls is not None:
+                    np.save(d / f"c{ci:05d}.npy", cls[sel])
                 counts[t] += len(seg)
             if progress is not None:
                 progress(f"partition: {first + len(p):,} of {block.count:,} rows")
@@ -308,6 +313,13 @@ def load_tile(store: Path, tile: int) -> tuple[np.ndarray, np.ndarray]:
     pts = np.concatenate([np.load(p) for p in ps])
     rows = np.concatenate([np.load(p.with_name("r" + p.name[1:])) for p in ps])
     return pts, rows
+
+
+def load_tile_classes(store: Path, tile: int) -> np.ndarray | None:
+    """The ASPRS class (m,) of each point :func:`load_tile` gives, or None where the input has no classes."""
+    d = Path(store) / f"t{tile:05d}"
+    cs = sorted(d.glob("c*.npy")) if d.is_dir() else []
+    return np.concatenate([np.load(c) for c in cs]) if cs else None
 
 
 # ---------------------------------------------------------------------------------------------------------------

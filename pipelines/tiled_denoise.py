@@ -13,6 +13,7 @@ cloud: the positions and normals wait on disk (memory maps in the store) between
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import tempfile
@@ -24,10 +25,20 @@ from pathlib import Path
 import numpy as np
 
 from adafit.geometry.tiling import TileGrid, denoise_halo_width, tile_of
-from pipelines.tiled import MIN_TILE_POINTS, TileConfig, _digest, _prepare, _run_tiles, job_client, load_tile, tile_label
+from pipelines.tiled import (
+    MIN_TILE_POINTS,
+    TileConfig,
+    _digest,
+    _prepare,
+    _run_tiles,
+    job_client,
+    load_tile,
+    load_tile_classes,
+    tile_label,
+)
 
 #: Version of a tile's stored denoise result (bump when the per-tile chain changes).
-DENOISE_RESULT_VERSION = "denoise-result-v1"
+DENOISE_RESULT_VERSION = "denoise-result-v2"
 #: Bins of the displacement histogram (in spacings, up to :data:`MOVED_MAX_SPACINGS`) the report's quantiles come from.
 MOVED_BINS = 2000
 MOVED_MAX_SPACINGS = 20.0
@@ -53,24 +64,64 @@ def denoise_halo(cfg: TileConfig) -> Callable[[float], float]:
                                               margin=cfg.halo_margin)
 
 
-def _result_path(store: Path, tile: int, cfg_dict: dict, spacing: float) -> Path:
-    return Path(store) / "denoised" / _digest(DENOISE_RESULT_VERSION, cfg_dict, float(spacing)) / f"t{tile:05d}.npz"
+def _result_path(store: Path, tile: int, cfg_dict: dict, spacing: float, levels: dict, airborne: bool) -> Path:
+    key = _digest(DENOISE_RESULT_VERSION, cfg_dict, float(spacing), {str(g): v for g, v in levels.items()}, airborne)
+    return Path(store) / "denoised" / key / f"t{tile:05d}.npz"
 
 
-def process_denoise_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing: float) -> dict:
-    """Denoise one tile (core + halo) and keep its core points: input rows, new positions, normals (stored; the
-    client gets the figures and the path). Any failure is raised as ``RuntimeError`` naming the tile."""
+def process_noise_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing: float) -> dict:
+    """The first pass over a tile: per denoising group, the histogram (sparse: bins, counts) of the surface test's
+    noise estimates of its core points (:func:`pipelines.denoise.noise_histograms`). Any failure is raised as
+    ``RuntimeError`` naming the tile."""
+    from pipelines.denoise import noise_histograms
+
     grid = TileGrid.from_dict(grid_dict)
     cfg = TileConfig.from_dict(cfg_dict)
     try:
-        path = _result_path(Path(store), tile, cfg_dict, spacing)
+        pts, _ = load_tile(Path(store), tile)
+        core = tile_of(pts, grid) == tile
+        out = {"tile": tile, "core": int(core.sum()), "hist": {}}
+        if core.sum() < MIN_TILE_POINTS:
+            return out
+        h = noise_histograms(pts, core, classes=load_tile_classes(Path(store), tile), **denoise_tile_settings(cfg))
+        out["hist"] = {str(g): [np.flatnonzero(v).tolist(), v[v > 0].tolist()] for g, v in h.items()}
+        return out
+    except Exception as exc:  # noqa: BLE001  (any failure of the chain: named once, with the tile)
+        raise RuntimeError(f"{tile_label(grid, tile)}: {type(exc).__name__}: {exc}") from None
+
+
+def survey_noise_levels(results: dict[int, dict]) -> dict[int, float]:
+    """The noise level of each group from the first pass's sparse histograms of every tile."""
+    from adafit.geometry.denoise import NOISE_BIN_EDGES
+    from pipelines.denoise import noise_levels
+
+    parts = []
+    for r in results.values():
+        part = {}
+        for g, (bins, counts) in r["hist"].items():
+            h = np.zeros(len(NOISE_BIN_EDGES) - 1, dtype=np.int64)
+            h[np.asarray(bins, dtype=np.int64)] = counts
+            part[int(g)] = h
+        parts.append(part)
+    return noise_levels(parts)
+
+
+def process_denoise_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing: float, *,
+                         levels: dict, airborne: bool) -> dict:
+    """Denoise one tile (core + halo) with the survey's noise ``levels`` and keep its core points: input rows, new
+    positions, normals (stored; the client gets the figures and the path). Any failure is raised as
+    ``RuntimeError`` naming the tile."""
+    grid = TileGrid.from_dict(grid_dict)
+    cfg = TileConfig.from_dict(cfg_dict)
+    try:
+        path = _result_path(Path(store), tile, cfg_dict, spacing, levels, airborne)
         if path.is_file():
             try:
                 with np.load(path) as z:
                     return {**json.loads(str(z["meta"])), "result": str(path), "cached": True}
             except (OSError, ValueError, KeyError):
                 path.unlink(missing_ok=True)  # a torn result: recomputed
-        r, arrays = _denoise_tile(Path(store), tile, grid, cfg, spacing)
+        r, arrays = _denoise_tile(Path(store), tile, grid, cfg, spacing, levels, airborne)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.stem}.{os.getpid()}.partial.npz")
         np.savez(tmp, **arrays, meta=np.array(json.dumps(r)))
@@ -80,19 +131,38 @@ def process_denoise_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict,
         raise RuntimeError(f"{tile_label(grid, tile)}: {type(exc).__name__}: {exc}") from None
 
 
-def _denoise_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spacing: float):
+def _class_figures(codes, moved: np.ndarray, held: np.ndarray | None) -> dict:
+    """Per class label of a tile's core points: count, displacement histogram (spacings), largest move, held counts."""
+    from adafit.geometry.denoise import HELD_REASONS
+    from pipelines.denoise import class_label
+
+    out = {}
+    for code in [None] if codes is None else [int(c) for c in np.unique(codes)]:
+        rows = np.ones(len(moved), bool) if code is None else codes == code
+        m = moved[rows]
+        hist = np.histogram(np.minimum(m, MOVED_MAX_SPACINGS), bins=MOVED_BINS, range=(0.0, MOVED_MAX_SPACINGS))[0]
+        h = held[rows] if held is not None else np.zeros(int(rows.sum()), dtype=np.int8)
+        out[class_label(code)] = {"points": int(rows.sum()), "hist": [np.flatnonzero(hist).tolist(), hist[hist > 0].tolist()],
+                                  "max": float(m.max()) if len(m) else 0.0,
+                                  "held": {w: int((h == r).sum()) for r, w in HELD_REASONS.items() if (h == r).any()}}
+    return out
+
+
+def _denoise_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spacing: float, levels: dict,
+                  airborne: bool):
     from pipelines.denoise import run
 
     t0 = time.perf_counter()
     pts, rows = load_tile(store, tile)
+    classes = load_tile_classes(store, tile)
     core_in = tile_of(pts, grid) == tile
     empty = {"rows": np.zeros(0, dtype=np.int64), "points": np.zeros((0, 3)), "normals": np.zeros((0, 3), np.float32),
              "sample": np.zeros((0, 4))}
     out = {"tile": tile, "held": len(pts), "core_rows_in": int(core_in.sum())}
     if core_in.sum() < MIN_TILE_POINTS:
         return {**out, "skipped": True, "core_kept": 0, "hist": [0] * MOVED_BINS, "moved_sum": 0.0, "moved_max": 0.0,
-                "seconds": {}}, empty
-    res = run(pts, cache=False, **denoise_tile_settings(cfg))
+                "classes": {}, "seconds": {}}, empty
+    res = run(pts, cache=False, classes=classes, airborne=airborne, noise_levels=levels, **denoise_tile_settings(cfg))
     core = tile_of(pts[res.index], grid) == tile  # by where the point was scanned: its row's tile
     moved = np.linalg.norm(res.points[core] - pts[res.index[core]], axis=1) / spacing
     hist = np.histogram(np.minimum(moved, MOVED_MAX_SPACINGS), bins=MOVED_BINS, range=(0.0, MOVED_MAX_SPACINGS))[0]
@@ -100,9 +170,11 @@ def _denoise_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
     pick = rng.choice(int(core.sum()), min(PAGE_SAMPLE, int(core.sum())), replace=False) if core.any() else []
     sample = np.column_stack([res.points[core][pick], moved[pick]]) if core.any() else np.zeros((0, 4))
     secs = {"tile_total": round(time.perf_counter() - t0, 2)}
+    codes = None if classes is None else classes[res.index[core]]
     r = {**out, "skipped": False, "core_kept": int(core.sum()), "hist": hist.tolist(), "moved_sum": float(moved.sum()),
          "moved_max": float(moved.max()) if len(moved) else 0.0, "seconds": secs,
-         "orientation": res.report.orientation}
+         "orientation": res.report.orientation,
+         "classes": _class_figures(codes, moved, None if res.test is None else res.test.held[core])}
     return r, {"rows": rows[res.index[core]], "points": res.points[core], "normals": res.normals[core].astype(np.float32),
                "sample": sample}
 
@@ -141,8 +213,17 @@ def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConf
         raise ValueError(f"source: a tiled denoising writes LAS/LAZ; expected a .las or .laz input, got {got}")
     with job_client(scheduler, workers, client, say, worker_memory) as cl:
         block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say, halo=denoise_halo(cfg))
-        results = _run_tiles(process_denoise_tile, "tile", grid, cfg, spacing, store, manifest, times, say, line, cl)
+        first = _run_tiles(process_noise_tile, "noise", grid, cfg, spacing, store, manifest, times, say,
+                           lambda r: f"{r['core']:,} core points", cl)
+        times["noise"] = times.pop("tiles")
+        levels = survey_noise_levels(first)
+        airborne = block_is_airborne(block)
+        say(f"noise levels (input units) by group: {', '.join(f'{g}: {v:.4g}' for g, v in levels.items()) or 'none'}")
+        task = functools.partial(process_denoise_tile, levels=levels, airborne=airborne)
+        results = _run_tiles(task, "tile", grid, cfg, spacing, store, manifest, times, say, line, cl)
     report = _report(block, grid, cfg, spacing, manifest, results, times)
+    report["noise_levels"] = {str(g): v for g, v in levels.items()}
+    report["direction"] = "vertical" if airborne else "free"
     done = [results[t] for t in sorted(results) if not results[t]["skipped"]]
     if out is None:
         parts = [dict(np.load(r["result"])) for r in done]
@@ -185,6 +266,40 @@ def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConf
     return TiledDenoiseResult(report, grid, out)
 
 
+def block_is_airborne(block) -> bool:
+    """Whether a tiled block's points move vertically: a LAS/LAZ whose header bounds are wider than high by
+    ``orient.up_extent_ratio`` (:func:`pipelines.stages.is_airborne`'s rule, from the header: one decision for every
+    tile)."""
+    from pipelines.config import PipelineConfig
+
+    if block.path is None or not str(block.path).lower().endswith((".las", ".laz")):
+        return False
+    ext = np.asarray(block.hi, dtype=np.float64) - np.asarray(block.lo, dtype=np.float64)
+    return bool(max(ext[0], ext[1]) > PipelineConfig().orient.up_extent_ratio * ext[2])
+
+
+def _class_report(done: list[dict], spacing: float) -> dict:
+    """Per class over every tile: points, move in the input's units (median, p99 from the merged histograms, max)
+    and the held counts by reason."""
+    edges = np.linspace(0.0, MOVED_MAX_SPACINGS, MOVED_BINS + 1)
+    merged: dict[str, dict] = {}
+    for r in done:
+        for label, c in r.get("classes", {}).items():
+            m = merged.setdefault(label, {"points": 0, "hist": np.zeros(MOVED_BINS, dtype=np.int64), "max": 0.0, "held": {}})
+            m["points"] += c["points"]
+            m["hist"][np.asarray(c["hist"][0], dtype=np.int64)] += np.asarray(c["hist"][1], dtype=np.int64)
+            m["max"] = max(m["max"], c["max"])
+            for why, v in c["held"].items():
+                m["held"][why] = m["held"].get(why, 0) + v
+
+    def quantile(h, n, q):
+        return float(edges[min(int(np.searchsorted(np.cumsum(h), q * n)) + 1, MOVED_BINS)]) * spacing if n else 0.0
+
+    return {label: {"points": m["points"], "moved_median": quantile(m["hist"], m["points"], 0.5),
+                    "moved_p99": quantile(m["hist"], m["points"], 0.99), "moved_max": m["max"] * spacing,
+                    "held": m["held"]} for label, m in sorted(merged.items(), key=lambda kv: kv[0])}
+
+
 def _report(block, grid, cfg, spacing, manifest, results, times) -> dict:
     done = [r for r in results.values() if not r["skipped"]]
     hist = np.sum([r["hist"] for r in done], axis=0) if done else np.zeros(MOVED_BINS)
@@ -206,6 +321,7 @@ def _report(block, grid, cfg, spacing, manifest, results, times) -> dict:
             "moved_spacings": {"mean": sum(r["moved_sum"] for r in done) / kept if kept else 0.0,
                                "p50": quantile(0.5), "p95": quantile(0.95),
                                "max": max((r["moved_max"] for r in done), default=0.0)},
+            "classes": _class_report(done, spacing),
             "stage_seconds": times,
             "tile_seconds_sum": round(sum(r["seconds"].get("tile_total", 0.0) for r in done), 2)}
 
@@ -243,5 +359,12 @@ def report_markdown(r: dict) -> list[str]:
             f"{r['spacing']:.4g}).", "",
             f"Grid {g['nx']} x {g['ny']} tiles of {g['size']:.2f}, halo {g['halo']:.2f} ({r['halo_copies']:,} halo copies: "
             "wide enough for every core point to move as it would untiled).", "",
+            f"Points move {r.get('direction', 'free')}, only where a plane explains their neighbourhood to within the "
+            "noise of their class (levels from every tile, input units: "
+            f"{', '.join(f'{g}: {v:.4g}' for g, v in r.get('noise_levels', {}).items()) or 'none'}).", "",
+            "| class | points | moved median | moved p99 | moved max | held |", "|---|---|---|---|---|---|",
+            *[f"| {label} | {c['points']:,} | {c['moved_median']:.4g} | {c['moved_p99']:.4g} | {c['moved_max']:.4g} | "
+              f"{', '.join(f'{v:,} {k}' for k, v in c['held'].items()) or 'none'} |" for label, c in r.get("classes", {}).items()],
+            "", "(moves in the input's units; median and p99 to 1/100 of a spacing.)", "",
             f"Moved (spacings): mean {m['mean']:.3f}, median {m['p50']:.3f}, p95 {m['p95']:.3f}, max {m['max']:.3f}.", "",
             f"Time: {times}; tiles summed {r['tile_seconds_sum']:.1f} s."]

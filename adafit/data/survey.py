@@ -68,6 +68,8 @@ __all__ = [
     "LAZ_MAX_POINTS_PER_BYTE",
     "NOISE_CLASSES",
     "SURVEY_SUFFIXES",
+    "VEGETATION_CLASSES",
+    "WIRE_CLASSES",
     "SurveyCloud",
     "class_filter",
     "parse_classes",
@@ -104,6 +106,10 @@ ASPRS_CLASSES: dict[str, int] = {
 
 #: Classes dropped by default (low noise 7, high noise 18).
 NOISE_CLASSES: tuple[int, ...] = (7, 18)
+#: ASPRS vegetation (low, medium, high): returns from inside crowns and bushes, never denoised by default.
+VEGETATION_CLASSES: tuple[int, ...] = (3, 4, 5)
+#: ASPRS wires and towers (guard, conductor, transmission tower): lines and lattices, no surface to denoise against.
+WIRE_CLASSES: tuple[int, ...] = (13, 14, 15)
 
 #: Upper bound on points per byte of compressed point data accepted from a LAZ header (see module notes).
 LAZ_MAX_POINTS_PER_BYTE = 100

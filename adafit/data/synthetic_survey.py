@@ -189,9 +189,10 @@ def make_points(n_points: int, seed: int = 0, *, density: float = DENSITY, origi
     return pts, blk
 
 
-def write_block(path: str | Path, n_points: int, seed: int = 0, *, density: float = DENSITY, origin=ORIGIN) -> SurveyBlock:
+def write_block(path: str | Path, n_points: int, seed: int = 0, *, density: float = DENSITY, origin=ORIGIN,
+                noise: float = RANGE_NOISE) -> SurveyBlock:
     """Write a block of about ``n_points`` points as LAS/LAZ (by suffix; 1 mm scale, WKT CRS, classes), strip by
-    strip (memory stays one strip). Returns the block (its truth)."""
+    strip (memory stays one strip), with ``noise`` metres of vertical range noise. Returns the block (its truth)."""
     import laspy
     from laspy.vlrs.known import WktCoordinateSystemVlr
 
@@ -204,7 +205,7 @@ def write_block(path: str | Path, n_points: int, seed: int = 0, *, density: floa
     hdr.vlrs.append(WktCoordinateSystemVlr(UTM32N_WKT))
     tmp = path.with_name(f".{path.name}.partial")
     with laspy.open(tmp, mode="w", header=hdr, do_compress=path.suffix.lower() == ".laz") as w:
-        for pts, cls in blk.sample_strips(density=density):
+        for pts, cls in blk.sample_strips(density=density, noise=noise):
             rec = laspy.ScaleAwarePointRecord.zeros(len(pts), header=hdr)
             rec.x, rec.y, rec.z = pts[:, 0], pts[:, 1], pts[:, 2]
             rec.classification = cls

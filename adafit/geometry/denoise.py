@@ -11,6 +11,8 @@ found once per call on the input positions.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -48,24 +50,192 @@ def normal_guided_update(points: np.ndarray, normals: np.ndarray, *, k: int = UP
     return p
 
 
-def feature_safe_update(points: np.ndarray, normals: np.ndarray, *, k: int, k_wide: int, iterations: int,
-                        scale: float, max_disagreement: float) -> np.ndarray:
-    """The update with ``k_wide`` neighbours, except where it moves a point farther than
-    ``max_disagreement * scale`` from where the update with ``k`` neighbours puts it; there the
-    ``k`` result is kept.
+#: A point moves where a plane explains its neighbourhood to within this many times its class's noise level: pure
+#: noise of 20 neighbours stays under 1.8 times the 10th percentile of its estimates (the synthetic block, 3 and 10 cm).
+MAX_NOISE_RATIO = 2.0
+#: A class's noise level: this quantile of its neighbourhoods' plane residuals.
+NOISE_QUANTILE = 0.1
+#: No point moves farther than this many times its neighbourhood's noise estimate.
+MAX_MOVE = 3.0
+#: A neighbourhood narrower than this (its middle over its largest extent) is a line, not a surface.
+MIN_SPREAD = 0.3
+#: Why a point is not moved (:attr:`SurfaceTest.held`): 0 moved; the others as :data:`HELD_REASONS` names them.
+MOVED, HELD_CLASS, HELD_FEW, HELD_NOT_SURFACE, HELD_GRAZING = 0, 1, 2, 3, 4
+HELD_REASONS = {HELD_CLASS: "class not denoised", HELD_FEW: "too few points of its class",
+                HELD_NOT_SURFACE: "not a resolved surface", HELD_GRAZING: "surface seen edge-on by the sensor"}
+#: The noise histogram's bins: geometric, 1% wide, from 1e-9 to 1e6 units of the cloud (any survey's units fit).
+NOISE_BIN_EDGES = np.geomspace(1e-9, 1e6, round(np.log(1e15) / np.log(1.01)) + 1)
+#: Along a range direction, only neighbours whose normals lie within this many degrees of the point's count.
+RANGE_NORMAL_ANGLE = 10.0
+#: Below this |cos| between a point's normal and its range direction a move along the range is not attempted.
+MIN_RANGE_COSINE = 0.5
 
-    points : (n, 3); normals : (n, 3) unit; scale : a length, the cloud's noise thickness. A wide
-    neighbourhood smooths noise better, but where it reaches the other side of a thin part it pulls
-    the two sides together and the two results part. Returns the moved (n, 3) points.
+
+def group_neighbours(points: np.ndarray, groups: np.ndarray, k: int) -> np.ndarray:
+    """The ``k`` nearest neighbours of every point among the points of its own group, itself included.
+
+    points : (n, 3); groups : (n,) int labels, negative for points in no group (their row is themselves only).
+    Returns (n, k) indices into ``points``; a group of m < k points pads each row with the point itself (which adds
+    nothing to the update).
     """
-    if not (np.isfinite(scale) and scale >= 0 and max_disagreement > 0):
-        raise ValueError(f"feature_safe_update: expected scale >= 0 and max_disagreement > 0, got {scale} and {max_disagreement}")
-    if k_wide <= k:
-        raise ValueError(f"feature_safe_update: expected k_wide > k = {k}, got {k_wide}")
-    narrow = normal_guided_update(points, normals, k=k, iterations=iterations)
-    wide = normal_guided_update(points, normals, k=min(k_wide, len(points)), iterations=iterations)
-    agree = np.linalg.norm(wide - narrow, axis=1) <= max_disagreement * scale
-    return np.where(agree[:, None], wide, narrow)
+    p = np.asarray(points, dtype=np.float64)
+    g = np.asarray(groups)
+    if p.ndim != 2 or p.shape[1] != 3 or g.shape != (len(p),):
+        raise ValueError(f"group_neighbours: expected points (n, 3) and groups (n,), got {p.shape} and {g.shape}")
+    if k < 1:
+        raise ValueError(f"group_neighbours: expected k >= 1, got {k}")
+    out = np.repeat(np.arange(len(p))[:, None], k, axis=1)
+    for label in np.unique(g[g >= 0]):
+        rows = np.flatnonzero(g == label)
+        kk = min(k, len(rows))
+        idx = cKDTree(p[rows]).query(p[rows], k=kk, workers=query_threads())[1]
+        out[rows, :kk] = rows[np.asarray(idx).reshape(len(rows), kk)]
+    return out
+
+
+class NeighbourhoodShape(NamedTuple):
+    """noise : (n,) RMS distance of each neighbourhood to its least-squares plane (the square root of its covariance's
+    smallest eigenvalue), in the cloud's units: pure noise of deviation s on a smooth, densely sampled surface gives
+    about s, structure a plane cannot follow (a step, a crown, an edge) more. spread : (n,) the square root of the
+    middle over the largest eigenvalue: about 1 on a patch of surface, near 0 along a line (a wire, a pole, a kerb's
+    edge), which any plane through it explains."""
+
+    noise: np.ndarray
+    spread: np.ndarray
+
+
+def neighbourhood_shape(points: np.ndarray, neighbours: np.ndarray) -> NeighbourhoodShape:
+    """:class:`NeighbourhoodShape` of each neighbourhood: points (n, 3), neighbours (n, k)."""
+    nb = np.asarray(points, dtype=np.float64)[neighbours]
+    nb = nb - nb.mean(axis=1, keepdims=True)
+    cov = np.einsum("mki,mkj->mij", nb, nb) / neighbours.shape[1]
+    lam = np.clip(np.linalg.eigvalsh(cov), 0.0, None)
+    return NeighbourhoodShape(np.sqrt(lam[:, 0]), np.sqrt(lam[:, 1] / np.where(lam[:, 2] > 0, lam[:, 2], 1.0)))
+
+
+def noise_histogram(noise: np.ndarray) -> np.ndarray:
+    """Counts of ``noise`` (m,) in :data:`NOISE_BIN_EDGES`' bins (values outside fall in the end bins): tiles' counts
+    add up to the whole cloud's, so a level taken from them is the same in tiles as untiled."""
+    v = np.clip(np.asarray(noise, dtype=np.float64), NOISE_BIN_EDGES[0], NOISE_BIN_EDGES[-1] * 0.999999)
+    return np.bincount(np.searchsorted(NOISE_BIN_EDGES, v, side="right") - 1, minlength=len(NOISE_BIN_EDGES) - 1)
+
+
+def noise_level(histogram: np.ndarray, quantile: float) -> float:
+    """The ``quantile`` of a :func:`noise_histogram` (the geometric centre of its bin), or 0 for an empty one."""
+    h = np.asarray(histogram)
+    if not 0 < quantile < 1:
+        raise ValueError(f"noise_level: expected 0 < quantile < 1, got {quantile}")
+    total = int(h.sum())
+    if total == 0:
+        return 0.0
+    i = int(np.searchsorted(np.cumsum(h), quantile * total))
+    return float(np.sqrt(NOISE_BIN_EDGES[i] * NOISE_BIN_EDGES[i + 1]))
+
+
+class SurfaceTest(NamedTuple):
+    """Where a point may move, and how far (:func:`surface_test`).
+
+    neighbours : (n, k) indices, each point's own group only
+    noise : (n,) the neighbourhood's noise estimate (:class:`NeighbourhoodShape`), cloud units
+    level : (n,) the noise level of the point's group (0 for a point in none)
+    held : (n,) int8, :data:`MOVED` or the reason it stays (:data:`HELD_REASONS`)
+    limit : (n,) the farthest the point may move (``max_move`` x ``noise``; 0 where held)
+    """
+
+    neighbours: np.ndarray
+    noise: np.ndarray
+    level: np.ndarray
+    held: np.ndarray
+    limit: np.ndarray
+
+
+def surface_test(points: np.ndarray, groups: np.ndarray, *, k: int, levels: dict | None = None,
+                 max_noise_ratio: float, quantile: float, max_move: float, min_points: int | None = None,
+                 normals: np.ndarray | None = None, directions: np.ndarray | None = None) -> SurfaceTest:
+    """Which points lie on a resolved surface, and how far each may move.
+
+    A point's neighbourhood (its ``k`` nearest of its own group) is a resolved surface when a plane explains it to
+    within ``max_noise_ratio`` times its group's noise level: the ``quantile`` of the noise estimates over the group
+    (``levels``: {group: level} given instead, e.g. from a whole survey's tiles). Sensor noise is what the flattest
+    neighbourhoods of a class show; a crown's inside, an object a few spacings wide (its neighbours reach the ground)
+    or an edge leave a plane residual far above it, and stay where they are; so do points along a line (a wire: spread
+    under :data:`MIN_SPREAD`), which every plane through it explains.
+
+    points : (n, 3); groups : (n,) int labels (negative: held by class); normals, directions : (n, 3) unit, given
+    together: a point whose normal is within 60 degrees of perpendicular to its range direction is held (a move along
+    the range cannot correct it). A group of fewer than ``min_points`` (default ``k``) points, or with ``levels``
+    one they do not name, is held.
+    """
+    if not (max_noise_ratio > 0 and max_move > 0):
+        raise ValueError(f"surface_test: expected max_noise_ratio > 0 and max_move > 0, got {max_noise_ratio}, {max_move}")
+    g = np.asarray(groups)
+    nbr = group_neighbours(points, g, k)
+    noise, spread = neighbourhood_shape(points, nbr)
+    level = np.zeros(len(g))
+    held = np.where(g < 0, HELD_CLASS, MOVED).astype(np.int8)
+    for label in np.unique(g[g >= 0]):
+        rows = g == label
+        few = label not in levels if levels is not None else rows.sum() < (k if min_points is None else min_points)
+        if few:
+            held[rows] = HELD_FEW
+            continue
+        lv = levels[int(label)] if levels is not None else noise_level(noise_histogram(noise[rows]), quantile)
+        level[rows] = lv
+        held[rows & ((noise > max_noise_ratio * lv) | (spread < MIN_SPREAD))] = HELD_NOT_SURFACE
+    if directions is not None:
+        if normals is None:
+            raise ValueError("surface_test: directions need the normals")
+        cos = np.abs((np.asarray(normals) * np.asarray(directions)).sum(1))
+        held[(held == MOVED) & (cos < MIN_RANGE_COSINE)] = HELD_GRAZING
+    limit = np.where(held == MOVED, max_move * noise, 0.0)
+    return SurfaceTest(nbr, noise, level, held, limit)
+
+
+def guarded_update(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, limit: np.ndarray, *,
+                   iterations: int = UPDATE_ITERATIONS, directions: np.ndarray | None = None,
+                   range_angle: float = RANGE_NORMAL_ANGLE, start: np.ndarray | None = None) -> np.ndarray:
+    """The update of Lu et al. over given neighbourhoods, each point kept within ``limit`` of ``start``.
+
+    points : (n, 3); normals : (n, 3) unit; neighbours : (n, k); limit : (n,) the farthest each point may end from
+    ``start`` (default ``points``; 0 holds it); directions : (n, 3) unit range directions or None. With directions a
+    point moves only along its range, by the step that corrects there the offset the update gives it along its
+    normal ((n . m) / (n . r) r for the update's move m), and only neighbours whose normals lie within ``range_angle``
+    degrees of its own count (the mean over them): near a crease the other side's planes pull a free point along its
+    surface toward the crease (Lu et al.'s feature sharpening), but a point held to its range would be lifted off
+    it instead. Each iteration's result is projected back into the ball (or segment) of radius ``limit``. Returns
+    the moved (n, 3) points.
+    """
+    p = np.array(points, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    lim = np.asarray(limit, dtype=np.float64)
+    if p.shape != n.shape or p.ndim != 2 or p.shape[1] != 3 or lim.shape != (len(p),) or neighbours.shape[0] != len(p):
+        raise ValueError(f"guarded_update: expected points, normals (n, 3), neighbours (n, k) and limit (n,), got "
+                         f"{p.shape}, {n.shape}, {neighbours.shape} and {lim.shape}")
+    p0 = p.copy() if start is None else np.asarray(start, dtype=np.float64)
+    live = lim > 0
+    idx = neighbours[live]
+    nj = n[idx]
+    ni = n[live]
+    w = np.ones(idx.shape)
+    if directions is not None:
+        r = np.asarray(directions, dtype=np.float64)[live]
+        nr = (ni * r).sum(1)
+        nr = np.where(np.abs(nr) < 1e-12, np.inf, nr)
+        w = (np.abs((nj * ni[:, None, :]).sum(-1)) >= np.cos(np.radians(range_angle))).astype(np.float64)
+    wsum = 3.0 * np.maximum(w.sum(1, keepdims=True), 1.0)
+    for _ in range(iterations):
+        q = p[live]
+        d = (p[idx] - q[:, None, :]) * w[..., None]
+        move = ((nj * (nj * d).sum(-1, keepdims=True)).sum(1) + ni * (ni[:, None, :] * d).sum(-1).sum(1, keepdims=True)) / wsum
+        if directions is not None:
+            move = ((ni * move).sum(1) / nr)[:, None] * r
+        q = q + move
+        off = q - p0[live]
+        dist = np.linalg.norm(off, axis=1)
+        over = dist > lim[live]
+        q[over] = p0[live][over] + off[over] * (lim[live][over] / dist[over])[:, None]
+        p[live] = q
+    return p
 
 
 def cgal_jet_smooth(points: np.ndarray, *, k: int = 30) -> np.ndarray:

@@ -91,7 +91,7 @@ def test_denoise_job_keeps_the_configs_normals_settings(monkeypatch):
         return np.tile([0.0, 0.0, 1.0], (len(points), 1))
 
     monkeypatch.setattr(denoise, "stage_normals", fake_normals)
-    monkeypatch.setattr(denoise, "stage_denoise", lambda cache, p, n, ncfg, dcfg, **_: (p, n))
+    monkeypatch.setattr(denoise, "stage_denoise", lambda cache, p, n, ncfg, dcfg, **_: (p, n, None))
     cfg = PipelineConfig().override(["normals.smooth=always", "normals.method=pca", "normals.k=40"])
     pts = np.random.default_rng(0).normal(size=(50, 3))
     denoise.denoise_with("lu:adafit-lite", pts, cfg, StageCache(enabled=False))

@@ -44,7 +44,7 @@ def test_reconstruct_mesh_file(tmp_path, sphere_mesh, capsys):
         ("ok", ["--normals", "magic"], "unknown normal estimator"),
         ("ok", ["--noise", "loud"], "noise: expected low, med, high"),
         (None, ["--shape", "column"], "python -m adafit.data.download"),
-        ("ok", ["--normals", "pca", "--denoise", "--set", "denoise.k_wide=10"], "denoise.k_wide: expected 0 or more than"),
+        ("ok", ["--normals", "pca", "--denoise", "--set", "denoise.classes=ground"], "setting denoise.classes: expected a classified input"),
     ],
 )
 def test_reconstruct_bad_input(tmp_path, capsys, make, extra, msg):

@@ -347,3 +347,50 @@ def test_estimate_keeps_the_classes_asked_for(tmp_path, las_tile, capsys):
     assert estimate_main([str(xyz), "--classes", "2", "--quiet"]) == 2
     assert "--classes: keeps ASPRS classes of a survey file" in one_error_line(capsys)
     assert not (tmp_path / "bad.las").exists() and not (tmp_path / "c_normals.ply").exists()
+
+
+def test_denoising_a_survey_moves_its_surfaces_vertically_and_never_its_vegetation(tmp_path, las_tile, capsys):
+    """The default on a classified airborne file: vegetation (5) stays exactly where it was, ground and roof move only
+    vertically and by at most 3 noise estimates (the report's), and the report names the held points and why."""
+    path, src = las_tile
+    out = tmp_path / "dn"
+    assert denoise_main(["--shape", str(path), "--out", str(out), *FAST]) == 0, capsys.readouterr().err
+    back = laspy.read(out / "denoised.las")
+    rows = rows_by_gps(src, back)
+    before = np.column_stack([src.x, src.y, src.z])[rows]
+    after = np.column_stack([back.x, back.y, back.z])
+    cls = np.asarray(back.classification)
+    np.testing.assert_array_equal(after[cls == 5], before[cls == 5])
+    np.testing.assert_allclose(after[:, :2], before[:, :2], atol=0.0011)  # vertical only (1 mm quantisation)
+    assert np.abs(after[cls == 2, 2] - before[cls == 2, 2]).max() > 0.005  # the ground was denoised
+    rep = json.loads((out / "report.json").read_text())
+    per = rep["results"][rep["methods"][0]]["classes"]
+    assert per["5 high vegetation"]["held"] == {"class not denoised": int((cls == 5).sum())}
+    assert per["5 high vegetation"]["moved_max"] == 0.0
+    for label in ("2 ground", "6 building"):
+        assert 0 < per[label]["moved_per_noise_max"] <= 3.0 + 1e-9
+        assert 0.003 < per[label]["noise_level"] < 0.02  # the tile's 1 cm noise, measured
+    assert rep["direction"] == "vertical" and "| 5 high vegetation |" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize(("value", "says"), [
+    ("water", "no points of 9"), ("2,rail", "no points of 10"),
+])
+def test_denoise_classes_the_file_lacks_are_one_line_before_any_work(tmp_path, las_tile, capsys, value, says):
+    path, _ = las_tile
+    out = tmp_path / "dn"
+    assert denoise_main(["--shape", str(path), "--out", str(out), *FAST, "--set", f"denoise.classes={value}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: setting denoise.classes") and says in err[0], err
+    assert not out.exists()
+
+
+def test_a_cloud_with_no_resolved_surface_is_returned_as_it_came_and_the_report_says_why(tmp_path, capsys):
+    from pipelines import denoise
+
+    blob = np.random.default_rng(0).uniform(0, 10, (3000, 3))
+    res = denoise.run(blob, cache=False, normals={"method": "pca", "k": 16}, denoise={"max_noise_ratio": 0.01})
+    np.testing.assert_allclose(res.points, blob[res.index], atol=1e-9)
+    assert any(n.startswith("nothing was denoised: no point passed the surface test") for n in res.report.notes)
+    run_dir = denoise.write_outputs(res, tmp_path / "dn", report_page=False)
+    assert "Note: nothing was denoised" in (run_dir / "report.md").read_text()

@@ -356,8 +356,9 @@ def test_a_full_disk_while_writing_the_mesh_leaves_nothing_half_written(block, l
 
 
 def test_tiled_denoising_moves_every_point_as_untiled_and_writes_the_las(tmp_path):
-    """Denoised in tiles (halo from the update's reach): every kept point's position equals the untiled chain's
-    (pipelines.denoise.run on the whole cloud, same settings) to 1e-9 m, its normal to float32; the LAS written
+    """Denoised in tiles (halo from the update's reach, noise levels from every tile's histograms): every kept
+    point's position equals the untiled chain's (pipelines.denoise.run on the whole cloud, same settings, classes,
+    vertical moves) to 1e-9 m, its normal to float32; vegetation is held in both; the LAS written
     (streamed through the input) holds every kept row once, with the input's dimensions as stored, the new
     coordinates and NormalX/Y/Z; a rerun reuses every tile."""
     import laspy
@@ -376,7 +377,12 @@ def test_tiled_denoising_moves_every_point_as_untiled_and_writes_the_las(tmp_pat
     g = mem.grid
     assert 2 * g.size + g.halo < (g.nx * g.size)  # a corner tile's core and halo leave out the opposite tiles' cores
     cloud = read_las(block)
-    whole = run(cloud.points, cache=False, **denoise_tile_settings(cfg))
+    whole = run(cloud.points, cache=False, classes=cloud.dims["classification"], airborne=True,
+                **denoise_tile_settings(cfg))
+    assert mem.report["direction"] == "vertical" and set(mem.report["noise_levels"]) == {"1", "2", "6"}
+    held = mem.report["classes"]["5 high vegetation"]
+    assert held["held"] == {"class not denoised": held["points"]} and held["moved_max"] == 0.0
+    assert (whole.test.held == 0).mean() > 0.8  # the comparison is not one of points that never move
     order = np.argsort(whole.index)
     assert np.array_equal(mem.rows, whole.index[order])  # the same points kept
     assert np.abs(mem.points - whole.points[order]).max() < 1e-9
