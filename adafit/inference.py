@@ -44,6 +44,12 @@ def _cached_model(path: str, mtime: float, device: str):
     return net, cfg, extra
 
 
+def model_patch_size(model: str = "adafit-lite", device: str = "auto") -> int:
+    """The fewest points a cloud needs for ``model``'s normals: its input patch (``scales[0]``)."""
+    path = resolve_checkpoint(model)
+    return int(_cached_model(str(path), path.stat().st_mtime, str(resolve_device(device)))[1].model.scales[0])
+
+
 #: Patches per forward pass. Small batches keep the per-point features in the CPU's caches (20,000 normals,
 #: one thread: 14 s at 128 against 25 s at 1,024, ``benchmarks/batch_size.py``, beside other jobs); the
 #: outputs do not depend on it (tested).

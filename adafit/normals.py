@@ -182,6 +182,17 @@ def estimate_normals(
     return out
 
 
+def min_points(method: str = DEFAULT_MODEL, k: int | str | None = None) -> int:
+    """The fewest points :func:`estimate_normals` takes with ``method`` and ``k``: an AdaFit model's patch, else k
+    (16 for ``"auto"``)."""
+    if method not in CLASSICAL:
+        from adafit.inference import model_patch_size
+
+        return model_patch_size(method)
+    k = DEFAULT_K[method] if k is None else parse_k(k)
+    return 16 if isinstance(k, str) else int(k)
+
+
 def smoothing_figures(points, *, tree: cKDTree | None = None) -> tuple[float, float]:
     """The two noise figures ``smooth="auto"`` decides on, for an (n, 3) cloud of at least ``SMOOTH_NOISE_K``
     points: ``estimate_noise(points, k=k).relative`` at k = ``SMOOTH_NOISE_K`` and at k = 16."""

@@ -84,7 +84,11 @@ def truth_table(blk, noisy: np.ndarray, out: np.ndarray, classes: np.ndarray) ->
     e0 = p0[:, 2] - blk.height(p0[:, 0], p0[:, 1])[0]
     e1 = p1[:, 2] - blk.height(p1[:, 0], p1[:, 1])[0]
     moved = np.linalg.norm(out - noisy, axis=1)
-    rows = {}
+    # A point stored with 1 mm coordinates that lands across a wall or a car's side from where it was sampled has
+    # metres of "error" before any denoising: such points (the input's error over 1 m) are left out, and counted.
+    edge = np.abs(e0) > 1.0
+    rows = {"left out: across a wall after quantisation": int(edge.sum())}
+    classes = np.where(edge, 255, classes)
     for name, sel in [*[(CLASS_NAMES[c], classes == c) for c in CLASS_NAMES], ("surfaces (1, 2, 6)", np.isin(classes, SURFACES))]:
         if not sel.any():
             continue
@@ -195,16 +199,19 @@ def part_reconstruct(args) -> dict:
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from survey_scale import truth_figures
 
-    pts, cls, blk = block_points(args.reconstruct_points, args.seeds[0], args.noise[0])
+    from adafit.data.synthetic_survey import write_block
+
+    path = OUT / f"block_{args.reconstruct_points}_{args.seeds[0]}_{args.noise[0]}.laz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blk = write_block(path, args.reconstruct_points, args.seeds[0], noise=args.noise[0])
     rows = {}
     for mode in ("never", "always"):
         t0 = time.perf_counter()
-        res = run(pts, cache=False, classes=cls, denoise={"mode": mode}, orient={"method": "up"},
-                  clean={"max_points": 0})
+        res = run(path, cache=False, denoise={"mode": mode}, clean={"max_points": 0})
         rows[mode] = {"seconds": round(time.perf_counter() - t0, 1),
                       **truth_figures(blk, res.mesh.vertices, res.mesh.faces)}
         print(f"reconstruct denoise {mode}: {rows[mode]}", flush=True)
-    return {"machine": machine(), "command": command(), "points": len(pts), "seed": args.seeds[0],
+    return {"machine": machine(), "command": command(), "points": int(res.report.input_rows), "seed": args.seeds[0],
             "noise": args.noise[0], "runs": rows}
 
 
@@ -220,7 +227,10 @@ def save(part: str, data: dict) -> None:
 def fmt_truth(rows: dict) -> list[str]:
     return [f"| {name} | {r['points']:,} | {r['rmse_before']:.4f} → {r['rmse_after']:.4f} "
             f"({r['rmse_after'] / r['rmse_before']:.2f}×) | {r['p99_before']:.3f} → {r['p99_after']:.3f} | "
-            f"{r['moved_median']:.3f} |" for name, r in rows.items() if isinstance(r, dict) and "rmse_before" in r]
+            f"{r['moved_median']:.3f} |" for name, r in rows.items() if isinstance(r, dict) and "rmse_before" in r] + \
+        ([f"\n({rows['left out: across a wall after quantisation']} points left out: their stored 1 mm coordinates lie "
+          "across a wall or a car's side from where they were sampled, an error of metres before denoising.)"]
+         if rows.get("left out: across a wall after quantisation") else [])
 
 
 def report() -> None:

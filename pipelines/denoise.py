@@ -1,9 +1,12 @@
 """Point-cloud denoising: ``python -m pipelines.denoise [--shape netsuke] [--noise med]``.
 
 A user's file is denoised as it is (synthetic noise only with ``--noise``), after the cleaning stage,
-by the normal-guided update of Lu et al. 2020 driven by the configured normals; the output is the
+by the normal-guided update of Lu et al. 2020 driven by the configured normals, where the noise can explain a
+move (:mod:`adafit.geometry.denoise`: each class against its own points, vegetation and wires held, only on
+resolved surfaces, along the range where the sensor is known, never beyond 3 noise estimates); the output is the
 denoised cloud (PLY in the file's coordinates, with oriented normals and the file's colours) and a
-report of how far the points moved and the cloud's thickness before and after. A survey file (LAS/LAZ/COPC/E57)
+report, per class, of how far the points moved (in the input's units), how many were held and why, and the noise
+level measured. A survey file (LAS/LAZ/COPC/E57)
 comes back as a survey file instead of the PLY: ``denoised.las`` for a ``.las`` input, ``denoised.laz`` for the others,
 with every dimension of each kept row (classification, intensity, GPS time, extra bytes ...), the input's point
 format, scale, offset and VLRs (CRS included), and the normals as the extra bytes ``NormalX/Y/Z`` (PDAL's names);

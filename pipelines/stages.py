@@ -24,6 +24,7 @@ from adafit.geometry.surface_distance import (
 )
 from adafit.geometry.validate import as_normals, as_points
 from adafit.normals import CLASSICAL, NormalsConfig, estimate_normals, k_setting
+from adafit.normals import min_points as normals_min_points
 from pipelines.cache import StageCache, fingerprint
 from pipelines.config import CleanConfig, DenoiseConfig, EvalConfig, InputConfig, OrientConfig, PipelineConfig, PoissonConfig
 from pipelines.source import Source
@@ -302,13 +303,15 @@ def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray | N
     (:func:`denoise_groups`; None: one group), along ``directions`` (:func:`range_directions`) where given, only
     where its neighbourhood is a resolved surface and never farther from the input than ``cfg.max_move`` noise
     estimates (:func:`adafit.geometry.denoise.surface_test`; ``levels``: {group: noise level} given, as a tiled run
-    does). ``normals``: the input's normals, used when there is one group (else estimated per group)."""
+    does). ``normals``: the input's normals, used when there is one group (else estimated per group). A group with
+    fewer points than ``cfg.k`` or than the normals need (:func:`adafit.normals.min_points`: an AdaFit patch) is held;
+    in a tile that counts the tile's points of the group."""
     n_pts = len(points)
     groups = np.zeros(n_pts, dtype=np.int64) if groups is None else np.asarray(groups, dtype=np.int64)
     if groups.shape != (n_pts,):
         raise ValueError(f"stage_denoise: expected groups ({n_pts},), got {groups.shape}")
     one_group = bool((groups == 0).all())
-    min_points = cfg.k
+    min_points = cfg.k if ncfg.method == "reference" else max(cfg.k, normals_min_points(ncfg.method, ncfg.k))
 
     def update_normals(p):
         if one_group and p is points and normals is not None:

@@ -6,8 +6,9 @@ stages use, and each tile runs the reconstruct chain (:func:`pipelines.reconstru
 ``dask.distributed`` task. The per-tile meshes are clipped exactly to their cores and welded along the cuts
 (:mod:`adafit.geometry.weld`).
 
-1. **Plan**: bounds and count from the LAS header (an array: its own), spacing from the first chunk of points
-   (``tile.spacing`` overrides), tile size from ``tile.budget`` points per core, halo from the spacing.
+1. **Plan**: bounds and count from the LAS header (an array: its own), spacing from every point inside five small
+   xy windows (:func:`sample_spacing`: the same in any point order; ``tile.spacing`` overrides), tile size from
+   ``tile.budget`` points per core, halo from the spacing.
 2. **Partition**: one streaming pass over the file (laspy's chunk iterator; nobody holds the cloud), each point
    appended, with its halo copies, to per-tile ``.npy`` chunk files in a store folder
    ``<store>/<fingerprint>/`` keyed by (file path, size, mtime, grid, settings); a store of other settings is
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import sys
@@ -81,7 +83,7 @@ class TileConfig:
     halo_margin: float = setting_(1.5, check=number_in(1.0))
     """Safety factor of the automatic halo."""
     spacing: float = setting_(0.0, check=number_in(0.0))
-    """Data spacing (median 8th-neighbour distance); 0: measured on the first chunk of points."""
+    """Data spacing (median 8th-neighbour distance); 0: measured inside small windows of the block (any order)."""
     normals: str = setting_("pca", check=_text_or_empty)
     """normals.method of every tile (empty: the pipelines' default, the AdaFit model). Default ``pca`` (k auto):
     on the 1M-point synthetic block (results/survey_scale.md) it meshes as well as AdaFit (truth -> mesh RMSE
@@ -233,16 +235,66 @@ def open_block(source) -> BlockInput:
     return BlockInput(path.name.split(".")[0], lo, hi, count, crs, identity, path=path)
 
 
-def sample_spacing(block: BlockInput, chunk_size: int, classes) -> float:
-    """Spacing of the first chunk of kept points (at most 200,000)."""
+#: The spacing's windows: this many, each holding at most :data:`SPACING_WINDOW_POINTS` points.
+SPACING_WINDOWS = 5
+SPACING_WINDOW_POINTS = 60_000
+
+
+def spacing_windows(lo_xy, hi_xy, count: int, *, windows: int = SPACING_WINDOWS,
+                    target: int = SPACING_WINDOW_POINTS // 2) -> list[tuple[np.ndarray, float]]:
+    """The (centre (2,), half side) of the square windows :func:`sample_spacing` reads: the bounds' centre and
+    the centres of its four quarters (``windows`` of them), each sized to hold about ``target`` points at the
+    header's mean density."""
+    lo, hi = np.asarray(lo_xy, dtype=np.float64)[:2], np.asarray(hi_xy, dtype=np.float64)[:2]
+    ext = np.maximum(hi - lo, 1e-12)
+    half = 0.5 * math.sqrt(target * float(ext[0] * ext[1]) / max(count, 1))
+    c = 0.5 * (lo + hi)
+    centres = [c] + [c + 0.25 * ext * np.array(d) for d in ((-1, -1), (1, -1), (-1, 1), (1, 1))]
+    return [(ctr, min(half, 0.5 * float(ext.max()))) for ctr in centres[:windows]]
+
+
+def sample_spacing(block: BlockInput, chunk_size: int, classes, *, cap: int = SPACING_WINDOW_POINTS) -> float:
+    """The data's spacing (median 8th-neighbour distance) from every kept point inside a few small xy windows
+    (:func:`spacing_windows`), whatever order the file stores its points in: one streaming pass keeps each window's
+    points; a window that would hold more than ``cap`` is halved about its centre (the side it ends with is the
+    largest whose points fit, the same in any order). The median over the windows with at least 64 points."""
     from adafit.geometry.support import point_spacing
 
-    for _, p, keep, _ in block.chunks(min(chunk_size, 200_000), classes):
-        q = p[keep]
-        q = np.unique(q[np.isfinite(q).all(axis=1)], axis=0)
-        if len(q) > 16:
-            return point_spacing(q)
-    raise ValueError(f"{block.name}: expected at least 16 distinct points to measure the spacing")
+    wins = spacing_windows(block.lo, block.hi, block.count)
+    held: list[list[np.ndarray]] = [[] for _ in wins]
+    sizes = [h for _, h in wins]
+    counts = [0] * len(wins)
+    for _, p, keep, _ in block.chunks(chunk_size, classes):
+        q = p[keep & np.isfinite(p).all(axis=1)]
+        for i, (ctr, _) in enumerate(wins):
+            inside = q[(np.abs(q[:, :2] - ctr) <= sizes[i]).all(axis=1)]
+            if not len(inside):
+                continue
+            held[i].append(inside)
+            counts[i] += len(inside)
+            while counts[i] > cap:
+                sizes[i] *= 0.5
+                held[i] = [a[(np.abs(a[:, :2] - ctr) <= sizes[i]).all(axis=1)] for a in held[i]]
+                counts[i] = sum(len(a) for a in held[i])
+    found = []
+    for i, (ctr, _) in enumerate(wins):
+        pts = np.unique(np.concatenate(held[i]), axis=0) if held[i] else np.zeros((0, 3))
+        if len(pts) >= 64:
+            # queries away from the window's edge, whose neighbours the window cuts off
+            inner = (np.abs(pts[:, :2] - ctr) <= 0.8 * sizes[i]).all(axis=1)
+            found.append(point_spacing(pts) if inner.sum() < 16 else _inner_spacing(pts, inner))
+    if not found:
+        raise ValueError(f"{block.name}: expected at least 64 distinct points in one of the spacing windows, got none")
+    return float(np.median(found))
+
+
+def _inner_spacing(pts: np.ndarray, inner: np.ndarray) -> float:
+    from adafit.geometry.support import neighbour_distances
+
+    rng = np.random.default_rng(0)
+    idx = np.flatnonzero(inner)
+    sel = rng.choice(idx, min(20_000, len(idx)), replace=False)
+    return float(np.median(neighbour_distances(pts, query=np.sort(sel))))
 
 
 # ---------------------------------------------------------------------------------------------------------------

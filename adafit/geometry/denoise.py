@@ -1,12 +1,21 @@
 """Normal-based point position update of Lu et al. 2020 ("Low rank matrix approximation for 3D
-geometry filtering", TVCG), as their reference implementation applies it.
+geometry filtering", TVCG), and the guards that keep it to noise.
 
 With normals fixed, each of T iterations moves every point by
 
     p_i <- p_i + 1 / (3 |N_i|) * sum_{j in N_i} (n_j n_j^T + n_i n_i^T) (p_j - p_i)
 
-over its K nearest neighbours N_i (itself included, contributing nothing); neighbourhoods are
-found once per call on the input positions.
+over its K nearest neighbours N_i (itself included, contributing nothing): :func:`normal_guided_update`.
+
+On survey data a plain update flattens what is not noise: a car a few spacings wide is pulled toward the ground
+around it, a crown toward a plane through its returns, a roof's eave toward the ground. :func:`surface_test` and
+:func:`guarded_update` move a point only
+
+- against the points of its own group (a class: ground against ground, never against the crown above it);
+- where its neighbourhood is a resolved surface: a plane explains it to within a few times the noise level its
+  group's flattest neighbourhoods show, and it is no line;
+- along its range direction where the sensor is known (vertical for airborne data, the ray to the scanner);
+- never farther than a few times its neighbourhood's own noise estimate.
 """
 
 from __future__ import annotations

@@ -477,3 +477,53 @@ def test_progress_bar_over_tiles():
     assert progress_bar(1, 3, 61.0, width=6) == "[##    ] 33%, 1 min 1 s, about 2 min 2 s left"
     with pytest.raises(ValueError, match="expected 0 <= done <= total and total >= 1, got 5 of 4"):
         progress_bar(5, 4, 1.0)
+
+
+def _write_las(path, pts, cls):
+    import laspy
+
+    hdr = laspy.LasHeader(version="1.4", point_format=6)
+    hdr.scales = np.array([0.001, 0.001, 0.001])
+    hdr.offsets = np.floor(pts.min(0))
+    las = laspy.LasData(hdr)
+    las.x, las.y, las.z = pts[:, 0], pts[:, 1], pts[:, 2]
+    las.classification = cls
+    las.write(path)
+
+
+def _coarse_to_fine(pts, rng):
+    """A COPC-like order: a coarse, evenly spread level (one point per 16 m cell) first, then finer levels (8, 4,
+    2 m cells) of the points left, then the rest; random order within a level."""
+    order, left = [], np.arange(len(pts))
+    for cell in (16.0, 8.0, 4.0, 2.0):
+        key = np.floor(pts[left, :2] / cell).astype(np.int64)
+        _, first = np.unique(key[:, 0] * 1_000_003 + key[:, 1], return_index=True)
+        pick = left[first]
+        order.append(rng.permutation(pick))
+        left = np.setdiff1d(left, pick)
+    return np.concatenate([*order, rng.permutation(left)])
+
+
+def test_the_plan_measures_the_same_spacing_in_any_point_order(tmp_path):
+    """The same block stored as the generator writes it, in random order, coarse-to-fine (COPC-like) and sorted by x:
+    the plan's spacing is the same in all four (every point inside the windows counts) and that of the data, where
+    the first chunk of a shuffled file is a thinned sample whose spacing is about sqrt(file / chunk) times coarser."""
+    from adafit.data.synthetic_survey import make_points
+    from adafit.geometry.support import point_spacing
+    from pipelines.tiled import open_block, sample_spacing
+
+    rng = np.random.default_rng(0)
+    pts, blk = make_points(80_000, seed=1)
+    _, cls = blk.height(*(pts - np.asarray(blk.origin))[:, :2].T)
+    orders = {"as written": np.arange(len(pts)), "random": rng.permutation(len(pts)),
+              "coarse to fine": _coarse_to_fine(pts - pts.min(0), rng), "sorted by x": np.argsort(pts[:, 0], kind="stable")}
+    got = {}
+    for name, order in orders.items():
+        path = tmp_path / f"{name.replace(' ', '_')}.las"
+        _write_las(path, pts[order], cls[order])
+        got[name] = sample_spacing(open_block(path), 10_000, None)
+    truth = point_spacing(pts)
+    assert max(got.values()) <= 1.001 * min(got.values()), got
+    assert abs(got["random"] / truth - 1) < 0.05, (got, truth)
+    first_chunk = point_spacing(pts[orders["random"][:10_000]])
+    assert first_chunk > 2 * truth  # what reading the first chunk of a shuffled file gives
