@@ -29,9 +29,10 @@ if TYPE_CHECKING:
 def job_parser(prog: str, doc: str | None, *, script: str, examples: list[str]) -> argparse.ArgumentParser:
     """A parser with the flags both jobs take."""
     ap = make_parser(prog, doc, script=script, examples=examples)
-    ap.add_argument("--shape", default="netsuke",
+    ap.add_argument("--shape", nargs="+", default=["netsuke"],
                     help="a file (.pcd .ply .xyz .pts .npy .las .laz .copc.laz .e57, or a mesh), a benchmark mesh or a "
-                         "PCPNet name")
+                         "PCPNet name; or a survey as delivered, run in tiles: a folder of LAS/LAZ files, a quoted glob "
+                         "('tiles/*.laz') or several files")
     ap.add_argument("--classes", default=None,
                     help="input.classes: LAS/LAZ classes to keep, codes or names (2,6 or ground,building); default: "
                          "every class but low/high noise (7, 18)")
@@ -76,6 +77,22 @@ def split_tile_args(args: argparse.Namespace) -> tuple[float | str, list[str]]:
     tile_sets = [a for a in args.set if a.startswith("tile.")]
     args.set = [a for a in args.set if not a.startswith("tile.")]
     return size, tile_sets
+
+
+def shape_input(values) -> tuple[str, list[Path] | None, Path]:
+    """``--shape``'s values as (the one value, None, its path) for one file or shape name, or (the first file, the
+    survey files, a path naming them: their folder) for a folder, a glob or a list of LAS/LAZ files, which run in
+    tiles (:func:`pipelines.survey.read.resolve_inputs`; its errors name the value)."""
+    from pipelines.survey.read import resolve_inputs
+
+    values = [values] if isinstance(values, (str, Path)) else list(values)
+    surveys = resolve_inputs(values if len(values) > 1 else values[0])
+    if surveys is None:
+        return str(values[0]), None, Path(values[0])
+    parents = {p.resolve().parent for p in surveys}
+    label = Path(values[0]) if len(values) == 1 and Path(values[0]).is_dir() else \
+        (next(iter(parents)) if len(parents) == 1 else Path("survey"))
+    return str(surveys[0]), surveys, label
 
 
 def goes_tiled(shape: Path, tile, cfg, tile_sets: list[str]) -> bool:

@@ -42,6 +42,7 @@ from pipelines.cli import (
     flag_errors,
     goes_tiled,
     job_parser,
+    shape_input,
     split_tile_args,
     tiled_job_args,
 )
@@ -520,17 +521,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", default=None, help="denoise.rounds")
     ap.add_argument("--iterations", default=None, help="denoise.iterations")
     args = ap.parse_args(argv)
-    is_file = check_shape(args.shape) is not None  # a bad path or suffix ends here, before the heavy imports
-    shape = Path(args.shape)
-    check_out_dir(args.out, [shape])
+    args.shape, surveys, shape = shape_input(args.shape)
+    is_file = surveys is not None or check_shape(args.shape) is not None  # a bad path or suffix ends here
+    check_out_dir(args.out, surveys or [shape])
     tile_size, tile_sets = split_tile_args(args)
     cfg = config_from_args(args, FLAGS)
-    if goes_tiled(shape, tile_size, cfg, tile_sets):
+    if surveys is not None and tile_size == "never":
+        raise ValueError("--tile never: a folder, glob or list of survey files runs in tiles")
+    if surveys is not None or goes_tiled(shape, tile_size, cfg, tile_sets):
         from pipelines.tiled_denoise import run_tiled_denoise, summary_line
 
         tcfg, out, say = tiled_job_args(args, shape, tile_size, tile_sets, cfg, job="denoise",
                                         one_grid=("noise", "viewpoint", "rounds", "iterations", "methods", "k", "config"))
-        print(summary_line(run_tiled_denoise(shape, out, config=tcfg, scheduler=args.scheduler, workers=args.workers,
+        print(summary_line(run_tiled_denoise(surveys or shape, out, config=tcfg, scheduler=args.scheduler, workers=args.workers,
                                              progress=say, report_page=not args.no_report_page,
                                              worker_memory=args.worker_memory)))
         return 0

@@ -35,6 +35,7 @@ from pipelines.cli import (
     flag_errors,
     goes_tiled,
     job_parser,
+    shape_input,
     split_tile_args,
     tiled_job_args,
 )
@@ -409,11 +410,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--depth", default=None, help="poisson.depth (1-12)")
     ap.add_argument("--samples", default=None, help="eval.samples")
     args = ap.parse_args(argv)
-    check_shape(args.shape)  # a bad path or suffix ends here, before the heavy imports
-    shape = Path(args.shape)
-    check_out_dir(args.out, [shape])
+    args.shape, surveys, shape = shape_input(args.shape)
+    if surveys is None:
+        check_shape(args.shape)  # a bad path or suffix ends here, before the heavy imports
+    check_out_dir(args.out, surveys or [shape])
     tile_size, tile_sets = split_tile_args(args)
     cfg = config_from_args(args, FLAGS)
+    if surveys is not None:
+        if tile_size == "never":
+            raise ValueError("--tile never: a folder, glob or list of survey files runs in tiles")
+        return _main_tiled(args, shape, tile_size, tile_sets, cfg, source=surveys)
     if goes_tiled(shape, tile_size, cfg, tile_sets):
         return _main_tiled(args, shape, tile_size, tile_sets, cfg)
     with flag_errors(args, FLAGS):
@@ -431,11 +437,11 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _main_tiled(args, shape: Path, tile, tile_sets: list[str], cfg) -> int:
+def _main_tiled(args, shape: Path, tile, tile_sets: list[str], cfg, source=None) -> int:
     from pipelines.tiled import run_tiled, summary_line
 
     tcfg, out, say = tiled_job_args(args, shape, tile, tile_sets, cfg, job="reconstruct", one_grid=ONE_GRID_FLAGS)
-    print(summary_line(run_tiled(shape, out, config=tcfg, scheduler=args.scheduler, workers=args.workers,
+    print(summary_line(run_tiled(shape if source is None else source, out, config=tcfg, scheduler=args.scheduler, workers=args.workers,
                                  progress=say, report_page=not args.no_report_page,
                                  worker_memory=args.worker_memory)))
     return 0

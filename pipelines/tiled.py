@@ -60,7 +60,7 @@ from adafit.geometry.tiling import (
 from adafit.settings import build, int_in, number_in, one_of, to_dict
 from adafit.settings import setting as setting_
 
-STORE_VERSION = "tiles-v2"
+STORE_VERSION = "tiles-v3"
 MIN_TILE_POINTS = 64
 
 
@@ -154,6 +154,8 @@ class BlockInput:
     identity: dict
     path: Path | None = None
     array: np.ndarray | None = None
+    files: tuple = ()
+    """The survey files (:class:`pipelines.survey.read.SurveyFile`), rows numbered across them; () for an array."""
 
     def chunks(self, chunk_size: int, classes: tuple[int, ...] | None = None):
         """Yield (first_row, points (m, 3) float64, keep (m,) bool, classes (m,) uint8 or None) over the input,
@@ -163,32 +165,35 @@ class BlockInput:
                 p = self.array[s:s + chunk_size]
                 yield s, p, np.isfinite(p).all(axis=1), None
             return
-        import laspy
+        from pipelines.survey.read import file_pieces, read_piece
 
-        from adafit.data.survey import NOISE_CLASSES
+        for piece in file_pieces(self.files, chunk_size):
+            f = self.files[piece.file]
+            p, cls = read_piece(f, piece.start, piece.count)
+            yield f.first_row + piece.start, p, kept_by_class(cls, classes, len(p)), cls
 
-        with laspy.open(self.path) as reader:
-            scales = np.asarray(reader.header.scales, dtype=np.float64)
-            offsets = np.asarray(reader.header.offsets, dtype=np.float64)
-            row = 0
-            for chunk in reader.chunk_iterator(chunk_size):
-                m = len(chunk)
-                if m == 0:
-                    break
-                p = np.empty((m, 3))
-                for j, axis in enumerate("XYZ"):
-                    p[:, j] = np.asarray(chunk.array[axis]) * scales[j] + offsets[j]
-                keep = np.ones(m, dtype=bool)
-                cls = None
-                if "classification" in chunk.point_format.dimension_names:
-                    cls = np.asarray(chunk.classification).astype(np.uint8)
-                    keep = np.isin(cls, classes) if classes is not None else ~np.isin(cls, NOISE_CLASSES)
-                yield row, p, keep, cls
-                row += m
+
+def kept_by_class(cls: np.ndarray | None, classes: tuple[int, ...] | None, m: int) -> np.ndarray:
+    """Which of ``m`` points (m,) bool the class filter keeps: those of ``classes`` (None: all but noise, 7 and 18);
+    all of them without classes (``cls`` None)."""
+    from adafit.data.survey import NOISE_CLASSES
+
+    if cls is None:
+        return np.ones(m, dtype=bool)
+    return np.isin(cls, classes) if classes is not None else ~np.isin(cls, NOISE_CLASSES)
 
 
 def open_block(source) -> BlockInput:
-    """A :class:`BlockInput` of a LAS/LAZ path (header only), an ``.npy`` path or an (n, 3) array."""
+    """A :class:`BlockInput` of a LAS/LAZ path, a folder, a glob or a list of them (headers only:
+    :mod:`pipelines.survey.read`), an ``.npy`` path or an (n, 3) array."""
+    from pipelines.survey.read import resolve_inputs
+
+    if isinstance(source, BlockInput):
+        return source
+    if not isinstance(source, np.ndarray) and (paths := resolve_inputs(source)) is not None:
+        parent = paths[0].parent
+        return _survey_block(f"{len(paths)} files in {parent.name or parent}" if len(paths) > 1 else
+                             paths[0].name.split(".")[0], paths)
     if isinstance(source, np.ndarray):
         arr = np.asarray(source, dtype=np.float64)
         if arr.ndim != 2 or arr.shape[1] != 3:
@@ -217,22 +222,21 @@ def open_block(source) -> BlockInput:
         return BlockInput(path.stem, lo, hi, len(arr), None, identity, path=path, array=arr)
     if not suffix.endswith((".las", ".laz")):
         raise ValueError(f"--shape {path}: expected a .las, .laz or .npy file, got {path.suffix!r}")
-    import laspy
+    return _survey_block(path.name.split(".")[0], [path])
 
-    from adafit.data.survey import _crs_wkt
 
-    try:
-        with laspy.open(path) as reader:
-            h = reader.header
-            lo, hi = np.asarray(h.mins, dtype=np.float64), np.asarray(h.maxs, dtype=np.float64)
-            count = int(h.point_count)
-            crs = _crs_wkt(h)
-    except (laspy.errors.LaspyException, OSError) as exc:
-        raise ValueError(f"{path}: expected a LAS/LAZ file laspy can read, got {type(exc).__name__}: {exc}") from exc
-    if count < MIN_TILE_POINTS or not (np.isfinite(lo).all() and np.isfinite(hi).all() and (hi >= lo).all()):
-        raise ValueError(f"{path}: expected at least {MIN_TILE_POINTS} points and valid header bounds, got {count} points, "
-                         f"bounds {lo.tolist()} .. {hi.tolist()}")
-    return BlockInput(path.name.split(".")[0], lo, hi, count, crs, identity, path=path)
+def _survey_block(name: str, paths: list[Path]) -> BlockInput:
+    from pipelines.survey.read import survey_files
+
+    files = survey_files(paths)
+    count = sum(f.count for f in files)
+    lo = np.min([f.lo for f in files], axis=0)
+    hi = np.max([f.hi for f in files], axis=0)
+    if count < MIN_TILE_POINTS:
+        raise ValueError(f"--shape {name}: expected at least {MIN_TILE_POINTS} points, the headers give {count}")
+    identity = files[0].identity if len(files) == 1 else {"files": [f.identity for f in files]}
+    return BlockInput(name, lo, hi, count, files[0].crs_wkt, identity, path=files[0].path if len(files) == 1 else None,
+                      files=files)
 
 
 #: The spacing's windows: this many, each holding at most :data:`SPACING_WINDOW_POINTS` points.
@@ -253,35 +257,77 @@ def spacing_windows(lo_xy, hi_xy, count: int, *, windows: int = SPACING_WINDOWS,
     return [(ctr, min(half, 0.5 * float(ext.max()))) for ctr in centres[:windows]]
 
 
-def sample_spacing(block: BlockInput, chunk_size: int, classes, *, cap: int = SPACING_WINDOW_POINTS) -> float:
+def window_points(points: np.ndarray, wins: list, sizes: list[float], cap: int) -> tuple[list[np.ndarray], list[float]]:
+    """Each window's points among ``points`` (m, 3) and its half side: a window that would hold more than ``cap`` is
+    halved about its centre until it does not (the side it ends with is the largest whose points fit, whatever the
+    order the points come in)."""
+    held, out = [], []
+    for (ctr, _), size in zip(wins, sizes):
+        inside = points[(np.abs(points[:, :2] - ctr) <= size).all(axis=1)]
+        while len(inside) > cap:
+            size *= 0.5
+            inside = inside[(np.abs(inside[:, :2] - ctr) <= size).all(axis=1)]
+        held.append(inside)
+        out.append(size)
+    return held, out
+
+
+def _refit(pts: list[np.ndarray], wins, sizes, cap):
+    """Each window's ``pts`` cut to its half side ``sizes``, then halved while over ``cap``: two parts' windows as
+    one (associative, so any grouping of the parts gives the same windows)."""
+    held, out = [], []
+    for p, win, size in zip(pts, wins, sizes):
+        h, s = window_points(p, [win], [size], cap)
+        held += h
+        out += s
+    return held, out
+
+
+def window_piece(file_dict: dict, start: int, count: int, classes, wins: list, cap: int):
+    """A Dask task: :func:`window_points` of one range of one survey file's kept points."""
+    from pipelines.survey.read import SurveyFile, read_piece
+
+    f = SurveyFile.from_dict(file_dict)
+    try:
+        p, cls = read_piece(f, start, count)
+    except Exception as exc:  # noqa: BLE001  (any failure of the read: named once, with the file and range)
+        raise RuntimeError(f"{f.path.name} rows {start:,}..{start + count:,}: {type(exc).__name__}: {exc}") from None
+    q = p[kept_by_class(cls, classes, len(p)) & np.isfinite(p).all(axis=1)]
+    return window_points(q, wins, [h for _, h in wins], cap)
+
+
+def sample_spacing(block: BlockInput, chunk_size: int, classes, *, cap: int = SPACING_WINDOW_POINTS,
+                   client=None) -> float:
     """The data's spacing (median 8th-neighbour distance) from every kept point inside a few small xy windows
-    (:func:`spacing_windows`), whatever order the file stores its points in: one streaming pass keeps each window's
-    points; a window that would hold more than ``cap`` is halved about its centre (the side it ends with is the
-    largest whose points fit, the same in any order). The median over the windows with at least 64 points."""
+    (:func:`spacing_windows`), whatever order the file stores its points in; a window that would hold more than
+    ``cap`` points is halved (:func:`window_points`). With a ``client`` and survey files each range of
+    ``chunk_size`` points is read by a task on the cluster (:func:`window_piece`); else one streaming pass here.
+    The median over the windows with at least 64 points."""
     from adafit.geometry.support import point_spacing
 
     wins = spacing_windows(block.lo, block.hi, block.count)
-    held: list[list[np.ndarray]] = [[] for _ in wins]
-    sizes = [h for _, h in wins]
-    counts = [0] * len(wins)
-    for _, p, keep, _ in block.chunks(chunk_size, classes):
-        q = p[keep & np.isfinite(p).all(axis=1)]
-        for i, (ctr, _) in enumerate(wins):
-            inside = q[(np.abs(q[:, :2] - ctr) <= sizes[i]).all(axis=1)]
-            if not len(inside):
-                continue
-            held[i].append(inside)
-            counts[i] += len(inside)
-            while counts[i] > cap:
-                sizes[i] *= 0.5
-                held[i] = [a[(np.abs(a[:, :2] - ctr) <= sizes[i]).all(axis=1)] for a in held[i]]
-                counts[i] = sum(len(a) for a in held[i])
+    acc = ([np.zeros((0, 3)) for _ in wins], [h for _, h in wins])
+    if client is not None and block.files:
+        from distributed import as_completed
+
+        from pipelines.survey.read import file_pieces
+
+        futs = [client.submit(window_piece, block.files[pc.file].to_dict(), pc.start, pc.count, classes, wins, cap,
+                              pure=False, retries=1) for pc in file_pieces(block.files, chunk_size)]
+        for fut in as_completed(futs):
+            acc = _refit([np.concatenate([p, q]) for p, q in zip(acc[0], fut.result()[0])], wins,
+                         [min(x, y) for x, y in zip(acc[1], fut.result()[1])], cap)
+    else:
+        for _, p, keep, _ in block.chunks(chunk_size, classes):
+            part = window_points(p[keep & np.isfinite(p).all(axis=1)], wins, acc[1], cap)
+            acc = _refit([np.concatenate([a, b]) for a, b in zip(acc[0], part[0])], wins,
+                         [min(x, y) for x, y in zip(acc[1], part[1])], cap)
     found = []
-    for i, (ctr, _) in enumerate(wins):
-        pts = np.unique(np.concatenate(held[i]), axis=0) if held[i] else np.zeros((0, 3))
+    for (ctr, _), pts, size in zip(wins, acc[0], acc[1]):
+        pts = np.unique(pts, axis=0)
         if len(pts) >= 64:
             # queries away from the window's edge, whose neighbours the window cuts off
-            inner = (np.abs(pts[:, :2] - ctr) <= 0.8 * sizes[i]).all(axis=1)
+            inner = (np.abs(pts[:, :2] - ctr) <= 0.8 * size).all(axis=1)
             found.append(point_spacing(pts) if inner.sum() < 16 else _inner_spacing(pts, inner))
     if not found:
         raise ValueError(f"{block.name}: expected at least 64 distinct points in one of the spacing windows, got none")
@@ -301,11 +347,55 @@ def _inner_spacing(pts: np.ndarray, inner: np.ndarray) -> float:
 # the tile store
 
 
+def write_piece(folder: Path, ci: int, first: int, p: np.ndarray, keep: np.ndarray, cls: np.ndarray | None,
+                grid: TileGrid) -> tuple[np.ndarray, np.ndarray, int]:
+    """Append a piece of the input (rows ``first``.., points ``p`` (m, 3), ``keep`` (m,), classes or None) to the
+    tiles holding it, as ``t<tile>/p<ci>.npy``, ``r<ci>.npy`` and ``c<ci>.npy`` in ``folder``. Returns (points held
+    per tile, core points per tile, points kept)."""
+    counts = np.zeros(grid.n_tiles, dtype=np.int64)
+    rows = np.flatnonzero(keep & np.isfinite(p).all(axis=1))
+    pr, tr = tiles_holding(p[rows], grid)
+    cores = np.bincount(tile_of(p[rows], grid), minlength=grid.n_tiles).astype(np.int64)
+    order = np.argsort(tr, kind="stable")
+    pr, tr = pr[order], tr[order]
+    for seg in np.split(np.arange(len(tr)), np.flatnonzero(np.diff(tr)) + 1):
+        if len(seg) == 0:
+            continue
+        t = int(tr[seg[0]])
+        d = folder / f"t{t:05d}"
+        d.mkdir(exist_ok=True)
+        sel = rows[pr[seg]]
+        np.save(d / f"p{ci:06d}.npy", np.ascontiguousarray(p[sel], dtype=np.float64))
+        np.save(d / f"r{ci:06d}.npy", (first + sel).astype(np.int64))
+        if cls is not None:
+            np.save(d / f"c{ci:06d}.npy", cls[sel])
+        counts[t] += len(seg)
+    return counts, cores, len(rows)
+
+
+def partition_piece(folder: str, ci: int, file_dict: dict, start: int, count: int, grid_dict: dict, classes) -> dict:
+    """A Dask task: read one range of one survey file (:func:`pipelines.survey.read.read_piece`) and write it to the
+    tiles holding it (:func:`write_piece`); returns its counts. Failures are raised as ``RuntimeError`` naming the
+    file and range."""
+    from pipelines.survey.read import SurveyFile, read_piece
+
+    f = SurveyFile.from_dict(file_dict)
+    try:
+        p, cls = read_piece(f, start, count)
+        held, cores, kept = write_piece(Path(folder), ci, f.first_row + start, p, kept_by_class(cls, classes, len(p)),
+                                        cls, TileGrid.from_dict(grid_dict))
+    except Exception as exc:  # noqa: BLE001  (any failure of the read: named once, with the file and range)
+        raise RuntimeError(f"{f.path.name} rows {start:,}..{start + count:,}: {type(exc).__name__}: {exc}") from None
+    return {"held": held.tolist(), "core": cores.tolist(), "kept": kept, "rows": count}
+
+
 def partition(block: BlockInput, grid: TileGrid, store_root: Path, key_parts: dict, *, chunk_size: int, classes,
-              progress: Callable[[str], None] | None = None) -> Path:
+              progress: Callable[[str], None] | None = None, client=None) -> Path:
     """Write (or reuse) the tile store of ``block`` on ``grid``: ``<store_root>/<fingerprint>/t<tile>/`` with
-    ``p<chunk>.npy`` (m, 3) float64, ``r<chunk>.npy`` (m,) int64 input rows and, for a classified file,
-    ``c<chunk>.npy`` (m,) uint8 classes; ``manifest.json`` last."""
+    ``p<piece>.npy`` (m, 3) float64, ``r<piece>.npy`` (m,) int64 input rows and, for a classified file,
+    ``c<piece>.npy`` (m,) uint8 classes; ``manifest.json`` last. With a ``client`` and survey files, each range of
+    ``chunk_size`` points is read and written by a task on the cluster (:func:`partition_piece`): the client only
+    adds up their counts; else one streaming pass here."""
     key = _digest(STORE_VERSION, block.identity, grid.to_dict(), key_parts)
     store = Path(store_root) / key
     if (store / "manifest.json").is_file():
@@ -317,30 +407,35 @@ def partition(block: BlockInput, grid: TileGrid, store_root: Path, key_parts: di
     counts = np.zeros(grid.n_tiles, dtype=np.int64)
     cores = np.zeros(grid.n_tiles, dtype=np.int64)
     kept = 0
+    say = progress or (lambda s: None)
     try:
-        for ci, (first, p, keep, cls) in enumerate(block.chunks(chunk_size, classes)):
-            rows = np.flatnonzero(keep & np.isfinite(p).all(axis=1))
-            kept += len(rows)
-            pr, tr = tiles_holding(p[rows], grid)
-            core = tile_of(p[rows], grid)
-            cores += np.bincount(core, minlength=grid.n_tiles)
-            order = np.argsort(tr, kind="stable")
-            pr, tr = pr[order], tr[order]
-            bounds = np.flatnonzero(np.diff(tr)) + 1
-            for seg in np.split(np.arange(len(tr)), bounds):
-                if len(seg) == 0:
-                    continue
-                t = int(tr[seg[0]])
-                d = tmp / f"t{t:05d}"
-                d.mkdir(exist_ok=True)
-                sel = rows[pr[seg]]
-                np.save(d / f"p{ci:05d}.npy", np.ascontiguousarray(p[sel], dtype=np.float64))
-                np.save(d / f"r{ci:05d}.npy", (first + sel).astype(np.int64))
-                if cls is not None:
-                    np.save(d / f"c{ci:05d}.npy", cls[sel])
-                counts[t] += len(seg)
-            if progress is not None:
-                progress(f"partition: {first + len(p):,} of {block.count:,} rows")
+        if client is not None and block.files:
+            from distributed import as_completed
+
+            from pipelines.survey.read import file_pieces
+
+            pieces = file_pieces(block.files, chunk_size)
+            futs = [client.submit(partition_piece, str(tmp), ci, block.files[pc.file].to_dict(), pc.start, pc.count,
+                                  grid.to_dict(), classes, key=f"partition-{key}-{ci}", pure=False, retries=1)
+                    for ci, pc in enumerate(pieces)]
+            done_rows = 0
+            try:
+                for fut in as_completed(futs):
+                    r = fut.result()
+                    counts += np.asarray(r["held"], dtype=np.int64)
+                    cores += np.asarray(r["core"], dtype=np.int64)
+                    kept += r["kept"]
+                    done_rows += r["rows"]
+                    say(f"partition: {done_rows:,} of {block.count:,} rows (tasks)")
+            except BaseException:
+                for fut in futs:
+                    fut.cancel()
+                raise
+        else:
+            for ci, (first, p, keep, cls) in enumerate(block.chunks(chunk_size, classes)):
+                held, core, k = write_piece(tmp, ci, first, p, keep, cls, grid)
+                counts, cores, kept = counts + held, cores + core, kept + k
+                say(f"partition: {first + len(p):,} of {block.count:,} rows")
         manifest = {"version": STORE_VERSION, "grid": grid.to_dict(), "identity": block.identity, "key": key_parts,
                     "held": counts.tolist(), "core": cores.tolist(), "kept_rows": int(kept)}
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1))
@@ -634,9 +729,10 @@ def dashboard_link(client) -> str | None:
     return client.dashboard_link if "dashboard" in services else None
 
 
-def _prepare(source, cfg: TileConfig, store_root, say, *, halo: Callable[[float], float] | None = None):
+def _prepare(source, cfg: TileConfig, store_root, say, *, halo: Callable[[float], float] | None = None, client=None):
     """Plan and partition (module notes 1-2): (block, grid, spacing, store, manifest, times). ``halo``: the halo
-    width from the spacing (default :func:`adafit.geometry.tiling.halo_width` with ``cfg.halo_margin``)."""
+    width from the spacing (default :func:`adafit.geometry.tiling.halo_width` with ``cfg.halo_margin``); ``client``:
+    the cluster whose workers read the survey files (the windows of the spacing, the partition)."""
     from adafit.data.root import PROJECT_ROOT
 
     times: dict[str, float] = {}
@@ -647,7 +743,7 @@ def _prepare(source, cfg: TileConfig, store_root, say, *, halo: Callable[[float]
 
         classes = parse_classes(cfg.classes)
     t0 = time.perf_counter()
-    spacing = cfg.spacing or sample_spacing(block, cfg.chunk_size, classes)
+    spacing = cfg.spacing or sample_spacing(block, cfg.chunk_size, classes, client=client)
     width = cfg.halo or (halo(spacing) if halo is not None else
                          halo_width(spacing, k=HALO_K, poisson_cells=HALO_POISSON_CELLS, margin=cfg.halo_margin))
     grid = plan_grid(block.lo[:2], block.hi[:2], spacing, n_points=block.count, budget=cfg.budget, halo=width,
@@ -657,7 +753,8 @@ def _prepare(source, cfg: TileConfig, store_root, say, *, halo: Callable[[float]
     t0 = time.perf_counter()
     store_root = Path(store_root) if store_root is not None else PROJECT_ROOT / ".cache" / "tiles"
     key_parts = {"classes": cfg.classes, "chunk_size": cfg.chunk_size}
-    store = partition(block, grid, store_root, key_parts, chunk_size=cfg.chunk_size, classes=classes, progress=say)
+    store = partition(block, grid, store_root, key_parts, chunk_size=cfg.chunk_size, classes=classes, progress=say,
+                      client=client)
     manifest = json.loads((store / "manifest.json").read_text())
     times["partition"] = round(time.perf_counter() - t0, 2)
     return block, grid, spacing, store, manifest, times
@@ -779,8 +876,9 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
     def line(r):
         return f"{r['core_kept']:,} core points, {r['n_faces']:,} faces, {r['seconds'].get('tile_total', 0.0):.1f} s"
 
+    source = open_block(source)  # the headers checked before any worker starts
     with job_client(scheduler, workers, client, say, worker_memory) as cl:
-        block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say)
+        block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say, client=cl)
         results = _run_tiles(process_tile, "tile", grid, cfg, spacing, store, manifest, times, say, line, cl)
     from adafit.data.io import staged_dir
 
@@ -1115,7 +1213,8 @@ def _cli():
             "python -m pipelines.tiled --shape block.laz --out out/block --workers 4 --set budget=100000",
             "python -m pipelines.tiled --shape block.laz --out out/block --scheduler tcp://127.0.0.1:8786",
         ])
-        ap.add_argument("--shape", required=True, help="a .las, .laz or .npy (n, 3) file")
+        ap.add_argument("--shape", required=True, nargs="+",
+                        help="a .las, .laz or .npy (n, 3) file, a folder of LAS/LAZ files, a quoted glob or several files")
         ap.add_argument("--out", type=Path, required=True, help="output folder")
         ap.add_argument("--workers", type=int, default=None,
                         help="local cluster workers, one thread each (default: one per core of this machine)")
@@ -1129,9 +1228,10 @@ def _cli():
         ap.add_argument("--denoise", action="store_true",
                         help="denoise instead (pipelines.tiled_denoise): denoised.las/.laz of every point, no mesh")
         args = ap.parse_args(argv)
-        from pipelines.cli import check_out_dir
+        from pipelines.cli import check_out_dir, shape_input
 
-        check_out_dir(args.out, [Path(args.shape)])  # an unwritable or wrong --out ends here, before any work
+        args.shape, surveys, shape = shape_input(args.shape)
+        check_out_dir(args.out, surveys or [shape])  # an unwritable or wrong --out ends here, before any work
         if args.workers is not None and args.workers < 1:
             raise ValueError(f"--workers: expected at least 1, got {args.workers}")
         worker_memory_limit(args.worker_memory)
@@ -1145,7 +1245,7 @@ def _cli():
             from pipelines.tiled_denoise import summary_line as line
         else:
             runner, line = run_tiled, summary_line
-        res = runner(args.shape, args.out, config=cfg, scheduler=args.scheduler, workers=args.workers,
+        res = runner(surveys or args.shape, args.out, config=cfg, scheduler=args.scheduler, workers=args.workers,
                      store_root=args.store, progress=say, report_page=not args.no_report_page,
                      worker_memory=args.worker_memory)
         print(line(res))

@@ -208,11 +208,21 @@ def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConf
     def line(r):
         return f"{r['core_kept']:,} core points, {r['seconds'].get('tile_total', 0.0):.1f} s"
 
-    if out is not None and not (isinstance(source, (str, Path)) and str(source).lower().endswith((".las", ".laz"))):
+    from pipelines.survey.read import resolve_inputs
+
+    many = None if isinstance(source, np.ndarray) else resolve_inputs(source)
+    if out is not None and many is None and not (isinstance(source, (str, Path)) and
+                                                 str(source).lower().endswith((".las", ".laz"))):
         got = Path(source).name if isinstance(source, (str, Path)) else f"an array {np.shape(source)}"
         raise ValueError(f"source: a tiled denoising writes LAS/LAZ; expected a .las or .laz input, got {got}")
+    if out is not None and many is not None and len({p.name for p in many}) != len(many):
+        raise ValueError("source: a tiled denoising writes one file per input file under its name; expected files of "
+                         "distinct names, got two of the same name")
+    from pipelines.tiled import open_block
+
+    source = open_block(source)  # the headers checked before any worker starts
     with job_client(scheduler, workers, client, say, worker_memory) as cl:
-        block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say, halo=denoise_halo(cfg))
+        block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say, halo=denoise_halo(cfg), client=cl)
         first = _run_tiles(process_noise_tile, "noise", grid, cfg, spacing, store, manifest, times, say,
                            lambda r: f"{r['core']:,} core points", cl)
         times["noise"] = times.pop("tiles")
@@ -236,7 +246,9 @@ def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConf
     out = Path(out)
     from adafit.data.survey import rewrite_las
 
-    name = "denoised.las" if block.path.name.lower().endswith(".las") else "denoised.laz"
+    one = len(block.files) == 1
+    names = ["denoised.las" if block.path.name.lower().endswith(".las") else "denoised.laz"] if one else \
+        [f.path.name for f in block.files]
     with staged_dir(out) as tmp, tempfile.TemporaryDirectory(dir=store, prefix=".assemble-") as scratch:
         t0 = time.perf_counter()
         n = block.count
@@ -252,9 +264,13 @@ def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConf
             k = np.asarray(kept[first:first + m])
             return k, np.asarray(pos[first:first + m])[k], np.asarray(nrm[first:first + m])[k]
 
-        written = rewrite_las(tmp / name, block.path, rows_of_chunk, chunk_size=cfg.chunk_size)
+        written = 0
+        for f, fname in zip(block.files, names):  # one output per input file, its rows offset in the survey's
+            written += rewrite_las(tmp / fname, f.path, lambda first, m, base=f.first_row: rows_of_chunk(base + first, m),
+                                   chunk_size=cfg.chunk_size)
         times["write"] = round(time.perf_counter() - t0, 2)
-        report["written"] = {"file": name, "points": int(written)}
+        name = names[0] if one else f"{len(names)} files"
+        report["written"] = {"file": name, "files": names, "points": int(written)}
         if report_page:
             t1 = time.perf_counter()
             _page(tmp, report, done, name)
@@ -272,7 +288,7 @@ def block_is_airborne(block) -> bool:
     tile)."""
     from pipelines.config import PipelineConfig
 
-    if block.path is None or not str(block.path).lower().endswith((".las", ".laz")):
+    if not block.files:
         return False
     ext = np.asarray(block.hi, dtype=np.float64) - np.asarray(block.lo, dtype=np.float64)
     return bool(max(ext[0], ext[1]) > PipelineConfig().orient.up_extent_ratio * ext[2])
@@ -346,8 +362,10 @@ def _page(folder: Path, report: dict, done: list[dict], name: str) -> None:
 def summary_line(res: TiledDenoiseResult) -> str:
     """The command lines' one line on a tiled denoising."""
     r = res.report
+    wrote = res.out / r["written"]["file"] if len(r["written"].get("files", [])) <= 1 else \
+        f"{len(r['written']['files'])} files in {res.out}"
     return (f"{r['shape']}: {r['tiles']} tiles, every point ({r['points_denoised']:,}) denoised, moved "
-            f"{r['moved_spacings']['mean']:.3f} spacings on average; wrote {res.out / r['written']['file']}")
+            f"{r['moved_spacings']['mean']:.3f} spacings on average; wrote {wrote}")
 
 
 def report_markdown(r: dict) -> list[str]:

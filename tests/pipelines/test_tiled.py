@@ -3,6 +3,7 @@ cluster, a worker killed mid-run, a scheduler that does not answer, a failing ti
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -527,3 +528,92 @@ def test_the_plan_measures_the_same_spacing_in_any_point_order(tmp_path):
     assert abs(got["random"] / truth - 1) < 0.05, (got, truth)
     first_chunk = point_spacing(pts[orders["random"][:10_000]])
     assert first_chunk > 2 * truth  # what reading the first chunk of a shuffled file gives
+
+
+def _split(block, folder, parts, *, crs_of=None):
+    """The block's rows cut into ``parts`` LAZ files (p0.laz ...) in ``folder``, every dimension and VLR as stored."""
+    import laspy
+
+    las = laspy.read(block)
+    folder.mkdir(parents=True, exist_ok=True)
+    bounds = np.linspace(0, len(las.points), parts + 1).astype(int)
+    for i, (a, b) in enumerate(itertools.pairwise(bounds)):
+        part = laspy.LasData(las.header)
+        part.points = las.points[a:b].copy()
+        if crs_of is not None and i == crs_of:
+            part.header.vlrs.clear()
+        part.write(folder / f"p{i}.laz")
+    return sorted(folder.glob("*.laz"))
+
+
+def test_a_folder_of_files_gives_the_mesh_of_the_one_file_read_by_workers(block, local_one, tmp_path):
+    """The block cut into 4 LAZ files, given as a folder: the workers read the files' point ranges themselves (the
+    spacing's windows and the partition are tasks), and the mesh is the one file's, vertex for vertex."""
+    from pipelines.tiled import run_tiled
+
+    folder = tmp_path / "parts"
+    files = _split(block, folder, 4)
+    res = run_tiled(folder, tmp_path / "run", config=_cfg(), workers=2, store_root=tmp_path / "store")
+    assert res.report["input_rows"] == local_one.report["input_rows"] and len(files) == 4
+    _same_mesh(_read_mesh(tmp_path / "run" / "mesh.ply"), _read_mesh(local_one.out / "mesh.ply"))
+
+
+def test_survey_inputs_that_cannot_be_one_survey_are_one_line_before_any_worker(block, tmp_path, capsys):
+    from pipelines.tiled import main as tiled_main
+
+    odd = _split(block, tmp_path / "odd", 3, crs_of=1)
+    (tmp_path / "empty").mkdir()
+    cases = [
+        ([str(tmp_path / "odd")], "p1.laz has no CRS"),
+        ([str(tmp_path / "empty")], "expected a folder holding .las or .laz files"),
+        ([str(tmp_path / "nothing" / "*.laz")], "expected a glob matching .las or .laz files"),
+        ([str(odd[0]), str(tmp_path / "gone.laz")], "gone.laz: expected a list of existing .las or .laz files"),
+    ]
+    for shape, says in cases:
+        rc = tiled_main(["--shape", *shape, "--out", str(tmp_path / "run"), "--quiet", "--scheduler", "tcp://127.0.0.1:1"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and says in err[0], (shape, err)
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_header_that_lies_is_refused_and_a_file_changed_after_the_plan_is_not_half_read(block, tmp_path):
+    import struct
+
+    from pipelines.survey.read import read_header, read_piece
+
+    bad = tmp_path / "bad.laz"
+    raw = bytearray(block.read_bytes())
+    raw[131:139] = struct.pack("<d", 0.0)  # the x scale factor of the public header block
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="expected positive finite scales"):
+        read_header(bad)
+    f = read_header(block)
+    assert read_piece(f, 100, 50)[0].shape == (50, 3)
+    moved = tmp_path / "copy.laz"
+    moved.write_bytes(block.read_bytes())
+    g = read_header(moved)
+    os.utime(moved, ns=(g.mtime_ns + 10**9, g.mtime_ns + 10**9))
+    with pytest.raises(ValueError, match="changed since the plan read its header"):
+        read_piece(g, 0, 10)
+
+
+def test_a_folder_denoised_in_tiles_gives_one_file_per_input_file(block, tmp_path):
+    """Denoising a folder of 2 LAZ files writes 2 LAZ files of the same names, each with its input's rows (every
+    dimension as stored) and the positions the one-file run gives those rows."""
+    import laspy
+
+    from pipelines.tiled_denoise import run_tiled_denoise
+
+    files = _split(block, tmp_path / "parts", 2)
+    one = run_tiled_denoise(block, None, config=_cfg(), workers=2, store_root=tmp_path / "store")
+    res = run_tiled_denoise(tmp_path / "parts", tmp_path / "run", config=_cfg(), workers=2, store_root=tmp_path / "store")
+    assert res.report["written"]["files"] == ["p0.laz", "p1.laz"]
+    first = 0
+    for f in files:
+        src, back = laspy.read(f), laspy.read(tmp_path / "run" / f.name)
+        assert len(back.points) == len(src.points)
+        assert np.array_equal(np.asarray(back.classification), np.asarray(src.classification))
+        xyz = np.column_stack([np.asarray(back.x), np.asarray(back.y), np.asarray(back.z)])
+        want = one.points[first:first + len(src.points)]
+        assert np.abs(xyz - want).max() <= 0.0006
+        first += len(src.points)
