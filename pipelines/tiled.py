@@ -59,6 +59,7 @@ from adafit.geometry.tiling import (
 )
 from adafit.settings import build, int_in, number_in, one_of, to_dict
 from adafit.settings import setting as setting_
+from pipelines.survey.cluster import serial_share
 
 STORE_VERSION = "tiles-v3"
 MIN_TILE_POINTS = 64
@@ -297,7 +298,7 @@ def window_piece(file_dict: dict, start: int, count: int, classes, wins: list, c
 
 
 def sample_spacing(block: BlockInput, chunk_size: int, classes, *, cap: int = SPACING_WINDOW_POINTS,
-                   client=None) -> float:
+                   client=None, times: dict | None = None) -> float:
     """The data's spacing (median 8th-neighbour distance) from every kept point inside a few small xy windows
     (:func:`spacing_windows`), whatever order the file stores its points in; a window that would hold more than
     ``cap`` points is halved (:func:`window_points`). With a ``client`` and survey files each range of
@@ -308,13 +309,12 @@ def sample_spacing(block: BlockInput, chunk_size: int, classes, *, cap: int = SP
     wins = spacing_windows(block.lo, block.hi, block.count)
     acc = ([np.zeros((0, 3)) for _ in wins], [h for _, h in wins])
     if client is not None and block.files:
-        from distributed import as_completed
-
+        from pipelines.survey.cluster import completed
         from pipelines.survey.read import file_pieces
 
         futs = [client.submit(window_piece, block.files[pc.file].to_dict(), pc.start, pc.count, classes, wins, cap,
                               pure=False, retries=1) for pc in file_pieces(block.files, chunk_size)]
-        for fut in as_completed(futs):
+        for fut in completed(futs, times):
             acc = _refit([np.concatenate([p, q]) for p, q in zip(acc[0], fut.result()[0])], wins,
                          [min(x, y) for x, y in zip(acc[1], fut.result()[1])], cap)
     else:
@@ -390,7 +390,7 @@ def partition_piece(folder: str, ci: int, file_dict: dict, start: int, count: in
 
 
 def partition(block: BlockInput, grid: TileGrid, store_root: Path, key_parts: dict, *, chunk_size: int, classes,
-              progress: Callable[[str], None] | None = None, client=None) -> Path:
+              progress: Callable[[str], None] | None = None, client=None, times: dict | None = None) -> Path:
     """Write (or reuse) the tile store of ``block`` on ``grid``: ``<store_root>/<fingerprint>/t<tile>/`` with
     ``p<piece>.npy`` (m, 3) float64, ``r<piece>.npy`` (m,) int64 input rows and, for a classified file,
     ``c<piece>.npy`` (m,) uint8 classes; ``manifest.json`` last. With a ``client`` and survey files, each range of
@@ -410,8 +410,7 @@ def partition(block: BlockInput, grid: TileGrid, store_root: Path, key_parts: di
     say = progress or (lambda s: None)
     try:
         if client is not None and block.files:
-            from distributed import as_completed
-
+            from pipelines.survey.cluster import completed
             from pipelines.survey.read import file_pieces
 
             pieces = file_pieces(block.files, chunk_size)
@@ -420,7 +419,7 @@ def partition(block: BlockInput, grid: TileGrid, store_root: Path, key_parts: di
                     for ci, pc in enumerate(pieces)]
             done_rows = 0
             try:
-                for fut in as_completed(futs):
+                for fut in completed(futs, times):
                     r = fut.result()
                     counts += np.asarray(r["held"], dtype=np.int64)
                     cores += np.asarray(r["core"], dtype=np.int64)
@@ -743,7 +742,7 @@ def _prepare(source, cfg: TileConfig, store_root, say, *, halo: Callable[[float]
 
         classes = parse_classes(cfg.classes)
     t0 = time.perf_counter()
-    spacing = cfg.spacing or sample_spacing(block, cfg.chunk_size, classes, client=client)
+    spacing = cfg.spacing or sample_spacing(block, cfg.chunk_size, classes, client=client, times=times)
     width = cfg.halo or (halo(spacing) if halo is not None else
                          halo_width(spacing, k=HALO_K, poisson_cells=HALO_POISSON_CELLS, margin=cfg.halo_margin))
     grid = plan_grid(block.lo[:2], block.hi[:2], spacing, n_points=block.count, budget=cfg.budget, halo=width,
@@ -754,7 +753,7 @@ def _prepare(source, cfg: TileConfig, store_root, say, *, halo: Callable[[float]
     store_root = Path(store_root) if store_root is not None else PROJECT_ROOT / ".cache" / "tiles"
     key_parts = {"classes": cfg.classes, "chunk_size": cfg.chunk_size}
     store = partition(block, grid, store_root, key_parts, chunk_size=cfg.chunk_size, classes=classes, progress=say,
-                      client=client)
+                      client=client, times=times)
     manifest = json.loads((store / "manifest.json").read_text())
     times["partition"] = round(time.perf_counter() - t0, 2)
     return block, grid, spacing, store, manifest, times
@@ -832,7 +831,9 @@ def _run_tiles(task, kind: str, grid: TileGrid, cfg: TileConfig, spacing: float,
     """Every tile with core points as a Dask task ``task(store, tile, grid, cfg, spacing)`` (keyed by ``kind``, tile
     and settings) on ``client``; progress one line per tile (``line(result)``). Returns {tile: result}; the first
     failing tile cancels the rest and is raised (named by the task)."""
-    from distributed import KilledWorker, as_completed
+    from distributed import KilledWorker
+
+    from pipelines.survey.cluster import completed
 
     tiles = [t for t in range(grid.n_tiles) if manifest["core"][t] > 0]
     t0 = time.perf_counter()
@@ -840,7 +841,7 @@ def _run_tiles(task, kind: str, grid: TileGrid, cfg: TileConfig, spacing: float,
     futures = {client.submit(task, str(store), t, grid.to_dict(), cfg.to_dict(), spacing,
                              key=f"{kind}-{store.name}-{t}-{_digest(cfg.to_dict())}", pure=False, retries=0): t
                for t in tiles}
-    for fut in as_completed(list(futures)):
+    for fut in completed(list(futures), times):
         t = futures[fut]
         try:
             r = fut.result()
@@ -898,6 +899,7 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
         joined = _write_joined(join, done, grid, spacing, sink)
         report = _report(block, grid, cfg, spacing, manifest, results, plan.figures, joined, times)
         report["wall_seconds"] = round(time.perf_counter() - t_start, 2)
+        report["split"] = serial_share(times, report["wall_seconds"])
         return TiledResult(report, grid, None, sink.mesh())
     out = Path(out)
     with staged_dir(out) as tmp:
@@ -908,8 +910,10 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
             joined = _write_joined(join, done, grid, spacing, sink)
         times["write_mesh"] = round(time.perf_counter() - t0, 2)
         report = _report(block, grid, cfg, spacing, manifest, results, plan.figures, joined, times)
+        report["split"] = serial_share(times, time.perf_counter() - t_start)  # so far: report.md's
         write_tiled(tmp, joined, results, grid, report, block, report_page=report_page, progress=say)
         report["wall_seconds"] = round(time.perf_counter() - t_start, 2)
+        report["split"] = serial_share(times, report["wall_seconds"])
         (tmp / "report.json").write_text(json.dumps(report, indent=1))
     return TiledResult(report, grid, out)
 
@@ -1192,7 +1196,18 @@ def report_markdown(r: dict) -> list[str]:
             f"{s['moved_max']:.3f}. Doubled area (another sheet within {DOUBLED_SPACINGS} spacing): "
             f"{100 * s['doubled_share']:.4f}% of the band within one spacing of the cuts, "
             f"{100 * r['doubled_share']:.4f}% of the whole mesh.", "",
-            f"{r['mesh']['faces']:,} faces. Time: {times}. Summed over tiles: {per_tile}.", ""]
+            f"{r['mesh']['faces']:,} faces. Time: {times}. Summed over tiles: {per_tile}.", "",
+            *split_lines(r)]
+
+
+def split_lines(r: dict) -> list[str]:
+    """The report's line on the client/worker split (:func:`pipelines.survey.cluster.serial_share`), if measured."""
+    sp = r.get("split")
+    if not sp:
+        return []
+    return [f"Client/worker split: the client's own work {sp['client_seconds']:.1f} s (headers, plan, merging counts, "
+            f"the join, writing), waiting on tasks {sp['waiting_on_tasks_seconds']:.1f} s: serial share "
+            f"{100 * sp['serial_share']:.1f}%.", ""]
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from adafit.geometry.tiling import TileGrid, denoise_halo_width, tile_of
+from pipelines.survey.cluster import serial_share
 from pipelines.tiled import (
     MIN_TILE_POINTS,
     TileConfig,
@@ -34,6 +35,7 @@ from pipelines.tiled import (
     job_client,
     load_tile,
     load_tile_classes,
+    split_lines,
     tile_label,
 )
 
@@ -242,6 +244,7 @@ def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConf
         pts = np.vstack([p["points"] for p in parts])[order] if parts else np.zeros((0, 3))
         nrm = np.vstack([p["normals"] for p in parts])[order] if parts else np.zeros((0, 3))
         report["wall_seconds"] = round(time.perf_counter() - t_start, 2)
+        report["split"] = serial_share(times, report["wall_seconds"])
         return TiledDenoiseResult(report, grid, None, rows[order], pts, nrm)
     out = Path(out)
     from adafit.data.survey import rewrite_las
@@ -277,6 +280,7 @@ def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConf
             times["report_page"] = round(time.perf_counter() - t1, 2)
         report["stage_seconds"] = times
         report["wall_seconds"] = round(time.perf_counter() - t_start, 2)
+        report["split"] = serial_share(times, report["wall_seconds"])
         (tmp / "report.json").write_text(json.dumps(report, indent=1))
         (tmp / "report.md").write_text("\n".join(report_markdown(report)) + "\n")
     return TiledDenoiseResult(report, grid, out)
@@ -385,4 +389,4 @@ def report_markdown(r: dict) -> list[str]:
               f"{', '.join(f'{v:,} {k}' for k, v in c['held'].items()) or 'none'} |" for label, c in r.get("classes", {}).items()],
             "", "(moves in the input's units; median and p99 to 1/100 of a spacing.)", "",
             f"Moved (spacings): mean {m['mean']:.3f}, median {m['p50']:.3f}, p95 {m['p95']:.3f}, max {m['max']:.3f}.", "",
-            f"Time: {times}; tiles summed {r['tile_seconds_sum']:.1f} s."]
+            f"Time: {times}; tiles summed {r['tile_seconds_sum']:.1f} s.", "", *split_lines(r)]

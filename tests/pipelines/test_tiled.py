@@ -555,6 +555,10 @@ def test_a_folder_of_files_gives_the_mesh_of_the_one_file_read_by_workers(block,
     files = _split(block, folder, 4)
     res = run_tiled(folder, tmp_path / "run", config=_cfg(), workers=2, store_root=tmp_path / "store")
     assert res.report["input_rows"] == local_one.report["input_rows"] and len(files) == 4
+    sp = res.report["split"]  # the client's own work and its waiting add up to the run
+    assert 0 < sp["serial_share"] < 1 and sp["waiting_on_tasks_seconds"] > 0
+    assert abs(sp["client_seconds"] + sp["waiting_on_tasks_seconds"] - res.report["wall_seconds"]) < 0.05
+    assert "serial share" in (tmp_path / "run" / "report.md").read_text()
     _same_mesh(_read_mesh(tmp_path / "run" / "mesh.ply"), _read_mesh(local_one.out / "mesh.ply"))
 
 
