@@ -132,7 +132,7 @@ def part_block(args) -> dict:
                     runs[f"CGAL jet_smooth_point_set k={k}"] = {"seconds": round(time.perf_counter() - t0, 1),
                                                               **truth_table(blk, pts, sm, cls)}
             out.append({"seed": seed, "noise": noise, "points": len(pts), "runs": runs})
-            save("block", {"machine": machine(), "command": command(), "blocks": out})
+            save(f"block_{args.points}", {"machine": machine(), "command": command(), "blocks": out})
     return {"machine": machine(), "command": command(), "blocks": out}
 
 
@@ -234,17 +234,18 @@ def fmt_truth(rows: dict) -> list[str]:
 
 
 def report() -> None:
-    parts = {p: json.loads((OUT / f"{p}.json").read_text()) for p in ("block", "tiled", "files", "reconstruct")
+    parts = {p: json.loads((OUT / f"{p}.json").read_text()) for p in ("tiled", "files", "reconstruct")
              if (OUT / f"{p}.json").is_file()}
+    blocks = [json.loads(p.read_text()) for p in sorted(OUT.glob("block_*.json"), key=lambda p: -int(p.stem[6:]))]
     md = ["# Survey denoising against the truth", "",
           "The denoise job's defaults (`pipelines.denoise`): each class against its own points, vegetation and wires "
           "held, a point moved only where a plane explains its 20 nearest of its class to within 2× the class's noise "
           "level (the 10th percentile of those plane residuals), vertically on airborne data, never more than 3× its "
           "neighbourhood's noise estimate. Produced by `benchmarks/denoise_survey.py` (commands below); machine in "
           "each section.", ""]
-    if "block" in parts:
-        b = parts["block"]
-        md += ["## The synthetic block, one grid", "", f"Command: `{b['command']}`  ", f"Machine: {b['machine']}", "",
+    for b in blocks:
+        md += [f"## The synthetic block, one grid, {b['blocks'][0]['points']:,} points", "", f"Command: `{b['command']}`  ",
+               f"Machine: {b['machine']}", "",
                "Error: `z − height(x, y)` at each point's own position (m). Per class: RMSE before → after (ratio), "
                "p99 of |error| before → after, median move. All methods on the same noisy points.", ""]
         for blk in b["blocks"]:
@@ -306,7 +307,7 @@ def main() -> int:
     args = ap.parse_args()
     if args.part:
         data = {"block": part_block, "tiled": part_tiled, "files": part_files, "reconstruct": part_reconstruct}[args.part](args)
-        save(args.part, data)
+        save(f"block_{args.points}" if args.part == "block" else args.part, data)
     if args.report or not args.part:
         report()
     return 0

@@ -66,6 +66,10 @@ MAX_NOISE_RATIO = 2.0
 NOISE_QUANTILE = 0.1
 #: No point moves farther than this many times its neighbourhood's noise estimate.
 MAX_MOVE = 3.0
+#: The noise estimate of the bound also looks at this many times k neighbours: over 20 points a plane residual reads
+#: the benchmark's medium noise low, over 80 it reads it (train and val meshes:
+#: ``research/reports/denoise_noise_scale.md``).
+NOISE_SCALE = 4
 #: A neighbourhood narrower than this (its middle over its largest extent) is a line, not a surface.
 MIN_SPREAD = 0.3
 #: Why a point is not moved (:attr:`SurfaceTest.held`): 0 moved; the others as :data:`HELD_REASONS` names them.
@@ -145,7 +149,8 @@ class SurfaceTest(NamedTuple):
     """Where a point may move, and how far (:func:`surface_test`).
 
     neighbours : (n, k) indices, each point's own group only
-    noise : (n,) the neighbourhood's noise estimate (:class:`NeighbourhoodShape`), cloud units
+    noise : (n,) the neighbourhood's noise estimate, cloud units: the larger of the plane residuals
+        (:class:`NeighbourhoodShape`) of its k and its ``NOISE_SCALE * k`` nearest of its group
     level : (n,) the noise level of the point's group (0 for a point in none)
     held : (n,) int8, :data:`MOVED` or the reason it stays (:data:`HELD_REASONS`)
     limit : (n,) the farthest the point may move (``max_move`` x ``noise``; 0 where held)
@@ -163,7 +168,8 @@ def surface_test(points: np.ndarray, groups: np.ndarray, *, k: int, levels: dict
                  normals: np.ndarray | None = None, directions: np.ndarray | None = None) -> SurfaceTest:
     """Which points lie on a resolved surface, and how far each may move.
 
-    A point's neighbourhood (its ``k`` nearest of its own group) is a resolved surface when a plane explains it to
+    A point's neighbourhood (its ``k`` nearest of its own group) is a resolved surface when a plane explains it (the
+    plane residual of :class:`NeighbourhoodShape`) to
     within ``max_noise_ratio`` times its group's noise level: the ``quantile`` of the noise estimates over the group
     (``levels``: {group: level} given instead, e.g. from a whole survey's tiles). Sensor noise is what the flattest
     neighbourhoods of a class show; a crown's inside, an object a few spacings wide (its neighbours reach the ground)
@@ -179,7 +185,11 @@ def surface_test(points: np.ndarray, groups: np.ndarray, *, k: int, levels: dict
         raise ValueError(f"surface_test: expected max_noise_ratio > 0 and max_move > 0, got {max_noise_ratio}, {max_move}")
     g = np.asarray(groups)
     nbr = group_neighbours(points, g, k)
-    noise, spread = neighbourhood_shape(points, nbr)
+    residual, spread = neighbourhood_shape(points, nbr)
+    # the bound's estimate: a plane residual reads low where the noise is not much smaller than the neighbourhood, so
+    # the larger of the residuals over k and over NOISE_SCALE * k neighbours (the test itself stays at k)
+    wide = neighbourhood_shape(points, group_neighbours(points, g, NOISE_SCALE * k)).noise
+    noise = np.maximum(residual, wide)
     level = np.zeros(len(g))
     held = np.where(g < 0, HELD_CLASS, MOVED).astype(np.int8)
     for label in np.unique(g[g >= 0]):
@@ -188,9 +198,9 @@ def surface_test(points: np.ndarray, groups: np.ndarray, *, k: int, levels: dict
         if few:
             held[rows] = HELD_FEW
             continue
-        lv = levels[int(label)] if levels is not None else noise_level(noise_histogram(noise[rows]), quantile)
+        lv = levels[int(label)] if levels is not None else noise_level(noise_histogram(residual[rows]), quantile)
         level[rows] = lv
-        held[rows & ((noise > max_noise_ratio * lv) | (spread < MIN_SPREAD))] = HELD_NOT_SURFACE
+        held[rows & ((residual > max_noise_ratio * lv) | (spread < MIN_SPREAD))] = HELD_NOT_SURFACE
     if directions is not None:
         if normals is None:
             raise ValueError("surface_test: directions need the normals")
