@@ -97,3 +97,22 @@ def test_denoise_job_keeps_the_configs_normals_settings(monkeypatch):
     denoise.denoise_with("lu:adafit-lite", pts, cfg, StageCache(enabled=False))
     assert (seen[0].method, seen[0].smooth, seen[0].k) == ("adafit-lite", "always", 40)
     assert cfg.normals.method == "pca"  # the caller's config is left as it was
+
+
+def test_denoise_plan_groups_classes_and_aims_moves_along_the_range():
+    from pipelines.config import PipelineConfig
+    from pipelines.stages import denoise_groups, range_directions
+
+    d = PipelineConfig().denoise
+    cls = np.array([0, 1, 2, 3, 4, 5, 6, 9, 14])
+    np.testing.assert_array_equal(denoise_groups(cls, 9, d), [1, 1, 2, -1, -1, -1, 6, 9, -1])
+    chosen = PipelineConfig().override(["denoise.classes=ground,high_vegetation"]).denoise
+    np.testing.assert_array_equal(denoise_groups(cls, 9, chosen), [-1, -1, 2, -1, -1, 5, -1, -1, -1])
+    assert (denoise_groups(None, 4, d) == 0).all()
+    pts = np.array([[3.0, 0, 0], [0, 0, -2.0]])
+    np.testing.assert_allclose(range_directions(pts, d, viewpoint=np.zeros(3)), [[1, 0, 0], [0, 0, -1]])
+    np.testing.assert_allclose(range_directions(pts, d, viewpoint=pts + [0, 1.0, 0]), [[0, -1, 0], [0, -1, 0]])
+    np.testing.assert_allclose(range_directions(pts, d, airborne=True), [[0, 0, 1], [0, 0, 1]])
+    assert range_directions(pts, d) is None
+    free = PipelineConfig().override(["denoise.direction=free"]).denoise
+    assert range_directions(pts, free, viewpoint=np.zeros(3)) is None
