@@ -4,7 +4,7 @@
 PY ?= python
 .PHONY: setup demo test lint benchmark results \
 	results-benchmark results-baselines results-normals results-orientation results-reconstruction \
-	results-real-scans results-lidar results-virtual-scans results-speed results-large-scans
+	results-real-scans results-lidar results-virtual-scans results-speed results-large-scans results-denoise-survey
 
 setup:
 	@bash scripts/setup.sh
@@ -22,7 +22,7 @@ benchmark: setup
 	$(PY) -m adafit.data.benchmark --split all
 
 results: results-benchmark results-baselines results-normals results-orientation results-reconstruction \
-	results-real-scans results-lidar results-virtual-scans results-speed results-large-scans
+	results-real-scans results-lidar results-virtual-scans results-speed results-large-scans results-denoise-survey
 
 results-benchmark: setup        # results/benchmark.md
 	$(PY) -m adafit.data.benchmark --split all --report results/benchmark.md
@@ -57,3 +57,11 @@ results-speed: setup            # results/speed.md
 
 results-large-scans: setup      # results/large_scans.md
 	$(PY) benchmarks/large_scans.py
+
+results-denoise-survey: setup   # results/denoise_survey.md (about 75 min on 2 cores)
+	$(PY) benchmarks/denoise_survey.py --part block --points 1000000 --seeds 5 --noise 0.03 0.10
+	$(PY) benchmarks/denoise_survey.py --part block --points 500000 --seeds 11 17 --noise 0.03 0.10
+	$(PY) benchmarks/denoise_survey.py --part files
+	$(PY) benchmarks/denoise_survey.py --part reconstruct --seeds 5 --noise 0.03 --reconstruct-points 300000
+	$(PY) benchmarks/denoise_survey.py --part tiled --tiled-points 4000000 --seeds 5 --noise 0.03
+	$(PY) benchmarks/denoise_survey.py --report

@@ -621,3 +621,19 @@ def test_a_folder_denoised_in_tiles_gives_one_file_per_input_file(block, tmp_pat
         want = one.points[first:first + len(src.points)]
         assert np.abs(xyz - want).max() <= 0.0006
         first += len(src.points)
+
+
+def test_the_jobs_take_a_folder_glob_or_list_as_a_survey(block, tmp_path, capsys):
+    from pipelines.cli import shape_input
+    from pipelines.denoise import main as denoise_main
+    from pipelines.reconstruct import main as reconstruct_main
+
+    files = _split(block, tmp_path / "parts", 2)
+    assert shape_input([str(tmp_path / "parts")])[1] == files
+    assert shape_input([str(tmp_path / "parts" / "*.laz")])[1] == files
+    assert shape_input([str(f) for f in files[::-1]])[1] == files  # rows numbered in sorted path order
+    assert shape_input([str(block)])[1] is None and shape_input(["netsuke"])[0] == "netsuke"
+    for main in (reconstruct_main, denoise_main):
+        assert main(["--shape", str(tmp_path / "parts"), "--tile", "never", "--quiet"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--tile never: a folder, glob or list of survey files runs in tiles" in err[0]
