@@ -58,10 +58,10 @@ results-speed: setup            # results/speed.md
 results-large-scans: setup      # results/large_scans.md
 	$(PY) benchmarks/large_scans.py
 
-results-denoise-survey: setup   # results/denoise_survey.md (about 75 min on 2 cores)
+results-denoise-survey: setup   # results/denoise_survey.md (about 60 min on 2 cores)
 	$(PY) benchmarks/denoise_survey.py --part block --points 1000000 --seeds 5 --noise 0.03 0.10
-	$(PY) benchmarks/denoise_survey.py --part block --points 500000 --seeds 11 17 --noise 0.03 0.10
+	$(PY) benchmarks/denoise_survey.py --part block --points 250000 --seeds 11 17 --noise 0.03 0.10
 	$(PY) benchmarks/denoise_survey.py --part files
-	$(PY) benchmarks/denoise_survey.py --part reconstruct --seeds 5 --noise 0.03 --reconstruct-points 300000
-	$(PY) benchmarks/denoise_survey.py --part tiled --tiled-points 4000000 --seeds 5 --noise 0.03
+	$(PY) benchmarks/denoise_survey.py --part reconstruct --seeds 5 --noise 0.03 --reconstruct-points 200000
+	$(PY) benchmarks/denoise_survey.py --part tiled --tiled-points 2000000 --seeds 5 --noise 0.03
 	$(PY) benchmarks/denoise_survey.py --report

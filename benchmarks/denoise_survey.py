@@ -9,8 +9,9 @@
 Parts (each writes ``outputs/denoise_survey/<part>.json``; ``--report`` joins them into the results file):
 
 - ``block``: blocks of :mod:`adafit.data.synthetic_survey` (``--seeds``, ``--noise`` in metres, ``--points`` each),
-  denoised in one grid by :func:`pipelines.denoise.run` with the job's defaults (``lu:adafit-lite``), the same update
-  driven by PCA normals (the tiles' normals), and CGAL's ``jet_smooth_point_set`` at k = 16 and 32 (the strongest
+  denoised in one grid by :func:`pipelines.denoise.run` with the job's defaults (``lu:adafit-lite``; along the
+  vertical the update's normals are its surface test's planes, so another normals method moves no point otherwise),
+  and CGAL's ``jet_smooth_point_set`` at k = 16 and 32 (the strongest
   simple alternative, where the ``cgal`` package is installed), all on the same noisy points. Against the truth
   (the vertical error ``z - height(x, y)`` at each point's own position, before and after) per class: RMSE, p99 of
   the absolute error, median move; the vegetation's canopy top (the highest point of each 2 m cell) change.
@@ -111,7 +112,7 @@ def part_block(args) -> dict:
         for seed in args.seeds:
             pts, cls, blk = block_points(args.points, seed, noise)
             runs = {}
-            for method in ("lu:adafit-lite", "lu:pca"):
+            for method in ("lu:adafit-lite",):
                 t0 = time.perf_counter()
                 res = run(pts, methods=[method], classes=cls, airborne=True, cache=False, clean={"max_points": 0})
                 moved = np.full(pts.shape, np.nan)

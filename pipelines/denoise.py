@@ -115,7 +115,8 @@ def denoise_with(method: str, noisy: np.ndarray, cfg: PipelineConfig, cache: Sta
         ncfg = dataclasses.replace(cfg.normals, method=method[3:])  # the config's other normals settings stand
         groups = None if plan is None else plan.groups
         one_group = groups is None or bool((groups == 0).all())
-        n = stage_normals(cache, noisy, ncfg, progress=progress) if one_group else None
+        along = plan is not None and plan.directions is not None  # the update's normals: the test's planes
+        n = stage_normals(cache, noisy, ncfg, progress=progress) if one_group and not along else None
         return stage_denoise(cache, noisy, n, ncfg, cfg.denoise, groups=groups,
                              directions=None if plan is None else plan.directions, levels=levels, progress=progress)
     if method == "cgal-jet-smooth":

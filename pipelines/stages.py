@@ -10,7 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from adafit.geometry.cleaning import CleanedCloud, clean_cloud
-from adafit.geometry.denoise import SurfaceTest, group_neighbours, guarded_update, surface_test
+from adafit.geometry.denoise import SurfaceTest, group_neighbours, guarded_update, neighbourhood_shape, surface_test
 from adafit.geometry.noise import NoiseEstimate, estimate_noise
 from adafit.geometry.orientation import ORIENTATION_VERSION, orient_normals
 from adafit.geometry.poisson import PoissonMesh, poisson_reconstruct
@@ -304,14 +304,19 @@ def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray | N
     where its neighbourhood is a resolved surface and never farther from the input than ``cfg.max_move`` noise
     estimates (:func:`adafit.geometry.denoise.surface_test`; ``levels``: {group: noise level} given, as a tiled run
     does). ``normals``: the input's normals, used when there is one group (else estimated per group). A group with
-    fewer points than ``cfg.k`` or than the normals need (:func:`adafit.normals.min_points`: an AdaFit patch) is held;
-    in a tile that counts the tile's points of the group."""
+    fewer points than ``cfg.k`` (off the range: or than the normals need, :func:`adafit.normals.min_points`, an AdaFit
+    patch) is held; in a tile that counts the tile's points of the group. Along a range the update's normals are the planes the
+    surface test fitted (over the same neighbours, where a plane explains them): an estimator's normal from a wider
+    patch tilts near an edge, and along the range that tilt turns the neighbours' offsets along the surface into a
+    lift off it (the synthetic block at 3 cm: roofs 0.90x the input's RMSE with AdaFit's normals, 0.44x with PCA's,
+    results/denoise_survey.md)."""
     n_pts = len(points)
     groups = np.zeros(n_pts, dtype=np.int64) if groups is None else np.asarray(groups, dtype=np.int64)
     if groups.shape != (n_pts,):
         raise ValueError(f"stage_denoise: expected groups ({n_pts},), got {groups.shape}")
     one_group = bool((groups == 0).all())
-    min_points = cfg.k if ncfg.method == "reference" else max(cfg.k, normals_min_points(ncfg.method, ncfg.k))
+    along = directions is not None
+    min_points = cfg.k if along or ncfg.method == "reference" else max(cfg.k, normals_min_points(ncfg.method, ncfg.k))
 
     def update_normals(p):
         if one_group and p is points and normals is not None:
@@ -319,10 +324,12 @@ def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray | N
         return group_normals(cache, p, groups, ncfg, min_points, progress=progress) if ncfg.method != "reference" \
             else np.asarray(normals, dtype=np.float64)
 
-    n = update_normals(points)
+    n = None if along else update_normals(points)
     test = surface_test(points, groups, k=cfg.k, levels=levels, max_noise_ratio=cfg.max_noise_ratio,
                         quantile=cfg.noise_quantile, max_move=cfg.max_move, min_points=min_points, normals=n,
                         directions=directions)
+    if along:
+        n = test.plane
     p = points
     for r in range(cfg.rounds):
         nbr = test.neighbours if r == 0 else group_neighbours(p, groups, cfg.k)
@@ -332,7 +339,7 @@ def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray | N
             p, n, nbr, test.limit, iterations=cfg.iterations, directions=directions, range_angle=cfg.range_angle,
             start=points)})["p"]
         if r + 1 < cfg.rounds:
-            n = update_normals(p)
+            n = neighbourhood_shape(p, nbr).normal if along else update_normals(p)
     out_normals = stage_normals(cache, p, ncfg, progress=progress) if ncfg.method != "reference" else n
     return DenoiseOutcome(p, out_normals, test)
 

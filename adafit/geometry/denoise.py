@@ -111,10 +111,11 @@ class NeighbourhoodShape(NamedTuple):
     smallest eigenvalue), in the cloud's units: pure noise of deviation s on a smooth, densely sampled surface gives
     about s, structure a plane cannot follow (a step, a crown, an edge) more. spread : (n,) the square root of the
     middle over the largest eigenvalue: about 1 on a patch of surface, near 0 along a line (a wire, a pole, a kerb's
-    edge), which any plane through it explains."""
+    edge), which any plane through it explains. normal : (n, 3) that plane's unit normal (sign arbitrary)."""
 
     noise: np.ndarray
     spread: np.ndarray
+    normal: np.ndarray
 
 
 def neighbourhood_shape(points: np.ndarray, neighbours: np.ndarray) -> NeighbourhoodShape:
@@ -122,8 +123,10 @@ def neighbourhood_shape(points: np.ndarray, neighbours: np.ndarray) -> Neighbour
     nb = np.asarray(points, dtype=np.float64)[neighbours]
     nb = nb - nb.mean(axis=1, keepdims=True)
     cov = np.einsum("mki,mkj->mij", nb, nb) / neighbours.shape[1]
-    lam = np.clip(np.linalg.eigvalsh(cov), 0.0, None)
-    return NeighbourhoodShape(np.sqrt(lam[:, 0]), np.sqrt(lam[:, 1] / np.where(lam[:, 2] > 0, lam[:, 2], 1.0)))
+    lam, vec = np.linalg.eigh(cov)
+    lam = np.clip(lam, 0.0, None)
+    return NeighbourhoodShape(np.sqrt(lam[:, 0]), np.sqrt(lam[:, 1] / np.where(lam[:, 2] > 0, lam[:, 2], 1.0)),
+                              vec[:, :, 0])
 
 
 def noise_histogram(noise: np.ndarray) -> np.ndarray:
@@ -154,6 +157,7 @@ class SurfaceTest(NamedTuple):
     level : (n,) the noise level of the point's group (0 for a point in none)
     held : (n,) int8, :data:`MOVED` or the reason it stays (:data:`HELD_REASONS`)
     limit : (n,) the farthest the point may move (``max_move`` x ``noise``; 0 where held)
+    plane : (n, 3) the unit normal of the plane fitted to the neighbourhood
     """
 
     neighbours: np.ndarray
@@ -161,6 +165,7 @@ class SurfaceTest(NamedTuple):
     level: np.ndarray
     held: np.ndarray
     limit: np.ndarray
+    plane: np.ndarray
 
 
 def surface_test(points: np.ndarray, groups: np.ndarray, *, k: int, levels: dict | None = None,
@@ -176,16 +181,16 @@ def surface_test(points: np.ndarray, groups: np.ndarray, *, k: int, levels: dict
     or an edge leave a plane residual far above it, and stay where they are; so do points along a line (a wire: spread
     under :data:`MIN_SPREAD`), which every plane through it explains.
 
-    points : (n, 3); groups : (n,) int labels (negative: held by class); normals, directions : (n, 3) unit, given
-    together: a point whose normal is within 60 degrees of perpendicular to its range direction is held (a move along
-    the range cannot correct it). A group of fewer than ``min_points`` (default ``k``) points, or with ``levels``
+    points : (n, 3); groups : (n,) int labels (negative: held by class); directions : (n, 3) unit range directions: a
+    point whose normal (``normals``, default the fitted plane's) is within 60 degrees of perpendicular to its range is
+    held (a move along the range cannot correct it). A group of fewer than ``min_points`` (default ``k``) points, or with ``levels``
     one they do not name, is held.
     """
     if not (max_noise_ratio > 0 and max_move > 0):
         raise ValueError(f"surface_test: expected max_noise_ratio > 0 and max_move > 0, got {max_noise_ratio}, {max_move}")
     g = np.asarray(groups)
     nbr = group_neighbours(points, g, k)
-    residual, spread = neighbourhood_shape(points, nbr)
+    residual, spread, plane = neighbourhood_shape(points, nbr)
     # the bound's estimate: a plane residual reads low where the noise is not much smaller than the neighbourhood, so
     # the larger of the residuals over k and over NOISE_SCALE * k neighbours (the test itself stays at k)
     wide = neighbourhood_shape(points, group_neighbours(points, g, NOISE_SCALE * k)).noise
@@ -202,12 +207,10 @@ def surface_test(points: np.ndarray, groups: np.ndarray, *, k: int, levels: dict
         level[rows] = lv
         held[rows & ((residual > max_noise_ratio * lv) | (spread < MIN_SPREAD))] = HELD_NOT_SURFACE
     if directions is not None:
-        if normals is None:
-            raise ValueError("surface_test: directions need the normals")
-        cos = np.abs((np.asarray(normals) * np.asarray(directions)).sum(1))
+        cos = np.abs(((plane if normals is None else np.asarray(normals)) * np.asarray(directions)).sum(1))
         held[(held == MOVED) & (cos < MIN_RANGE_COSINE)] = HELD_GRAZING
     limit = np.where(held == MOVED, max_move * noise, 0.0)
-    return SurfaceTest(nbr, noise, level, held, limit)
+    return SurfaceTest(nbr, noise, level, held, limit, plane)
 
 
 def guarded_update(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, limit: np.ndarray, *,

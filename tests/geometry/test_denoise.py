@@ -77,8 +77,9 @@ def test_neighbourhood_shape_is_the_plane_residual_and_tells_a_line_from_a_patch
     patch = np.column_stack([rng.uniform(-1, 1, (500, 2)), rng.normal(0, 0.01, 500)])
     line = np.column_stack([np.linspace(-1, 1, 500), rng.normal(0, 0.01, (500, 2))])
     all_of = np.tile(np.arange(500), (1, 1))
-    noise, spread = neighbourhood_shape(patch, all_of)
-    assert noise[0] == pytest.approx(0.01, rel=0.1) and spread[0] > 0.8
+    shape = neighbourhood_shape(patch, all_of)
+    assert shape.noise[0] == pytest.approx(0.01, rel=0.1) and shape.spread[0] > 0.8
+    assert abs(shape.normal[0, 2]) > 0.999  # the plane z = 0
     assert neighbourhood_shape(line, all_of).spread[0] < 0.05
 
 
