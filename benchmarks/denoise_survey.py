@@ -282,7 +282,7 @@ def report() -> None:
             for key in ("top_change_all", "top_change_unclassified", "top_change_vegetation"):
                 if key in r:
                     t = r[key]
-                    md.append(f"\n{key.replace('top_change_', 'Cell tops, ')} ({r['cell']:g} cells, {t['cells']:,}): "
+                    md.append(f"\n{key.replace('top_change_', 'Cell tops, ')} ({t['cells']:,} cells of {r['cell']:g} units): "
                               f"median {t['median']:+.4f}, p10 {t['p10']:+.4f}, lowest {t['min']:+.4f}.")
             md.append("")
     if "reconstruct" in parts:
