@@ -9,7 +9,8 @@ stages use, and each tile runs the reconstruct chain (:func:`pipelines.reconstru
 1. **Plan**: bounds and count from the LAS header (an array: its own), spacing from every point inside five small
    xy windows (:func:`sample_spacing`: the same in any point order; ``tile.spacing`` overrides), tile size from
    ``tile.budget`` points per core, halo from the spacing.
-2. **Partition**: one streaming pass over the file (laspy's chunk iterator; nobody holds the cloud), each point
+2. **Partition**: each range of ``tile.chunk_size`` points of each file read by a task on the cluster
+   (:func:`partition_piece`; an array: one streaming pass here; nobody holds the cloud), each point
    appended, with its halo copies, to per-tile ``.npy`` chunk files in a store folder
    ``<store>/<fingerprint>/`` keyed by (file path, size, mtime, grid, settings); a store of other settings is
    never reused, and a store is only used once its ``manifest.json`` is written (written last).
