@@ -308,8 +308,7 @@ def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray | N
     patch) is held; in a tile that counts the tile's points of the group. Along a range the update's normals are the planes the
     surface test fitted (over the same neighbours, where a plane explains them): an estimator's normal from a wider
     patch tilts near an edge, and along the range that tilt turns the neighbours' offsets along the surface into a
-    lift off it (the synthetic block at 3 cm: roofs 0.90x the input's RMSE with AdaFit's normals, 0.44x with PCA's,
-    results/denoise_survey.md)."""
+    lift off it (research/experiments.md, 2026-12-21)."""
     n_pts = len(points)
     groups = np.zeros(n_pts, dtype=np.int64) if groups is None else np.asarray(groups, dtype=np.int64)
     if groups.shape != (n_pts,):
@@ -318,13 +317,11 @@ def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray | N
     along = directions is not None
     min_points = cfg.k if along or ncfg.method == "reference" else max(cfg.k, normals_min_points(ncfg.method, ncfg.k))
 
-    def update_normals(p):
-        if one_group and p is points and normals is not None:
-            return np.asarray(normals, dtype=np.float64)
-        return group_normals(cache, p, groups, ncfg, min_points, progress=progress) if ncfg.method != "reference" \
-            else np.asarray(normals, dtype=np.float64)
+    def estimated(p):  # each group's normals from its own points (the truth's, given, for "reference")
+        return np.asarray(normals, dtype=np.float64) if ncfg.method == "reference" else \
+            group_normals(cache, p, groups, ncfg, min_points, progress=progress)
 
-    n = None if along else update_normals(points)
+    n = None if along else np.asarray(normals, dtype=np.float64) if one_group and normals is not None else estimated(points)
     test = surface_test(points, groups, k=cfg.k, levels=levels, max_noise_ratio=cfg.max_noise_ratio,
                         quantile=cfg.noise_quantile, max_move=cfg.max_move, min_points=min_points, normals=n,
                         directions=directions)
@@ -333,13 +330,12 @@ def stage_denoise(cache: StageCache, points: np.ndarray, normals: np.ndarray | N
     p = points
     for r in range(cfg.rounds):
         nbr = test.neighbours if r == 0 else group_neighbours(p, groups, cfg.k)
-        key = fingerprint(p, n, nbr, test.limit, None if directions is None else directions, cfg.iterations,
-                          cfg.range_angle, points)
+        key = fingerprint(p, n, nbr, test.limit, directions, cfg.iterations, cfg.range_angle, points)
         p = cache.get("denoise", key, lambda p=p, n=n, nbr=nbr: {"p": guarded_update(
             p, n, nbr, test.limit, iterations=cfg.iterations, directions=directions, range_angle=cfg.range_angle,
             start=points)})["p"]
         if r + 1 < cfg.rounds:
-            n = neighbourhood_shape(p, nbr).normal if along else update_normals(p)
+            n = neighbourhood_shape(p, nbr).normal if along else estimated(p)
     out_normals = stage_normals(cache, p, ncfg, progress=progress) if ncfg.method != "reference" else n
     return DenoiseOutcome(p, out_normals, test)
 

@@ -298,10 +298,17 @@ def block_is_airborne(block) -> bool:
     return bool(max(ext[0], ext[1]) > PipelineConfig().orient.up_extent_ratio * ext[2])
 
 
+def moved_quantile(hist: np.ndarray, n: int, q: float) -> float:
+    """The ``q`` quantile (spacings; a bin's upper edge) of ``n`` moves counted in the displacement histogram."""
+    if not n:
+        return 0.0
+    edges = np.linspace(0.0, MOVED_MAX_SPACINGS, MOVED_BINS + 1)
+    return float(edges[min(int(np.searchsorted(np.cumsum(hist), q * n)) + 1, MOVED_BINS)])
+
+
 def _class_report(done: list[dict], spacing: float) -> dict:
     """Per class over every tile: points, move in the input's units (median, p99 from the merged histograms, max)
     and the held counts by reason."""
-    edges = np.linspace(0.0, MOVED_MAX_SPACINGS, MOVED_BINS + 1)
     merged: dict[str, dict] = {}
     for r in done:
         for label, c in r.get("classes", {}).items():
@@ -313,7 +320,7 @@ def _class_report(done: list[dict], spacing: float) -> dict:
                 m["held"][why] = m["held"].get(why, 0) + v
 
     def quantile(h, n, q):
-        return float(edges[min(int(np.searchsorted(np.cumsum(h), q * n)) + 1, MOVED_BINS)]) * spacing if n else 0.0
+        return moved_quantile(h, n, q) * spacing
 
     return {label: {"points": m["points"], "moved_median": quantile(m["hist"], m["points"], 0.5),
                     "moved_p99": quantile(m["hist"], m["points"], 0.99), "moved_max": m["max"] * spacing,
@@ -324,13 +331,9 @@ def _report(block, grid, cfg, spacing, manifest, results, times) -> dict:
     done = [r for r in results.values() if not r["skipped"]]
     hist = np.sum([r["hist"] for r in done], axis=0) if done else np.zeros(MOVED_BINS)
     kept = int(sum(r["core_kept"] for r in done))
-    edges = np.linspace(0.0, MOVED_MAX_SPACINGS, MOVED_BINS + 1)
 
     def quantile(q):
-        if not kept:
-            return 0.0
-        i = int(np.searchsorted(np.cumsum(hist), q * kept))
-        return float(edges[min(i + 1, MOVED_BINS)])
+        return moved_quantile(hist, kept, q)
 
     return {"shape": block.name, "input_rows": block.count, "kept_rows": manifest["kept_rows"], "points_denoised": kept,
             "spacing": spacing, "crs_wkt": block.crs_wkt, "grid": grid.to_dict(), "tiles": len(results),

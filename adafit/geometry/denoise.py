@@ -59,8 +59,8 @@ def normal_guided_update(points: np.ndarray, normals: np.ndarray, *, k: int = UP
     return p
 
 
-#: A point moves where a plane explains its neighbourhood to within this many times its class's noise level: pure
-#: noise of 20 neighbours stays under 1.8 times the 10th percentile of its estimates (the synthetic block, 3 and 10 cm).
+#: A point moves where a plane explains its neighbourhood to within this many times its class's noise level: wide
+#: enough for the spread of a 20-point estimate of pure noise (a noisy plane: over 97% of it moves, tested).
 MAX_NOISE_RATIO = 2.0
 #: A class's noise level: this quantile of its neighbourhoods' plane residuals.
 NOISE_QUANTILE = 0.1
