@@ -61,6 +61,7 @@ from adafit.geometry.tiling import (
 from adafit.settings import build, int_in, number_in, one_of, to_dict
 from adafit.settings import setting as setting_
 from pipelines.survey.cluster import serial_share
+from pipelines.survey.output import DOUBLED_SPACINGS, SINGLE_MESH_FACES
 
 STORE_VERSION = "tiles-v3"
 MIN_TILE_POINTS = 64
@@ -114,6 +115,9 @@ class TileConfig:
     """LAS classes to keep (``2,6`` or ``ground,building``); empty: every class but noise (7, 18)."""
     samples: int = setting_(20_000, check=int_in(1000))
     """Surface samples per tile of the invented-area figure."""
+    single_mesh: str = setting_("auto", check=one_of("auto", "always", "never"))
+    """One ``mesh.ply`` of the whole block beside the tiles' meshes: ``auto`` up to
+    :data:`pipelines.survey.output.SINGLE_MESH_FACES` faces, ``always`` (``--single-mesh``), ``never``."""
     poisson_threads: int = setting_(1, check=int_in(0))
     """``poisson.threads`` of every tile; 0: all cores. Open3D's threaded solve is not deterministic when the cores
     are shared (two workers on two cores gave meshes 0.07 apart), one thread is: the parallelism is the workers'."""
@@ -486,12 +490,8 @@ def tile_settings(cfg: TileConfig, depth: int) -> dict:
     return s
 
 
-#: A sheet within this many spacings of another sheet of the mesh (along its normal) counts as doubled.
-DOUBLED_SPACINGS = 0.5
 #: Samples of each tile's own doubled-area figure (a sheet doubled inside one tile).
 DOUBLED_TILE_SAMPLES = 10_000
-#: Samples of the doubled-area figure along the cuts (the band within one spacing of a cut).
-SEAM_SAMPLES = 100_000
 
 
 def tile_doubled_share(v: np.ndarray, f: np.ndarray, spacing: float, samples: int) -> float:
@@ -527,10 +527,10 @@ def process_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing
 
 
 #: Version of a tile's stored result (bump when the per-tile chain or the clipping changes).
-TILE_RESULT_VERSION = "tile-result-v3"
-_ARRAYS = ("v", "f", "points", "normals", "rows")
+TILE_RESULT_VERSION = "tile-result-v4"
+_ARRAYS = ("v", "f", "points", "normals", "rows", "cut_ids", "cut_v", "cut_f", "band_ids", "band_v", "band_f")
 #: Settings of the join only: a tile's stored result is reused whatever they are.
-JOIN_SETTINGS = ("weld_tol",)
+JOIN_SETTINGS = ("weld_tol", "single_mesh")
 
 
 def tile_result_path(store: Path, tile: int, cfg_dict: dict, spacing: float) -> Path:
@@ -555,45 +555,25 @@ def _plain(o):
 
 
 def _load_result(path: Path) -> dict | None:
-    """A stored tile result's figures and mesh (its points stay on disk), or None where there is none."""
+    """A stored tile result's figures (its arrays stay on disk), or None where there is no whole one."""
     if not path.is_file():
         return None
     try:
         with np.load(path) as z:
-            r = json.loads(str(z["meta"]))
-            r.update({k: z[k] for k in ("v", "f")})
+            if not set(_ARRAYS) <= set(z.files):
+                return None
+            return json.loads(str(z["meta"]))
     except (OSError, ValueError, KeyError):
         return None
-    return r
 
 
 def _for_client(r: dict, path: Path, grid: TileGrid, cached: bool = False) -> dict:
-    """What a tile task hands the client: the figures and the mesh's :class:`~adafit.geometry.weld.CutPiece` (the
-    mesh and the core points stay in the stored result, which the join reads tile by tile)."""
-    from adafit.geometry.weld import cut_piece
-
+    """What a tile task hands the client: the figures only (the mesh, its cut piece, its band and the core points
+    stay in the stored result ``result``, which the join's and the outputs' tasks read)."""
     out = {k: v for k, v in r.items() if k not in _ARRAYS}
-    out["piece"] = cut_piece(r["v"], r["f"], grid, int(r["tile"]))
-    out["n_faces"] = len(r["f"])
     out["result"] = str(path)
     out["cached"] = cached
     return out
-
-
-def load_tile_mesh(r: dict) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices (v, 3) local frame, faces (f, 3)) of a tile's clipped mesh (read from its stored result)."""
-    if r.get("skipped"):
-        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-    with np.load(r["result"]) as z:
-        return z["v"], z["f"]
-
-
-def load_tile_points(r: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(core points, normals, input rows) of a tile's result (read from its stored file)."""
-    if r.get("skipped"):
-        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
-    with np.load(r["result"]) as z:
-        return z["points"], z["normals"], z["rows"]
 
 
 def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spacing: float) -> dict:
@@ -601,13 +581,17 @@ def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
     from adafit.geometry.surface_distance import point_to_mesh, sample_mesh
     from adafit.geometry.weld import clip_to_core
     from pipelines.reconstruct import run
+    from pipelines.survey.join import piece_arrays
+    from pipelines.survey.output import band_of
 
     t0 = time.perf_counter()
     pts, rows = load_tile(store, tile)
     core_in = tile_of(pts, grid) == tile
     out = {"tile": tile, "held": len(pts), "core_rows_in": int(core_in.sum())}
     if core_in.sum() < MIN_TILE_POINTS:
-        return {**out, "skipped": True, "v": np.zeros((0, 3)), "f": np.zeros((0, 3), dtype=np.int64),
+        v0, f0 = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+        return {**out, "skipped": True, "v": v0, "f": f0, **piece_arrays(v0, f0, grid, tile),
+                **band_of(v0, f0, grid, spacing), "n_vertices": 0, "n_faces": 0,
                 "points": np.zeros((0, 3)), "normals": np.zeros((0, 3)), "rows": np.zeros(0, dtype=np.int64),
                 "area": 0.0, "invented_area": 0.0, "covered": 0, "core_kept": 0, "seconds": {}}
     ext = pts.max(0) - pts.min(0)
@@ -636,6 +620,8 @@ def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
     secs["doubled"] = round(time.perf_counter() - t1, 2)
     secs["tile_total"] = round(time.perf_counter() - t0, 2)
     return {**out, "skipped": False, "v": v, "f": f, "points": res.points[core], "normals": res.normals[core],
+            **piece_arrays(v, f, grid, tile), **band_of(v, f, grid, spacing),
+            "n_vertices": len(v), "n_faces": len(f),
             "rows": rows[res.index[core]], "area": area, "invented_area": invented, "covered": covered,
             "doubled_share": doubled,
             "core_kept": int(core.sum()), "spacing": tile_spacing, "depth": int(depth), "seconds": secs,
@@ -664,6 +650,9 @@ class TiledResult:
             return self._mesh
         from adafit.data.io import read_ply_mesh
 
+        if not (self.out / "mesh.ply").is_file():
+            raise ValueError(f"{self.out}: expected a single mesh.ply, the run wrote the tiles' meshes only "
+                             f"(tiles/*.ply; tile.single_mesh=always or --single-mesh writes one)")
         return read_ply_mesh(self.out / "mesh.ply")  # the exact file: no vertex merging
 
 
@@ -865,12 +854,17 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
               workers: int | None = None, store_root: str | Path | None = None,
               progress: Callable[[str], None] | None = None, client=None, report_page: bool = True,
               worker_memory="auto") -> TiledResult:
-    """Reconstruct a survey block in tiles (module notes). ``source``: a .las/.laz/.npy path or an (n, 3) array;
-    ``out``: the output folder (None: nothing written, the mesh returned in memory; a folder: the mesh is streamed
-    to ``mesh.ply`` tile by tile and never held whole); ``report_page``: write ``report.html`` too; ``scheduler``: a Dask scheduler address (else a local
+    """Reconstruct a survey block in tiles (module notes). ``source``: a .las/.laz/.npy path, a folder, glob or list of
+    LAS/LAZ files, or an (n, 3) array; ``out``: the output folder (None: nothing written, the mesh returned in
+    memory); ``report_page``: write ``report.html`` too; ``scheduler``: a Dask scheduler address (else a local
     cluster of ``workers`` one-thread processes, default one per core, each limited to ``worker_memory``:
     :func:`worker_memory_limit`); ``client``: an existing ``distributed.Client`` (wins);
     ``store_root``: where tile stores live (default ``.cache/tiles``); ``progress``: called with one line per event."""
+    import tempfile
+    from contextlib import ExitStack
+
+    from adafit.data.io import staged_dir
+
     cfg = config or TileConfig()
     say = progress or (lambda s: None)
     t_start = time.perf_counter()
@@ -879,50 +873,48 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
         return f"{r['core_kept']:,} core points, {r['n_faces']:,} faces, {r['seconds'].get('tile_total', 0.0):.1f} s"
 
     source = open_block(source)  # the headers checked before any worker starts
-    with job_client(scheduler, workers, client, say, worker_memory) as cl:
+    with ExitStack() as stack:
+        cl = stack.enter_context(job_client(scheduler, workers, client, say, worker_memory))
         block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say, client=cl)
         results = _run_tiles(process_tile, "tile", grid, cfg, spacing, store, manifest, times, say, line, cl)
-    from adafit.data.io import staged_dir
+        if out is None:
+            tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="adafit-tiled-")))
+        else:
+            tmp = stack.enter_context(staged_dir(Path(out)))
+        joined = _join_and_write(cl, results, grid, cfg, spacing, tmp, times, say)
+        single = out is None or cfg.single_mesh == "always" or (
+            cfg.single_mesh == "auto" and joined.n_faces <= SINGLE_MESH_FACES)
+        mem = None
+        if single:
+            from pipelines.survey.output import write_single_mesh
 
-    t0 = time.perf_counter()
-    done = {t: r for t, r in results.items() if not r["skipped"]}
-    from adafit.geometry.weld import JoinedMesh, plan_join
-
-    plan = plan_join({t: r["piece"] for t, r in done.items()}, grid, tol=cfg.weld_tol * spacing)
-    join = JoinedMesh(plan)
-    for t in plan.tiles:  # first pass: which vertices are used, how many faces stay
-        join.count(t, load_tile_mesh(done[t])[1])
-    times["weld"] = round(time.perf_counter() - t0, 2)
-    say(f"join: {join.n_vertices:,} vertices, {join.n_faces:,} faces; open on the cuts "
-        f"{plan.figures.open_length:.2f} of {plan.figures.cut_length:.2f}")
-    if out is None:
-        sink = _MeshCollector(join.n_vertices, join.n_faces)
-        joined = _write_joined(join, done, grid, spacing, sink)
-        report = _report(block, grid, cfg, spacing, manifest, results, plan.figures, joined, times)
-        report["wall_seconds"] = round(time.perf_counter() - t_start, 2)
-        report["split"] = serial_share(times, report["wall_seconds"])
-        return TiledResult(report, grid, None, sink.mesh())
-    out = Path(out)
-    with staged_dir(out) as tmp:
-        t0 = time.perf_counter()
-        from adafit.data.io import PlyMeshWriter
-
-        with PlyMeshWriter(tmp / "mesh.ply", join.n_vertices, join.n_faces) as sink:
-            joined = _write_joined(join, done, grid, spacing, sink)
-        times["write_mesh"] = round(time.perf_counter() - t0, 2)
-        report = _report(block, grid, cfg, spacing, manifest, results, plan.figures, joined, times)
+            t0 = time.perf_counter()
+            parts = {t: o.part_file for t, o in joined.outputs.items()}
+            if out is None:
+                mem = _MeshCollector()
+                write_single_mesh(tmp / "mesh.ply", parts, sink=mem)
+            else:
+                joined.face_ranges = write_single_mesh(tmp / "mesh.ply", parts)
+            times["single_mesh"] = round(time.perf_counter() - t0, 2)
+        report = _report(block, grid, cfg, spacing, manifest, results, joined, times)
+        report["single_mesh"] = bool(single and out is not None)
+        if out is None:
+            report["wall_seconds"] = round(time.perf_counter() - t_start, 2)
+            report["split"] = serial_share(times, report["wall_seconds"])
+            return TiledResult(report, grid, None, mem.mesh())
+        shutil.rmtree(tmp / WORK_DIR, ignore_errors=True)
         report["split"] = serial_share(times, time.perf_counter() - t_start)  # so far: report.md's
         write_tiled(tmp, joined, results, grid, report, block, report_page=report_page, progress=say)
         report["wall_seconds"] = round(time.perf_counter() - t_start, 2)
         report["split"] = serial_share(times, report["wall_seconds"])
         (tmp / "report.json").write_text(json.dumps(report, indent=1))
-    return TiledResult(report, grid, out)
+    return TiledResult(report, grid, Path(out))
 
 
 class _MeshCollector:
     """The :class:`~adafit.data.io.PlyMeshWriter` interface, into memory (a block small enough to return)."""
 
-    def __init__(self, n_vertices: int, n_faces: int):
+    def __init__(self):
         self.v: list[np.ndarray] = []
         self.f: list[np.ndarray] = []
 
@@ -939,121 +931,102 @@ class _MeshCollector:
 
 #: Faces of the report page's mesh (each tile's mesh decimated to its share by vertex clustering).
 PAGE_FACES = 500_000
+#: Core points shown on the report page, spread over the tiles.
+PAGE_POINTS = 200_000
+#: The staging folder's scratch: the cut tasks' files and the tiles' keyed meshes (removed before the run folder
+#: is moved into place).
+WORK_DIR = ".work"
 
 
 @dataclass
 class Joined:
-    """What writing the joined mesh measured on the way: its sizes and area, each tile's faces' place in it, the band
-    of faces along the cuts (for the doubled-area figure) and the page's decimated mesh (input coordinates)."""
+    """What the join's and the outputs' tasks measured: the mesh's sizes and area, the seam figures, each tile's
+    :class:`~pipelines.survey.output.TileOutput`, the page's decimated mesh (input coordinates) and, where a single
+    ``mesh.ply`` was written, each tile's faces' place in it."""
 
     n_vertices: int
     n_faces: int
     area: float
-    face_ranges: dict
+    seams: object
     seam: dict
+    outputs: dict
     page_mesh: tuple
     page_how: str
+    face_ranges: dict
 
 
-def _write_joined(join, done: dict, grid: TileGrid, spacing: float, sink) -> Joined:
-    """Second pass over the tiles: every tile's joined vertices (input coordinates), then every tile's faces and the
-    strips, into ``sink``; on the way the area, the band along the cuts and the page's mesh."""
-    from pipelines.report_page import cluster_vertices
+def _join_and_write(client, results: dict, grid: TileGrid, cfg: TileConfig, spacing: float, tmp: Path, times: dict,
+                    say) -> Joined:
+    """The join and the tiles' outputs as tasks (:mod:`pipelines.survey.join`, :mod:`pipelines.survey.output`):
+    one cut task per pair of columns reading its tiles' cut pieces from the store, then one task per tile writing
+    its final mesh and points into ``tmp/tiles`` and measuring its part of the seam band. The client submits them and
+    adds up small figures."""
+    from distributed import KilledWorker
 
-    plan = join.plan
-    shift = np.array([grid.origin[0], grid.origin[1], 0.0])
-    starts = {}
-    n = 0
-    total_area = sum(done[t]["area"] for t in plan.tiles) or 1.0
+    from pipelines.survey.cluster import completed
+    from pipelines.survey.join import cut_task, cut_tasks, seam_figures, task_columns
+    from pipelines.survey.output import write_tile_output
+
+    t0 = time.perf_counter()
+    done = {t: r for t, r in results.items() if not r["skipped"] and r["n_faces"]}
+    work = tmp / WORK_DIR
+    (work / "cuts").mkdir(parents=True, exist_ok=True)
+    gd = grid.to_dict()
+    tol = cfg.weld_tol * spacing
+    cut_futs = {}
+    for k in cut_tasks(grid):
+        cols = task_columns(grid, k)
+        mine = {t: r["result"] for t, r in done.items() if grid.ij(t)[0] in cols}
+        cut_futs[k] = client.submit(cut_task, mine, gd, k, tol, spacing, str(work / "cuts" / f"cut{k:05d}.npz"),
+                                    key=f"cut-{tmp.name}-{k}", pure=False)
+    total_area = sum(r["area"] for r in done.values()) or 1.0
     voxel = float(np.sqrt(2.0 * total_area / PAGE_FACES) * 1.1)
-    page_v, page_f, page_n, decimated = [], [], 0, False
-    for t in plan.tiles:
-        v, f = load_tile_mesh(done[t])
-        jv = join.vertices(t, v)
-        starts[t] = n
-        n += len(jv)
-        sink.add_vertices(jv + shift)
-        if len(f) > PAGE_FACES // max(len(plan.tiles), 1):  # the page: each tile decimated at one voxel
-            dv, df, _, _ = cluster_vertices(v, f, voxel)
-            decimated = True
-        else:
-            dv, df = v, f
-        page_v.append(dv + shift)
-        page_f.append(df + page_n)
-        page_n += len(dv)
-    cut_ids, cut_pos = join.cut_vertices()
-    band_f, band_ids, band_pos = [], [], []
-    area = 0.0
-    face_ranges = {}
-    f0 = 0
-
-    def positions(ids, t, jv):
-        if t is None:
-            return cut_pos[np.searchsorted(cut_ids, ids)]
-        local = ids - starts[t]
-        own = (local >= 0) & (local < len(jv))
-        p = jv[np.where(own, local, 0)] if len(jv) else np.empty((len(ids), 3))
-        if not own.all():
-            p[~own] = cut_pos[np.searchsorted(cut_ids, ids[~own])]
-        return p
-
-    def take(faces, t, jv):
-        nonlocal area
-        if len(faces) == 0:
-            return
-        p = positions(faces.ravel(), t, jv).reshape(-1, 3, 3)
-        area += 0.5 * float(np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum())
-        # the faces seam_doubled looks at: a vertex within 4 spacings of a cut and the centroid within 3
-        near = _near_cut(p.reshape(-1, 3), grid, spacing).reshape(-1, 3).any(axis=1)
-        near[near] = _near_cut(p[near].mean(axis=1), grid, spacing, reach=SEAM_REACH_SPACINGS)
-        if near.any():
-            ids, first = np.unique(faces[near].ravel(), return_index=True)
-            band_f.append(faces[near])
-            band_ids.append(ids)
-            band_pos.append(p[near].reshape(-1, 3)[first])
-
-    for t in plan.tiles:
-        v, f = load_tile_mesh(done[t])
-        jv = join.vertices(t, v)
-        jf = join.faces(t, f)
-        sink.add_faces(jf)
-        face_ranges[t] = (f0, f0 + len(jf))
-        f0 += len(jf)
-        take(jf, t, jv)
-        del v, f, jv, jf
-    strips = join.strip_faces()
-    sink.add_faces(strips)
-    take(strips, None, None)
-    seam = {"seam_band_area": 0.0, "doubled_share": 0.0, "doubled_area": 0.0}
-    if band_f:
-        ids, first = np.unique(np.concatenate(band_ids), return_index=True)
-        bv = np.concatenate(band_pos)[first]
-        bf = np.searchsorted(ids, np.vstack(band_f))
-        seam = seam_doubled(bv, bf, grid, spacing)
-    page = (np.vstack(page_v) if page_v else np.zeros((0, 3)),
-            np.vstack(page_f) if page_f else np.zeros((0, 3), dtype=np.int64))
-    how = (f"vertex clustering of each tile (voxel {voxel:.4g}; the zipper's strips not shown)" if decimated else
-           "each tile's mesh (the zipper's strips not shown)")
-    return Joined(join.n_vertices, join.n_faces, area, face_ranges, seam, page, how)
+    page_faces = PAGE_FACES // max(len(done), 1)
+    page_points = max(1, PAGE_POINTS // max(len(done), 1))
+    out_futs = {}
+    for t in done:
+        ix, iy = grid.ij(t)
+        around = {j * grid.nx + i: done[j * grid.nx + i]["result"] for j in range(iy - 1, iy + 2)
+                  for i in range(ix - 1, ix + 2)
+                  if 0 <= i < grid.nx and 0 <= j < grid.ny and (i, j) != (ix, iy) and j * grid.nx + i in done}
+        out_futs[client.submit(write_tile_output, t, done[t]["result"], cut_futs, around, gd, spacing, str(tmp),
+                               str(work / "parts"), voxel, page_faces, page_points,
+                               key=f"tile-output-{tmp.name}-{t}", pure=False)] = t
+    outputs = {}
+    try:
+        for fut in completed(list(out_futs), times):
+            t = out_futs[fut]
+            outputs[t] = fut.result()
+            if len(outputs) % max(1, len(done) // 10) == 0 or len(outputs) == len(done):
+                say(f"outputs {len(outputs)}/{len(done)}: {tile_label(grid, t)} written")
+    except (RuntimeError, KilledWorker) as exc:
+        for other in list(out_futs) + list(cut_futs.values()):
+            other.cancel()
+        if isinstance(exc, KilledWorker):
+            raise RuntimeError(f"the join: every worker that ran a task died ({exc})") from None
+        raise
+    figs = [cut_futs[k].result()[1] for k in cut_futs]  # finished: every output task waited for them
+    seams = seam_figures(figs, grid, spacing)
+    band = sum(o.seam_band_area for o in outputs.values())
+    doubled = sum(o.seam_doubled_area for o in outputs.values())
+    seam = {"seam_band_area": band, "doubled_share": doubled / band if band > 0 else 0.0, "doubled_area": doubled}
+    pv = [o.page[0] for o in outputs.values()]
+    pf, n = [], 0
+    for o in outputs.values():
+        pf.append(o.page[1] + n)
+        n += len(o.page[0])
+    decimated = any(o.faces > page_faces for o in outputs.values())
+    how = (f"vertex clustering of each tile (voxel {voxel:.4g})" if decimated else "each tile's mesh")
+    times["join"] = round(time.perf_counter() - t0, 2)
+    say(f"join: {sum(o.faces for o in outputs.values()):,} faces in {len(outputs)} tiles; open on the cuts "
+        f"{seams.open_length:.2f} of {seams.cut_length:.2f}")
+    return Joined(sum(o.vertices for o in outputs.values()), sum(o.faces for o in outputs.values()),
+                  sum(o.area for o in outputs.values()), seams, seam, outputs,
+                  (np.vstack(pv) if pv else np.zeros((0, 3)), np.vstack(pf) if pf else np.zeros((0, 3), np.int64)),
+                  how, {})
 
 
-#: :func:`seam_doubled`: faces with a vertex within this many spacings (xy) of a cut are looked at ...
-SEAM_NEAR_SPACINGS = 4.0
-#: ... and of those, the ones whose centroid is within this many can be hit by a sample's ray.
-SEAM_REACH_SPACINGS = 3.0
-
-
-def _near_cut(v: np.ndarray, grid: TileGrid, spacing: float, reach: float = SEAM_NEAR_SPACINGS) -> np.ndarray:
-    """(v,) bool: within ``reach`` spacings (xy) of an interior cut (the faces :func:`seam_doubled` looks at)."""
-    near = np.zeros(len(v), dtype=bool)
-    for axis, n in ((0, grid.nx), (1, grid.ny)):
-        if n > 1:
-            k = np.clip(np.rint(v[:, axis] / grid.size), 1, n - 1)
-            near |= np.abs(v[:, axis] - k * grid.size) <= reach * spacing
-    return near
-
-
-def _report(block, grid, cfg, spacing, manifest, results, seams, joined: Joined, times) -> dict:
+def _report(block, grid, cfg, spacing, manifest, results, joined: Joined, times) -> dict:
     done = [r for r in results.values() if not r["skipped"]]
     tot_area = sum(r["area"] for r in done)
     stage_sum: dict[str, float] = {}
@@ -1061,6 +1034,7 @@ def _report(block, grid, cfg, spacing, manifest, results, seams, joined: Joined,
         for k, s in r["seconds"].items():
             stage_sum[k] = round(stage_sum.get(k, 0.0) + s, 2)
     kept = sum(r["core_kept"] for r in done)
+    seams = joined.seams
     return {
         "shape": block.name, "input_rows": block.count, "kept_rows": manifest["kept_rows"],
         "points_reconstructed": kept, "spacing": spacing, "crs_wkt": block.crs_wkt,
@@ -1079,77 +1053,33 @@ def _report(block, grid, cfg, spacing, manifest, results, seams, joined: Joined,
     }
 
 
-def seam_doubled(v: np.ndarray, f: np.ndarray, grid: TileGrid, spacing: float) -> dict:
-    """Doubled area along the cuts: the share of the mesh within one spacing (xy) of an interior cut that has
-    another sheet within ``DOUBLED_SPACINGS * spacing`` (any face, either side, the zipper's strips included;
-    :func:`adafit.geometry.weld.doubled_area`), and that band's area."""
-    from adafit.geometry.support import _face_areas
-    from adafit.geometry.weld import doubled_area
-
-    if len(f) == 0 or grid.n_tiles == 1:
-        return {"seam_band_area": 0.0, "doubled_share": 0.0, "doubled_area": 0.0}
-    near = np.zeros(len(v), dtype=bool)  # vertices within a few spacings of a cut, then their faces only
-    for axis, n in ((0, grid.nx), (1, grid.ny)):
-        if n > 1:
-            k = np.clip(np.rint(v[:, axis] / grid.size), 1, n - 1)
-            near |= np.abs(v[:, axis] - k * grid.size) <= SEAM_NEAR_SPACINGS * spacing
-    f = f[near[f].any(axis=1)]
-    cen = v[f].mean(axis=1)
-    band = np.zeros(len(f), dtype=bool)
-    for axis, n in ((0, grid.nx), (1, grid.ny)):
-        if n > 1:
-            k = np.clip(np.rint(cen[:, axis] / grid.size), 1, n - 1)
-            band |= np.abs(cen[:, axis] - k * grid.size) <= spacing
-    reach = band.copy()  # faces the rays can hit: the band and one more spacing
-    for axis, n in ((0, grid.nx), (1, grid.ny)):
-        if n > 1:
-            k = np.clip(np.rint(cen[:, axis] / grid.size), 1, n - 1)
-            reach |= np.abs(cen[:, axis] - k * grid.size) <= SEAM_REACH_SPACINGS * spacing
-    sub = np.flatnonzero(reach)
-    band_area = float(_face_areas(v, f[band]).sum())
-    share, _ = doubled_area(v, f[sub], DOUBLED_SPACINGS * spacing, samples=SEAM_SAMPLES, where=band[sub])
-    return {"seam_band_area": band_area, "doubled_share": share, "doubled_area": share * band_area}
-
-
-#: Core points shown on the report page, spread over the tiles.
-PAGE_POINTS = 200_000
-
-
 def write_tiled(tmp: Path, joined: Joined, results, grid: TileGrid, report: dict, block: BlockInput, *,
                 report_page: bool = True, progress: Callable[[str], None] | None = None) -> None:
-    """Write the rest of the run folder into the staging folder ``tmp`` (``mesh.ply`` is already there): ``tiles/``
-    (each tile's mesh and core points with normals), ``tiles.json``, ``report.md`` and, with ``report_page``,
-    ``report.html`` (the mesh in 3D coloured by height, decimated per tile, a sample of the core points and the
-    tile grid, each tile's figures on hover). Tile by tile: nothing holds the block."""
-    from adafit.data.io import write_ply
+    """Write the rest of the run folder into the staging folder ``tmp`` (the tiles' files are already there, and
+    ``mesh.ply`` where one was written): ``tiles.json``, ``report.md`` and, with ``report_page``, ``report.html``
+    (the mesh in 3D coloured by height, decimated per tile, a sample of the core points and the tile grid, each
+    tile's figures on hover). From the tasks' small figures: nothing here reads the block."""
+    from pipelines.survey.output import tile_name
 
     t0 = time.perf_counter()
-    shift = np.array([grid.origin[0], grid.origin[1], 0.0])
-    (tmp / "tiles").mkdir()
     tiles = []
-    sample, per_tile = [], max(1, PAGE_POINTS // max(len(results), 1))
-    rng = np.random.default_rng(0)
     for t in sorted(results):
         r = results[t]
         ix, iy = grid.ij(t)
-        name = f"tile_c{ix:03d}_r{iy:03d}"
+        name = tile_name(grid, t)
         entry = {"tile": t, "column": ix, "row": iy, "core_bounds": list(grid.core_bounds(t)),
                  "held_points": r["held"], "core_rows": r["core_rows_in"], "core_points_kept": r["core_kept"],
                  "faces": r["n_faces"], "skipped": r["skipped"], "crs_wkt": block.crs_wkt}
         if not r["skipped"]:
             entry.update({"depth": r["depth"], "spacing": r["spacing"], "held_bounds": r["bounds_held"],
                           "invented_area": r["invented_area"], "coverage": r["covered"] / max(r["core_kept"], 1),
-                          "seconds": r["seconds"], "mesh": f"tiles/{name}.ply", "points": f"tiles/{name}_points.ply"})
+                          "seconds": r["seconds"]})
+        o = joined.outputs.get(t)
+        if o is not None:
+            entry.update({"faces": o.faces, "strip_faces": o.strip_faces, "mesh": f"tiles/{name}.ply",
+                          "points": f"tiles/{name}_points.ply"})
             if t in joined.face_ranges:
                 entry["faces_in_mesh_ply"] = list(joined.face_ranges[t])
-            v, f = load_tile_mesh(r)
-            if len(f):
-                write_ply(tmp / "tiles" / f"{name}.ply", v + shift, faces=f)
-            pts, nrm, _ = load_tile_points(r)
-            write_ply(tmp / "tiles" / f"{name}_points.ply", pts, normals=nrm)
-            if len(pts):
-                sample.append(pts[rng.choice(len(pts), min(per_tile, len(pts)), replace=False)])
-            del v, f, pts, nrm
         tiles.append(entry)
     (tmp / "tiles.json").write_text(json.dumps({"grid": grid.to_dict(), "crs_wkt": block.crs_wkt, "tiles": tiles},
                                                indent=1))
@@ -1160,14 +1090,15 @@ def write_tiled(tmp: Path, joined: Joined, results, grid: TileGrid, report: dict
         t1 = time.perf_counter()
         pv, pf = joined.page_mesh
         z = pv[:, 2] - (pv[:, 2].min() if len(pv) else 0.0)
+        sample = [o.sample for o in joined.outputs.values() if len(o.sample)]
         figures = {k: report[k] for k in ("input_rows", "kept_rows", "points_reconstructed", "spacing", "invented_area",
                                           "data_coverage", "doubled_share") if k in report}
+        links = (["mesh.ply"] if report.get("single_mesh") else []) + ["tiles.json", "report.json", "report.md"]
         write_report_page(tmp, title=f"Tiled reconstruction of {report.get('shape', tmp.name)}", mesh_vertices=pv,
                           mesh_faces=pf, mesh_values=z, value_label="height above the lowest vertex",
                           value_unit="m", points=np.concatenate(sample) if sample else None,
                           figures={**figures, "seams": report.get("seams", {})}, stage_seconds=report["stage_seconds"],
-                          links=["mesh.ply", "tiles.json", "report.json", "report.md"],
-                          tiles=tiles_from_json({"tiles": tiles}), shown_of=(joined.n_faces, joined.page_how))
+                          links=links, tiles=tiles_from_json({"tiles": tiles}), shown_of=(joined.n_faces, joined.page_how))
         report["stage_seconds"]["report_page"] = round(time.perf_counter() - t1, 2)
     (tmp / "report.md").write_text("\n".join(report_markdown(report)))
 

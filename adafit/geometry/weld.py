@@ -465,6 +465,8 @@ class JoinPlan(NamedTuple):
     strip_tile : (s,) int64, the tile below / left of each strip face's cut
     n_vertices : (len(tiles),) int64, each tile mesh's vertex count
     figures : the :class:`SeamFigures`
+    strip_group : (s,) int64, the zipper call (index into ``groups``) each strip face came from
+    groups : one :class:`ZipGroup` per zipper call (a y cut of one column, or an x cut of whole columns)
     """
 
     tiles: list
@@ -476,6 +478,21 @@ class JoinPlan(NamedTuple):
     strip_tile: np.ndarray
     n_vertices: np.ndarray
     figures: SeamFigures
+    strip_group: np.ndarray | None = None
+    groups: list | None = None
+
+
+class ZipGroup(NamedTuple):
+    """One zipper call of :func:`plan_join`: ``axis`` 1 for the y cut ``index`` (its row) of column ``column``,
+    0 for the x cut ``index`` (whole columns, ``column`` = index); its rung lengths, joined vertices and largest
+    end-snap move."""
+
+    axis: int
+    column: int
+    index: int
+    rungs: np.ndarray
+    joined: int
+    moved: float
 
 
 def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
@@ -500,6 +517,8 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
     v = np.vstack([pieces[t].vertices for t in tiles]) if tiles else np.zeros((0, 3))
     cutf = {t: pieces[t].faces + start[i] for i, t in enumerate(tiles)}
     strips, strip_tile, rungs = [], [], []
+    groups: list[ZipGroup] = []
+    strip_group: list[np.ndarray] = []
     joined = 0
     moved_max = 0.0
     column_strips: dict[int, list] = defaultdict(list)
@@ -510,7 +529,10 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
             if ta not in cutf or tb not in cutf:
                 continue
             f, r, j, sn = zip_plane(v, cutf[ta], cutf[tb], 1, iy * grid.size, tol, max_edge=max_edge)
-            moved_max = max(moved_max, _snap(v, sn, snap))
+            moved = _snap(v, sn, snap)
+            moved_max = max(moved_max, moved)
+            strip_group.append(np.full(len(f), len(groups), dtype=np.int64))
+            groups.append(ZipGroup(1, ix, iy, np.asarray(r, dtype=np.float64), int(j), moved))
             column_strips[ix].append(f)
             strips.append(f)
             strip_tile.append(np.full(len(f), ta, dtype=np.int64))
@@ -525,7 +547,10 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
         if len(fa) == 0 or len(fb) == 0:
             continue
         f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol, max_edge=max_edge)
-        moved_max = max(moved_max, _snap(v, sn, snap))
+        moved = _snap(v, sn, snap)
+        moved_max = max(moved_max, moved)
+        strip_group.append(np.full(len(f), len(groups), dtype=np.int64))
+        groups.append(ZipGroup(0, ix, ix, np.asarray(r, dtype=np.float64), int(j), moved))
         strips.append(f)
         if len(f):  # the tile left of the cut, by the strip's y
             cy = v[f, 1].mean(axis=1)
@@ -535,6 +560,7 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
         joined += j
     sf = np.vstack(strips) if strips else empty
     st = np.concatenate(strip_tile) if strip_tile else np.zeros(0, dtype=np.int64)
+    sg = np.concatenate(strip_group) if strip_group else np.zeros(0, dtype=np.int64)
     # cut vertices of two tiles at exactly the same place (the same section point) become one; the zipper's
     # faces between them fall away
     rep = np.arange(len(v), dtype=np.int64)
@@ -543,7 +569,7 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
         rep = first[inv.ravel()].astype(np.int64)
     sf = rep[sf]
     good = _not_degenerate(sf)
-    sf, st = sf[good], st[good]
+    sf, st, sg = sf[good], st[good], sg[good]
     cf = rep[np.vstack(list(cutf.values()))] if cutf else empty
     section = seam_section(v, cf, grid)
     _, open_ = seam_lengths(v, np.vstack([cf[_not_degenerate(cf)], sf]), grid)
@@ -555,7 +581,7 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
                           len(sf), float(_face_areas(v, sf).sum()) if len(sf) else 0.0, float(r.max()),
                           float(np.quantile(r, 0.99)))
     return JoinPlan(tiles, start, [pieces[t].ids for t in tiles], v, rep, sf, st,
-                    np.asarray([pieces[t].n_vertices for t in tiles], dtype=np.int64), figures)
+                    np.asarray([pieces[t].n_vertices for t in tiles], dtype=np.int64), figures, sg, groups)
 
 
 def _not_degenerate(f: np.ndarray) -> np.ndarray:
@@ -711,7 +737,7 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
     return v, faces, tile_face, plan.figures
 
 
-def _cut_edges(v: np.ndarray, f: np.ndarray, grid: TileGrid) -> tuple[np.ndarray, np.ndarray]:
+def cut_edges(v: np.ndarray, f: np.ndarray, grid: TileGrid) -> tuple[np.ndarray, np.ndarray]:
     """(unique edges (e, 2) lying on an interior cut, their face counts (e,)) of faces ``f``."""
     if len(f) == 0:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
@@ -738,14 +764,14 @@ def _cut_edges(v: np.ndarray, f: np.ndarray, grid: TileGrid) -> tuple[np.ndarray
 def seam_section(v: np.ndarray, f: np.ndarray, grid: TileGrid) -> float:
     """Length of the tiles' sections with the interior cuts, one side's worth: half the length of the edges of
     the tile faces ``f`` (before welding) that lie on a cut, each side's edge counted once."""
-    ue, _ = _cut_edges(v, f, grid)
+    ue, _ = cut_edges(v, f, grid)
     return 0.5 * float(np.linalg.norm(v[ue[:, 1]] - v[ue[:, 0]], axis=1).sum()) if len(ue) else 0.0
 
 
 def seam_lengths(v: np.ndarray, f: np.ndarray, grid: TileGrid) -> tuple[float, float]:
     """(cut_length, open_length) of a mesh in the grid's local frame: the length of its edges lying on an interior
     cut (x = i * size or y = j * size, 0 < i < nx, 0 < j < ny), and of those that are boundary edges."""
-    ue, cnt = _cut_edges(v, np.asarray(f, dtype=np.int64).reshape(-1, 3), grid)
+    ue, cnt = cut_edges(v, np.asarray(f, dtype=np.int64).reshape(-1, 3), grid)
     if len(ue) == 0:
         return 0.0, 0.0
     length = np.linalg.norm(v[ue[:, 1]] - v[ue[:, 0]], axis=1)

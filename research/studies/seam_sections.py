@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from adafit.data.io import read_ply_mesh
 from adafit.geometry.tiling import TileGrid
-from adafit.geometry.weld import _chains, _cut_edges, _plane_boundary, weld_tiles
+from adafit.geometry.weld import _chains, cut_edges, _plane_boundary, weld_tiles
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.z_split is not None and grid.nx > 1:
         two = TileGrid(grid.origin, grid.size, grid.halo, 2, 1)
         v, f, _, _ = weld_tiles({0: mesh(0), 1: mesh(1)}, two, tol=info.get("weld_tol", 3.0) * spacing)
-        ue, cnt = _cut_edges(v, f, two)
+        ue, cnt = cut_edges(v, f, two)
         length = np.linalg.norm(v[ue[:, 1]] - v[ue[:, 0]], axis=1)
         z = v[ue].mean(axis=1)[:, 2]
         for label, m in (("below", z < args.z_split), ("above", z >= args.z_split)):

@@ -245,31 +245,42 @@ def test_tile_settings_are_product_settings(monkeypatch):
         assert seen["threads"] == expect
 
 
-def test_the_streamed_join_measures_what_the_whole_mesh_gives(block, local_one):
-    """The job writes mesh.ply tile by tile and measures the seams from the faces along the cuts only; on the whole
-    mesh (read back from mesh.ply with trimesh) the area, the doubled share along the cuts and the open length
-    are the same, and each tile's faces are where tiles.json says they are in mesh.ply."""
+def test_the_join_in_tasks_measures_what_the_whole_mesh_gives(block, local_one):
+    """The join's and the outputs' tasks write each tile's final mesh (its strips included) and measure the seams
+    from the faces along the cuts only; on the whole mesh (the single mesh.ply, read back) the area, the open length
+    and the doubled share along the cuts are the same, the tiles' PLYs put side by side are that mesh, and each
+    tile's faces are where tiles.json says they are in mesh.ply."""
     from adafit.geometry.support import _face_areas
     from adafit.geometry.tiling import tile_of
-    from adafit.geometry.weld import seam_lengths
-    from pipelines.tiled import seam_doubled
+    from adafit.geometry.weld import doubled_area, seam_lengths
+    from pipelines.survey.output import DOUBLED_SPACINGS, near_cut
 
     v, f = _read_mesh(local_one.out / "mesh.ply")
     g = local_one.grid
     r = local_one.report
     local = v - np.array([g.origin[0], g.origin[1], 0.0])
-    assert r["mesh"]["faces"] == len(f) and r["mesh"]["vertices"] == len(v)
+    assert r["single_mesh"] and r["mesh"]["faces"] == len(f) and r["mesh"]["vertices"] == len(v)
     assert r["mesh"]["area"] == pytest.approx(float(_face_areas(v, f).sum()), rel=1e-9)
-    whole = seam_doubled(local, f, g, r["spacing"])
-    assert whole["doubled_share"] == pytest.approx(r["seams"]["doubled_share"], abs=1e-12)
-    assert whole["seam_band_area"] == pytest.approx(r["seams"]["seam_band_area"], rel=1e-6)
     assert seam_lengths(local, f, g)[1] == pytest.approx(r["seams"]["open_length"], rel=1e-6, abs=1e-9)
+    cen = local[f].mean(axis=1)
+    band = near_cut(cen, g, r["spacing"])
+    share, _ = doubled_area(local, f, DOUBLED_SPACINGS * r["spacing"], samples=100_000, where=band)
+    assert share == pytest.approx(r["seams"]["doubled_share"], abs=0.01)
+    assert float(_face_areas(v, f[band]).sum()) == pytest.approx(r["seams"]["seam_band_area"], rel=1e-6)
     assert len(np.unique(f, axis=0)) == len(f) and np.bincount(f.ravel(), minlength=len(v)).min() > 0
     tiles = json.loads((local_one.out / "tiles.json").read_text())["tiles"]
+    tri = []
     for t in tiles:
-        if t.get("faces_in_mesh_ply"):
-            a, b = t["faces_in_mesh_ply"]
-            assert (tile_of(v[f[a:b]].mean(axis=1), g) == t["tile"]).all()  # clipped to the core: centroids inside
+        if not t.get("faces_in_mesh_ply"):
+            continue
+        a, b = t["faces_in_mesh_ply"]
+        own = f[a:b - t["strip_faces"]]
+        assert (tile_of(v[own].mean(axis=1), g) == t["tile"]).all()  # clipped to the core: centroids inside
+        tv, tf = _read_mesh(local_one.out / t["mesh"])
+        assert len(tf) == b - a and np.array_equal(np.sort(tv[tf].reshape(-1, 9), axis=0),
+                                                   np.sort(v[f[a:b]].reshape(-1, 9), axis=0))
+        tri.append(tv[tf])
+    assert sum(len(x) for x in tri) == len(f)
 
 
 def test_reconstruct_hands_a_large_survey_file_to_the_tiled_job(block, tmp_path):

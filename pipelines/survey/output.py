@@ -1,0 +1,228 @@
+"""The tiled mesh's outputs, written by tasks: each tile's final mesh (core plus its share of the zipper's strips,
+:func:`pipelines.survey.join.final_tile_mesh`) as a binary PLY in the input's coordinates and CRS, its core points
+with normals, the figures near its cuts, and the 3D Tiles leaf; the client writes a single ``mesh.ply`` only when
+asked or when the block's mesh is small (:data:`SINGLE_MESH_FACES`), from the tiles' files.
+
+Every file is written under another name and moved into place when whole, so a worker that dies leaves no
+half-written tile; the run folder itself is staged (:func:`adafit.data.io.staged_dir`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from adafit.geometry.tiling import TileGrid
+from pipelines.survey.join import KEY_SHIFT, TileMesh, final_tile_mesh, load_cuts, save_arrays, tile_cut_tasks
+
+#: A single ``mesh.ply`` is written by default only up to this many faces (about 300 MB of binary PLY with float64
+#: vertices): above it desktop viewers (MeshLab, CloudCompare) and GIS tools slow to a crawl and the file is one
+#: process's serial write; the tiles' PLYs and the 3D Tiles tileset are the block's mesh (``tile.single_mesh``).
+SINGLE_MESH_FACES = 10_000_000
+#: A sheet within this many spacings of another sheet of the mesh (along its normal) counts as doubled.
+DOUBLED_SPACINGS = 0.5
+#: The seam figure's band: faces whose centroid is within this many spacings (xy) of an interior cut are sampled ...
+SEAM_BAND_SPACINGS = 1.0
+#: ... and faces whose centroid is within this many can be hit by a sample's ray (either side of the cut).
+SEAM_REACH_SPACINGS = 3.0
+#: Faces of a tile's band kept in its stored result for the neighbours' seam figure: a vertex within this many.
+SEAM_NEAR_SPACINGS = 4.0
+#: Samples of each tile's band in the doubled-area figure along the cuts.
+SEAM_TILE_SAMPLES = 10_000
+
+
+def tile_name(grid: TileGrid, tile: int) -> str:
+    """``tile_c003_r001``: a tile's files' stem (column, row)."""
+    ix, iy = grid.ij(tile)
+    return f"tile_c{ix:03d}_r{iy:03d}"
+
+
+def near_cut(p: np.ndarray, grid: TileGrid, reach: float) -> np.ndarray:
+    """(n,) bool: points ``p`` (n, >= 2), local frame, within ``reach`` (xy) of an interior cut."""
+    near = np.zeros(len(p), dtype=bool)
+    for axis, n in ((0, grid.nx), (1, grid.ny)):
+        if n > 1:
+            k = np.clip(np.rint(p[:, axis] / grid.size), 1, n - 1)
+            near |= np.abs(p[:, axis] - k * grid.size) <= reach
+    return near
+
+
+def band_of(v: np.ndarray, f: np.ndarray, grid: TileGrid, spacing: float) -> dict:
+    """What a tile's stored result keeps for its neighbours' seam figure: its clipped mesh's faces with a vertex
+    within :data:`SEAM_NEAR_SPACINGS` spacings of a cut, as ``band_ids`` (b,) vertex ids, ``band_v`` (b, 3) their
+    positions and ``band_f`` (k, 3) faces into them."""
+    v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(f, dtype=np.int64).reshape(-1, 3)
+    near = near_cut(v, grid, SEAM_NEAR_SPACINGS * spacing)
+    bf = f[near[f].any(axis=1)] if len(f) else f
+    ids = np.unique(bf)
+    return {"band_ids": ids, "band_v": v[ids], "band_f": np.searchsorted(ids, bf).reshape(-1, 3)}
+
+
+def seam_band_doubled(tile: int, mesh: TileMesh, grid: TileGrid, spacing: float, cuts: dict, bands: dict,
+                      samples: int = SEAM_TILE_SAMPLES) -> tuple[float, float]:
+    """(doubled area, band area) of tile ``tile``'s part of the band along the cuts: its final faces (strips
+    included) whose centroid is within one spacing of a cut, sampled; every face near the cut on either side can be
+    hit (its own, the other strips in ``cuts``, the neighbours' bands ``bands[t] = (ids, v, f)`` at their final
+    positions). Vertices at one position count as shared (faces meeting across the cut are not a second sheet)."""
+    from adafit.geometry.support import _face_areas
+    from adafit.geometry.weld import doubled_area
+
+    tri = [mesh.vertices[mesh.faces]] if len(mesh.faces) else []
+    own_n = len(mesh.faces)
+    others = cuts["sown"] != tile
+    if others.any():
+        tri.append(cuts["spos"][others])
+    pos_of = dict(zip(cuts["vkey"].tolist(), range(len(cuts["vkey"]))))
+    for t, (ids, bv, bf) in bands.items():
+        if len(bf) == 0:
+            continue
+        bv = np.array(bv, dtype=np.float64)
+        k = ((np.int64(t) << KEY_SHIFT) | ids.astype(np.int64)).tolist()
+        at = np.asarray([pos_of.get(x, -1) for x in k], dtype=np.int64)
+        bv[at >= 0] = cuts["vpos"][at[at >= 0]]
+        tri.append(bv[bf])
+    if not tri or own_n == 0:
+        return 0.0, 0.0
+    tri = np.concatenate(tri)
+    cen = tri.mean(axis=1)
+    reach = near_cut(cen, grid, SEAM_REACH_SPACINGS * spacing)
+    band = np.zeros(len(tri), dtype=bool)
+    band[:own_n] = near_cut(cen[:own_n], grid, SEAM_BAND_SPACINGS * spacing)
+    if not band.any():
+        return 0.0, 0.0
+    tri = tri[reach]
+    band = band[reach]
+    v, inv = np.unique(tri.reshape(-1, 3), axis=0, return_inverse=True)
+    f = inv.reshape(-1, 3)
+    band_area = float(_face_areas(v, f[band]).sum())
+    share, _ = doubled_area(v, f, DOUBLED_SPACINGS * spacing, samples=samples, where=band)
+    return share * band_area, band_area
+
+
+class TileOutput(NamedTuple):
+    """What a tile's output task hands back (all small): sizes, area, its seam band figures, the page's share."""
+
+    tile: int
+    vertices: int
+    faces: int
+    strip_faces: int
+    area: float
+    seam_doubled_area: float
+    seam_band_area: float
+    page: tuple
+    sample: np.ndarray
+    mesh_file: str
+    points_file: str
+    part_file: str
+
+
+def write_tile_output(tile: int, result: str, cut_files: dict, neighbour_results: dict, grid_dict: dict,
+                      spacing: float, out_dir: str, work_dir: str, page_voxel: float, page_faces: int,
+                      page_points: int) -> TileOutput:
+    """A tile's output task: its final mesh (:func:`final_tile_mesh`) written to ``out_dir/tiles/<name>.ply``
+    (input coordinates), its core points with normals to ``<name>_points.ply``, its keyed mesh to
+    ``work_dir/<name>.npz`` (for a single ``mesh.ply`` and the tileset's parents); ``cut_files[k]``: the cut
+    tasks' files, ``neighbour_results[t]``: the stored results of the tiles around it (their bands)."""
+    grid = TileGrid.from_dict(grid_dict)
+    try:
+        return _write_tile_output(tile, result, cut_files, neighbour_results, grid, spacing, out_dir, work_dir,
+                                  page_voxel, page_faces, page_points)
+    except Exception as exc:  # noqa: BLE001  (named once, with the tile)
+        ix, iy = grid.ij(tile)
+        raise RuntimeError(f"tile {tile} (column {ix}, row {iy}) output: {type(exc).__name__}: {exc}") from None
+
+
+def _write_tile_output(tile, result, cut_files, neighbour_results, grid, spacing, out_dir, work_dir, page_voxel,
+                       page_faces, page_points) -> TileOutput:
+    from adafit.data.io import write_ply
+    from adafit.geometry.support import _face_areas
+    from pipelines.report_page import cluster_vertices
+
+    name = tile_name(grid, tile)
+    cut_files = {k: (c[0] if isinstance(c, tuple) else c) for k, c in cut_files.items()}
+    with np.load(result) as z:
+        v, f = z["v"], z["f"]
+    cuts = load_cuts([cut_files[k] for k in tile_cut_tasks(grid, tile) if k in cut_files])
+    mesh = final_tile_mesh(tile, v, f, cuts)
+    shift = np.array([grid.origin[0], grid.origin[1], 0.0])
+    out = Path(out_dir)
+    (out / "tiles").mkdir(parents=True, exist_ok=True)
+    mesh_file = out / "tiles" / f"{name}.ply"
+    write_ply(mesh_file, mesh.vertices + shift, faces=mesh.faces)
+    part = Path(work_dir) / f"{name}.npz"
+    save_arrays(part, keys=mesh.keys, vertices=mesh.vertices, faces=mesh.faces, own=mesh.own, shift=shift)
+    # the seam band: the neighbours' cut vertices at their final positions (their columns' cut files)
+    around = sorted({k for t in neighbour_results for k in tile_cut_tasks(grid, t)} | set(tile_cut_tasks(grid, tile)))
+    wide = load_cuts([cut_files[k] for k in around if k in cut_files])
+    bands = {}
+    for t, path in neighbour_results.items():
+        with np.load(path) as z:
+            bands[t] = (z["band_ids"], z["band_v"], z["band_f"])
+    doubled, band_area = seam_band_doubled(tile, mesh, grid, spacing, wide, bands)
+    area = float(_face_areas(mesh.vertices, mesh.faces).sum()) if len(mesh.faces) else 0.0
+    # the report page's share: the mesh decimated where the tiles together hold more than the page shows
+    pv, pf = mesh.vertices, mesh.faces
+    if len(pf) > page_faces:
+        pv, pf, _, _ = cluster_vertices(pv, pf, page_voxel)
+    with np.load(result) as z:
+        pts, nrm = z["points"], z["normals"]
+    points_file = out / "tiles" / f"{name}_points.ply"
+    write_ply(points_file, pts, normals=nrm)
+    rng = np.random.default_rng(tile)
+    sample = pts[rng.choice(len(pts), min(page_points, len(pts)), replace=False)] if len(pts) else np.zeros((0, 3))
+    return TileOutput(tile, int(mesh.own.sum()), len(mesh.faces), mesh.strip_faces, area, doubled, band_area,
+                      (pv + shift, pf), sample, str(mesh_file), str(points_file), str(part))
+
+
+def write_single_mesh(path: Path, parts: dict, sink=None) -> dict:
+    """The block's mesh as one file ``path`` (or into ``sink``: the :class:`~adafit.data.io.PlyMeshWriter` interface) from
+    the tiles' keyed meshes ``parts[tile] = <name>.npz``: each tile's own vertices in key order, tile by tile, then
+    its faces, vertices of one key made one. Returns {tile: (first face, end)}. Only for a mesh small enough for one
+    file (:data:`SINGLE_MESH_FACES`): it holds every tile's own keys."""
+    from adafit.data.io import PlyMeshWriter
+
+    own_keys, start, n = {}, {}, 0
+    n_faces = 0
+    for t in sorted(parts):
+        with np.load(parts[t]) as z:
+            own_keys[t] = z["keys"][z["own"]]
+            n_faces += len(z["faces"])
+        start[t] = n
+        n += len(own_keys[t])
+
+    def global_ids(k: np.ndarray) -> np.ndarray:
+        tiles = k >> KEY_SHIFT
+        out = np.empty(len(k), dtype=np.int64)
+        for t in np.unique(tiles).tolist():
+            sel = tiles == t
+            if t not in own_keys:
+                raise ValueError(f"single mesh: a face uses a vertex of tile {t}, which has no mesh")
+            pos = np.searchsorted(own_keys[t], k[sel])
+            if (pos >= len(own_keys[t])).any() or (own_keys[t][np.minimum(pos, len(own_keys[t]) - 1)] != k[sel]).any():
+                raise ValueError(f"single mesh: a face uses a vertex tile {t} does not keep")
+            out[sel] = start[t] + pos
+        return out
+
+    ranges = {}
+
+    def write(w):
+        f0 = 0
+        for t in sorted(parts):
+            with np.load(parts[t]) as z:
+                w.add_vertices(z["vertices"][z["own"]] + z["shift"])
+        for t in sorted(parts):
+            with np.load(parts[t]) as z:
+                faces = global_ids(z["keys"])[z["faces"]]
+            w.add_faces(faces)
+            ranges[t] = (f0, f0 + len(faces))
+            f0 += len(faces)
+
+    if sink is not None:
+        write(sink)
+    else:
+        with PlyMeshWriter(path, n, n_faces) as w:
+            write(w)
+    return ranges
