@@ -35,5 +35,6 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
 fi
 # Chromium (Debian's package) runs the report page's browser test; without it that test is skipped.
 bash scripts/setup_browser.sh || echo "setup: chromium did not install; the report page's browser test will be skipped" >&2
+bash scripts/setup_js.sh || echo "setup: the JavaScript test tools did not install; the 3D Tiles client tests will be skipped" >&2
 python -c "import open3d, torch, trimesh" \
   || { echo "setup: the Python dependencies do not import; see the error above" >&2; exit 1; }
