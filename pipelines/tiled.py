@@ -61,7 +61,7 @@ from adafit.geometry.tiling import (
 from adafit.settings import build, int_in, number_in, one_of, to_dict
 from adafit.settings import setting as setting_
 from pipelines.survey.cluster import serial_share
-from pipelines.survey.output import DOUBLED_SPACINGS, SINGLE_MESH_FACES
+from pipelines.survey.output import DOUBLED_SPACINGS, SINGLE_MESH_FACES, TILESET_DIR
 
 STORE_VERSION = "tiles-v3"
 MIN_TILE_POINTS = 64
@@ -881,7 +881,8 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
             tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="adafit-tiled-")))
         else:
             tmp = stack.enter_context(staged_dir(Path(out)))
-        joined = _join_and_write(cl, results, grid, cfg, spacing, tmp, times, say)
+        joined = _join_and_write(cl, results, grid, cfg, spacing, tmp, times, say, block.crs_wkt,
+                                 tileset=out is not None)
         single = out is None or cfg.single_mesh == "always" or (
             cfg.single_mesh == "auto" and joined.n_faces <= SINGLE_MESH_FACES)
         mem = None
@@ -956,11 +957,12 @@ class Joined:
 
 
 def _join_and_write(client, results: dict, grid: TileGrid, cfg: TileConfig, spacing: float, tmp: Path, times: dict,
-                    say) -> Joined:
+                    say, crs_wkt: str | None = None, tileset: bool = True) -> Joined:
     """The join and the tiles' outputs as tasks (:mod:`pipelines.survey.join`, :mod:`pipelines.survey.output`):
     one cut task per pair of columns reading its tiles' cut pieces from the store, then one task per tile writing
     its final mesh and points into ``tmp/tiles`` and measuring its part of the seam band. The client submits them and
-    adds up small figures."""
+    adds up small figures. With ``tileset``, each tile task also writes its 3D Tiles leaf and the parents are tasks
+    of their own (each reads its four children's decimated meshes); the client writes ``3dtiles/tileset.json``."""
     from distributed import KilledWorker
 
     from pipelines.survey.cluster import completed
@@ -983,15 +985,24 @@ def _join_and_write(client, results: dict, grid: TileGrid, cfg: TileConfig, spac
     voxel = float(np.sqrt(2.0 * total_area / PAGE_FACES) * 1.1)
     page_faces = PAGE_FACES // max(len(done), 1)
     page_points = max(1, PAGE_POINTS // max(len(done), 1))
+    lod_voxel = None
+    if tileset and done:
+        # the level-1 voxel from the tile with the median face count (its area and faces: no mesh read here)
+        med = sorted(done.values(), key=lambda r: r["n_faces"])[len(done) // 2]
+        lod_voxel = float(np.sqrt(8.0 * med["area"] / med["n_faces"])) if med["area"] > 0 else spacing
     out_futs = {}
+    leaf_futs = {}
     for t in done:
         ix, iy = grid.ij(t)
         around = {j * grid.nx + i: done[j * grid.nx + i]["result"] for j in range(iy - 1, iy + 2)
                   for i in range(ix - 1, ix + 2)
                   if 0 <= i < grid.nx and 0 <= j < grid.ny and (i, j) != (ix, iy) and j * grid.nx + i in done}
         out_futs[client.submit(write_tile_output, t, done[t]["result"], cut_futs, around, gd, spacing, str(tmp),
-                               str(work / "parts"), voxel, page_faces, page_points,
+                               str(work / "parts"), voxel, page_faces, page_points, lod_voxel,
                                key=f"tile-output-{tmp.name}-{t}", pure=False)] = t
+    for fut, t in out_futs.items():
+        leaf_futs[grid.ij(t)] = fut
+    root_fut = _submit_tileset(client, leaf_futs, grid, tmp, work, lod_voxel) if lod_voxel is not None else None
     outputs = {}
     try:
         for fut in completed(list(out_futs), times):
@@ -1006,6 +1017,13 @@ def _join_and_write(client, results: dict, grid: TileGrid, cfg: TileConfig, spac
             raise RuntimeError(f"the join: every worker that ran a task died ({exc})") from None
         raise
     figs = [cut_futs[k].result()[1] for k in cut_futs]  # finished: every output task waited for them
+    if root_fut is not None:
+        from pipelines.survey.tileset import write_root
+
+        for fut in completed([root_fut], times):
+            root = fut.result()
+        write_root(tmp / TILESET_DIR, root[0], crs_wkt)
+        say(f"3D Tiles: {TILESET_DIR}/tileset.json ({len(out_futs)} leaves)")
     seams = seam_figures(figs, grid, spacing)
     band = sum(o.seam_band_area for o in outputs.values())
     doubled = sum(o.seam_doubled_area for o in outputs.values())
@@ -1024,6 +1042,27 @@ def _join_and_write(client, results: dict, grid: TileGrid, cfg: TileConfig, spac
                   sum(o.area for o in outputs.values()), seams, seam, outputs,
                   (np.vstack(pv) if pv else np.zeros((0, 3)), np.vstack(pf) if pf else np.zeros((0, 3), np.int64)),
                   how, {})
+
+
+def _submit_tileset(client, leaves: dict, grid: TileGrid, tmp: Path, work: Path, voxel: float):
+    """The tileset's parents as tasks, level by level up to one root (each on its up to four children's futures,
+    :func:`pipelines.survey.output.tileset_parent`): the root's future."""
+    from pipelines.survey.output import tileset_parent
+
+    level, nodes = 0, dict(leaves)
+    nx, ny = grid.nx, grid.ny
+    while level == 0 or len(nodes) > 1:
+        level += 1
+        nx, ny = -(-nx // 2), -(-ny // 2)
+        up = {}
+        for i in range(nx):
+            for j in range(ny):
+                kids = [nodes[(2 * i + a, 2 * j + b)] for b in (0, 1) for a in (0, 1) if (2 * i + a, 2 * j + b) in nodes]
+                if kids:
+                    up[(i, j)] = client.submit(tileset_parent, str(tmp), str(work), level, i, j, kids, voxel,
+                                               key=f"tileset-{tmp.name}-L{level}-{i}-{j}", pure=False)
+        nodes = up
+    return next(iter(nodes.values()))
 
 
 def _report(block, grid, cfg, spacing, manifest, results, joined: Joined, times) -> dict:

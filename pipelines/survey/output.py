@@ -117,11 +117,14 @@ class TileOutput(NamedTuple):
     mesh_file: str
     points_file: str
     part_file: str
+    leaf: tuple | None = None
+    """(its :class:`~pipelines.survey.tileset.TilesetNode`, the file of its decimated mesh, (sum of z, vertex
+    count)): what its tileset parent needs (:func:`tileset_parent`)."""
 
 
 def write_tile_output(tile: int, result: str, cut_files: dict, neighbour_results: dict, grid_dict: dict,
                       spacing: float, out_dir: str, work_dir: str, page_voxel: float, page_faces: int,
-                      page_points: int) -> TileOutput:
+                      page_points: int, lod_voxel: float | None = None) -> TileOutput:
     """A tile's output task: its final mesh (:func:`final_tile_mesh`) written to ``out_dir/tiles/<name>.ply``
     (input coordinates), its core points with normals to ``<name>_points.ply``, its keyed mesh to
     ``work_dir/<name>.npz`` (for a single ``mesh.ply`` and the tileset's parents); ``cut_files[k]``: the cut
@@ -129,14 +132,14 @@ def write_tile_output(tile: int, result: str, cut_files: dict, neighbour_results
     grid = TileGrid.from_dict(grid_dict)
     try:
         return _write_tile_output(tile, result, cut_files, neighbour_results, grid, spacing, out_dir, work_dir,
-                                  page_voxel, page_faces, page_points)
+                                  page_voxel, page_faces, page_points, lod_voxel)
     except Exception as exc:  # noqa: BLE001  (named once, with the tile)
         ix, iy = grid.ij(tile)
         raise RuntimeError(f"tile {tile} (column {ix}, row {iy}) output: {type(exc).__name__}: {exc}") from None
 
 
 def _write_tile_output(tile, result, cut_files, neighbour_results, grid, spacing, out_dir, work_dir, page_voxel,
-                       page_faces, page_points) -> TileOutput:
+                       page_faces, page_points, lod_voxel) -> TileOutput:
     from adafit.data.io import write_ply
     from adafit.geometry.support import _face_areas
     from pipelines.report_page import cluster_vertices
@@ -173,8 +176,42 @@ def _write_tile_output(tile, result, cut_files, neighbour_results, grid, spacing
     write_ply(points_file, pts, normals=nrm)
     rng = np.random.default_rng(tile)
     sample = pts[rng.choice(len(pts), min(page_points, len(pts)), replace=False)] if len(pts) else np.zeros((0, 3))
+    leaf = None
+    if lod_voxel is not None and len(mesh.faces):
+        from pipelines.survey.tileset import leaf_node
+
+        ix, iy = grid.ij(tile)
+        node, dec, z = leaf_node(out / TILESET_DIR, (ix, iy), mesh.vertices + shift, mesh.faces, lod_voxel)
+        leaf = (node, str(save_arrays(Path(work_dir) / "lod" / f"L0_c{ix:03d}_r{iy:03d}.npz", v=dec[0], f=dec[1])), z)
     return TileOutput(tile, int(mesh.own.sum()), len(mesh.faces), mesh.strip_faces, area, doubled, band_area,
-                      (pv + shift, pf), sample, str(mesh_file), str(points_file), str(part))
+                      (pv + shift, pf), sample, str(mesh_file), str(points_file), str(part), leaf)
+
+
+#: The run folder's 3D Tiles tileset: ``3dtiles/tileset.json`` and ``3dtiles/tiles/*.glb``.
+TILESET_DIR = "3dtiles"
+
+
+def tileset_parent(out_dir: str, work_dir: str, level: int, i: int, j: int, kids: list, voxel: float):
+    """A tileset parent's task (:func:`pipelines.survey.tileset.parent_node`): ``kids`` are its children's
+    :class:`TileOutput` s (level 1) or this task's results (higher), None where a child has no mesh. Returns
+    (node, the file of its decimated mesh, z sums), or None without children."""
+    from pipelines.survey.tileset import parent_node
+
+    got = []
+    for k in kids:
+        k = k.leaf if isinstance(k, TileOutput) else k
+        if k is None:
+            continue
+        with np.load(k[1]) as z:
+            got.append((k[0], (z["v"], z["f"]), k[2]))
+    if not got:
+        return None
+    try:
+        node, (v, f), zs = parent_node(Path(out_dir) / TILESET_DIR, level, i, j, got, voxel)
+    except Exception as exc:  # noqa: BLE001  (named once, with the parent)
+        raise RuntimeError(f"3D Tiles parent L{level} ({i}, {j}): {type(exc).__name__}: {exc}") from None
+    return node, str(save_arrays(Path(work_dir) / "lod" / f"L{level}_c{i:03d}_r{j:03d}.npz", v=v, f=f)), zs
+
 
 
 def write_single_mesh(path: Path, parts: dict, sink=None) -> dict:

@@ -554,6 +554,7 @@ def parent_uri(level: int, i: int, j: int) -> str:
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
         tmp.write_bytes(data)
@@ -573,6 +574,61 @@ def _key(k) -> tuple[int, int]:
         return operator.index(ix), operator.index(iy)
     except (TypeError, ValueError):
         raise ValueError(f"expected each leaf's key as (column, row) integers, got {k!r}") from None
+
+
+def level_voxel(vertices: np.ndarray, faces: np.ndarray, faces_hint: int | None = None) -> float:
+    """The level-1 voxel of a tileset whose leaves look like this one ((v, 3), (f, 3)): a parent of four leaves
+    decimated at it holds about ``faces_hint`` faces (default: this leaf's count); it doubles per level."""
+    v, f = _compact(_points("leaf vertices", vertices), _faces(faces, len(vertices)))
+    area = surface_area(v, f)
+    if area <= 0:
+        ext = v.max(0) - v.min(0)
+        area = float(ext[:2].max() ** 2)
+        if area <= 0:
+            raise ValueError("expected a leaf with some extent, got all its vertices in one point")
+    return math.sqrt(8.0 * area / (faces_hint or len(f)))
+
+
+def leaf_node(folder, key: tuple[int, int], vertices: np.ndarray, faces: np.ndarray, voxel: float):
+    """Write one leaf's GLB (full detail, relative to its centre) into ``folder/tiles``; returns (its
+    :class:`TilesetNode`, its mesh decimated at the level-1 ``voxel`` (CRS), (sum of z, vertex count)): what its
+    parent needs, and nothing of the other leaves."""
+    folder = Path(folder)
+    v, f = _compact(_points(f"leaf {key}'s vertices", vertices), _faces(faces, len(vertices)))
+    lo, hi = _widen(v.min(0), v.max(0))
+    center = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, v[:, 2].mean()])
+    local = v - center
+    _write_atomic(folder / leaf_uri(*key), glb_bytes(local, f, normals=vertex_normals(local, f)))
+    node = TilesetNode(0, key[0], key[1], leaf_uri(*key), center, lo, hi, 0.0, len(f))
+    return node, decimate(v, f, voxel), (float(v[:, 2].sum()), len(v))
+
+
+def parent_node(folder, level: int, i: int, j: int, kids: list, voxel: float):
+    """Write the parent (``level`` >= 1, index ``i``, ``j``) of up to four children (what :func:`leaf_node` or this
+    returned for them): their decimated meshes merged and decimated at ``voxel * 2 ** (level - 1)``; returns the
+    same triple for its own parent."""
+    folder = Path(folder)
+    vox = voxel * 2.0 ** (level - 1)
+    v, f = parent_mesh([k[1] for k in kids], vox)
+    lo = np.min([k[0].lo for k in kids], axis=0)
+    hi = np.max([k[0].hi for k in kids], axis=0)
+    zsum, count = sum(k[2][0] for k in kids), sum(k[2][1] for k in kids)
+    center = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, zsum / count])
+    uri = None
+    if len(f):
+        uri = parent_uri(level, i, j)
+        local = v - center
+        _write_atomic(folder / uri, glb_bytes(local, f, normals=vertex_normals(local, f)))
+    node = TilesetNode(level, i, j, uri, center, lo, hi, ERROR_PER_VOXEL * vox, len(f), tuple(k[0] for k in kids))
+    return node, (v, f), (zsum, count)
+
+
+def write_root(folder, root: TilesetNode, crs_wkt) -> Path:
+    """``folder/tileset.json`` of the tree under ``root``, with the root transform of ``crs_wkt``; written last."""
+    doc = tileset_json(root, enu_transform(root.center, crs_wkt))
+    out = Path(folder) / "tileset.json"
+    _write_atomic(out, (json.dumps(doc, indent=1) + "\n").encode())
+    return out
 
 
 def write_tileset(folder, leaves: Mapping[tuple[int, int], Callable[[], tuple[np.ndarray, np.ndarray]]], crs_wkt,
@@ -631,21 +687,9 @@ def write_tileset(folder, leaves: Mapping[tuple[int, int], Callable[[], tuple[np
         f = _faces(got[1], len(v), allow_empty=True)
         if len(f) == 0:
             return None
-        v, f = _compact(v, f)
         if "voxel" not in state:
-            area = surface_area(v, f)
-            if area <= 0:
-                ext = v.max(0) - v.min(0)
-                area = float(ext[:2].max() ** 2)
-                if area <= 0:
-                    raise ValueError(f"expected leaf {key} to have some extent, got all its vertices in one point")
-            state["voxel"] = math.sqrt(8.0 * area / (leaf_faces_hint or len(f)))
-        lo, hi = _widen(v.min(0), v.max(0))
-        center = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, v[:, 2].mean()])
-        local = v - center
-        _write_atomic(folder / leaf_uri(*key), glb_bytes(local, f, normals=vertex_normals(local, f)))
-        node = TilesetNode(0, key[0], key[1], leaf_uri(*key), center, lo, hi, 0.0, len(f))
-        return node, decimate(v, f, state["voxel"]), (float(v[:, 2].sum()), len(v))
+            state["voxel"] = level_voxel(v, f, leaf_faces_hint)
+        return leaf_node(folder, key, v, f, state["voxel"])
 
     def build(level: int, i: int, j: int):
         if level == 0:
@@ -654,26 +698,9 @@ def write_tileset(folder, leaves: Mapping[tuple[int, int], Callable[[], tuple[np
         kids = [k for k in kids if k is not None]
         if not kids:
             return None
-        voxel = state["voxel"] * 2.0 ** (level - 1)
-        v, f = parent_mesh([k[1] for k in kids], voxel)
-        lo = np.min([k[0].lo for k in kids], axis=0)
-        hi = np.max([k[0].hi for k in kids], axis=0)
-        zsum, count = sum(k[2][0] for k in kids), sum(k[2][1] for k in kids)
-        center = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, zsum / count])
-        uri = None
-        if len(f):
-            uri = parent_uri(level, i, j)
-            local = v - center
-            _write_atomic(folder / uri, glb_bytes(local, f, normals=vertex_normals(local, f)))
-        node = TilesetNode(level, i, j, uri, center, lo, hi, ERROR_PER_VOXEL * voxel, len(f),
-                           tuple(k[0] for k in kids))
-        return node, (v, f), (zsum, count)
+        return parent_node(folder, level, i, j, kids, state["voxel"])
 
     built = build(top, 0, 0)
     if built is None:
         raise ValueError(f"expected at least one leaf with faces, got {len(keyed)} leaves without any")
-    root = built[0]
-    doc = tileset_json(root, enu_transform(root.center, crs_wkt))
-    out = folder / "tileset.json"
-    _write_atomic(out, (json.dumps(doc, indent=1) + "\n").encode())
-    return out
+    return write_root(folder, built[0], crs_wkt)

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.pipelines.test_report_page import chromium  # noqa: F401 (a fixture)
+
 pytest.importorskip("distributed")
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -648,3 +650,65 @@ def test_the_jobs_take_a_folder_glob_or_list_as_a_survey(block, tmp_path, capsys
         assert main(["--shape", str(tmp_path / "parts"), "--tile", "never", "--quiet"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--tile never: a folder, glob or list of survey files runs in tiles" in err[0]
+
+
+def test_the_runs_tileset_passes_the_validator_and_shows_in_a_3d_tiles_client(local_one, chromium, tmp_path):  # noqa: F811 (the fixture)
+    """The tiled run's 3D Tiles (3dtiles/: a leaf per tile at full detail, decimated parents, on the globe through
+    the block's CRS): every GLB has 0 errors in the Khronos validator, and 3d-tiles-renderer in headless Chromium
+    refines to every leaf and draws the block."""
+    import re
+    import shutil as sh
+    import subprocess as sp
+
+    from PIL import Image
+
+    from tests.pipelines.test_report_page import WINDOW, console_lines
+    from tests.pipelines.test_tileset import (
+        BACKGROUND,
+        LIBRARY_NOTICE,
+        NODE_MODULES,
+        PAGE,
+        VALIDATE_JS,
+        browse_url,
+        need_js,
+        serve,
+    )
+
+    need_js()
+    folder = local_one.out / "3dtiles"
+    doc = json.loads((folder / "tileset.json").read_text())
+    assert doc["asset"]["version"] == "1.1" and len(doc["root"]["transform"]) == 16  # the block's CRS: on the globe
+    glbs = sorted((folder / "tiles").glob("*.glb"))
+    leaves = sorted(p.name for p in glbs if p.name.startswith("leaf_"))
+    assert len(leaves) == local_one.report["tiles"] and len(glbs) > len(leaves)  # and at least one parent level
+    script = tmp_path / "validate.js"
+    script.write_text(VALIDATE_JS)
+    run = sp.run(["node", str(script), str(NODE_MODULES), *map(str, glbs)], capture_output=True, text=True,
+                 timeout=120, check=False)
+    assert run.returncode == 0, run.stderr[-2000:]
+    for name, r in json.loads(run.stdout).items():
+        assert r["errors"] == 0, (name, r["messages"])
+    site = tmp_path / "site"
+    sh.copytree(folder, site)
+    # a client asked for full detail (error target 1 px) that counts its frames once nothing is loading
+    page = PAGE.replace("tiles.setCamera(camera);", "tiles.errorTarget = 1;\n  tiles.setCamera(camera);").replace(
+        "if (framed && models > 0 && loadsEnded > 0) frames++;",
+        "if (framed && models > 0 && loadsEnded > 0 && tiles.stats.downloading + tiles.stats.parsing === 0) frames++;")
+    assert page.count("errorTarget = 1") == 1 and page.count("tiles.stats.downloading") == 1
+    (site / "index.html").write_text(page.replace("BG", ", ".join(map(str, BACKGROUND))))
+    server, _log = serve(site)
+    try:
+        shot = tmp_path / "shot.png"
+        dom, err = browse_url(chromium, f"http://127.0.0.1:{server.server_address[1]}/index.html",
+                              tmp_path / ".chromium", shot)
+    finally:
+        server.shutdown()
+        server.server_close()
+    attrs = dict(re.findall(r'data-(state|error|models|visible)="([^"]*)"', dom))
+    assert attrs.get("state") == "ready", (attrs, err[-3000:])
+    assert [ln for ln in console_lines(err) if LIBRARY_NOTICE not in ln] == []
+    assert attrs["visible"].split() == leaves, attrs  # refined down to full detail
+    img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    assert img.shape[:2] == (WINDOW[1], WINDOW[0])
+    share = (np.abs(img - np.array(BACKGROUND)).max(2) > 25).mean()
+    assert 0.05 < share < 0.95, share
