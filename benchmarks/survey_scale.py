@@ -5,8 +5,12 @@
 Writes ``outputs/survey_scale/<points>/`` (the block's LAZ, the tiled run folder, ``figures.json``). Figures:
 time per stage, peak memory of the process tree (this process and its children, sampled every 0.5 s), the
 truth -> mesh distance (RMSE, p90) over the visible top surface (random truth points, 10 m off the block's edges),
-invented area, coverage, seams; then the same block the old way (``pipelines.reconstruct.run`` with its default
-thinning to 500,000 points, one Poisson grid) unless ``--no-baseline``.
+invented area, coverage, seams, the client/worker split; then the same block the old way
+(``pipelines.reconstruct.run`` with its default thinning to 500,000 points, one Poisson grid) unless ``--no-baseline``.
+
+``--input`` stores the same block another way before the run (its run folder ``tiled_<input>``): ``random`` (points
+shuffled), ``sorted-x`` (sorted by x), ``files16`` (cut into 4 x 4 square LAZ files, given as a folder), ``copc``
+(a COPC file, read by bounds: ``pipelines.survey.copc.write_copc``).
 """
 
 from __future__ import annotations
@@ -78,19 +82,17 @@ def truth_figures(blk, vertices, faces, n=200_000, margin=10.0):
 
 
 def truth_figures_of_run(blk, folder: Path, n=200_000, margin=10.0):
-    """:func:`truth_figures` of a tiled run's ``mesh.ply``, read as a memory map and searched tile by tile (each truth
-    point against the faces of its tile, its eight neighbours and the zipper's strips, from ``tiles.json``'s
-    ``faces_in_mesh_ply``): the exact distance to the whole mesh wherever the nearest face is within a tile of the
-    point, without holding the block's mesh."""
+    """:func:`truth_figures` of a tiled run's mesh, searched tile by tile: each truth point against the final meshes
+    of its tile and its eight neighbours (``tiles/*.ply``, each with its share of the zipper's strips, from
+    ``tiles.json``): the exact distance to the whole mesh wherever the nearest face is within a tile of the point,
+    without holding the block's mesh (and without a single ``mesh.ply``)."""
     from adafit.data.io import read_ply_mesh
     from adafit.geometry.surface_distance import point_to_mesh
     from adafit.geometry.tiling import TileGrid, tile_of
 
-    v, f = read_ply_mesh(folder / "mesh.ply", mmap=True)
     info = json.loads((folder / "tiles.json").read_text())
     grid = TileGrid.from_dict(info["grid"])
-    ranges = {t["tile"]: t["faces_in_mesh_ply"] for t in info["tiles"] if t.get("faces_in_mesh_ply")}
-    strips = np.arange(max((b for _, b in ranges.values()), default=0), len(f))
+    files = {t["tile"]: folder / t["mesh"] for t in info["tiles"] if t.get("mesh")}
     tp = blk.truth_points(n, seed=7, margin=margin)
     shift = np.asarray(blk.origin)
     owner = tile_of(tp, grid)
@@ -98,14 +100,53 @@ def truth_figures_of_run(blk, folder: Path, n=200_000, margin=10.0):
     for t in np.unique(owner):
         ix, iy = grid.ij(int(t))
         near = [j * grid.nx + i for j in range(iy - 1, iy + 2) for i in range(ix - 1, ix + 2)
-                if 0 <= i < grid.nx and 0 <= j < grid.ny and j * grid.nx + i in ranges]
-        idx = np.concatenate([np.arange(*ranges[k]) for k in near] + [strips])
-        fs = np.asarray(f[idx], dtype=np.int64)
-        ids, inv = np.unique(fs, return_inverse=True)
+                if 0 <= i < grid.nx and 0 <= j < grid.ny and j * grid.nx + i in files]
+        vs, fs, k = [], [], 0
+        for m in near:
+            v, f = read_ply_mesh(files[m])
+            vs.append(v - shift)
+            fs.append(np.asarray(f, dtype=np.int64) + k)
+            k += len(v)
         sel = owner == t
-        d[sel] = point_to_mesh(tp[sel] - shift, np.asarray(v[ids]) - shift, inv.reshape(-1, 3))
+        d[sel] = point_to_mesh(tp[sel] - shift, np.vstack(vs), np.vstack(fs))
     return {"rmse": float(np.sqrt((d**2).mean())), "p90": float(np.quantile(d, 0.9)), "p99": float(np.quantile(d, 0.99)),
             "within_0.1m": float((d <= 0.1).mean()), "samples": n}
+
+
+def stored_as(laz: Path, how: str, out: Path):
+    """The block ``laz`` stored another way (module notes), written once into ``out``: a path or a folder."""
+    import laspy
+
+    if how == "copc":
+        from pipelines.survey.copc import write_copc
+
+        dst = out / "block.copc.laz"
+        return dst if dst.is_file() else write_copc(laz, dst)
+    if how == "files16":
+        folder = out / "block_files16"
+        if not folder.is_dir():
+            las = laspy.read(laz)
+            x, y = np.asarray(las.x), np.asarray(las.y)
+            ex = np.linspace(x.min(), x.max(), 5)[1:-1]
+            ey = np.linspace(y.min(), y.max(), 5)[1:-1]
+            cell = np.searchsorted(ey, y, side="right") * 4 + np.searchsorted(ex, x, side="right")
+            tmp = folder.with_name(folder.name + ".partial")
+            tmp.mkdir(parents=True, exist_ok=True)
+            for c in range(16):
+                part = laspy.LasData(las.header)
+                part.points = las.points[cell == c].copy()
+                part.write(tmp / f"block_{c // 4}_{c % 4}.laz")
+            tmp.rename(folder)
+        return folder
+    dst = out / f"block_{how}.laz"
+    if not dst.is_file():
+        las = laspy.read(laz)
+        order = (np.random.default_rng(0).permutation(len(las.points)) if how == "random"
+                 else np.argsort(np.asarray(las.X), kind="stable"))
+        shuffled = laspy.LasData(las.header)
+        shuffled.points = las.points[order].copy()
+        shuffled.write(dst)
+    return dst
 
 
 def main(argv=None):
@@ -118,6 +159,8 @@ def main(argv=None):
                     help="skip the one-grid run (a one-grid entry already in figures.json is kept)")
     ap.add_argument("--baseline-normals", default="", help="normals.method of the one-grid run (default: the pipelines')")
     ap.add_argument("--out", type=Path, default=ROOT / "outputs" / "survey_scale")
+    ap.add_argument("--input", default="as-written", choices=["as-written", "random", "sorted-x", "files16", "copc"],
+                    help="how the block is stored (module notes)")
     args = ap.parse_args(argv)
     from adafit.data.synthetic_survey import SurveyBlock, side_for, write_block
     from adafit.settings import apply_assignments
@@ -135,6 +178,12 @@ def main(argv=None):
         (out / "block.json").write_text(json.dumps({"points": args.points, "seed": args.seed}))
     gen_s = time.perf_counter() - t0
     print(f"block: {laz} ({laz.stat().st_size / 1e6:.1f} MB) in {gen_s:.1f} s", flush=True)
+    source, run_name = laz, "tiled"
+    if args.input != "as-written":
+        t1 = time.perf_counter()
+        source = stored_as(laz, args.input, out)
+        run_name = f"tiled_{args.input}"
+        print(f"input {args.input}: {source} in {time.perf_counter() - t1:.1f} s", flush=True)
     cfg = TileConfig.from_dict(apply_assignments(TileConfig().to_dict(), args.set))
     figures = {"command": " ".join(["python", "benchmarks/survey_scale.py", *(argv or sys.argv[1:])]),
                "machine": {"platform": platform.platform(), "python": platform.python_version(),
@@ -143,7 +192,7 @@ def main(argv=None):
                "cars": len(blk.cars), "generate_seconds": round(gen_s, 1), "tile_config": cfg.to_dict()}
     with PeakMemory() as mem:
         t0 = time.perf_counter()
-        res = run_tiled(laz, out / "tiled", config=cfg, workers=args.workers, store_root=out / "store",
+        res = run_tiled(source, out / run_name, config=cfg, workers=args.workers, store_root=out / "store",
                         progress=lambda s: print(s, flush=True))
         wall = time.perf_counter() - t0
     r = res.report
@@ -152,15 +201,17 @@ def main(argv=None):
                         "grid": r["grid"], "tiles": r["tiles"], "halo_copies": r["halo_copies"], "depths": r["depths"],
                         "points_reconstructed": r["points_reconstructed"], "kept_rows": r["kept_rows"],
                         "invented_area": r["invented_area"], "data_coverage": r["data_coverage"], "seams": r["seams"],
-                        "mesh": r["mesh"], "truth": truth_figures_of_run(blk, out / "tiled")}
-    tiles = json.loads((out / "tiled" / "tiles.json").read_text())["tiles"]
+                        "mesh": r["mesh"], "split": r["split"], "spacing": r["spacing"], "input": args.input,
+                        "truth": truth_figures_of_run(blk, out / run_name)}
+    tiles = json.loads((out / run_name / "tiles.json").read_text())["tiles"]
     figures["tiled"]["per_tile_seconds"] = [t.get("seconds", {}) for t in tiles if not t["skipped"]]
     figures["tiled"]["tiles_cached"] = r.get("tiles_cached", 0)
     print(json.dumps({k: v for k, v in figures["tiled"].items() if k != "per_tile_seconds"}, indent=1), flush=True)
-    old = json.loads((out / "figures.json").read_text()) if (out / "figures.json").is_file() else {}
+    name = "figures.json" if args.input == "as-written" else f"figures_{args.input}.json"
+    old = json.loads((out / name).read_text()) if (out / name).is_file() else {}
     if "one_grid" in old:
         figures["one_grid"] = old["one_grid"]
-    (out / "figures.json").write_text(json.dumps(figures, indent=1, default=str))
+    (out / name).write_text(json.dumps(figures, indent=1, default=str))
     if not args.no_baseline:
         from adafit.data.survey import read_las
         from pipelines.reconstruct import run
@@ -179,8 +230,8 @@ def main(argv=None):
                                "data_coverage": br.data_coverage, "mesh": br.mesh,
                                "truth": truth_figures(blk, base.mesh.vertices, base.mesh.faces)}
         print(json.dumps(figures["one_grid"], indent=1, default=str), flush=True)
-        (out / "figures.json").write_text(json.dumps(figures, indent=1, default=str))
-    print(f"wrote {out / 'figures.json'}", flush=True)
+        (out / name).write_text(json.dumps(figures, indent=1, default=str))
+    print(f"wrote {out / name}", flush=True)
     return 0
 
 

@@ -63,7 +63,7 @@ from adafit.settings import setting as setting_
 from pipelines.survey.cluster import serial_share
 from pipelines.survey.output import DOUBLED_SPACINGS, SINGLE_MESH_FACES, TILESET_DIR
 
-STORE_VERSION = "tiles-v3"
+STORE_VERSION = "tiles-v4"
 MIN_TILE_POINTS = 64
 
 
@@ -302,6 +302,29 @@ def window_piece(file_dict: dict, start: int, count: int, classes, wins: list, c
     return window_points(q, wins, [h for _, h in wins], cap)
 
 
+def window_copc(file_dict: dict, classes, wins: list, cap: int):
+    """A Dask task: :func:`window_points` of one COPC file's kept points inside the windows, read by bounds."""
+    from pipelines.survey.copc import read_bounds
+    from pipelines.survey.read import SurveyFile, check_unchanged
+
+    f = SurveyFile.from_dict(file_dict)
+    try:
+        check_unchanged(f)
+        held, sizes = [], []
+        for ctr, half in wins:
+            lo, hi = np.asarray(ctr) - half, np.nextafter(np.asarray(ctr) + half, np.inf)  # windows are closed
+            q = np.zeros((0, 3))
+            if not ((lo > np.asarray(f.hi[:2])).any() or (hi < np.asarray(f.lo[:2])).any()):
+                got = read_bounds(f.path, lo, hi)
+                q = got.points[kept_by_class(got.classes, classes, len(got.points)) & np.isfinite(got.points).all(axis=1)]
+            h, s = window_points(q, [(ctr, half)], [half], cap)
+            held += h
+            sizes += s
+    except Exception as exc:  # noqa: BLE001  (any failure of the read: named once, with the file)
+        raise RuntimeError(f"{f.path.name} spacing windows: {type(exc).__name__}: {exc}") from None
+    return held, sizes
+
+
 def sample_spacing(block: BlockInput, chunk_size: int, classes, *, cap: int = SPACING_WINDOW_POINTS,
                    client=None, times: dict | None = None) -> float:
     """The data's spacing (median 8th-neighbour distance) from every kept point inside a few small xy windows
@@ -317,8 +340,12 @@ def sample_spacing(block: BlockInput, chunk_size: int, classes, *, cap: int = SP
         from pipelines.survey.cluster import completed
         from pipelines.survey.read import file_pieces
 
-        futs = [client.submit(window_piece, block.files[pc.file].to_dict(), pc.start, pc.count, classes, wins, cap,
-                              pure=False, retries=1) for pc in file_pieces(block.files, chunk_size)]
+        if all(f.copc for f in block.files):  # the windows read by bounds: a few small regions of each file
+            futs = [client.submit(window_copc, f.to_dict(), classes, wins, cap, pure=False, retries=1)
+                    for f in block.files]
+        else:
+            futs = [client.submit(window_piece, block.files[pc.file].to_dict(), pc.start, pc.count, classes, wins,
+                                  cap, pure=False, retries=1) for pc in file_pieces(block.files, chunk_size)]
         for fut in completed(futs, times):
             acc = _refit([np.concatenate([p, q]) for p, q in zip(acc[0], fut.result()[0])], wins,
                          [min(x, y) for x, y in zip(acc[1], fut.result()[1])], cap)
@@ -406,6 +433,8 @@ def partition(block: BlockInput, grid: TileGrid, store_root: Path, key_parts: di
     if (store / "manifest.json").is_file():
         return store
     store.parent.mkdir(parents=True, exist_ok=True)
+    if block.files and all(f.copc for f in block.files):
+        return _copc_store(block, grid, store, key_parts, classes)
     tmp = store.parent / f".{key}.partial-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
@@ -455,22 +484,105 @@ def partition(block: BlockInput, grid: TileGrid, store_root: Path, key_parts: di
     return store
 
 
+def _copc_store(block: BlockInput, grid: TileGrid, store: Path, key_parts: dict, classes) -> Path:
+    """The store of a COPC survey: a manifest only (no partition pass): each tile task reads its core and halo from
+    the files by bounds (:func:`load_tile`). The tiles whose core meets a file's bounds are candidates; their counts
+    come from the tiles themselves (:func:`_run_tiles`)."""
+    cand = np.zeros(grid.n_tiles, dtype=np.int64)
+    for t in range(grid.n_tiles):
+        x0, y0, x1, y1 = grid.core_bounds(t)
+        cand[t] = any(f.lo[0] <= x1 and f.hi[0] >= x0 and f.lo[1] <= y1 and f.hi[1] >= y0 for f in block.files)
+    manifest = {"version": STORE_VERSION, "grid": grid.to_dict(), "identity": block.identity, "key": key_parts,
+                "copc": True, "files": [f.to_dict() for f in block.files],
+                "classes": None if classes is None else [int(c) for c in classes],
+                "held": None, "core": cand.tolist(), "kept_rows": None}
+    tmp = store.parent / f".{store.name}.partial-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1))
+    try:
+        os.replace(tmp, store)
+    except OSError:  # another process finished the same store first
+        shutil.rmtree(tmp, ignore_errors=True)
+        if not (store / "manifest.json").is_file():
+            raise
+    return store
+
+
+#: Scale units the COPC box of a tile is widened by beyond its held region (the exact test is tiles_holding's).
+COPC_PAD = 4.0
+
+
+def _copc_tile(manifest: dict, tile: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points (m, 3), input rows (m,), classes (m,)) tile ``tile`` of a COPC store holds: every file whose bounds
+    meet the tile's core plus halo read by bounds (:func:`pipelines.survey.copc.read_bounds`), kept by class, and
+    the points :func:`adafit.geometry.tiling.tiles_holding` gives the tile, in input row order: exactly what the
+    partition of the same files read as LAZ gives it."""
+    from pipelines.survey.copc import read_bounds
+    from pipelines.survey.read import SurveyFile, check_unchanged
+
+    grid = TileGrid.from_dict(manifest["grid"])
+    classes = None if manifest["classes"] is None else tuple(manifest["classes"])
+    x0, y0, x1, y1 = grid.core_bounds(tile)
+    ix, iy = grid.ij(tile)
+    pts, rows, cls = [], [], []
+    for d in manifest["files"]:
+        f = SurveyFile.from_dict(d)
+        pad = COPC_PAD * max(f.scales[0], f.scales[1])
+        # border tiles hold whatever lies beyond the grid's edge on their side: the file's bounds there
+        lo = np.array([f.lo[0] - pad if ix == 0 else x0 - grid.halo - pad,
+                       f.lo[1] - pad if iy == 0 else y0 - grid.halo - pad])
+        hi = np.array([f.hi[0] + pad if ix == grid.nx - 1 else x1 + grid.halo + pad,
+                       f.hi[1] + pad if iy == grid.ny - 1 else y1 + grid.halo + pad])
+        if (lo > np.asarray(f.hi[:2])).any() or (hi < np.asarray(f.lo[:2])).any() or (hi <= lo).any():
+            continue
+        check_unchanged(f)
+        q = read_bounds(f.path, lo, hi)
+        keep = kept_by_class(q.classes, classes, len(q.points)) & np.isfinite(q.points).all(axis=1)
+        p = q.points[keep]
+        r, tt = tiles_holding(p, grid)
+        sel = r[tt == tile]
+        pts.append(p[sel])
+        rows.append(f.first_row + q.keys[keep][sel])
+        cls.append(q.classes[keep][sel])
+    if not pts:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.uint8)
+    rows_all = np.concatenate(rows)
+    order = np.argsort(rows_all, kind="stable")
+    return np.concatenate(pts)[order], rows_all[order], np.concatenate(cls)[order]
+
+
+def _manifest(store: Path) -> dict:
+    return json.loads((Path(store) / "manifest.json").read_text())
+
+
+def tile_arrays(store: Path, tile: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(points (m, 3), input rows (m,), ASPRS classes (m,) or None) a tile holds, sorted by x, then y, then z (then
+    row): the tile's input is the same whatever order the files store their points in, or whether they are read by
+    ranges or, as COPC, by bounds."""
+    if (m := _manifest(store)).get("copc"):
+        pts, rows, cls = _copc_tile(m, tile)
+    else:
+        d = Path(store) / f"t{tile:05d}"
+        if not d.is_dir():
+            return np.zeros((0, 3)), np.zeros(0, dtype=np.int64), None
+        ps = sorted(d.glob("p*.npy"))
+        pts = np.concatenate([np.load(p) for p in ps])
+        rows = np.concatenate([np.load(p.with_name("r" + p.name[1:])) for p in ps])
+        cs = [p.with_name("c" + p.name[1:]) for p in ps]
+        cls = np.concatenate([np.load(c) for c in cs]) if cs and all(c.is_file() for c in cs) else None
+    order = np.lexsort((rows, pts[:, 2], pts[:, 1], pts[:, 0]))
+    return pts[order], rows[order], (cls[order] if cls is not None else None)
+
+
 def load_tile(store: Path, tile: int) -> tuple[np.ndarray, np.ndarray]:
-    """(points (m, 3), input rows (m,)) a tile holds, in input row order."""
-    d = Path(store) / f"t{tile:05d}"
-    if not d.is_dir():
-        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
-    ps = sorted(d.glob("p*.npy"))
-    pts = np.concatenate([np.load(p) for p in ps])
-    rows = np.concatenate([np.load(p.with_name("r" + p.name[1:])) for p in ps])
-    return pts, rows
+    """(points (m, 3), input rows (m,)) of :func:`tile_arrays`."""
+    return tile_arrays(store, tile)[:2]
 
 
 def load_tile_classes(store: Path, tile: int) -> np.ndarray | None:
     """The ASPRS class (m,) of each point :func:`load_tile` gives, or None where the input has no classes."""
-    d = Path(store) / f"t{tile:05d}"
-    cs = sorted(d.glob("c*.npy")) if d.is_dir() else []
-    return np.concatenate([np.load(c) for c in cs]) if cs else None
+    return tile_arrays(store, tile)[2]
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -847,6 +959,12 @@ def _run_tiles(task, kind: str, grid: TileGrid, cfg: TileConfig, spacing: float,
         bar = progress_bar(len(results), len(tiles), time.perf_counter() - t0)
         say(f"{kind} {len(results)}/{len(tiles)} {bar} (column {ix}, row {iy}): {line(r)}")
     times["tiles"] = round(time.perf_counter() - t0, 2)
+    if manifest.get("copc"):  # no partition pass: the counts are the tiles' own
+        held = np.zeros(grid.n_tiles, dtype=np.int64)
+        core = np.zeros(grid.n_tiles, dtype=np.int64)
+        for t, r in results.items():
+            held[t], core[t] = r["held"], r["core_rows_in"]
+        manifest.update(held=held.tolist(), core=core.tolist(), kept_rows=int(core.sum()))
     return results
 
 

@@ -33,9 +33,8 @@ from pipelines.tiled import (
     _prepare,
     _run_tiles,
     job_client,
-    load_tile,
-    load_tile_classes,
     split_lines,
+    tile_arrays,
     tile_label,
 )
 
@@ -80,12 +79,12 @@ def process_noise_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, s
     grid = TileGrid.from_dict(grid_dict)
     cfg = TileConfig.from_dict(cfg_dict)
     try:
-        pts, _ = load_tile(Path(store), tile)
+        pts, _, classes = tile_arrays(Path(store), tile)
         core = tile_of(pts, grid) == tile
         out = {"tile": tile, "core": int(core.sum()), "hist": {}}
         if core.sum() < MIN_TILE_POINTS:
             return out
-        h = noise_histograms(pts, core, classes=load_tile_classes(Path(store), tile), **denoise_tile_settings(cfg))
+        h = noise_histograms(pts, core, classes=classes, **denoise_tile_settings(cfg))
         out["hist"] = {str(g): [np.flatnonzero(v).tolist(), v[v > 0].tolist()] for g, v in h.items()}
         return out
     except Exception as exc:  # noqa: BLE001  (any failure of the chain: named once, with the tile)
@@ -155,8 +154,7 @@ def _denoise_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
     from pipelines.denoise import run
 
     t0 = time.perf_counter()
-    pts, rows = load_tile(store, tile)
-    classes = load_tile_classes(store, tile)
+    pts, rows, classes = tile_arrays(store, tile)
     core_in = tile_of(pts, grid) == tile
     empty = {"rows": np.zeros(0, dtype=np.int64), "points": np.zeros((0, 3)), "normals": np.zeros((0, 3), np.float32),
              "sample": np.zeros((0, 4))}

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 #: What a survey file's name ends with (lower case).
-SURVEY_SUFFIXES = (".las", ".laz")
+SURVEY_SUFFIXES = (".las", ".laz")  # a COPC file is a .laz (often .copc.laz)
 GLOB_CHARS = set("*?[")
 
 
@@ -61,7 +61,8 @@ class SurveyFile:
     """One survey file's header, as the plan uses it (laspy's ``LasHeader`` fields, checked).
 
     path, count (points), first_row (its rows' number in the survey), lo / hi (3,) bounds, scales / offsets (3,),
-    point_format (id), crs_wkt (None without a CRS), size and mtime_ns (its identity: a changed file is a new input)
+    point_format (id), crs_wkt (None without a CRS), size and mtime_ns (its identity: a changed file is a new input),
+    copc (a COPC file: its octree lets a task read a region by bounds, :mod:`pipelines.survey.copc`)
     """
 
     path: Path
@@ -75,6 +76,7 @@ class SurveyFile:
     crs_wkt: str | None
     size: int
     mtime_ns: int
+    copc: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -121,8 +123,17 @@ def read_header(path: Path, first_row: int = 0) -> SurveyFile:
     if ((np.abs(lo - offsets) > limit) | (np.abs(hi - offsets) > limit)).any():
         raise ValueError(f"{path}: expected header bounds its scales and offsets can store, got {lo.tolist()} .. "
                          f"{hi.tolist()} with scales {scales.tolist()} and offsets {offsets.tolist()}")
+    from pipelines.survey.copc import is_copc
+
     return SurveyFile(path, count, int(first_row), tuple(lo.tolist()), tuple(hi.tolist()), tuple(scales.tolist()),
-                      tuple(offsets.tolist()), fmt, crs, int(st.st_size), int(st.st_mtime_ns))
+                      tuple(offsets.tolist()), fmt, crs, int(st.st_size), int(st.st_mtime_ns), bool(is_copc(path)))
+
+
+def check_unchanged(f: SurveyFile) -> None:
+    """Raise ``ValueError`` when ``f`` is no longer the file the plan read (its size or modification time changed)."""
+    st = f.path.stat()
+    if (st.st_size, st.st_mtime_ns) != (f.size, f.mtime_ns):
+        raise ValueError(f"{f.path}: changed since the plan read its header (size or modification time); run again")
 
 
 def survey_files(paths: list[Path]) -> tuple[SurveyFile, ...]:
@@ -163,9 +174,7 @@ def read_piece(f: SurveyFile, start: int, count: int) -> tuple[np.ndarray, np.nd
     holds fewer points than its header said."""
     import laspy
 
-    st = f.path.stat()
-    if (st.st_size, st.st_mtime_ns) != (f.size, f.mtime_ns):
-        raise ValueError(f"{f.path}: changed since the plan read its header (size or modification time); run again")
+    check_unchanged(f)
     with laspy.open(f.path) as reader:
         reader.seek(start)
         chunk = reader.read_points(count)

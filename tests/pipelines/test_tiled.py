@@ -712,3 +712,40 @@ def test_the_runs_tileset_passes_the_validator_and_shows_in_a_3d_tiles_client(lo
     assert img.shape[:2] == (WINDOW[1], WINDOW[0])
     share = (np.abs(img - np.array(BACKGROUND)).max(2) > 25).mean()
     assert 0.05 < share < 0.95, share
+
+
+def test_the_block_as_copc_is_read_by_bounds_and_gives_the_same_mesh(block, local_one, tmp_path):
+    """The same block written as COPC: no partition pass (the store is a manifest, each tile reads its core and
+    halo by bounds, no task reads a point range) and the same spacing, tiles and mesh as the LAZ file."""
+    pytest.importorskip("copclib")
+    from pipelines.survey.copc import is_copc, write_copc
+    from pipelines.tiled import run_tiled
+
+    copc = write_copc(block, tmp_path / "block.copc.laz", max_node_points=4000)
+    assert is_copc(copc)
+    res = run_tiled(copc, tmp_path / "run", config=_cfg(), workers=2, store_root=tmp_path / "store")
+    store = next((tmp_path / "store").iterdir())
+    assert sorted(p.name for p in store.iterdir() if not p.name.startswith("results")) == ["manifest.json"]
+    r, ref = res.report, local_one.report
+    assert r["spacing"] == ref["spacing"] and r["grid"] == ref["grid"]
+    assert (r["kept_rows"], r["halo_copies"], r["points_reconstructed"]) == \
+        (ref["kept_rows"], ref["halo_copies"], ref["points_reconstructed"])
+    _same_mesh(_read_mesh(res.out / "mesh.ply"), _read_mesh(local_one.out / "mesh.ply"))
+
+
+def test_the_block_in_another_point_order_gives_the_same_mesh(block, local_one, tmp_path):
+    """The block's points stored in random order: each tile's input is sorted by position (pipelines.tiled.
+    tile_arrays), so the plan, the tiles and the mesh are those of the file as written, vertex for vertex."""
+    import laspy
+
+    from pipelines.tiled import run_tiled
+
+    las = laspy.read(block)
+    order = np.random.default_rng(3).permutation(len(las.points))
+    shuffled = laspy.LasData(las.header)
+    shuffled.points = las.points[order].copy()
+    shuffled.write(tmp_path / "shuffled.laz")
+    res = run_tiled(tmp_path / "shuffled.laz", tmp_path / "run", config=_cfg(), workers=2,
+                    store_root=tmp_path / "store")
+    assert res.report["spacing"] == local_one.report["spacing"] and res.report["grid"] == local_one.report["grid"]
+    _same_mesh(_read_mesh(res.out / "mesh.ply"), _read_mesh(local_one.out / "mesh.ply"))
