@@ -15,7 +15,7 @@ Parts (each writes ``outputs/denoise_survey/<part>.json``; ``--report`` joins th
   simple alternative, where the ``cgal`` package is installed), all on the same noisy points. Against the truth
   (the vertical error ``z - height(x, y)`` at each point's own position, before and after) per class: RMSE, p99 of
   the absolute error, median move; the vegetation's canopy top (the highest point of each 2 m cell) change.
-- ``tiled``: one block of ``--tiled-points`` denoised in tiles over Dask (:func:`pipelines.tiled_denoise.run_tiled_denoise`,
+- ``tiled``: one block of ``--tiled-points`` denoised in tiles over Dask (:func:`pipelines.survey.denoise.run_tiled_denoise`,
   2 workers), the same figures.
 - ``files``: the shared lidar files (``<data root>/lidar``) with the job's defaults: per class, the move in the
   file's units (median, p99, max), the points held and why, the largest move in noise estimates, and the change of
@@ -139,8 +139,8 @@ def part_block(args) -> dict:
 
 def part_tiled(args) -> dict:
     from adafit.data.synthetic_survey import SurveyBlock, side_for, write_block
+    from pipelines.survey.denoise import run_tiled_denoise
     from pipelines.tiled import TileConfig
-    from pipelines.tiled_denoise import run_tiled_denoise
 
     out = []
     for noise in args.noise[:1]:

@@ -130,7 +130,8 @@ def tiled_job_args(args: argparse.Namespace, shape: Path, tile, tile_sets: list[
 
     from adafit.data.root import PROJECT_ROOT
     from adafit.settings import apply_assignments
-    from pipelines.tiled import TileConfig, worker_memory_limit
+    from pipelines.config import TileConfig
+    from pipelines.survey.cluster import worker_memory_limit
 
     for name in one_grid:
         if getattr(args, name, None) not in (None, False):

@@ -228,3 +228,73 @@ class PipelineConfig:
                     raise ValueError(f"unknown setting {name}.{key}; expected one of {', '.join(raw[name])}")
             raw[name].update(values)
         return PipelineConfig.from_dict(raw)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the tiled jobs (pipelines.survey): ``--set tile.<name>=value``
+
+
+def _text_or_empty(v):
+    if not isinstance(v, str):
+        raise ValueError("expected a name (empty: the pipelines' default)")
+    return v
+
+
+@dataclass
+class TileConfig:
+    """Settings of the tiled job (``--set tile.<name>=value``)."""
+
+    budget: int = setting(250_000, check=int_in(1000))
+    """Points a tile's core should hold (halo copies on top)."""
+    size: float = setting(0.0, check=number_in(0.0))
+    """Tile size (input units); 0: from ``budget`` and the density."""
+    halo: float = setting(0.0, check=number_in(0.0))
+    """Halo width (input units); 0: ``halo_margin * spacing * (sqrt(512 / 8) + 4)`` (adafit/geometry/tiling.py)."""
+    halo_margin: float = setting(1.5, check=number_in(1.0))
+    """Safety factor of the automatic halo."""
+    spacing: float = setting(0.0, check=number_in(0.0))
+    """Data spacing (median 8th-neighbour distance); 0: measured inside small windows of the block (any order)."""
+    normals: str = setting("pca", check=_text_or_empty)
+    """normals.method of every tile (empty: the pipelines' default, the AdaFit model). Default ``pca`` (k auto):
+    on the 1M-point synthetic block (results/survey_scale.md) it meshes as well as AdaFit (truth -> mesh RMSE
+    0.0292 m against 0.0301 m, p90 0.0287 against 0.0290) at 1/130 of the normals' time (7.4 s against 984 s a
+    250,000-point tile on one shared thread), and only it keeps 50M points near the hour on 2 cores: AdaFit's
+    normals alone would take about 200 tiles x 984 s / 2 workers = 27 h. Airborne 2.5D surfaces at 4 pts/m^2 and
+    3 cm noise are where a plane fit is already right; AdaFit's gain is on edges and noise of object scans."""
+    denoise: str = setting("never", check=one_of("never", "always"))
+    """Denoising of every tile (one decision for the block: the auto test is relative to a tile's diagonal)."""
+    support_trim: float = setting(1.5, check=number_in(0.0))
+    """``poisson.support_trim`` of every tile: mesh vertices farther than this many spacings from the data go
+    (the pipelines' default is 3). 1.5 for airborne tiles: what a scanner above does not see (walls' middles, the
+    undersides Poisson closes beneath crowns) is where two tiles' solves disagree in topology and a cut cannot be
+    closed; trimmed at 1.5 spacings the 1M block's open seam fell from 2.65% to 0.35% of the section and the zipper's
+    strips from 98 to 25 m^2, with the same truth RMSE and 100% coverage (results/survey_scale.md)."""
+    depth: int = setting(0, check=int_in(0, 12))
+    """Poisson depth; 0: ``ceil(log2(tile extent with halo / spacing))`` clamped to [depth_min, depth_max]."""
+    depth_min: int = setting(6, check=int_in(1, 12))
+    depth_max: int = setting(12, check=int_in(1, 12))
+    weld_tol: float = setting(3.0, check=number_in(0.0))
+    """Sections of two tiles within this many spacings of each other along a cut are zippered (the strip between
+    them triangulated, :mod:`adafit.geometry.weld`); farther apart they stay open and are counted."""
+    chunk_size: int = setting(1_000_000, check=int_in(1000))
+    """Points read per chunk of the partition pass."""
+    classes: str = setting("", check=_text_or_empty)
+    """LAS classes to keep (``2,6`` or ``ground,building``); empty: every class but noise (7, 18)."""
+    samples: int = setting(20_000, check=int_in(1000))
+    """Surface samples per tile of the invented-area figure."""
+    single_mesh: str = setting("auto", check=one_of("auto", "always", "never"))
+    """One ``mesh.ply`` of the whole block beside the tiles' meshes: ``auto`` up to
+    :data:`pipelines.survey.output.SINGLE_MESH_FACES` faces, ``always`` (``--single-mesh``), ``never``."""
+    poisson_threads: int = setting(1, check=int_in(0))
+    """``poisson.threads`` of every tile; 0: all cores. Open3D's threaded solve is not deterministic when the cores
+    are shared (two workers on two cores gave meshes 0.07 apart), one thread is: the parallelism is the workers'."""
+
+    @classmethod
+    def from_dict(cls, raw: dict | None) -> TileConfig:
+        return build(cls, raw or {}, "tile")
+
+    def to_dict(self) -> dict:
+        return to_dict(self)
+
+    def updated(self, **values) -> TileConfig:
+        return TileConfig.from_dict({**self.to_dict(), **values})

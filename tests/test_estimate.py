@@ -44,7 +44,7 @@ def test_cli_exit_status_and_version(tmp_path, capsys):
 
     from adafit import __version__
     from adafit.cli import cli_main, k_argument
-    from pipelines.reconstruct import main as reconstruct_main
+    from pipelines.reconstruct.cli import main as reconstruct_main
 
     @cli_main
     def failing(argv):

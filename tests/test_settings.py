@@ -77,7 +77,7 @@ def test_every_pipeline_default_passes_its_own_check():
     (["--config", "BROKEN"], "expected valid YAML"),
 ])
 def test_bad_settings_end_in_one_line_before_any_work(tmp_path, capsys, monkeypatch, extra, msg):
-    from pipelines import reconstruct
+    from pipelines.reconstruct import cli as reconstruct
 
     def no_work(*args, **kwargs):
         raise AssertionError("the job ran with a bad setting")
@@ -96,7 +96,7 @@ def test_bad_settings_end_in_one_line_before_any_work(tmp_path, capsys, monkeypa
 
 
 def test_an_existing_file_as_out_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
-    from pipelines import denoise
+    from pipelines.denoise import cli as denoise
 
     monkeypatch.setattr(denoise, "run", lambda *a, **k: pytest.fail("the job ran"))
     cloud = tmp_path / "c.npy"

@@ -242,3 +242,10 @@ def poisson_depth(extent: float, spacing: float, *, lo: int = 6, hi: int = 12) -
     if not (extent > 0 and spacing > 0):
         raise ValueError(f"poisson_depth: expected a positive extent and spacing, got {extent}, {spacing}")
     return int(min(hi, max(lo, math.ceil(math.log2(extent / spacing)))))
+
+
+def tile_label(grid: TileGrid, tile: int) -> str:
+    """How an error names a tile: ``tile 5 (column 1, row 1, core x 250.000..500.000, y 250.000..500.000)``."""
+    ix, iy = grid.ij(tile)
+    b = grid.core_bounds(tile)
+    return f"tile {tile} (column {ix}, row {iy}, core x {b[0]:.3f}..{b[2]:.3f}, y {b[1]:.3f}..{b[3]:.3f})"

@@ -9,6 +9,7 @@ half-written tile; the run folder itself is staged (:func:`adafit.data.io.staged
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
@@ -263,3 +264,20 @@ def write_single_mesh(path: Path, parts: dict, sink=None) -> dict:
         with PlyMeshWriter(path, n, n_faces) as w:
             write(w)
     return ranges
+
+
+@dataclass
+class Joined:
+    """What the join's and the outputs' tasks measured: the mesh's sizes and area, the seam figures, each tile's
+    :class:`~pipelines.survey.output.TileOutput`, the page's decimated mesh (input coordinates) and, where a single
+    ``mesh.ply`` was written, each tile's faces' place in it."""
+
+    n_vertices: int
+    n_faces: int
+    area: float
+    seams: object
+    seam: dict
+    outputs: dict
+    page_mesh: tuple
+    page_how: str
+    face_ranges: dict

@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from adafit.data.io import read_ply_mesh
 from adafit.geometry.tiling import TileGrid
-from adafit.geometry.weld import _chains, cut_edges, _plane_boundary, weld_tiles
+from adafit.geometry.weld import _chains, _plane_boundary, cut_edges, weld_tiles
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""Tiles of a survey block (adafit/geometry/tiling.py) and the tile store (pipelines/tiled.py), each checked
+"""Tiles of a survey block (adafit/geometry/tiling.py) and the tile store (pipelines/survey/store.py), each checked
 against brute force (clipping and welding: tests/geometry/test_weld.py)."""
 
 from __future__ import annotations
@@ -112,7 +112,8 @@ def test_halo_width_and_depth():
 
 
 def test_partition_store_holds_cores_and_halos(tmp_path):
-    from pipelines.tiled import load_tile, open_block, partition
+    from pipelines.survey.plan import open_block
+    from pipelines.survey.store import load_tile, partition
 
     p = _cloud(n=4000, seed=3)
     p[::97] = np.nan  # non-finite rows are left out
@@ -123,10 +124,10 @@ def test_partition_store_holds_cores_and_halos(tmp_path):
     seen = []
     for t in range(grid.n_tiles):
         pts, rows = load_tile(store, t)
-        assert np.array_equal(rows, np.sort(rows))  # input row order
+        assert np.array_equal(np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0])), np.arange(len(pts)))  # by position
         assert np.array_equal(pts, p[rows])
         expect = finite[_brute_halo(p[finite], grid, t)]
-        assert np.array_equal(rows, expect)
+        assert np.array_equal(np.sort(rows), expect)
         seen.append(rows[tile_of(pts, grid) == t])
     allrows = np.concatenate(seen)
     assert np.array_equal(np.sort(allrows), finite)  # every kept row in exactly one core

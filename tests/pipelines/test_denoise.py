@@ -5,7 +5,7 @@ import json
 import numpy as np
 
 from adafit.data.io import read_scan, write_cloud
-from pipelines.denoise import main as denoise_main
+from pipelines.denoise.cli import main as denoise_main
 from tests.conftest import fibonacci_sphere, organised_scan
 
 
@@ -32,7 +32,7 @@ def test_denoise_never_overwrites_its_input(tmp_path, capsys):
 
 
 def test_denoise_a_users_file_adds_no_noise(tmp_path, rng, capsys):
-    from pipelines.denoise import main as denoise_main
+    from pipelines.denoise.cli import main as denoise_main
 
     path, pts, col = organised_scan(tmp_path, rng)
     out = tmp_path / "dn"

@@ -8,7 +8,7 @@ import trimesh
 
 from adafit.data.io import read_scan, write_cloud
 from adafit.data.pcd import write_pcd
-from pipelines.reconstruct import main as reconstruct_main
+from pipelines.reconstruct.cli import main as reconstruct_main
 from tests.conftest import FAST, fibonacci_sphere, organised_scan
 
 

@@ -14,8 +14,8 @@ import pytest
 laspy = pytest.importorskip("laspy")
 pye57 = pytest.importorskip("pye57")
 
-from pipelines.denoise import main as denoise_main
-from pipelines.reconstruct import main as reconstruct_main
+from pipelines.denoise.cli import main as denoise_main
+from pipelines.reconstruct.cli import main as reconstruct_main
 
 OFFSETS = np.array([500_000.0, 5_000_000.0, 100.0])
 SCALES = np.array([0.001, 0.001, 0.001])

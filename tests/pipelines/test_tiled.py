@@ -380,7 +380,7 @@ def test_tiled_denoising_moves_every_point_as_untiled_and_writes_the_las(tmp_pat
     from adafit.data.survey import read_las
     from adafit.data.synthetic_survey import write_block
     from pipelines.denoise import run
-    from pipelines.tiled_denoise import denoise_tile_settings, run_tiled_denoise
+    from pipelines.survey.denoise import denoise_tile_settings, run_tiled_denoise
 
     block = tmp_path / "wide.laz"  # wider than the denoise halo (about 50 m here): a corner tile lacks the far side
     write_block(block, 120_000, seed=6)
@@ -416,7 +416,7 @@ def test_tiled_denoising_moves_every_point_as_untiled_and_writes_the_las(tmp_pat
 
 def test_tiled_denoising_to_a_folder_refuses_what_it_cannot_write_back(tmp_path):
     # refused before any cluster starts or any point is read: the output is LAS/LAZ, written through the input
-    from pipelines.tiled_denoise import run_tiled_denoise
+    from pipelines.survey.denoise import run_tiled_denoise
 
     with pytest.raises(ValueError, match=r"expected a \.las or \.laz input, got an array \(10, 3\)"):
         run_tiled_denoise(np.zeros((10, 3)), tmp_path / "run", scheduler="tcp://127.0.0.1:1")
@@ -426,7 +426,7 @@ def test_tiled_denoising_to_a_folder_refuses_what_it_cannot_write_back(tmp_path)
 
 
 def test_the_local_cluster_has_a_worker_per_core_each_given_the_tile_chain_first():
-    from pipelines.tiled import TILE_MODULES, job_client
+    from pipelines.survey.cluster import TILE_MODULES, job_client
 
     def has_tile_modules(names=TILE_MODULES):  # sent by value (a local function): the worker imports nothing for it
         import sys
@@ -446,7 +446,7 @@ def test_the_local_cluster_has_a_worker_per_core_each_given_the_tile_chain_first
 
 
 def test_worker_memory_limits_are_read_as_dask_reads_them():
-    from pipelines.tiled import _client, worker_memory_limit
+    from pipelines.survey.cluster import make_client, worker_memory_limit
 
     assert worker_memory_limit(None) == worker_memory_limit(" Auto ") == "auto"
     assert worker_memory_limit("4GB") == 4_000_000_000 and worker_memory_limit("512MiB") == 512 * 2**20
@@ -455,7 +455,7 @@ def test_worker_memory_limits_are_read_as_dask_reads_them():
         with pytest.raises(ValueError, match=f"--worker-memory: {says}"):
             worker_memory_limit(bad)
     with pytest.raises(ValueError, match="those of --scheduler have their own"):
-        _client("tcp://127.0.0.1:1", 2, "4GB")  # refused before any connection is tried
+        make_client("tcp://127.0.0.1:1", 2, "4GB")  # refused before any connection is tried
 
 
 def test_a_tile_whose_workers_die_is_one_error_naming_it():
@@ -465,7 +465,8 @@ def test_a_tile_whose_workers_die_is_one_error_naming_it():
     from distributed import Client, LocalCluster
 
     from adafit.geometry.tiling import TileGrid
-    from pipelines.tiled import TileConfig, _run_tiles
+    from pipelines.config import TileConfig
+    from pipelines.survey.cluster import run_tile_tasks
 
     def task(store, tile, grid, cfg, spacing):  # sent by value; the worker dies in it
         import os
@@ -478,7 +479,7 @@ def test_a_tile_whose_workers_die_is_one_error_naming_it():
           LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
                        host="127.0.0.1") as cluster, Client(cluster) as client,
           pytest.raises(RuntimeError, match=r"^tile 0 \(column 0, row 0, core x .*every worker that ran it died")):
-        _run_tiles(task, "test", grid, TileConfig(), 1.0, Path("store"), {"core": [5, 0]}, {}, lambda s: None,
+        run_tile_tasks(task, "test", grid, TileConfig(), 1.0, Path("store"), {"core": [5, 0]}, {}, lambda s: None,
                    lambda r: "", client)
 
 
@@ -619,7 +620,7 @@ def test_a_folder_denoised_in_tiles_gives_one_file_per_input_file(block, tmp_pat
     dimension as stored) and the positions the one-file run gives those rows."""
     import laspy
 
-    from pipelines.tiled_denoise import run_tiled_denoise
+    from pipelines.survey.denoise import run_tiled_denoise
 
     files = _split(block, tmp_path / "parts", 2)
     one = run_tiled_denoise(block, None, config=_cfg(), workers=2, store_root=tmp_path / "store")
@@ -638,8 +639,8 @@ def test_a_folder_denoised_in_tiles_gives_one_file_per_input_file(block, tmp_pat
 
 def test_the_jobs_take_a_folder_glob_or_list_as_a_survey(block, tmp_path, capsys):
     from pipelines.cli import shape_input
-    from pipelines.denoise import main as denoise_main
-    from pipelines.reconstruct import main as reconstruct_main
+    from pipelines.denoise.cli import main as denoise_main
+    from pipelines.reconstruct.cli import main as reconstruct_main
 
     files = _split(block, tmp_path / "parts", 2)
     assert shape_input([str(tmp_path / "parts")])[1] == files

@@ -1,6 +1,6 @@
 """Survey-scale denoising in tiles over Dask: ``python -m pipelines.tiled --denoise --shape block.laz --out out/block``.
 
-The tiled job's plan, partition and Dask tasks (:mod:`pipelines.tiled`) with the denoise chain
+The tiled job's plan, store and Dask tasks (:mod:`pipelines.survey`) with the denoise chain
 (:func:`pipelines.denoise.run`: clean, normals, the normal-guided update, oriented normals) in every tile, whose
 halo is wide enough for a core point to move exactly as it would untiled
 (:func:`adafit.geometry.tiling.denoise_halo_width`: the normals' patch, every iteration of the update, and the
@@ -24,19 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from adafit.geometry.tiling import TileGrid, denoise_halo_width, tile_of
-from pipelines.survey.cluster import serial_share
-from pipelines.tiled import (
-    MIN_TILE_POINTS,
-    TileConfig,
-    _digest,
-    _prepare,
-    _run_tiles,
-    job_client,
-    split_lines,
-    tile_arrays,
-    tile_label,
-)
+from adafit.geometry.tiling import TileGrid, denoise_halo_width, tile_label, tile_of
+from pipelines.cache import fingerprint
+from pipelines.config import TileConfig
+from pipelines.survey.cluster import job_client, run_tile_tasks, serial_share
+from pipelines.survey.plan import MIN_TILE_POINTS
+from pipelines.survey.report import split_lines
+from pipelines.survey.store import prepare, tile_arrays
 
 #: Version of a tile's stored denoise result (bump when the per-tile chain changes).
 DENOISE_RESULT_VERSION = "denoise-result-v2"
@@ -66,7 +60,7 @@ def denoise_halo(cfg: TileConfig) -> Callable[[float], float]:
 
 
 def _result_path(store: Path, tile: int, cfg_dict: dict, spacing: float, levels: dict, airborne: bool) -> Path:
-    key = _digest(DENOISE_RESULT_VERSION, cfg_dict, float(spacing), {str(g): v for g, v in levels.items()}, airborne)
+    key = fingerprint(DENOISE_RESULT_VERSION, cfg_dict, float(spacing), {str(g): v for g, v in levels.items()}, airborne)
     return Path(store) / "denoised" / key / f"t{tile:05d}.npz"
 
 
@@ -198,7 +192,7 @@ def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConf
                       progress: Callable[[str], None] | None = None, client=None,
                       report_page: bool = True, worker_memory="auto") -> TiledDenoiseResult:
     """Denoise a survey block in tiles (module notes). ``source``: a .las/.laz path (written back as LAS/LAZ) or, with
-    ``out=None``, also an ``.npy`` path or (n, 3) array; the other arguments as :func:`pipelines.tiled.run_tiled`."""
+    ``out=None``, also an ``.npy`` path or (n, 3) array; the other arguments as :func:`pipelines.survey.job.run_tiled`."""
     from adafit.data.io import staged_dir
 
     cfg = config or TileConfig()
@@ -218,19 +212,19 @@ def run_tiled_denoise(source, out: str | Path | None = None, *, config: TileConf
     if out is not None and many is not None and len({p.name for p in many}) != len(many):
         raise ValueError("source: a tiled denoising writes one file per input file under its name; expected files of "
                          "distinct names, got two of the same name")
-    from pipelines.tiled import open_block
+    from pipelines.survey.plan import open_block
 
     source = open_block(source)  # the headers checked before any worker starts
     with job_client(scheduler, workers, client, say, worker_memory) as cl:
-        block, grid, spacing, store, manifest, times = _prepare(source, cfg, store_root, say, halo=denoise_halo(cfg), client=cl)
-        first = _run_tiles(process_noise_tile, "noise", grid, cfg, spacing, store, manifest, times, say,
+        block, grid, spacing, store, manifest, times = prepare(source, cfg, store_root, say, halo=denoise_halo(cfg), client=cl)
+        first = run_tile_tasks(process_noise_tile, "noise", grid, cfg, spacing, store, manifest, times, say,
                            lambda r: f"{r['core']:,} core points", cl)
         times["noise"] = times.pop("tiles")
         levels = survey_noise_levels(first)
         airborne = block_is_airborne(block)
         say(f"noise levels (input units) by group: {', '.join(f'{g}: {v:.4g}' for g, v in levels.items()) or 'none'}")
         task = functools.partial(process_denoise_tile, levels=levels, airborne=airborne)
-        results = _run_tiles(task, "tile", grid, cfg, spacing, store, manifest, times, say, line, cl)
+        results = run_tile_tasks(task, "tile", grid, cfg, spacing, store, manifest, times, say, line, cl)
     report = _report(block, grid, cfg, spacing, manifest, results, times)
     report["noise_levels"] = {str(g): v for g, v in levels.items()}
     report["direction"] = "vertical" if airborne else "free"

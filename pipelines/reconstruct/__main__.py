@@ -1,0 +1,7 @@
+"""``python -m pipelines.reconstruct``."""
+
+import sys
+
+from pipelines.reconstruct.cli import main
+
+sys.exit(main())
