@@ -195,7 +195,10 @@ def _join_and_write(client, results: dict, grid: TileGrid, cfg: TileConfig, spac
     return Joined(sum(o.vertices for o in outputs.values()), sum(o.faces for o in outputs.values()),
                   sum(o.area for o in outputs.values()), seams, seam, outputs,
                   (np.vstack(pv) if pv else np.zeros((0, 3)), np.vstack(pf) if pf else np.zeros((0, 3), np.int64)),
-                  how, {})
+                  how, {}, {kind: {"tasks": len(secs), "seconds_sum": round(sum(secs), 2),
+                                   "seconds_max": round(max(secs, default=0.0), 2)}
+                            for kind, secs in (("cut", [f.seconds for f in figs]),
+                                               ("output", [o.seconds for o in outputs.values()]))})
 
 
 def _submit_tileset(client, leaves: dict, grid: TileGrid, tmp: Path, work: Path, voxel: float):

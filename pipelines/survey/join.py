@@ -113,6 +113,7 @@ class CutFigures(NamedTuple):
     moved_max : the largest end snap
     rung_max : the widest gap closed
     rung_hist : (len(RUNG_BINS) - 1,) int64, the rungs' lengths in spacings, binned by :data:`RUNG_BINS`
+    seconds : the task's time (set by :func:`cut_task`)
     """
 
     section: float
@@ -123,6 +124,7 @@ class CutFigures(NamedTuple):
     moved_max: float
     rung_max: float
     rung_hist: np.ndarray
+    seconds: float = 0.0
 
 
 def join_cut(pieces: dict, grid: TileGrid, k: int, *, tol: float, spacing: float, snap: float | None = None
@@ -282,12 +284,15 @@ def cut_task(results: dict, grid_dict: dict, k: int, tol: float, spacing: float,
     """Cut task ``k`` on a worker: the pieces read from the tiles' stored results ``results[tile]`` (its columns'
     tiles with faces), :func:`join_cut`, its arrays written to ``path``. Returns (path, figures); a failure is
     raised as ``RuntimeError`` naming the cut."""
+    import time
+
+    t0 = time.perf_counter()
     grid = TileGrid.from_dict(grid_dict)
     try:
         pieces = {int(t): load_piece(p) for t, p in results.items()}
         arrays, figures = join_cut(pieces, grid, k, tol=tol, spacing=spacing)
         save_cut(Path(path), arrays)
-        return path, figures
+        return path, figures._replace(seconds=round(time.perf_counter() - t0, 3))
     except Exception as exc:  # noqa: BLE001  (named once, with the cut)
         cols = task_columns(grid, k)
         raise RuntimeError(f"join of columns {cols}: {type(exc).__name__}: {exc}") from None

@@ -119,6 +119,7 @@ class TileOutput(NamedTuple):
     points_file: str
     part_file: str
     leaf: tuple | None = None
+    seconds: float = 0.0
     """(its :class:`~pipelines.survey.tileset.TilesetNode`, the file of its decimated mesh, (sum of z, vertex
     count)): what its tileset parent needs (:func:`tileset_parent`)."""
 
@@ -141,10 +142,13 @@ def write_tile_output(tile: int, result: str, cut_files: dict, neighbour_results
 
 def _write_tile_output(tile, result, cut_files, neighbour_results, grid, spacing, out_dir, work_dir, page_voxel,
                        page_faces, page_points, lod_voxel) -> TileOutput:
+    import time
+
     from adafit.data.io import write_ply
     from adafit.geometry.support import _face_areas
     from pipelines.report_page import cluster_vertices
 
+    t0 = time.perf_counter()
     name = tile_name(grid, tile)
     cut_files = {k: (c[0] if isinstance(c, tuple) else c) for k, c in cut_files.items()}
     with np.load(result) as z:
@@ -185,7 +189,8 @@ def _write_tile_output(tile, result, cut_files, neighbour_results, grid, spacing
         node, dec, z = leaf_node(out / TILESET_DIR, (ix, iy), mesh.vertices + shift, mesh.faces, lod_voxel)
         leaf = (node, str(save_arrays(Path(work_dir) / "lod" / f"L0_c{ix:03d}_r{iy:03d}.npz", v=dec[0], f=dec[1])), z)
     return TileOutput(tile, int(mesh.own.sum()), len(mesh.faces), mesh.strip_faces, area, doubled, band_area,
-                      (pv + shift, pf), sample, str(mesh_file), str(points_file), str(part), leaf)
+                      (pv + shift, pf), sample, str(mesh_file), str(points_file), str(part), leaf,
+                      round(time.perf_counter() - t0, 3))
 
 
 #: The run folder's 3D Tiles tileset: ``3dtiles/tileset.json`` and ``3dtiles/tiles/*.glb``.
@@ -281,3 +286,5 @@ class Joined:
     page_mesh: tuple
     page_how: str
     face_ranges: dict
+    task_seconds: dict | None = None
+    """Per kind of task (``cut``, ``output``): how many, their seconds summed, the longest."""

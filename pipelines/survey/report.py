@@ -71,6 +71,11 @@ def block_report(block, grid, cfg, spacing, manifest, results, joined: Joined, t
         "stage_seconds": times, "tile_stage_seconds_sum": stage_sum,
         "depths": sorted({r["depth"] for r in done}),
         "doubled_share": (sum(r["doubled_share"] * r["area"] for r in done) / tot_area) if tot_area else 0.0,
+        "task_seconds": {"tile": {"tasks": len(done), "seconds_sum": round(sum(r["seconds"].get("tile_total", 0.0)
+                                                                              for r in done), 2),
+                                  "seconds_max": round(max((r["seconds"].get("tile_total", 0.0) for r in done),
+                                                           default=0.0), 2)},
+                         **(joined.task_seconds or {})},
     }
 
 

@@ -61,12 +61,22 @@ def local_one(block, tmp_path_factory):
     return run_tiled(block, out, config=_cfg(), workers=1, store_root=out.parent / "store")
 
 
-def test_two_workers_give_the_one_worker_mesh(block, local_one, tmp_path):
+def test_two_and_eight_workers_give_the_one_worker_mesh(block, local_one, tmp_path):
+    """1, 2 and 8 one-thread workers (8 on these 2 cores: the tasks, the cut and output tasks and the tileset's
+    parents land on workers in other orders) write the same mesh and the same tiles."""
     from pipelines.tiled import run_tiled
 
     two = run_tiled(block, tmp_path / "run", config=_cfg(), workers=2, store_root=tmp_path / "store")
     assert local_one.grid.n_tiles >= 4
     _same_mesh(local_one.mesh(), two.mesh())
+    eight = run_tiled(block, tmp_path / "run8", config=_cfg(), workers=8, store_root=tmp_path / "store8")
+    assert eight.report["tiles_cached"] == 0
+    _same_mesh(local_one.mesh(), eight.mesh())
+    for t in json.loads((local_one.out / "tiles.json").read_text())["tiles"]:
+        if t.get("mesh"):
+            _same_mesh(_read_mesh(local_one.out / t["mesh"]), _read_mesh(eight.out / t["mesh"]))
+    assert sorted(p.name for p in (eight.out / "3dtiles" / "tiles").iterdir()) == \
+        sorted(p.name for p in (local_one.out / "3dtiles" / "tiles").iterdir())
     # what was written: float64 mesh in input coordinates, per-tile files, tiles.json with the CRS
     v, f = _read_mesh(local_one.out / "mesh.ply")
     _same_mesh((v, f), two.mesh())
