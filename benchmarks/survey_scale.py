@@ -202,6 +202,7 @@ def main(argv=None):
                         "points_reconstructed": r["points_reconstructed"], "kept_rows": r["kept_rows"],
                         "invented_area": r["invented_area"], "data_coverage": r["data_coverage"], "seams": r["seams"],
                         "mesh": r["mesh"], "split": r["split"], "spacing": r["spacing"], "input": args.input,
+                        "task_seconds": r.get("task_seconds"), "chunk_size": cfg.chunk_size,
                         "truth": truth_figures_of_run(blk, out / run_name)}
     tiles = json.loads((out / run_name / "tiles.json").read_text())["tiles"]
     figures["tiled"]["per_tile_seconds"] = [t.get("seconds", {}) for t in tiles if not t["skipped"]]
