@@ -9,18 +9,7 @@ cd "$(dirname "$0")/.."
 have_libusb() { ldconfig -p 2>/dev/null | grep 'libusb-1.0.so.0' >/dev/null; }
 
 if ! have_libusb; then
-  echo "setup: Open3D needs the system library libusb-1.0-0; installing it with apt-get" >&2
-  if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
-    apt-get update -qq >/dev/null
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 libgomp1 >/dev/null
-  elif command -v sudo >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
-    sudo apt-get update -qq >/dev/null
-    sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 libgomp1 >/dev/null
-  else
-    echo "setup: cannot install libusb-1.0-0 here (no apt-get or no root); install it with your" >&2
-    echo "       system's package manager, then run this again." >&2
-    exit 1
-  fi
+  bash scripts/apt_install.sh "Open3D needs the system library libusb-1.0-0" libusb-1.0-0 libgomp1
   have_libusb || { echo "setup: libusb-1.0-0 is still missing after apt-get" >&2; exit 1; }
 fi
 

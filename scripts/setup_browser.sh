@@ -7,16 +7,6 @@ set -euo pipefail
 if command -v chromium >/dev/null 2>&1; then
   exit 0
 fi
-echo "setup: the report-page test needs a browser; installing Debian's chromium with apt-get" >&2
-if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
-  SUDO=()
-elif command -v apt-get >/dev/null 2>&1 && command -v sudo >/dev/null 2>&1; then
-  SUDO=(sudo)
-else
-  echo "setup: cannot install chromium here (no apt-get or no root); install it with your system's package" >&2
-  echo "       manager to run the browser test (it is skipped without one)." >&2
-  exit 1
-fi
-"${SUDO[@]}" apt-get update -qq >/dev/null
-"${SUDO[@]}" env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null
+cd "$(dirname "$0")/.."
+bash scripts/apt_install.sh "the report-page test needs a browser" chromium
 command -v chromium >/dev/null 2>&1 || { echo "setup: chromium is still missing after apt-get" >&2; exit 1; }

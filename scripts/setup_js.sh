@@ -10,18 +10,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 if ! command -v node >/dev/null 2>&1 || ! command -v npm >/dev/null 2>&1; then
-  echo "setup: the 3D Tiles tests need Node.js and npm; installing Debian's nodejs and npm with apt-get" >&2
-  if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
-    SUDO=()
-  elif command -v apt-get >/dev/null 2>&1 && command -v sudo >/dev/null 2>&1; then
-    SUDO=(sudo)
-  else
-    echo "setup: cannot install nodejs and npm here (no apt-get or no root); install them with your system's" >&2
-    echo "       package manager to run the 3D Tiles client tests (they are skipped without them)." >&2
-    exit 1
-  fi
-  "${SUDO[@]}" apt-get update -qq >/dev/null
-  "${SUDO[@]}" env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends nodejs npm >/dev/null
+  bash scripts/apt_install.sh "the 3D Tiles tests need Node.js and npm" nodejs npm
   { command -v node >/dev/null 2>&1 && command -v npm >/dev/null 2>&1; } \
     || { echo "setup: node or npm is still missing after apt-get" >&2; exit 1; }
 fi

@@ -680,9 +680,8 @@ def test_the_runs_tileset_passes_the_validator_and_shows_in_a_3d_tiles_client(lo
         NODE_MODULES,
         PAGE,
         VALIDATE_JS,
-        browse_url,
         need_js,
-        serve,
+        open_in_client,
     )
 
     need_js()
@@ -706,15 +705,8 @@ def test_the_runs_tileset_passes_the_validator_and_shows_in_a_3d_tiles_client(lo
         "if (framed && models > 0 && loadsEnded > 0) frames++;",
         "if (framed && models > 0 && loadsEnded > 0 && tiles.stats.downloading + tiles.stats.parsing === 0) frames++;")
     assert page.count("errorTarget = 1") == 1 and page.count("tiles.stats.downloading") == 1
-    (site / "index.html").write_text(page.replace("BG", ", ".join(map(str, BACKGROUND))))
-    server, _log = serve(site)
-    try:
-        shot = tmp_path / "shot.png"
-        dom, err = browse_url(chromium, f"http://127.0.0.1:{server.server_address[1]}/index.html",
-                              tmp_path / ".chromium", shot)
-    finally:
-        server.shutdown()
-        server.server_close()
+    shot = tmp_path / "shot.png"
+    dom, err, _ = open_in_client(chromium, site, page, shot)
     attrs = dict(re.findall(r'data-(state|error|models|visible)="([^"]*)"', dom))
     assert attrs.get("state") == "ready", (attrs, err[-3000:])
     assert [ln for ln in console_lines(err) if LIBRARY_NOTICE not in ln] == []

@@ -561,6 +561,20 @@ def browse_url(exe: str, url: str, profile: Path, shot: Path) -> tuple[str, str]
     return run.stdout, run.stderr
 
 
+def open_in_client(exe: str, folder: Path, page: str, shot: Path) -> tuple[str, str, list]:
+    """``page`` (:data:`PAGE` or a variant) written as ``folder/index.html`` and opened over HTTP with the tileset
+    beside it: (DOM, stderr with the console, the requests served)."""
+    (folder / "index.html").write_text(page.replace("BG", ", ".join(map(str, BACKGROUND))))
+    server, log = serve(folder)
+    try:
+        dom, err = browse_url(exe, f"http://127.0.0.1:{server.server_address[1]}/index.html",
+                              shot.parent / ".chromium", shot)
+    finally:
+        server.shutdown()
+        server.server_close()
+    return dom, err, log
+
+
 @pytest.mark.parametrize("crs", [None, UTM10], ids=["local", "on_the_globe"])
 def test_tileset_in_a_3d_tiles_client(chromium, tmp_path, crs):  # noqa: F811 (the fixture)
     from PIL import Image
@@ -570,15 +584,8 @@ def test_tileset_in_a_3d_tiles_client(chromium, tmp_path, crs):  # noqa: F811 (t
     meshes = heightfield_tiles(3, 2, offset=UTM_OFFSET if crs else (0.0, 0.0, 0.0))
     folder = tmp_path / "site"
     ts.write_tileset(folder, loaders(meshes), crs)
-    (folder / "index.html").write_text(PAGE.replace("BG", ", ".join(map(str, BACKGROUND))))
-    server, log = serve(folder)
-    try:
-        shot = tmp_path / "shot.png"
-        dom, err = browse_url(chromium, f"http://127.0.0.1:{server.server_address[1]}/index.html",
-                              tmp_path / ".chromium", shot)
-    finally:
-        server.shutdown()
-        server.server_close()
+    shot = tmp_path / "shot.png"
+    dom, err, log = open_in_client(chromium, folder, PAGE, shot)
     state = re.findall(r'data-(state|error|models|visible|sphere)="([^"]*)"', dom)
     assert 'data-state="ready"' in dom, (state, log, err[-3000:])
     lines = [ln for ln in console_lines(err) if LIBRARY_NOTICE not in ln]
