@@ -30,7 +30,8 @@ sys.path.insert(0, str(ROOT))
 
 
 class PeakMemory:
-    """Peak resident memory of this process (or the process ``pid``) and its children (sampled)."""
+    """Peak resident memory of this process (or the process ``pid``) and its children (sampled): ``peak``, the tree's;
+    ``own_peak``, the process's alone (the client, where it is the job's)."""
 
     def __init__(self, every=0.5, pid: int | None = None):
         import psutil
@@ -38,6 +39,7 @@ class PeakMemory:
         self.proc = psutil.Process(pid)
         self.every = every
         self.peak = 0
+        self.own_peak = 0
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, daemon=True)
 
@@ -56,10 +58,15 @@ class PeakMemory:
             except psutil.Error:
                 pass
             self.peak = max(self.peak, total)
+            try:
+                self.own_peak = max(self.own_peak, self.proc.memory_info().rss)
+            except psutil.Error:
+                pass
             self._stop.wait(self.every)
 
     def __enter__(self):
         self.peak = 0
+        self.own_peak = 0
         self._stop.clear()
         self._t = threading.Thread(target=self._run, daemon=True)
         self._t.start()
@@ -197,6 +204,7 @@ def main(argv=None):
         wall = time.perf_counter() - t0
     r = res.report
     figures["tiled"] = {"wall_seconds": round(wall, 1), "peak_memory_gb": round(mem.peak / 1e9, 2),
+                        "client_peak_memory_gb": round(mem.own_peak / 1e9, 3),
                         "stage_seconds": r["stage_seconds"], "tile_stage_seconds_sum": r["tile_stage_seconds_sum"],
                         "grid": r["grid"], "tiles": r["tiles"], "halo_copies": r["halo_copies"], "depths": r["depths"],
                         "points_reconstructed": r["points_reconstructed"], "kept_rows": r["kept_rows"],
