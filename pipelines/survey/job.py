@@ -46,6 +46,11 @@ def run_tiled(source, out: str | Path | None = None, *, config: TileConfig | Non
         return f"{r['core_kept']:,} core points, {r['n_faces']:,} faces, {r['seconds'].get('tile_total', 0.0):.1f} s"
 
     source = open_block(source)  # the headers checked before any worker starts
+    if out is not None and source.crs_wkt:
+        from pipelines.survey.tileset import enu_transform
+
+        enu_transform(0.5 * (np.asarray(source.lo) + np.asarray(source.hi)), source.crs_wkt)  # a CRS the tileset
+        # cannot place on the globe (geographic, unreadable) is refused here, before any worker starts
     with ExitStack() as stack:
         cl = stack.enter_context(job_client(scheduler, workers, client, say, worker_memory))
         block, grid, spacing, store, manifest, times = prepare(source, cfg, store_root, say, client=cl)
