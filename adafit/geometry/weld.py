@@ -145,7 +145,7 @@ class SeamFigures(NamedTuple):
     rung_p99: float = 0.0
 
 
-def _boundary_edges(f: np.ndarray) -> np.ndarray:
+def boundary_edges(f: np.ndarray) -> np.ndarray:
     """(b, 3) directed boundary edges (u, v, face) of a triangle mesh: edges used by one face only."""
     f = np.asarray(f, dtype=np.int64).reshape(-1, 3)
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
@@ -166,7 +166,7 @@ def _plane_boundary(v: np.ndarray, f: np.ndarray, axis: int, value: float) -> np
     f = f[on.sum(axis=1) >= 2]
     if len(f) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    b = _boundary_edges(f)[:, :2]
+    b = boundary_edges(f)[:, :2]
     keep = (v[b[:, 0], axis] == value) & (v[b[:, 1], axis] == value)
     return b[keep]
 

@@ -126,7 +126,7 @@ def _join_and_write(client, results: dict, grid: TileGrid, cfg: TileConfig, spac
 
     from pipelines.survey.cluster import completed
     from pipelines.survey.join import cut_task, cut_tasks, seam_figures, task_columns
-    from pipelines.survey.output import write_tile_output
+    from pipelines.survey.output import crack_task, write_tile_output
 
     t0 = time.perf_counter()
     done = {t: r for t, r in results.items() if not r["skipped"] and r["n_faces"]}
@@ -161,6 +161,13 @@ def _join_and_write(client, results: dict, grid: TileGrid, cfg: TileConfig, spac
                                key=f"tile-output-{tmp.name}-{t}", pure=False)] = t
     for fut, t in out_futs.items():
         leaf_futs[grid.ij(t)] = fut
+    by_tile = {t: fut for fut, t in out_futs.items()}
+    crack_futs = []
+    for k in cut_tasks(grid):
+        cols = task_columns(grid, k)
+        tiles = [t for t in done if grid.ij(t)[0] in cols]
+        crack_futs.append(client.submit(crack_task, str(work / "parts"), tiles, gd, spacing, k,
+                                        [by_tile[t] for t in tiles], key=f"cracks-{tmp.name}-{k}", pure=False))
     root_fut = _submit_tileset(client, leaf_futs, grid, tmp, work, lod_voxel) if lod_voxel is not None else None
     outputs = {}
     try:
@@ -176,6 +183,9 @@ def _join_and_write(client, results: dict, grid: TileGrid, cfg: TileConfig, spac
             raise RuntimeError(f"the join: every worker that ran a task died ({exc})") from None
         raise
     figs = [cut_futs[k].result()[1] for k in cut_futs]  # finished: every output task waited for them
+    cracks = 0.0
+    for fut in completed(crack_futs, times):
+        cracks += fut.result()
     if root_fut is not None:
         from pipelines.survey.tileset import write_root
 
@@ -186,7 +196,9 @@ def _join_and_write(client, results: dict, grid: TileGrid, cfg: TileConfig, spac
     seams = seam_figures(figs, grid, spacing)
     band = sum(o.seam_band_area for o in outputs.values())
     doubled = sum(o.seam_doubled_area for o in outputs.values())
-    seam = {"seam_band_area": band, "doubled_share": doubled / band if band > 0 else 0.0, "doubled_area": doubled}
+    seam = {"seam_band_area": band, "doubled_share": doubled / band if band > 0 else 0.0, "doubled_area": doubled,
+            "crack_length": cracks, "crack_share_of_cut_line": cracks / seams.cut_line_length
+            if seams.cut_line_length else 0.0}
     pv = [o.page[0] for o in outputs.values()]
     pf, n = [], 0
     for o in outputs.values():

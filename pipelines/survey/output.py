@@ -162,6 +162,12 @@ def _write_tile_output(tile, result, cut_files, neighbour_results, grid, spacing
     write_ply(mesh_file, mesh.vertices + shift, faces=mesh.faces)
     part = Path(work_dir) / f"{name}.npz"
     save_arrays(part, keys=mesh.keys, vertices=mesh.vertices, faces=mesh.faces, own=mesh.own, shift=shift)
+    # the crack figure's band: the final faces with a vertex within CRACK_SPACINGS of a cut line
+    near = near_cut(mesh.vertices, grid, CRACK_SPACINGS * spacing)
+    bf = mesh.faces[near[mesh.faces].any(axis=1)] if len(mesh.faces) else mesh.faces
+    used = np.unique(bf)
+    save_arrays(crack_band_file(work_dir, grid, tile), keys=mesh.keys[used], vertices=mesh.vertices[used],
+                faces=np.searchsorted(used, bf).reshape(-1, 3))
     # the seam band: the neighbours' cut vertices at their final positions (their columns' cut files)
     around = sorted({k for t in neighbour_results for k in tile_cut_tasks(grid, t)} | set(tile_cut_tasks(grid, tile)))
     wide = load_cuts([cut_files[k] for k in around if k in cut_files])
@@ -191,6 +197,68 @@ def _write_tile_output(tile, result, cut_files, neighbour_results, grid, spacing
     return TileOutput(tile, int(mesh.own.sum()), len(mesh.faces), mesh.strip_faces, area, doubled, band_area,
                       (pv + shift, pf), sample, str(mesh_file), str(points_file), str(part), leaf,
                       round(time.perf_counter() - t0, 3))
+
+
+#: A crack: a boundary edge of the joined mesh with both ends within this many spacings (xy) of a cut line
+#: (:func:`crack_lengths`).
+CRACK_SPACINGS = 0.5
+
+
+def crack_band_file(work_dir, grid: TileGrid, tile: int) -> Path:
+    """Where a tile's output task keeps its final faces near the cut lines (keys, positions, faces)."""
+    return Path(work_dir) / "cracks" / f"{tile_name(grid, tile)}.npz"
+
+
+def crack_lengths(bands: list, grid: TileGrid, spacing: float, k: int) -> float:
+    """Length of the cracks near the cuts cut task ``k`` owns (:func:`pipelines.survey.join.owned_columns`): the
+    tiles' crack bands ``bands`` (keys (m,), vertices (m, 3) local frame, faces (f, 3)) of its columns put
+    together, vertices of one key made one, and every edge that one face only uses, with both ends within
+    :data:`CRACK_SPACINGS` spacings of a cut line, summed. Every crack near a cut counts, not only edges lying on the
+    cut plane: a strip that left a gap, two tiles trimmed back from the cut, a hole one tile has and the other
+    not; so do the data's own holes and borders there (a one-tile run's boundary near the same lines), which makes
+    it at least as strict as the boundary near the cuts beyond what an untiled run has."""
+    from adafit.geometry.weld import boundary_edges
+    from pipelines.survey.join import owned_columns
+
+    if not bands:
+        return 0.0
+    keys = np.concatenate([b[0] for b in bands])
+    _uk, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+    pos = np.concatenate([b[1] for b in bands])[first]
+    starts = np.cumsum([0] + [len(b[0]) for b in bands])
+    faces = np.vstack([inv.ravel()[s + b[2]] for s, b in zip(starts, bands)]) if bands else np.zeros((0, 3), int)
+    e = boundary_edges(faces)[:, :2]
+    if len(e) == 0:
+        return 0.0
+    a, b = pos[e[:, 0]], pos[e[:, 1]]
+    reach = CRACK_SPACINGS * spacing
+    on_x = np.zeros(len(e), dtype=bool)
+    mine = np.zeros(len(e), dtype=bool)
+    for i in range(1, grid.nx):
+        c = i * grid.size
+        near = (np.abs(a[:, 0] - c) <= reach) & (np.abs(b[:, 0] - c) <= reach)
+        on_x |= near
+        if i == k:
+            mine |= near
+    on_y = np.zeros(len(e), dtype=bool)
+    for j in range(1, grid.ny):
+        c = j * grid.size
+        on_y |= (np.abs(a[:, 1] - c) <= reach) & (np.abs(b[:, 1] - c) <= reach)
+    col = np.clip(np.floor(0.5 * (a[:, 0] + b[:, 0]) / grid.size), 0, grid.nx - 1).astype(np.int64)
+    mine |= on_y & ~on_x & np.isin(col, owned_columns(grid, k))
+    return float(np.linalg.norm(b[mine] - a[mine], axis=1).sum())
+
+
+def crack_task(work_dir: str, tiles: list, grid_dict: dict, spacing: float, k: int, _after=None) -> float:
+    """Cut task ``k``'s crack length (:func:`crack_lengths`) from its columns' tiles' crack bands; ``_after``: the
+    output tasks it waits for."""
+    grid = TileGrid.from_dict(grid_dict)
+    bands = []
+    for t in tiles:
+        path = crack_band_file(work_dir, grid, t)
+        with np.load(path) as z:
+            bands.append((z["keys"], z["vertices"], z["faces"]))
+    return crack_lengths(bands, grid, spacing, k)
 
 
 #: The run folder's 3D Tiles tileset: ``3dtiles/tileset.json`` and ``3dtiles/tiles/*.glb``.

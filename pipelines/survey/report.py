@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from adafit.geometry.tiling import TileGrid
-from pipelines.survey.output import DOUBLED_SPACINGS, Joined
+from pipelines.survey.output import CRACK_SPACINGS, DOUBLED_SPACINGS, Joined
 from pipelines.survey.plan import BlockInput
 from pipelines.survey.tasks import tile_settings
 
@@ -134,7 +134,8 @@ def summary_line(res: TiledResult) -> str:
     r = res.report
     return (f"{r['shape']}: {r['tiles']} tiles, every point ({r['points_reconstructed']:,}); invented area "
             f"{100 * r['invented_area']:.2f}%, data coverage {100 * r['data_coverage']:.2f}%, open on the cuts "
-            f"{100 * r['seams']['open_share']:.2f}%; wrote {res.out}")
+            f"{100 * r['seams']['open_share']:.2f}%, cracks near them {100 * r['seams'].get('crack_share_of_cut_line', 0):.2f}% "
+            f"of the cut length; wrote {res.out}")
 
 
 def report_markdown(r: dict) -> list[str]:
@@ -153,7 +154,9 @@ def report_markdown(r: dict) -> list[str]:
             f"({s['strip_area']:.2f} of area, widest gap closed {s['rung_max']:.3f}), largest vertex move "
             f"{s['moved_max']:.3f}. Doubled area (another sheet within {DOUBLED_SPACINGS} spacing): "
             f"{100 * s['doubled_share']:.4f}% of the band within one spacing of the cuts, "
-            f"{100 * r['doubled_share']:.4f}% of the whole mesh.", "",
+            f"{100 * r['doubled_share']:.4f}% of the whole mesh. Cracks near the cuts (every boundary edge within "
+            f"{CRACK_SPACINGS} spacing of a cut line, the data's own borders there included): "
+            f"{s.get('crack_length', 0.0):.2f} ({100 * s.get('crack_share_of_cut_line', 0.0):.3f}% of the cut length).", "",
             f"{r['mesh']['faces']:,} faces. Time: {times}. Summed over tiles: {per_tile}.", "",
             *split_lines(r)]
 

@@ -14,8 +14,8 @@ from adafit.geometry.tiling import TileGrid
 from adafit.geometry.weld import (
     SIDES,
     SeamFigures,
-    _boundary_edges,
     _snap,
+    boundary_edges,
     clip_halfplane,
     clip_to_core,
     doubled_area,
@@ -54,7 +54,7 @@ def _join(va, fa, vb, fb):
 
 def _open_on_cuts(v, f, grid):
     """Boundary edges of the mesh lying on an interior cut (count), by the definition itself."""
-    b = _boundary_edges(f)
+    b = boundary_edges(f)
     on = np.zeros(len(b), dtype=bool)
     for axis, n in ((0, grid.nx), (1, grid.ny)):
         for i in range(1, n):
@@ -94,7 +94,7 @@ def test_clip_halfplane_splits_exactly():
     assert _area(*above) == pytest.approx(2.0 - 0.73, rel=1e-12)
     assert below[0][:, 0].max() == 0.73 and above[0][:, 0].min() == 0.73
     # the new boundary lies on the plane and is as long as the cut
-    b = _boundary_edges(below[1])
+    b = boundary_edges(below[1])
     on = (below[0][b[:, 0], 0] == 0.73) & (below[0][b[:, 1], 0] == 0.73)
     assert np.linalg.norm(below[0][b[on, 0]] - below[0][b[on, 1]], axis=1).sum() == pytest.approx(1.0)
 
@@ -227,9 +227,9 @@ def test_poisson_tiles_of_a_sphere_weld_into_a_closed_surface():
     grid = TileGrid((-1.5, -1.5), 1.5, 0.35, 2, 1)  # the cut is x = 0
     meshes = _poisson_tiles(p, p.copy(), grid, depth=6, trim=False)
     for m in meshes.values():  # each half is open at the cut only
-        assert len(_boundary_edges(m[1])) > 20
+        assert len(boundary_edges(m[1])) > 20
     v, f, _, seams = weld_tiles(meshes, grid, tol=0.05)
-    assert len(_boundary_edges(f)) == 0
+    assert len(boundary_edges(f)) == 0
     assert _consistently_oriented(f)
     assert seams.open_length == 0.0 and seams.cut_length == pytest.approx(2 * math.pi, rel=0.02)
     assert _area(v, f) == pytest.approx(4 * math.pi, rel=0.01)

@@ -264,7 +264,7 @@ def test_the_join_in_tasks_measures_what_the_whole_mesh_gives(block, local_one):
     tile's faces are where tiles.json says they are in mesh.ply."""
     from adafit.geometry.support import _face_areas
     from adafit.geometry.tiling import tile_of
-    from adafit.geometry.weld import doubled_area, seam_lengths
+    from adafit.geometry.weld import boundary_edges, doubled_area, seam_lengths
     from pipelines.survey.output import DOUBLED_SPACINGS, near_cut
 
     v, f = _read_mesh(local_one.out / "mesh.ply")
@@ -280,6 +280,17 @@ def test_the_join_in_tasks_measures_what_the_whole_mesh_gives(block, local_one):
     assert share == pytest.approx(r["seams"]["doubled_share"], abs=0.01)
     assert float(_face_areas(v, f[band]).sum()) == pytest.approx(r["seams"]["seam_band_area"], rel=1e-6)
     assert len(np.unique(f, axis=0)) == len(f) and np.bincount(f.ravel(), minlength=len(v)).min() > 0
+    # cracks: every boundary edge of the whole mesh with both ends within half a spacing of a cut line
+    e = boundary_edges(f)[:, :2]
+    a, b = local[e[:, 0]], local[e[:, 1]]
+    near = np.zeros(len(e), dtype=bool)
+    for axis, n in ((0, g.nx), (1, g.ny)):
+        for i in range(1, n):
+            c = i * g.size
+            near |= (np.abs(a[:, axis] - c) <= 0.5 * r["spacing"]) & (np.abs(b[:, axis] - c) <= 0.5 * r["spacing"])
+    cracks = float(np.linalg.norm(b[near] - a[near], axis=1).sum())
+    assert r["seams"]["crack_length"] == pytest.approx(cracks, rel=1e-9, abs=1e-9)
+    assert r["seams"]["crack_length"] >= r["seams"]["open_length"] - 1e-9  # the edges on the cut planes among them
     tiles = json.loads((local_one.out / "tiles.json").read_text())["tiles"]
     tri = []
     for t in tiles:
