@@ -3,7 +3,8 @@
     python benchmarks/lidar_tiled.py            # writes outputs/lidar_tiled/<file>/<budget>/ and figures.json
 
 Per file and tile budget: the grid, invented area and data coverage (against every kept point), the seam
-figures, and the wall time; the untiled figures of the same files are in results/lidar.md.
+figures (the boundary on the cut planes, the cracks near the cut lines, the doubled area), and the wall time; the
+untiled figures of the same files are in results/lidar.md.
 """
 
 from __future__ import annotations
@@ -47,18 +48,21 @@ def main(argv=None):
                          "data_coverage": r["data_coverage"], "open_share": r["seams"]["open_share"],
                          "cut_length": r["seams"]["cut_length"], "open_length": r["seams"]["open_length"],
                          "doubled_share": r["doubled_share"], "seam_doubled_share": r["seams"]["doubled_share"],
+                         "crack_length": r["seams"]["crack_length"], "cut_line_length": r["seams"]["cut_line_length"],
                          "wall_seconds": round(time.perf_counter() - t0, 1)})
             print(json.dumps(rows[-1]), flush=True)
     fig = {"command": "python benchmarks/lidar_tiled.py", "machine": {"platform": platform.platform(),
            "python": platform.python_version(), "cpus": __import__("os").cpu_count()}, "rows": rows}
     (args.out / "figures.json").write_text(json.dumps(fig, indent=1))
     print("| file | tile budget | grid | points reconstructed | invented area | data coverage | open on the cuts | "
-          "doubled (whole / along cuts) | s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "cracks near the cuts (of the cut length) | doubled (whole / along cuts) | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['file']} | {r['budget']:,} | {r['grid'][0]} x {r['grid'][1]} | {r['points_reconstructed']:,} of "
               f"{r['kept_rows']:,} | {100 * r['invented_area']:.2f}% | {100 * r['data_coverage']:.2f}% | "
               f"{r['open_length']:.1f} of {r['cut_length']:.1f} ({100 * r['open_share']:.2f}%) | "
+              f"{r['crack_length']:.1f} of {r['cut_line_length']:.1f} "
+              f"({100 * r['crack_length'] / max(r['cut_line_length'], 1e-12):.2f}%) | "
               f"{100 * r['doubled_share']:.3f}% / {100 * r['seam_doubled_share']:.2f}% | {r['wall_seconds']} |")
     return 0
 

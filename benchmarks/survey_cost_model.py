@@ -80,8 +80,10 @@ def model(runs: list[dict], points: int, workers: int, store_gbps: float) -> lis
     rows.append(("partition", f"{pieces:,} tasks x {big['piece_partition']:.2f} s",
                  lpt_makespan(np.full(pieces, big["piece_partition"]), workers)))
     costs = rng.choice(big["tile_costs"], size=tiles, replace=True)
-    rows.append(("tiles", f"{tiles:,} tasks, {costs.mean():.1f} s mean ({big['tile_costs'].min():.1f} to "
-                 f"{big['tile_costs'].max():.1f} s measured)", lpt_makespan(costs, workers)))
+    q = np.quantile(big["tile_costs"], [0.1, 0.5, 0.9])
+    rows.append(("tiles", f"{tiles:,} tasks drawn from the {len(big['tile_costs'])} measured ({big['tile_costs'].min():.1f}"
+                 f" / {q[0]:.1f} / {q[1]:.1f} / {q[2]:.1f} / {big['tile_costs'].max():.1f} s: min, p10, median, p90, "
+                 f"max; {big['points'] / big['tiles']:,.0f} core points a tile)", lpt_makespan(costs, workers)))
     cut = big["cut_per_tile"] * 2 * side
     rows.append(("cuts", f"{side - 1:,} tasks at once, {2 * side} tiles each x {big['cut_per_tile']:.3f} s", cut))
     rows.append(("outputs", f"{tiles:,} tasks x {big['output_mean']:.2f} s",
