@@ -171,9 +171,11 @@ class PoissonConfig:
     """The same on clouds the noise test calls noisy (where low-density vertices are mostly spurious)."""
     support_trim: float = setting(SUPPORT_TRIM_SPACINGS, check=NON_NEGATIVE)
     """Remove mesh vertices farther from the data than this many spacings; 0 keeps the whole mesh."""
-    threads: int = setting(0, check=int_in(0))
-    """Threads of the Poisson solve; 0: all cores. Open3D's threaded solve is not deterministic when the cores are
-    shared (two runs gave meshes 0.07 apart), one thread is; the tiled job uses 1 (its parallelism is the workers')."""
+    threads: int = setting(1, check=int_in(0))
+    """Threads of the Poisson solve; 0: all cores. One by default: Open3D's threaded solve crashes the process now and
+    then (a segmentation fault in the test suite on this machine under load, 2026-12-21; Open3D issue #6828,
+    PoissonRecon #298: none in 10,000 one-thread runs) and is not deterministic when the cores are shared (two runs
+    gave meshes 0.07 apart); one thread is both safe and repeatable. The tiled job's parallelism is its workers'."""
 
 
 @dataclass

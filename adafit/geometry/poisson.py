@@ -27,8 +27,11 @@ class PoissonMesh(NamedTuple):
 
 
 def poisson_reconstruct(points: np.ndarray, normals: np.ndarray, *, depth: int = POISSON_DEPTH,
-                        scale: float = POISSON_SCALE, point_weight: float = POISSON_POINT_WEIGHT, trim_quantile: float = 0.02, threads: int = -1) -> PoissonMesh:
+                        scale: float = POISSON_SCALE, point_weight: float = POISSON_POINT_WEIGHT, trim_quantile: float = 0.02, threads: int = 1) -> PoissonMesh:
     """Mesh of an oriented cloud: points, normals (n, 3) -> vertices, faces.
+
+    ``threads``: of Open3D's solve (-1: all cores); one by default: the threaded solve crashes the process now and
+    then (Open3D issue #6828) and is not deterministic when the cores are shared.
 
     Vertices whose density is below the ``trim_quantile`` quantile are removed (with their faces):
     they are where the solver extrapolated far from the samples.
