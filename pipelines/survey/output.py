@@ -152,8 +152,11 @@ def _write_tile_output(tile, result, cut_files, neighbour_results, grid, spacing
     name = tile_name(grid, tile)
     cut_files = {k: (c[0] if isinstance(c, tuple) else c) for k, c in cut_files.items()}
     with np.load(result) as z:
-        v, f = z["v"], z["f"]
-    cuts = load_cuts([cut_files[k] for k in tile_cut_tasks(grid, tile) if k in cut_files])
+        v, f, pts, nrm = z["v"], z["f"], z["points"], z["normals"]
+    # the cut files of this tile's column and of its neighbours' (their cut vertices' final positions, for the seam
+    # band): each file owns its columns' vertices, so the tile's own are selected by key
+    around = sorted({k for t in neighbour_results for k in tile_cut_tasks(grid, t)} | set(tile_cut_tasks(grid, tile)))
+    cuts = load_cuts([cut_files[k] for k in around if k in cut_files])
     mesh = final_tile_mesh(tile, v, f, cuts)
     shift = np.array([grid.origin[0], grid.origin[1], 0.0])
     out = Path(out_dir)
@@ -168,21 +171,16 @@ def _write_tile_output(tile, result, cut_files, neighbour_results, grid, spacing
     used = np.unique(bf)
     save_arrays(crack_band_file(work_dir, grid, tile), keys=mesh.keys[used], vertices=mesh.vertices[used],
                 faces=np.searchsorted(used, bf).reshape(-1, 3))
-    # the seam band: the neighbours' cut vertices at their final positions (their columns' cut files)
-    around = sorted({k for t in neighbour_results for k in tile_cut_tasks(grid, t)} | set(tile_cut_tasks(grid, tile)))
-    wide = load_cuts([cut_files[k] for k in around if k in cut_files])
     bands = {}
     for t, path in neighbour_results.items():
         with np.load(path) as z:
             bands[t] = (z["band_ids"], z["band_v"], z["band_f"])
-    doubled, band_area = seam_band_doubled(tile, mesh, grid, spacing, wide, bands)
+    doubled, band_area = seam_band_doubled(tile, mesh, grid, spacing, cuts, bands)
     area = float(_face_areas(mesh.vertices, mesh.faces).sum()) if len(mesh.faces) else 0.0
     # the report page's share: the mesh decimated where the tiles together hold more than the page shows
     pv, pf = mesh.vertices, mesh.faces
     if len(pf) > page_faces:
         pv, pf, _, _ = cluster_vertices(pv, pf, page_voxel)
-    with np.load(result) as z:
-        pts, nrm = z["points"], z["normals"]
     points_file = out / "tiles" / f"{name}_points.ply"
     write_ply(points_file, pts, normals=nrm)
     rng = np.random.default_rng(tile)
