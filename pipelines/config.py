@@ -278,6 +278,10 @@ class TileConfig:
     weld_tol: float = setting(3.0, check=number_in(0.0))
     """Sections of two tiles within this many spacings of each other along a cut are zippered (the strip between
     them triangulated, :mod:`adafit.geometry.weld`); farther apart they stay open and are counted."""
+    weld_cap: float = setting(25.0, check=number_in(0.0))
+    """Loops of a cut plane the zipper leaves open (two sections of different topology, a bubble one tile has and
+    its neighbour not) up to this many spacings across are closed by a flat cap in the plane
+    (:func:`adafit.geometry.weld.cap_loops`); 0 leaves them open."""
     chunk_size: int = setting(1_000_000, check=int_in(1000))
     """Points read per chunk of the partition pass."""
     classes: str = setting("", check=_text_or_empty)

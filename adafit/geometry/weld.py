@@ -283,14 +283,114 @@ def _zipper(a: np.ndarray, b: np.ndarray, pa: np.ndarray, pb: np.ndarray, order_
     return faces, rungs
 
 
-def _ranges(matched_idx: np.ndarray, chain_len: int) -> tuple[int, int] | None:
-    if len(matched_idx) == 0:
+def _runs(n: int, closed: bool, ok: np.ndarray, tc: np.ndarray, tp: np.ndarray, o_len: list, o_closed: list):
+    """The runs of one chain (``n`` vertices, a loop where ``closed``) onto the other side's chains: each vertex
+    ``k`` lands (``ok[k]``) on chain ``tc[k]`` at place ``tp[k]`` (segment index plus fraction). Consecutive
+    vertices belong to one run while they land on one chain going forward (a loop's landings taken round it).
+    Returns [(own indices (r,) in order (a loop's may wrap, and end where they began when the whole loop is one
+    run), landings (r,) unwrapped along the target, target chain)] for runs of two or more vertices."""
+    if n < 2:
+        return []
+    nxt = np.arange(1, n + (1 if closed else 0)) % n
+    cur = np.arange(len(nxt))
+    d = tp[nxt] - tp[cur]
+    L = np.asarray(o_len, dtype=np.float64)[tc[cur]]
+    loop = np.asarray(o_closed, dtype=bool)[tc[cur]]
+    d = np.where(loop, np.mod(d + 0.5 * L, L) - 0.5 * L, d)
+    link = ok[cur] & ok[nxt] & (tc[cur] == tc[nxt]) & (d >= -0.5)
+    out = []
+    if closed and link.all():
+        idx = np.r_[np.arange(n), 0]
+        par = tp[0] + np.r_[0.0, np.cumsum(d)]
+        return [(idx, par, int(tc[0]))]
+    if closed:  # start after a break, so that no run wraps past the start
+        s0 = int(np.flatnonzero(~link)[0]) + 1
+        order = (np.arange(n) + s0) % n
+        lk = link[order]  # link of order[k] -> order[k] + 1
+        lk = lk[:-1]
+    else:
+        order = np.arange(n)
+        lk = link
+    k = 0
+    while k < len(order):
+        e = k
+        while e < len(lk) and lk[e]:
+            e += 1
+        if e > k:
+            idx = order[k:e + 1]
+            par = tp[idx[0]] + np.r_[0.0, np.cumsum(d[idx[:-1]])]
+            out.append((idx, par, int(tc[idx[0]])))
+        k = e + 1
+    return out
+
+
+def _edges_of(idx: np.ndarray) -> np.ndarray:
+    """Edge ids (edge k joins vertex k and k + 1, a loop's last edge its last vertex and its first) of a stretch."""
+    return np.asarray(idx[:-1], dtype=np.int64)
+
+
+def _unused_parts(run: np.ndarray, used: np.ndarray, closed: bool) -> list:
+    """The parts of a stretch whose edges are all unused (each of two or more vertices)."""
+    free = ~used[_edges_of(run)]
+    parts, k = [], 0
+    while k < len(free):
+        if not free[k]:
+            k += 1
+            continue
+        e = k
+        while e < len(free) and free[e]:
+            e += 1
+        parts.append(run[k:e + 1])
+        k = e
+    return parts
+
+
+def _place(run: np.ndarray, v0: int) -> int:
+    """The first place of vertex ``v0`` in a stretch."""
+    return int(np.flatnonzero(run == v0)[0])
+
+
+def _stretch(p0: float, p1: float, n: int, closed: bool) -> np.ndarray:
+    """The vertices of a chain of ``n`` between places ``p0 <= p1`` (unwrapped along a loop, at most once round)."""
+    j0, j1 = int(np.floor(p0)), int(np.ceil(p1))
+    if closed:
+        j1 = min(j1, j0 + n)
+        return np.arange(j0, j1 + 1) % n
+    return np.arange(max(j0, 0), min(j1, n - 1) + 1)
+
+
+def _trim(idx: np.ndarray, used: np.ndarray, closed: bool):
+    """A stretch with its ends moved off used edges; None where an edge inside it is used."""
+    e = _edges_of(idx)
+    i0, i1 = 0, len(idx) - 1
+    while i0 < i1 and used[e[i0]]:
+        i0 += 1
+    while i1 > i0 and used[e[i1 - 1]]:
+        i1 -= 1
+    if used[e[i0:i1]].any():
         return None
-    return int(matched_idx.min()), int(min(matched_idx.max(), chain_len - 1))
+    return idx[i0:i1 + 1]
+
+
+def _mark(used: np.ndarray, idx: np.ndarray, closed: bool) -> None:
+    used[_edges_of(idx)] = True
+
+
+def _local(land: np.ndarray, run: np.ndarray, n: int, closed: bool) -> np.ndarray:
+    """Places ``land`` (k,) on a chain of ``n`` (NaN: none), in the order of the other side's stretch, as places
+    along the stretch ``run`` of the chain (NaN where outside it). On a loop the landings are unwrapped as they
+    go, so that a stretch that runs all round keeps its places in order across the loop's start."""
+    loc = land - float(run[0])
+    known = np.isfinite(loc)
+    if closed and known.any():
+        seq = np.unwrap(loc[known], period=n)
+        seq -= n * np.round((np.median(seq) - 0.5 * (len(run) - 1)) / n)
+        loc[known] = seq
+    return np.where((loc >= -0.5) & (loc <= len(run) - 0.5), loc, np.nan)
 
 
 def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: float, tol: float, *,
-              max_edge: float | None = None):
+              max_edge: float | None = None, cap: float = 0.0):
     """Zipper faces (k, 3) closing the cut plane ``v[axis] == value`` between side A (faces ``fa``, global ids
     into ``v``, the side below the plane) and side B (``fb``, above); returns (faces, rung lengths, joined
     vertex count, snaps); strip faces with an edge longer than ``max_edge`` are left out. ``snaps`` lists (B vertex, A vertex) pairs at the ends of two chains that end together,
@@ -299,7 +399,8 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
     ea = _plane_boundary(v, fa, axis, value)
     eb = _plane_boundary(v, fb, axis, value)
     if len(ea) == 0 or len(eb) == 0:
-        return empty
+        caps = cap_loops(v, np.vstack([fa, fb]), axis, value, cap) if cap > 0 else empty[0]
+        return caps, [], 0, []
     dims = [d for d in range(3) if d != axis]
     ca = _chains(ea)
     cb = _chains(eb[:, ::-1])  # B's edges reversed: both sides' chains run the same way
@@ -318,85 +419,61 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
     b_pos_in = np.concatenate([np.arange(len(ids)) for ids, _ in cb])
     da, rowa, ta = _nearest_segment(pos(a_ids), sb_a, sb_b)
     db, rowb, tb = _nearest_segment(pos(b_ids), sa_a, sa_b)
-    okA = da <= tol
-    okB = db <= tol
-    pairs: dict[tuple[int, int], list] = defaultdict(lambda: [[], [], [], []])
-    for i in np.flatnonzero(okA).tolist():
-        key = (int(a_chain[i]), int(sb_c[rowa[i]]))
-        pairs[key][0].append(int(a_pos_in[i]))
-        pairs[key][2].append(float(sb_k[rowa[i]] + ta[i]))  # where on B's chain
-    for i in np.flatnonzero(okB).tolist():
-        key = (int(sa_c[rowb[i]]), int(b_chain[i]))
-        pairs[key][1].append(int(b_pos_in[i]))
-        pairs[key][3].append(float(sa_k[rowb[i]] + tb[i]))  # where on A's chain
+    ok = (da <= tol, db <= tol)
+    tc = (sb_c[rowa] if len(rowa) else rowa, sa_c[rowb] if len(rowb) else rowb)
+    tp = (sb_k[rowa] + ta if len(rowa) else ta, sa_k[rowb] + tb if len(rowb) else tb)
+    chains = (ca, cb)
+    used = tuple([np.zeros(len(ids) - (0 if closed else 1), dtype=bool) for ids, closed in c] for c in chains)
+    offs = tuple(np.concatenate([[0], np.cumsum([len(ids) for ids, _ in c])]).astype(np.int64) for c in chains)
     faces, rungs, snaps = [], [], []
     joined = 0
-    taken_a: dict[int, list] = defaultdict(list)
-    taken_b: dict[int, list] = defaultdict(list)
-    for (ia, ib), (ai, bj, b_at, a_at) in sorted(pairs.items()):
-        a, closed_a = ca[ia]
-        b, closed_b = cb[ib]
-        if len(ai) + len(bj) < 2:
-            continue
-        if closed_a and closed_b and len(ai) == len(a) and len(bj) == len(b):
-            # two matching loops: start B at the vertex nearest A's first, and close both
-            j0 = int(np.argmin(np.linalg.norm(pos(b) - pos(a[:1]), axis=1)))
-            bb = np.r_[b[j0:], b[:j0]]
-            aa = np.r_[a, a[:1]]
-            bb = np.r_[bb, bb[:1]]
-            f, r = _zipper(aa, bb, pos(aa), pos(bb))
-            faces += f
-            rungs += r
-            joined += len(a) + len(b)
-            continue
-        # the matched stretch of each chain, from both projections
-        cand_a = np.asarray(ai + [int(np.floor(x)) for x in a_at] + [int(np.ceil(x)) for x in a_at], dtype=np.int64)
-        cand_b = np.asarray(bj + [int(np.floor(x)) for x in b_at] + [int(np.ceil(x)) for x in b_at], dtype=np.int64)
-        ra, rb = _ranges(cand_a, len(a)), _ranges(cand_b, len(b))
-        if ra is None or rb is None:
-            continue
-        # same running direction: A's vertices land further along B as they go on
-        if len(ai) >= 3 and np.std(ai) > 0 and np.std(b_at) > 0 and np.corrcoef(ai, b_at)[0, 1] < 0:
-            continue
-        # never use an edge twice (two pairings of one chain that overlap)
-        i0, i1 = ra
-        j0, j1 = rb
-        for lo, hi in taken_a[ia]:
-            if lo <= i0 < hi:
-                i0 = hi
-            if lo < i1 <= hi:
-                i1 = lo
-        for lo, hi in taken_b[ib]:
-            if lo <= j0 < hi:
-                j0 = hi
-            if lo < j1 <= hi:
-                j1 = lo
-        if i1 - i0 < 0 or j1 - j0 < 0 or (i1 == i0 and j1 == j0):
-            continue
-        taken_a[ia].append((i0, i1))
-        taken_b[ib].append((j0, j1))
-        aa, bb = a[i0:i1 + 1], b[j0:j1 + 1]
-        # the common parameter: A's own index, and for B's vertices their projection onto A (where they have one
-        # on this chain; else interpolated between their neighbours), made non-decreasing
-        on_a = np.full(len(b), np.nan)
-        on_a[np.asarray(bj, dtype=np.int64)] = a_at
-        ob = on_a[j0:j1 + 1]
-        known = np.flatnonzero(np.isfinite(ob))
-        if len(known) == 0:  # B's stretch came from A's projections only: spread it evenly over A's
-            ob = np.linspace(i0, i1, len(bb))
-        else:
-            ob = np.interp(np.arange(len(bb)), known, ob[known])
-        ob = np.maximum.accumulate(np.clip(ob, i0, i1))
-        f, r = _zipper(aa, bb, pos(aa), pos(bb), np.arange(i0, i1 + 1, dtype=np.float64), ob)
-        faces += f
-        rungs += r
-        joined += len(aa) + len(bb)
-        # where both chains end together (a hole's edge, a corner, the block's border), B's end goes onto A's
-        if not closed_a and not closed_b:
-            if i0 == 0 and j0 == 0:
-                snaps.append((int(b[0]), int(a[0])))
-            if i1 == len(a) - 1 and j1 == len(b) - 1:
-                snaps.append((int(b[-1]), int(a[-1])))
+    # A's runs first, then B's over the edges they left: a run is a stretch of one side's chain whose vertices
+    # land one after another, going forward, on one chain of the other side; that chain's stretch between the
+    # run's first and last landing is zippered to it (so a loop on one side may meet parts of several chains on
+    # the other, and a loop against a loop closes all round)
+    for side in (0, 1):
+        other = 1 - side
+        o_len = [len(ids) for ids, _ in chains[other]]
+        o_closed = [closed for _, closed in chains[other]]
+        for cx, (xids, xclosed) in enumerate(chains[side]):
+            sl = slice(offs[side][cx], offs[side][cx + 1])
+            for run, par, cy in _runs(len(xids), xclosed, ok[side][sl], tc[side][sl], tp[side][sl], o_len, o_closed):
+                for run_x in _unused_parts(run, used[side][cx], xclosed):
+                    k0 = int(np.searchsorted(run, run_x[0])) if not xclosed else _place(run, run_x[0])
+                    px = par[k0:k0 + len(run_x)]
+                    run_y = _stretch(px[0], px[-1], o_len[cy], o_closed[cy])
+                    run_y = _trim(run_y, used[other][cy], o_closed[cy])
+                    if run_y is None or (len(run_x) < 2 and len(run_y) < 2):
+                        continue
+                    # the common parameter: the run's own place, and for the other side's vertices their landing
+                    # on this chain (where they land within the run; else interpolated), made non-decreasing
+                    own = np.arange(len(run_x), dtype=np.float64)
+                    osl = offs[other][cy] + run_y
+                    land = np.where(ok[other][osl] & (tc[other][osl] == cx), tp[other][osl], np.nan)
+                    loc = _local(land, run_x, len(xids), xclosed)
+                    known = np.flatnonzero(np.isfinite(loc))
+                    if len(known) == 0:
+                        lo = np.linspace(0.0, len(run_x) - 1.0, len(run_y))
+                    else:
+                        lo = np.interp(np.arange(len(run_y)), known, loc[known])
+                    lo = np.maximum.accumulate(np.clip(lo, 0.0, len(run_x) - 1.0))
+                    ia, ib = (cx, cy) if side == 0 else (cy, cx)
+                    ra_, rb_ = (run_x, run_y) if side == 0 else (run_y, run_x)
+                    oa, ob = (own, lo) if side == 0 else (lo, own)
+                    aa, bb = ca[ia][0][ra_], cb[ib][0][rb_]
+                    f, r = _zipper(aa, bb, pos(aa), pos(bb), oa, ob)
+                    faces += f
+                    rungs += r
+                    joined += len(aa) + len(bb)
+                    _mark(used[0][ia], ra_, ca[ia][1])
+                    _mark(used[1][ib], rb_, cb[ib][1])
+                    # where both chains end together (a hole's edge, a corner, the block's border), B's end goes
+                    # onto A's
+                    if not ca[ia][1] and not cb[ib][1]:
+                        if ra_[0] == 0 and rb_[0] == 0:
+                            snaps.append((int(bb[0]), int(aa[0])))
+                        if ra_[-1] == len(ca[ia][0]) - 1 and rb_[-1] == len(cb[ib][0]) - 1:
+                            snaps.append((int(bb[-1]), int(aa[-1])))
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(f) and max_edge is not None:
         # a strip face with an edge far longer than the gap the pairing allows bridges two parts of a section
@@ -405,7 +482,73 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
         p = v[f]
         long_ = np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2).max(axis=1) > max_edge
         f = f[~long_]
+    if cap > 0:
+        caps = cap_loops(v, np.vstack([fa, fb, f]), axis, value, cap)
+        f = np.vstack([f, caps])
     return f, rungs, joined, snaps
+
+
+def _inside(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """(k,) bool: points q (k, 2) inside the polygon poly (m, 2) (even-odd rule)."""
+    x, y = q[:, 0:1], q[:, 1:2]
+    a, b = poly, np.roll(poly, -1, axis=0)
+    cross = (a[:, 1] > y) != (b[:, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xs = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    return ((cross & (x < xs)).sum(axis=1) % 2) == 1
+
+
+def _ear_fan(q: np.ndarray, p2: np.ndarray) -> list:
+    """Triangles (m - 2) closing the polygon of vertex ids ``q`` (m,) at 2-D places ``p2`` (m, 2), each in the
+    polygon's own order (so every polygon edge is used as it runs): ears cut one at a time, convex ones first,
+    the shortest closing diagonal first (always a disk, whatever the polygon's shape)."""
+    ids = list(range(len(q)))
+    area = 0.5 * float(np.sum(p2[:, 0] * np.roll(p2[:, 1], -1) - np.roll(p2[:, 0], -1) * p2[:, 1]))
+    sign = 1.0 if area >= 0 else -1.0
+    out = []
+    while len(ids) > 3:
+        k = np.asarray(ids)
+        a, b, c = p2[np.roll(k, 1)], p2[k], p2[np.roll(k, -1)]
+        turn = sign * ((b[:, 0] - a[:, 0]) * (c[:, 1] - b[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - b[:, 0]))
+        score = np.linalg.norm(c - a, axis=1) + np.where(turn > 0, 0.0, 1e300)
+        if not np.isfinite(score).any() or score.min() >= 1e300:
+            score = np.linalg.norm(c - a, axis=1)
+        i = int(np.argmin(score))
+        out.append((q[ids[i - 1]], q[ids[i]], q[ids[(i + 1) % len(ids)]]))
+        del ids[i]
+    out.append((q[ids[0]], q[ids[1]], q[ids[2]]))
+    return out
+
+
+def cap_loops(v: np.ndarray, f: np.ndarray, axis: int, value: float, max_size: float) -> np.ndarray:
+    """Faces (c, 3) closing the holes a join leaves in the cut plane ``v[axis] == value``: every loop of boundary
+    edges of ``f`` (global ids into ``v``) lying wholly in the plane, at most ``max_size`` across and holding no
+    other such loop (nor held by one), is closed by a flat cap of its own vertices, in the plane, oriented with
+    its neighbours (each of its edges used the other way). Such a loop is a crack where the two sides' sections
+    differ, or a section one side has and the other not (a bubble on one side only): closed, the join is a
+    manifold across the cut there."""
+    empty = np.zeros((0, 3), dtype=np.int64)
+    e = _plane_boundary(v, np.asarray(f, dtype=np.int64).reshape(-1, 3), axis, value)
+    if len(e) < 3:
+        return empty
+    dims = [d for d in range(3) if d != axis]
+    loops = [ids for ids, closed in _chains(e) if closed and len(ids) >= 3]
+    if not loops:
+        return empty
+    polys = [v[ids][:, dims] for ids in loops]
+    size = np.asarray([float(np.linalg.norm(p.max(0) - p.min(0))) for p in polys])
+    ok = size <= max_size
+    lo = np.asarray([p.min(0) for p in polys])
+    hi = np.asarray([p.max(0) for p in polys])
+    for i in np.flatnonzero(ok):  # nested loops (a ring's two sides) are left open: one cap each would double
+        for j in np.flatnonzero((lo <= hi[i]).all(1) & (hi >= lo[i]).all(1)):
+            if j != i and (_inside(polys[j][:1], polys[i])[0] or _inside(polys[i][:1], polys[j])[0]):
+                ok[i] = ok[j] = False
+    out = []
+    for i in np.flatnonzero(ok):
+        q = loops[i][::-1]  # the loop's edges used the other way
+        out += _ear_fan(q, v[q][:, dims])
+    return np.asarray(out, dtype=np.int64).reshape(-1, 3) if out else empty
 
 
 def _snap(v: np.ndarray, snaps: list, limit: float) -> float:
@@ -496,7 +639,7 @@ class ZipGroup(NamedTuple):
 
 
 def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
-              max_edge: float | None = None) -> JoinPlan:
+              max_edge: float | None = None, cap: float = 0.0) -> JoinPlan:
     """Zipper the cuts of a block whose tiles' meshes are clipped to their cores: ``pieces[tile]`` is the tile's
     :class:`CutPiece`. The tiles' meshes are not needed: only their cut faces take part (module notes), so the
     plan of a block of any size fits in memory, and :class:`JoinedMesh` applies it tile by tile.
@@ -504,6 +647,8 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
     tol : largest gap between two tiles' sections that the zipper closes (module notes)
     snap : where two paired chains end together (a hole's edge, a corner, the block's border), B's end vertex is
         moved onto A's when they are at most this far apart (default ``tol / 2``), so that no open rung is left
+    cap : loops of the cut plane left open by the zipper, at most this far across, are capped
+        (:func:`cap_loops`); 0 caps none
     max_edge : strip faces with a longer edge are dropped (left open); default None keeps them all. On the 1M
         block (results/survey_scale.md) dropping those over 2 tol halved nothing that matters: the boundary left
         on the cuts went from 2.7% to 6.2% of the section while the doubled share along the cuts only went from
@@ -528,7 +673,7 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
             ta, tb = (iy - 1) * grid.nx + ix, iy * grid.nx + ix
             if ta not in cutf or tb not in cutf:
                 continue
-            f, r, j, sn = zip_plane(v, cutf[ta], cutf[tb], 1, iy * grid.size, tol, max_edge=max_edge)
+            f, r, j, sn = zip_plane(v, cutf[ta], cutf[tb], 1, iy * grid.size, tol, max_edge=max_edge, cap=cap)
             moved = _snap(v, sn, snap)
             moved_max = max(moved_max, moved)
             strip_group.append(np.full(len(f), len(groups), dtype=np.int64))
@@ -546,7 +691,7 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
         fa, fb = side(ix - 1), side(ix)
         if len(fa) == 0 or len(fb) == 0:
             continue
-        f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol, max_edge=max_edge)
+        f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol, max_edge=max_edge, cap=cap)
         moved = _snap(v, sn, snap)
         moved_max = max(moved_max, moved)
         strip_group.append(np.full(len(f), len(groups), dtype=np.int64))
@@ -715,7 +860,7 @@ class JoinedMesh:
 
 
 def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
-               max_edge: float | None = None):
+               max_edge: float | None = None, cap: float = 0.0):
     """Join per-tile meshes clipped to their cores (:func:`clip_to_core`, local frame) in memory:
     ``meshes[tile] = (v, f)``; :func:`plan_join` and :class:`JoinedMesh` (which a block too large to hold uses
     tile by tile), with their ``tol``, ``snap`` and ``max_edge``.
@@ -724,7 +869,7 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
     the tile below / left of their cut in ``tile_of_face``.
     """
     pieces = {t: cut_piece(v, f, grid, t) for t, (v, f) in meshes.items()}
-    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge)
+    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge, cap=cap)
     join = JoinedMesh(plan)
     for t in plan.tiles:
         join.count(t, meshes[t][1])
