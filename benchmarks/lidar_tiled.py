@@ -4,7 +4,9 @@
 
 Per file and tile budget: the grid, invented area and data coverage (against every kept point), the seam
 figures (the boundary on the cut planes, the cracks near the cut lines, the doubled area), and the wall time; the
-untiled figures of the same files are in results/lidar.md.
+untiled figures of the same files are in results/lidar.md. Beside the cracks and the band's doubled share, the
+same two figures of the one-tile run of the same file (its ``mesh.ply``) along the tiled run's cut lines, and the
+excess (tiled minus one tile): what the cuts themselves cost.
 """
 
 from __future__ import annotations
@@ -20,12 +22,40 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
+def one_tile_along(mesh_path: Path, grid, spacing: float) -> tuple[float, float]:
+    """(boundary length within ``CRACK_SPACINGS`` spacings of the grid's cut lines, doubled share of the faces
+    within ``SEAM_BAND_SPACINGS`` of them) of a one-tile run's mesh (input coordinates), as the tiled report
+    measures its own."""
+    import numpy as np
+    import trimesh
+
+    from adafit.geometry.weld import boundary_edges, doubled_area
+    from pipelines.survey.output import CRACK_SPACINGS, DOUBLED_SPACINGS, SEAM_BAND_SPACINGS, near_cut
+
+    m = trimesh.load(mesh_path, process=False)
+    v = np.asarray(m.vertices, dtype=np.float64) - [grid.origin[0], grid.origin[1], 0.0]
+    f = np.asarray(m.faces, dtype=np.int64)
+    e = boundary_edges(f)[:, :2]
+    a, b = v[e[:, 0]], v[e[:, 1]]
+    reach = CRACK_SPACINGS * spacing
+    near = np.zeros(len(e), dtype=bool)
+    for axis, n in ((0, grid.nx), (1, grid.ny)):
+        for i in range(1, n):
+            c = i * grid.size
+            near |= (np.abs(a[:, axis] - c) <= reach) & (np.abs(b[:, axis] - c) <= reach)
+    crack = float(np.linalg.norm(b[near] - a[near], axis=1).sum())
+    band = near_cut(v[f].mean(axis=1), grid, SEAM_BAND_SPACINGS * spacing)
+    doubled = doubled_area(v, f, DOUBLED_SPACINGS * spacing, samples=100_000, where=band)[0] if band.any() else 0.0
+    return crack, float(doubled)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "outputs" / "lidar_tiled")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
     from adafit.data.root import data_root
+    from adafit.geometry.tiling import TileGrid
     from pipelines.tiled import TileConfig, run_tiled
 
     rows = []
@@ -36,6 +66,7 @@ def main(argv=None):
 
         with laspy.open(path) as r:
             n = int(r.header.point_count)
+        one_tile = None
         for budget in (TileConfig().budget, max(1000, n // 4)):
             cfg = TileConfig(budget=budget)
             t0 = time.perf_counter()
@@ -50,21 +81,40 @@ def main(argv=None):
                          "doubled_share": r["doubled_share"], "seam_doubled_share": r["seams"]["doubled_share"],
                          "crack_length": r["seams"]["crack_length"], "cut_line_length": r["seams"]["cut_line_length"],
                          "wall_seconds": round(time.perf_counter() - t0, 1)})
+            if r["grid"]["nx"] * r["grid"]["ny"] == 1:
+                one_tile = args.out / path.stem / str(budget) / "mesh.ply"
+            elif one_tile is not None:
+                crack1, doubled1 = one_tile_along(one_tile, TileGrid.from_dict(r["grid"]), float(r["spacing"]))
+                rows[-1].update({"one_tile_crack_length": crack1, "one_tile_seam_doubled_share": doubled1})
             print(json.dumps(rows[-1]), flush=True)
     fig = {"command": "python benchmarks/lidar_tiled.py", "machine": {"platform": platform.platform(),
            "python": platform.python_version(), "cpus": __import__("os").cpu_count()}, "rows": rows}
     (args.out / "figures.json").write_text(json.dumps(fig, indent=1))
     print("| file | tile budget | grid | points reconstructed | invented area | data coverage | open on the cuts | "
-          "cracks near the cuts (of the cut length) | doubled (whole / along cuts) | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "cracks near the cuts (of the cut length) | the same, one tile / excess | doubled (whole / along cuts) | "
+          "along cuts, one tile / excess | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['file']} | {r['budget']:,} | {r['grid'][0]} x {r['grid'][1]} | {r['points_reconstructed']:,} of "
               f"{r['kept_rows']:,} | {100 * r['invented_area']:.2f}% | {100 * r['data_coverage']:.2f}% | "
               f"{r['open_length']:.1f} of {r['cut_length']:.1f} ({100 * r['open_share']:.2f}%) | "
               f"{r['crack_length']:.1f} of {r['cut_line_length']:.1f} "
-              f"({100 * r['crack_length'] / max(r['cut_line_length'], 1e-12):.2f}%) | "
-              f"{100 * r['doubled_share']:.3f}% / {100 * r['seam_doubled_share']:.2f}% | {r['wall_seconds']} |")
+              f"({100 * r['crack_length'] / max(r['cut_line_length'], 1e-12):.2f}%) | {_one(r, 'crack')} | "
+              f"{100 * r['doubled_share']:.3f}% / {100 * r['seam_doubled_share']:.2f}% | {_one(r, 'doubled')} | "
+              f"{r['wall_seconds']} |")
     return 0
+
+
+def _one(r: dict, what: str) -> str:
+    """The one-tile figure along the same cut lines and the excess, as table text."""
+    if "one_tile_crack_length" not in r:
+        return "-"
+    if what == "crack":
+        line = max(r["cut_line_length"], 1e-12)
+        one, tiled = r["one_tile_crack_length"], r["crack_length"]
+        return f"{100 * one / line:.2f}% / **{100 * (tiled - one) / line:.2f}%**"
+    one, tiled = r["one_tile_seam_doubled_share"], r["seam_doubled_share"]
+    return f"{100 * one:.2f}% / **{100 * (tiled - one):.2f}%**"
 
 
 if __name__ == "__main__":

@@ -329,7 +329,7 @@ def _edges_of(idx: np.ndarray) -> np.ndarray:
     return np.asarray(idx[:-1], dtype=np.int64)
 
 
-def _unused_parts(run: np.ndarray, used: np.ndarray, closed: bool) -> list:
+def _unused_parts(run: np.ndarray, used: np.ndarray) -> list:
     """The parts of a stretch whose edges are all unused (each of two or more vertices)."""
     free = ~used[_edges_of(run)]
     parts, k = [], 0
@@ -359,7 +359,7 @@ def _stretch(p0: float, p1: float, n: int, closed: bool) -> np.ndarray:
     return np.arange(max(j0, 0), min(j1, n - 1) + 1)
 
 
-def _trim(idx: np.ndarray, used: np.ndarray, closed: bool):
+def _trim(idx: np.ndarray, used: np.ndarray):
     """A stretch with its ends moved off used edges; None where an edge inside it is used."""
     e = _edges_of(idx)
     i0, i1 = 0, len(idx) - 1
@@ -372,7 +372,37 @@ def _trim(idx: np.ndarray, used: np.ndarray, closed: bool):
     return idx[i0:i1 + 1]
 
 
-def _mark(used: np.ndarray, idx: np.ndarray, closed: bool) -> None:
+def _extend(idx: np.ndarray, used: np.ndarray, closed: bool, n: int, off: int, ok: np.ndarray, tc: np.ndarray,
+            tp: np.ndarray, cx: int, run: np.ndarray, nx: int, xclosed: bool) -> np.ndarray:
+    """A stretch ``idx`` of a chain of ``n`` vertices (its landings ``ok``, ``tc``, ``tp`` from row ``off``) grown
+    by the vertices before (after) it that land on chain ``cx`` at the start (end) of its stretch ``run``, over
+    unused edges."""
+    def lands_at(j, end):
+        r = off + j
+        if not ok[r] or tc[r] != cx:
+            return False
+        loc = _local(np.asarray([tp[r]], dtype=np.float64), run, nx, xclosed)[0]
+        return bool(np.isfinite(loc) and (loc <= 0.5 if end == 0 else loc >= len(run) - 1.5))
+
+    out = list(idx)
+    for _ in range(n):
+        j = out[0] - 1
+        if closed:
+            j %= n
+        if j < 0 or j in out or used[j] or not lands_at(j, 0):
+            break
+        out.insert(0, j)
+    for _ in range(n):
+        j = out[-1] + 1
+        if closed:
+            j %= n
+        if j >= n or j in out or used[out[-1]] or not lands_at(j, 1):
+            break
+        out.append(j)
+    return np.asarray(out, dtype=np.int64)
+
+
+def _mark(used: np.ndarray, idx: np.ndarray) -> None:
     used[_edges_of(idx)] = True
 
 
@@ -412,11 +442,7 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
     sb_a, sb_b, sb_c, sb_k = _segments(cb, pos)
     # every vertex of each side: nearest segment of the other side
     a_ids = np.concatenate([ids for ids, _ in ca])
-    a_chain = np.concatenate([np.full(len(ids), c) for c, (ids, _) in enumerate(ca)])
-    a_pos_in = np.concatenate([np.arange(len(ids)) for ids, _ in ca])
     b_ids = np.concatenate([ids for ids, _ in cb])
-    b_chain = np.concatenate([np.full(len(ids), c) for c, (ids, _) in enumerate(cb)])
-    b_pos_in = np.concatenate([np.arange(len(ids)) for ids, _ in cb])
     da, rowa, ta = _nearest_segment(pos(a_ids), sb_a, sb_b)
     db, rowb, tb = _nearest_segment(pos(b_ids), sa_a, sa_b)
     ok = (da <= tol, db <= tol)
@@ -438,12 +464,18 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
         for cx, (xids, xclosed) in enumerate(chains[side]):
             sl = slice(offs[side][cx], offs[side][cx + 1])
             for run, par, cy in _runs(len(xids), xclosed, ok[side][sl], tc[side][sl], tp[side][sl], o_len, o_closed):
-                for run_x in _unused_parts(run, used[side][cx], xclosed):
-                    k0 = int(np.searchsorted(run, run_x[0])) if not xclosed else _place(run, run_x[0])
+                for run_x in _unused_parts(run, used[side][cx]):
+                    k0 = _place(run, run_x[0])
                     px = par[k0:k0 + len(run_x)]
                     run_y = _stretch(px[0], px[-1], o_len[cy], o_closed[cy])
-                    run_y = _trim(run_y, used[other][cy], o_closed[cy])
-                    if run_y is None or (len(run_x) < 2 and len(run_y) < 2):
+                    run_y = _trim(run_y, used[other][cy])
+                    if run_y is None:
+                        continue
+                    # the other side's vertices just beyond the stretch that land at the run's ends join it (a
+                    # chain that starts before this one, at the block's border or a hole, is zippered to its end)
+                    run_y = _extend(run_y, used[other][cy], o_closed[cy], o_len[cy], offs[other][cy], ok[other],
+                                    tc[other], tp[other], cx, run_x, len(xids), xclosed)
+                    if len(run_x) < 2 and len(run_y) < 2:
                         continue
                     # the common parameter: the run's own place, and for the other side's vertices their landing
                     # on this chain (where they land within the run; else interpolated), made non-decreasing
@@ -465,8 +497,8 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
                     faces += f
                     rungs += r
                     joined += len(aa) + len(bb)
-                    _mark(used[0][ia], ra_, ca[ia][1])
-                    _mark(used[1][ib], rb_, cb[ib][1])
+                    _mark(used[0][ia], ra_)
+                    _mark(used[1][ib], rb_)
                     # where both chains end together (a hole's edge, a corner, the block's border), B's end goes
                     # onto A's
                     if not ca[ia][1] and not cb[ib][1]:

@@ -1,0 +1,175 @@
+"""Seam paths through agreement: where two overlapping tiles' meshes are cut (pure functions on arrays).
+
+Two neighbour tiles mesh their cores plus a halo, so over a band either side of the cut between them both have a
+surface. Where the two solves agree (open ground, roofs) any cut gives the same section on both sides and the
+zipper (:mod:`adafit.geometry.weld`) closes it; where they differ (a crown one tile closes into a bubble, a neck
+of trunk one tile trims) a straight cut leaves a crack. :func:`seam_path` finds, for one cut segment, the path
+through the band that keeps to where the two meshes agree (the image-stitching seam: a least-cost path over a grid
+of cells, each cell's cost the two meshes' disagreement in its vertical column), straight where nothing is in the
+way, pinned to the straight cut near the segment's ends (the grid's corners).
+
+The path is used through a **warp** of the plane that maps it onto the straight cut: :func:`warp` moves points
+along the cut's normal axis within ``reach`` of the cut (a tent of width ``2 reach``: the identity at its edges,
+the path's offset at the cut), so clipping the warped mesh at the straight cut (:func:`adafit.geometry.weld.clip_to_core`)
+is clipping the real mesh along the path, and everything after (the zipper, its figures) works on straight cuts.
+:func:`unwarp` maps the joined mesh back. Paths of perpendicular cuts are pinned to zero within ``reach`` of the
+corners, so their warps act on disjoint regions and commute.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+#: A path's cost, against one cell of disagreement, of a cell off the straight cut (per cell of offset) and of a
+#: step across (per column moved): the straight cut wins ties, and a path moves only to go round disagreement.
+OFFSET_COST = 1e-2
+TURN_COST = 5e-2
+#: Largest offset of a path, as a share of the warp's reach.
+MAX_OFFSET = 0.75
+
+
+class SeamPath(NamedTuple):
+    """One cut segment's seam path.
+
+    axis : 0 for a cut ``x = value`` (the path is ``x = value + offset(y)``), 1 for ``y = value``
+    value : the straight cut's place (in the frame the meshes are in)
+    t : (m,) places along the cut (y for ``axis = 0``), increasing
+    offset : (m,) the path's offset from the straight cut at ``t`` (linear between; 0 outside ``t``)
+    reach : the warp's half width (every ``|offset| <= MAX_OFFSET * reach``)
+    """
+
+    axis: int
+    value: float
+    t: np.ndarray
+    offset: np.ndarray
+    reach: float
+
+    def to_dict(self) -> dict:
+        return {"axis": int(self.axis), "value": float(self.value), "t": np.asarray(self.t).tolist(),
+                "offset": np.asarray(self.offset).tolist(), "reach": float(self.reach)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SeamPath:
+        return cls(int(d["axis"]), float(d["value"]), np.asarray(d["t"], dtype=np.float64),
+                   np.asarray(d["offset"], dtype=np.float64), float(d["reach"]))
+
+
+def straight(axis: int, value: float, lo: float, hi: float, reach: float) -> SeamPath:
+    """The straight cut as a path (zero offset)."""
+    return SeamPath(axis, float(value), np.asarray([lo, hi], dtype=np.float64), np.zeros(2), float(reach))
+
+
+def column_costs(va: np.ndarray, da: np.ndarray, vb: np.ndarray, db: np.ndarray, axis: int, value: float,
+                 lo: float, hi: float, step: float, half: int, agree: float) -> np.ndarray:
+    """Disagreement of two meshes over a grid of vertical columns along a cut: (m, 2 half + 1) costs in [0, 1] for
+    the cells ``t in [lo + i step, lo + (i + 1) step)``, offset ``(j - half) step`` from the cut (each ``step``
+    wide). ``va`` (na, 3), ``vb`` (nb, 3): the two meshes' vertices; ``da`` (na,), ``db`` (nb,): each vertex's
+    distance to the other mesh (``inf`` where the other has no surface near). A cell costs the largest of
+    ``clip(d / agree - 1, 0, 1)`` over the vertices of both meshes in it (0 up to ``agree``, 1 from twice it), then the most of it and its two neighbours
+    across the cut (a cut through a column meets faces a little either side); an empty cell costs 0."""
+    m = max(int(np.ceil((hi - lo) / step)), 1)
+    cost = np.zeros((m, 2 * half + 1))
+    other = 1 - axis
+    for v, d in ((va, da), (vb, db)):
+        if len(v) == 0:
+            continue
+        i = np.floor((v[:, other] - lo) / step).astype(np.int64)
+        j = np.round((v[:, axis] - value) / step).astype(np.int64) + half
+        ok = (i >= 0) & (i < m) & (j >= 0) & (j <= 2 * half)
+        c = np.clip(d[ok] / agree - 1.0, 0.0, 1.0)
+        np.maximum.at(cost, (i[ok], j[ok]), c)
+    wide = cost.copy()
+    wide[:, 1:] = np.maximum(wide[:, 1:], cost[:, :-1])
+    wide[:, :-1] = np.maximum(wide[:, :-1], cost[:, 1:])
+    return wide
+
+
+def least_cost_offsets(cost: np.ndarray, pin: int) -> np.ndarray:
+    """The least-cost path over ``cost`` (m, w) (rows along the cut, columns across it, the middle column the
+    straight cut): one column per row, moving at most one column from row to row, in the middle column for the
+    first and last ``pin`` rows; each cell costs its ``cost`` plus :data:`OFFSET_COST` per column off the middle,
+    each move across :data:`TURN_COST`.
+    Returns (m,) int column offsets from the middle (dynamic programming, as an image-stitching seam)."""
+    m, w = cost.shape
+    half = w // 2
+    c = cost + OFFSET_COST * np.abs(np.arange(w) - half)[None, :]
+    turn = np.asarray([TURN_COST, 0.0, TURN_COST])[:, None]
+    pinned = np.zeros(m, dtype=bool)
+    pinned[:pin] = True
+    pinned[max(m - pin, 0):] = True
+    c[pinned] = np.inf
+    c[pinned, half] = 0.0
+    acc = np.empty_like(c)
+    back = np.zeros((m, w), dtype=np.int64)
+    acc[0] = c[0]
+    for i in range(1, m):
+        prev = acc[i - 1]
+        cand = np.stack([np.r_[np.inf, prev[:-1]], prev, np.r_[prev[1:], np.inf]])  # from j-1, j, j+1
+        cand = cand + turn
+        k = np.argmin(cand, axis=0)
+        acc[i] = c[i] + cand[k, np.arange(w)]
+        back[i] = np.arange(w) + k - 1
+    j = np.empty(m, dtype=np.int64)
+    j[-1] = int(np.argmin(acc[-1]))
+    for i in range(m - 1, 0, -1):
+        j[i - 1] = back[i, j[i]]
+    return j - half
+
+
+def seam_path(va: np.ndarray, da: np.ndarray, vb: np.ndarray, db: np.ndarray, axis: int, value: float, lo: float,
+              hi: float, *, step: float, reach: float, agree: float) -> SeamPath:
+    """The seam path of one cut segment ``[lo, hi]`` along the cut ``v[axis] == value`` between meshes A and B
+    (their vertices ``va``, ``vb`` near the cut and each one's distance to the other mesh, ``da``, ``db``; see
+    :func:`column_costs`): offsets of at most ``MAX_OFFSET * reach`` in cells of ``step``, pinned to the straight cut
+    within ``reach`` of the segment's ends (:func:`least_cost_offsets`). Where the meshes agree along the straight
+    cut the path is the straight cut."""
+    if not (hi > lo and step > 0 and reach > 0 and agree > 0):
+        raise ValueError(f"seam_path: expected lo < hi and positive step, reach, agree; got lo={lo}, hi={hi}, "
+                         f"step={step}, reach={reach}, agree={agree}")
+    half = max(int(np.floor(MAX_OFFSET * reach / step)), 0)
+    cost = column_costs(va, da, vb, db, axis, value, lo, hi, step, half, agree)
+    pin = int(np.ceil(reach / step)) + 1
+    j = least_cost_offsets(cost, pin)
+    t = lo + (np.arange(len(j)) + 0.5) * step
+    t = np.r_[lo, t, hi]
+    off = np.r_[0.0, j * step, 0.0]
+    return SeamPath(axis, float(value), t, off, float(reach))
+
+
+def _offset_at(path: SeamPath, t: np.ndarray) -> np.ndarray:
+    return np.interp(t, path.t, path.offset, left=0.0, right=0.0)
+
+
+def warp(points: np.ndarray, paths: list) -> np.ndarray:
+    """Points (n, 3) (or (n, 2)) moved so that each path lies on its straight cut (module notes). Returns a copy."""
+    p = np.array(points, dtype=np.float64)
+    for path in paths:
+        a, o = path.axis, 1 - path.axis
+        d = _offset_at(path, p[:, o])
+        u = p[:, a] - path.value
+        h = path.reach
+        live = (np.abs(u) < h) & (d != 0)
+        if not live.any():
+            continue
+        du, dd = u[live], d[live]
+        above = du >= dd
+        new = np.where(above, (du - dd) / (1.0 - dd / h), (du - dd) / (1.0 + dd / h))
+        p[np.flatnonzero(live), a] = path.value + new
+    return p
+
+
+def unwarp(points: np.ndarray, paths: list) -> np.ndarray:
+    """The inverse of :func:`warp`: points of the warped frame (a straight cut) back onto the paths."""
+    p = np.array(points, dtype=np.float64)
+    for path in paths:
+        a, o = path.axis, 1 - path.axis
+        u = p[:, a] - path.value
+        h = path.reach
+        live = np.abs(u) < h
+        if not live.any():
+            continue
+        d = _offset_at(path, p[live, o])
+        p[np.flatnonzero(live), a] += (1.0 - np.abs(u[live]) / h) * d
+    return p
