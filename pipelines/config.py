@@ -278,6 +278,10 @@ class TileConfig:
     weld_tol: float = setting(3.0, check=number_in(0.0))
     """Sections of two tiles within this many spacings of each other along a cut are zippered (the strip between
     them triangulated, :mod:`adafit.geometry.weld`); farther apart they stay open and are counted."""
+    weld_meet: float = setting(1.0, check=number_in(0.0))
+    """Zippered section vertices of the tile right of (above) a cut within this many spacings of the other tile's
+    section move onto it, so the two sections meet and the strip between them is a sliver, not a curtain (a second
+    sheet along the cut); 0 moves none."""
     weld_cap: float = setting(25.0, check=number_in(0.0))
     """Loops of a cut plane the zipper leaves open (two sections of different topology, a bubble one tile has and
     its neighbour not) up to this many spacings across are closed by a flat cap in the plane

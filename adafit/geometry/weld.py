@@ -420,11 +420,16 @@ def _local(land: np.ndarray, run: np.ndarray, n: int, closed: bool) -> np.ndarra
 
 
 def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: float, tol: float, *,
-              max_edge: float | None = None, cap: float = 0.0):
+              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, keep: tuple = ()):
     """Zipper faces (k, 3) closing the cut plane ``v[axis] == value`` between side A (faces ``fa``, global ids
     into ``v``, the side below the plane) and side B (``fb``, above); returns (faces, rung lengths, joined
     vertex count, snaps); strip faces with an edge longer than ``max_edge`` are left out. ``snaps`` lists (B vertex, A vertex) pairs at the ends of two chains that end together,
-    which the caller moves together (B's onto A's) so that no open rung is left there. See the module notes."""
+    which the caller moves together (B's onto A's) so that no open rung is left there. See the module notes.
+
+    ``meet``: B's zippered vertices within this of A's section move (in ``v``, in the plane) onto it, so that the
+    two sections meet and the strip between them is a sliver rather than a curtain (a vertex on a perpendicular
+    cut, at one of the values ``keep`` of the plane's other horizontal axis, keeps that coordinate). ``cap``: loops of the plane left open up to this across are capped (:func:`cap_loops`).
+    """
     empty = (np.zeros((0, 3), dtype=np.int64), [], 0, [])
     ea = _plane_boundary(v, fa, axis, value)
     eb = _plane_boundary(v, fb, axis, value)
@@ -452,6 +457,7 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
     used = tuple([np.zeros(len(ids) - (0 if closed else 1), dtype=bool) for ids, closed in c] for c in chains)
     offs = tuple(np.concatenate([[0], np.cumsum([len(ids) for ids, _ in c])]).astype(np.int64) for c in chains)
     faces, rungs, snaps = [], [], []
+    stretches: list[tuple[np.ndarray, np.ndarray]] = []
     joined = 0
     # A's runs first, then B's over the edges they left: a run is a stretch of one side's chain whose vertices
     # land one after another, going forward, on one chain of the other side; that chain's stretch between the
@@ -496,6 +502,7 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
                     f, r = _zipper(aa, bb, pos(aa), pos(bb), oa, ob)
                     faces += f
                     rungs += r
+                    stretches.append((aa, bb))
                     joined += len(aa) + len(bb)
                     _mark(used[0][ia], ra_)
                     _mark(used[1][ib], rb_)
@@ -506,6 +513,8 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
                             snaps.append((int(bb[0]), int(aa[0])))
                         if ra_[-1] == len(ca[ia][0]) - 1 and rb_[-1] == len(cb[ib][0]) - 1:
                             snaps.append((int(bb[-1]), int(aa[-1])))
+    if meet > 0 and stretches:
+        _meet(v, stretches, dims, meet, keep)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(f) and max_edge is not None:
         # a strip face with an edge far longer than the gap the pairing allows bridges two parts of a section
@@ -581,6 +590,32 @@ def cap_loops(v: np.ndarray, f: np.ndarray, axis: int, value: float, max_size: f
         q = loops[i][::-1]  # the loop's edges used the other way
         out += _ear_fan(q, v[q][:, dims])
     return np.asarray(out, dtype=np.int64).reshape(-1, 3) if out else empty
+
+
+def _meet(v: np.ndarray, stretches: list, dims: list, meet: float, keep: tuple) -> None:
+    """Move (in place) each zippered vertex of side B within ``meet`` of side A's stretch onto its nearest point
+    there (in the plane's coordinates ``dims``). Only B's vertices move, as the end snaps do, so that a cut's moves
+    stay with the tile right of (above) it (:mod:`pipelines.survey.join`). Vertices whose ``dims[0]`` coordinate is
+    one of ``keep`` (on a perpendicular cut) keep it."""
+    move: dict[int, np.ndarray] = {}
+    for aa, bb in stretches:
+        q = v[bb][:, dims]
+        if len(aa) >= 2:
+            sa, sb = v[aa[:-1]][:, dims], v[aa[1:]][:, dims]
+            d, row, t = _nearest_segment(q, sa, sb)
+            target = sa[row] + t[:, None] * (sb[row] - sa[row])
+        else:
+            target = np.repeat(v[aa][:, dims], len(bb), axis=0)
+            d = np.linalg.norm(q - target, axis=1)
+        for k in np.flatnonzero(d <= meet).tolist():
+            move.setdefault(int(bb[k]), target[k])
+    if not move:
+        return
+    ids = np.fromiter(move.keys(), dtype=np.int64, count=len(move))
+    new = np.asarray(list(move.values()))
+    fixed = np.isin(v[ids, dims[0]], np.asarray(keep, dtype=np.float64)) if len(keep) else np.zeros(len(ids), bool)
+    new[fixed, 0] = v[ids[fixed], dims[0]]
+    v[ids[:, None], np.asarray(dims)[None, :]] = new
 
 
 def _snap(v: np.ndarray, snaps: list, limit: float) -> float:
@@ -671,7 +706,7 @@ class ZipGroup(NamedTuple):
 
 
 def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
-              max_edge: float | None = None, cap: float = 0.0) -> JoinPlan:
+              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0) -> JoinPlan:
     """Zipper the cuts of a block whose tiles' meshes are clipped to their cores: ``pieces[tile]`` is the tile's
     :class:`CutPiece`. The tiles' meshes are not needed: only their cut faces take part (module notes), so the
     plan of a block of any size fits in memory, and :class:`JoinedMesh` applies it tile by tile.
@@ -681,6 +716,8 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
         moved onto A's when they are at most this far apart (default ``tol / 2``), so that no open rung is left
     cap : loops of the cut plane left open by the zipper, at most this far across, are capped
         (:func:`cap_loops`); 0 caps none
+    meet : the upper/right side's section vertices within this of the other's move onto it (:func:`zip_plane`);
+        0 moves none
     max_edge : strip faces with a longer edge are dropped (left open); default None keeps them all. On the 1M
         block (results/survey_scale.md) dropping those over 2 tol halved nothing that matters: the boundary left
         on the cuts went from 2.7% to 6.2% of the section while the doubled share along the cuts only went from
@@ -699,13 +736,16 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
     joined = 0
     moved_max = 0.0
     column_strips: dict[int, list] = defaultdict(list)
+    x_cuts = tuple(i * grid.size for i in range(1, grid.nx))
+    y_cuts = tuple(j * grid.size for j in range(1, grid.ny))
     # cuts across y, column by column (their end rungs join each column's x sides through the corners)
     for ix in range(grid.nx):
         for iy in range(1, grid.ny):
             ta, tb = (iy - 1) * grid.nx + ix, iy * grid.nx + ix
             if ta not in cutf or tb not in cutf:
                 continue
-            f, r, j, sn = zip_plane(v, cutf[ta], cutf[tb], 1, iy * grid.size, tol, max_edge=max_edge, cap=cap)
+            f, r, j, sn = zip_plane(v, cutf[ta], cutf[tb], 1, iy * grid.size, tol, max_edge=max_edge, cap=cap,
+                                    meet=meet, keep=x_cuts)
             moved = _snap(v, sn, snap)
             moved_max = max(moved_max, moved)
             strip_group.append(np.full(len(f), len(groups), dtype=np.int64))
@@ -723,7 +763,8 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
         fa, fb = side(ix - 1), side(ix)
         if len(fa) == 0 or len(fb) == 0:
             continue
-        f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol, max_edge=max_edge, cap=cap)
+        f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol, max_edge=max_edge, cap=cap, meet=meet,
+                                keep=y_cuts)
         moved = _snap(v, sn, snap)
         moved_max = max(moved_max, moved)
         strip_group.append(np.full(len(f), len(groups), dtype=np.int64))
@@ -892,7 +933,7 @@ class JoinedMesh:
 
 
 def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
-               max_edge: float | None = None, cap: float = 0.0):
+               max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0):
     """Join per-tile meshes clipped to their cores (:func:`clip_to_core`, local frame) in memory:
     ``meshes[tile] = (v, f)``; :func:`plan_join` and :class:`JoinedMesh` (which a block too large to hold uses
     tile by tile), with their ``tol``, ``snap`` and ``max_edge``.
@@ -901,7 +942,7 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
     the tile below / left of their cut in ``tile_of_face``.
     """
     pieces = {t: cut_piece(v, f, grid, t) for t, (v, f) in meshes.items()}
-    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge, cap=cap)
+    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge, cap=cap, meet=meet)
     join = JoinedMesh(plan)
     for t in plan.tiles:
         join.count(t, meshes[t][1])

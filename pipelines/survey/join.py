@@ -128,7 +128,7 @@ class CutFigures(NamedTuple):
 
 
 def join_cut(pieces: dict, grid: TileGrid, k: int, *, tol: float, spacing: float, snap: float | None = None,
-             cap: float = 0.0) -> tuple[dict, CutFigures]:
+             cap: float = 0.0, meet: float = 0.0) -> tuple[dict, CutFigures]:
     """Cut task ``k`` (module notes) from its columns' :class:`~adafit.geometry.weld.CutPiece` s ``pieces[tile]``
     (every tile of :func:`task_columns` that has faces). Returns (the arrays of its ``cut<k>.npz``, its figures).
 
@@ -142,7 +142,7 @@ def join_cut(pieces: dict, grid: TileGrid, k: int, *, tol: float, spacing: float
     cols = task_columns(grid, k)
     if any(grid.ij(t)[0] not in cols for t in pieces):
         raise ValueError(f"join_cut {k}: expected pieces of columns {cols} only, got tiles {sorted(pieces)}")
-    plan = plan_join(pieces, grid, tol=tol, snap=snap, cap=cap)
+    plan = plan_join(pieces, grid, tol=tol, snap=snap, cap=cap, meet=meet)
     tiles = np.asarray(plan.tiles, dtype=np.int64)
     tile_of = np.repeat(tiles, np.diff(plan.start)) if len(tiles) else np.zeros(0, dtype=np.int64)
     local = np.concatenate(plan.ids) if plan.ids else np.zeros(0, dtype=np.int64)
@@ -280,10 +280,11 @@ def load_piece(path: str):
         return CutPiece(z["cut_ids"], z["cut_v"], z["cut_f"], int(meta["n_vertices"]), int(meta["n_faces"]))
 
 
-def cut_task(results: dict, grid_dict: dict, k: int, tol: float, cap: float, spacing: float, path: str
-             ) -> tuple[str, CutFigures]:
+def cut_task(results: dict, grid_dict: dict, k: int, tol: float, cap: float, meet: float, spacing: float,
+             path: str) -> tuple[str, CutFigures]:
     """Cut task ``k`` on a worker: the pieces read from the tiles' stored results ``results[tile]`` (its columns'
-    tiles with faces), :func:`join_cut` (zipper ``tol``, caps up to ``cap`` across), its arrays written to ``path``. Returns (path, figures); a failure is
+    tiles with faces), :func:`join_cut` (zipper ``tol``, caps up to ``cap`` across, sections meeting within ``meet``), its
+    arrays written to ``path``. Returns (path, figures); a failure is
     raised as ``RuntimeError`` naming the cut."""
     import time
 
@@ -291,7 +292,7 @@ def cut_task(results: dict, grid_dict: dict, k: int, tol: float, cap: float, spa
     grid = TileGrid.from_dict(grid_dict)
     try:
         pieces = {int(t): load_piece(p) for t, p in results.items()}
-        arrays, figures = join_cut(pieces, grid, k, tol=tol, spacing=spacing, cap=cap)
+        arrays, figures = join_cut(pieces, grid, k, tol=tol, spacing=spacing, cap=cap, meet=meet)
         save_cut(Path(path), arrays)
         return path, figures._replace(seconds=round(time.perf_counter() - t0, 3))
     except Exception as exc:  # noqa: BLE001  (named once, with the cut)

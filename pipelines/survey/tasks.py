@@ -69,7 +69,7 @@ RESULT_ARRAYS = ("v", "f", "points", "normals", "rows", "cut_ids", "cut_v", "cut
 
 
 #: Settings of the join only: a tile's stored result is reused whatever they are.
-JOIN_SETTINGS = ("weld_tol", "weld_cap", "single_mesh")
+JOIN_SETTINGS = ("weld_tol", "weld_meet", "weld_cap", "single_mesh")
 
 
 def tile_result_path(store: Path, tile: int, cfg_dict: dict, spacing: float) -> Path:

@@ -138,12 +138,12 @@ def _sections_differ(meshes):
 @pytest.mark.parametrize("kind", ["tree", "wall", "overhang"])
 def test_a_cut_across_a_tree_a_wall_and_an_overhang_is_closed(kind):
     meshes = _tiles(*_scene(kind))
-    for t, (v, f) in meshes.items():  # each side open on the cut before the join, the object's section included
+    for v, f in meshes.values():  # each side open on the cut before the join, the object's section included
         b = boundary_edges(f)
         on = _on_cut(v, b)
         assert on.sum() > 120
         assert v[b[on, 0], 2].max() > 0.2  # the section reaches up into the object, not the ground alone
-    v, f, b, seams, directed, undirected = _check_join(meshes, cap=0.3)
+    v, f, b, _, directed, undirected = _check_join(meshes, cap=0.3)
     assert _open_in_data(v, b) == 0
     assert undirected == 2 and directed == 1  # a manifold along the join, consistently oriented
     # nothing is left open near the cut but what each tile has away from it (the trims at the block's border)
@@ -161,9 +161,9 @@ def test_a_bubble_one_tile_has_and_the_other_not_is_capped():
     bubble = _sphere(rng, (1.02, 0.18, 0.3), 0.08)
     meshes = _tiles(*_scene("tree"), extra_a=bubble)
     assert _sections_differ(meshes)
-    v, f, b, seams, _, _ = _check_join(meshes, cap=0.0)
+    v, f, b, _, _, _ = _check_join(meshes, cap=0.0)
     assert _open_in_data(v, b) > 20  # the bubble's loop, open
-    v, f, b, seams, directed, undirected = _check_join(meshes, cap=0.3)
+    v, f, b, _, directed, undirected = _check_join(meshes, cap=0.3)
     assert _open_in_data(v, b) == 0
     assert undirected == 2 and directed == 1
     # the cap is flat, in the cut plane, and closes the half-bubble: its area is the bubble's section

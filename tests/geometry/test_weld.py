@@ -144,6 +144,35 @@ def test_weld_closes_a_step_within_tol_and_leaves_a_real_gap_open():
     assert seams.moved_max == pytest.approx(0.5) and _consistently_oriented(f)
 
 
+def test_sections_within_meet_meet_and_the_strip_is_a_sliver():
+    """Two sheets 0.04 apart in z across the cut: zippered as they are the strip is a 0.04 curtain; with ``meet``
+    B's section moves onto A's (z = 0 on the cut) and the strip has no area; a vertex on the perpendicular cut
+    (a 2 x 2 block's corner) keeps its place along it."""
+    grid = TileGrid((0.0, 0.0), 1.0, 0.2, 2, 1)
+    va, fa = _grid_mesh(11, 13, 0.0, 1.0, 0.0, 1.0, lambda x, y: 0 * x)
+    vb, fb = _grid_mesh(17, 9, 1.0, 2.0, 0.0, 1.0, lambda x, y: 0 * x + 0.04)
+    _, _, _, seams = weld_tiles({0: (va, fa), 1: (vb, fb)}, grid, tol=0.1, snap=0.0)
+    assert seams.strip_area == pytest.approx(0.04, rel=1e-6)
+    v, f, _, seams = weld_tiles({0: (va, fa), 1: (vb, fb)}, grid, tol=0.1, meet=0.05, snap=0.0)
+    assert seams.strip_area == pytest.approx(0.0, abs=1e-12) and seams.open_length == pytest.approx(0.0, abs=1e-12)
+    on = v[:, 0] == 1.0
+    assert np.allclose(v[on, 2], 0.0) and _consistently_oriented(f)
+    assert np.allclose(v[~on & (v[:, 0] < 1.0), 2], 0.0) and np.allclose(v[~on & (v[:, 0] > 1.0), 2], 0.04)
+    # beyond meet nothing moves
+    v, f, _, seams = weld_tiles({0: (va, fa), 1: (vb, fb)}, grid, tol=0.1, meet=0.03, snap=0.0)
+    assert seams.strip_area == pytest.approx(0.04, rel=1e-6)
+    # a 2 x 2 block of sheets at four heights: the corner vertices stay on both cuts
+    grid = TileGrid((0.0, 0.0), 1.0, 0.2, 2, 2)
+    meshes = {}
+    for t, z in enumerate((0.0, 0.01, 0.02, 0.03)):
+        ix, iy = grid.ij(t)
+        meshes[t] = _grid_mesh(9 + t, 7 + t, ix, ix + 1.0, iy, iy + 1.0, lambda x, y, z=z: 0 * x + z)
+    v, f, _, seams = weld_tiles(meshes, grid, tol=0.1, meet=0.05)
+    assert seams.open_length == pytest.approx(0.0, abs=1e-12) and _open_on_cuts(v, f, grid) == 0
+    assert ((v[:, 0] == 1.0) & (v[:, 1] == 1.0)).any()  # the corner is still on both cuts
+    assert _edge_uses(f).max() == 2 and _consistently_oriented(f)
+
+
 # ---- real Poisson tiles ----------------------------------------------------------------------------------
 
 

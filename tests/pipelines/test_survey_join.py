@@ -25,13 +25,13 @@ def _canonical(v, f):
     return sorted(tuple(map(tuple, t.tolist())) for t in tri)
 
 
-def _joined_by_tasks(meshes, grid, tol, snap, spacing=1.0, cap=0.0):
+def _joined_by_tasks(meshes, grid, tol, snap, spacing=1.0, cap=0.0, meet=0.0):
     pieces = {t: cut_piece(v, f, grid, t) for t, (v, f) in meshes.items()}
     cuts, figs = {}, []
     for k in cut_tasks(grid):
         cols = task_columns(grid, k)
         cuts[k], fig = join_cut({t: p for t, p in pieces.items() if grid.ij(t)[0] in cols and p.n_faces}, grid, k,
-                                tol=tol, spacing=spacing, snap=snap, cap=cap)
+                                tol=tol, spacing=spacing, snap=snap, cap=cap, meet=meet)
         figs.append(fig)
     tiles = {}
     for t, (v, f) in meshes.items():
@@ -54,15 +54,15 @@ def _stitched(tiles):
     return allk, pos, np.vstack(faces)
 
 
-@pytest.mark.parametrize("shape,tol,snap,cap", [((1, 3), 0.05, None, 0.0), ((2, 2), 0.05, None, 0.5),
-                                                ((3, 2), 0.3, 0.3, 0.5), ((4, 3), 0.05, None, 0.0)])
-def test_tasks_give_the_whole_block_join(shape, tol, snap, cap):
+@pytest.mark.parametrize("shape,tol,snap,cap,meet", [((1, 3), 0.05, None, 0.0, 0.0), ((2, 2), 0.05, None, 0.5, 0.02),
+                                                     ((3, 2), 0.3, 0.3, 0.5, 0.02), ((4, 3), 0.05, None, 0.0, 0.0)])
+def test_tasks_give_the_whole_block_join(shape, tol, snap, cap, meet):
     nx, ny = shape
     grid = TileGrid((0.0, 0.0), 1.0, 0.3, nx, ny)
     pts, nrm = _terrain_cloud(5000 * nx * ny, (-0.05, -0.05), (nx + 0.05, ny + 0.05), seed=nx * 7 + ny)
     meshes = _poisson_tiles(pts, nrm, grid, depth=6)
-    v_ref, f_ref, _, fig_ref = weld_tiles(meshes, grid, tol=tol, snap=snap, cap=cap)
-    tiles, figs = _joined_by_tasks(meshes, grid, tol, snap, cap=cap)
+    v_ref, f_ref, _, fig_ref = weld_tiles(meshes, grid, tol=tol, snap=snap, cap=cap, meet=meet)
+    tiles, figs = _joined_by_tasks(meshes, grid, tol, snap, cap=cap, meet=meet)
     allk, pos, faces = _stitched(tiles)
     # every foreign vertex a tile uses sits exactly where its own tile puts it
     for m in tiles.values():

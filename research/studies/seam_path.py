@@ -1,4 +1,14 @@
-"""Seam paths through agreement: where two overlapping tiles' meshes are cut (pure functions on arrays).
+"""Study: seam paths through agreement, against the straight cut (not in the product: it did not pay).
+
+``python -m research.studies.seam_path [--file autzen_trim.laz] [--budget 27500]``
+
+Result (this 2-core machine, 2026-12-21, autzen_trim.laz in 27,500-point tiles, 3 x 1, the join of
+adafit/geometry/weld.py with caps): along the straight cuts the two tiles' meshes already agree (vertices farther
+than one spacing from the other tile's mesh: 0.4% and 0.9% of the band's cells), so the least-cost path stays
+straight for 98% of its length, and where it moves the cracks do not fall: boundary near the cut lines 94.3 ft
+straight, 100.9 ft along the paths (on the cut planes 53.3 against 60.6 ft). What stays open is where one tile has
+surface and the other a trimmed hole, not where the two surfaces differ; a path cannot go round that (both meshes
+are needed on both sides of it). Run the command for the figures.
 
 Two neighbour tiles mesh their cores plus a halo, so over a band either side of the cut between them both have a
 surface. Where the two solves agree (open ground, roofs) any cut gives the same section on both sides and the
@@ -18,6 +28,9 @@ corners, so their warps act on disjoint regions and commute.
 
 from __future__ import annotations
 
+import argparse
+import sys
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -173,3 +186,75 @@ def unwarp(points: np.ndarray, paths: list) -> np.ndarray:
         d = _offset_at(path, p[live, o])
         p[np.flatnonzero(live), a] += (1.0 - np.abs(u[live]) / h) * d
     return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m research.studies.seam_path", description=__doc__.splitlines()[0])
+    ap.add_argument("--file", default="autzen_trim.laz")
+    ap.add_argument("--budget", type=int, default=27_500)
+    args = ap.parse_args(argv)
+    import laspy
+
+    from adafit.data.root import data_root
+    from adafit.geometry.support import submesh
+    from adafit.geometry.surface_distance import point_to_mesh
+    from adafit.geometry.tiling import TileGrid, poisson_depth
+    from adafit.geometry.weld import boundary_edges, clip_to_core, weld_tiles
+    from pipelines.config import TileConfig
+    from pipelines.reconstruct import run
+    from pipelines.survey.tasks import tile_settings
+    from pipelines.tiled import run_tiled
+
+    path = data_root() / "lidar" / args.file
+    las = laspy.read(path)
+    pts = np.column_stack([las.x, las.y, las.z]).astype(np.float64)
+    cfg = TileConfig(budget=args.budget)
+    out = Path("outputs") / "research" / "seam_path"
+    report = run_tiled(path, out / "tiled", config=cfg, workers=2, store_root=out / "store").report
+    grid, spacing = TileGrid.from_dict(report["grid"]), float(report["spacing"])
+    shift = np.array([grid.origin[0], grid.origin[1], 0.0])
+    full = {}
+    for t in range(grid.n_tiles):  # each tile's mesh of its core and halo, unclipped, as the tile task makes it
+        ix, iy = grid.ij(t)
+        lo = np.array([ix, iy]) * grid.size - grid.halo + grid.origin
+        hi = np.array([ix + 1, iy + 1]) * grid.size + grid.halo + grid.origin
+        p = pts[((pts[:, :2] >= lo) & (pts[:, :2] < hi)).all(axis=1)]
+        p = p[np.lexsort((p[:, 2], p[:, 1], p[:, 0]))]
+        depth = poisson_depth(float(np.ptp(p, axis=0).max()) * 1.1, spacing, lo=cfg.depth_min, hi=cfg.depth_max)
+        res = run(p, cache=False, **tile_settings(cfg, depth))
+        full[t] = (res.mesh.vertices - shift, res.mesh.faces)
+    reach = 0.9 * grid.halo
+    for use_path in (False, True):
+        paths = []
+        for ix in range(1, grid.nx):
+            for iy in range(grid.ny):
+                c = ix * grid.size
+                lo, hi = iy * grid.size, (iy + 1) * grid.size
+                if not use_path:
+                    paths.append(straight(0, c, lo, hi, reach))
+                    continue
+                bands = []
+                for t in (iy * grid.nx + ix - 1, iy * grid.nx + ix):
+                    v, f = full[t]
+                    keep = (np.abs(v[f, 0] - c) < reach + 2 * spacing).any(axis=1)
+                    bands.append(submesh(v, f, keep)[:2])
+                (va, fa), (vb, fb) = bands
+                paths.append(seam_path(va, point_to_mesh(va, vb, fb), vb, point_to_mesh(vb, va, fa), 0, c, lo, hi,
+                                       step=spacing, reach=reach, agree=spacing))
+        meshes = {t: clip_to_core(warp(v, paths), f, grid, t) for t, (v, f) in full.items()}
+        v, f, _, seams = weld_tiles(meshes, grid, tol=cfg.weld_tol * spacing, cap=cfg.weld_cap * spacing)
+        e = boundary_edges(f)[:, :2]
+        mid = 0.5 * (v[e[:, 0]] + v[e[:, 1]])
+        length = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
+        near = np.zeros(len(e), dtype=bool)
+        for ix in range(1, grid.nx):
+            near |= np.abs(mid[:, 0] - ix * grid.size) < 0.5 * spacing
+        moved = np.mean([np.mean(p.offset != 0) for p in paths])
+        print(f"{'paths' if use_path else 'straight'}: grid {grid.nx} x {grid.ny}, path off the straight cut "
+              f"{100 * moved:.1f}% of its length; open on the cut planes {seams.open_length:.1f}, boundary near the "
+              f"x cuts {length[near].sum():.1f} (input units)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
