@@ -282,6 +282,11 @@ class TileConfig:
     """Zippered section vertices of the tile right of (above) a cut within this many spacings of the other tile's
     section move onto it, so the two sections meet and the strip between them is a sliver, not a curtain (a second
     sheet along the cut); 0 moves none."""
+    weld_fill: float = setting(24.0, check=number_in(0.0))
+    """Holes the join leaves at a cut (one tile's trimmed gap the other covers up to the cut, a neck of crown the two
+    trim differently) up to this many spacings round, lying within half of it of that cut and away from the
+    corners, are filled (:func:`adafit.geometry.weld.fill_holes`); 0 fills none. Each tile keeps its faces within
+    half of it of its sides for the join."""
     weld_cap: float = setting(25.0, check=number_in(0.0))
     """Loops of a cut plane the zipper leaves open (two sections of different topology, a bubble one tile has and
     its neighbour not) up to this many spacings across are closed by a flat cap in the plane

@@ -646,19 +646,84 @@ class CutPiece(NamedTuple):
     n_faces: int
 
 
-def cut_piece(vertices: np.ndarray, faces: np.ndarray, grid: TileGrid, tile: int) -> CutPiece:
-    """The :class:`CutPiece` of tile ``tile``'s mesh clipped to its core (:func:`clip_to_core`, local frame)."""
+def cut_piece(vertices: np.ndarray, faces: np.ndarray, grid: TileGrid, tile: int, *, band: float = 0.0) -> CutPiece:
+    """The :class:`CutPiece` of tile ``tile``'s mesh clipped to its core (:func:`clip_to_core`, local frame): its
+    faces with two or more vertices on an interior side and, with ``band`` > 0, every face with a vertex within
+    ``band`` of one (what :func:`fill_holes` sees; a boundary edge of the piece that the mesh's other faces share
+    then has both ends farther than ``band`` from the sides)."""
     v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     on = np.zeros(len(v), dtype=bool)
+    near = np.zeros(len(v), dtype=bool)
     ix, iy = grid.ij(tile)
     local = {"xmin": ix * grid.size, "xmax": (ix + 1) * grid.size, "ymin": iy * grid.size, "ymax": (iy + 1) * grid.size}
     for side in grid.interior_sides(tile):
         axis, _ = SIDES[side]
         on |= v[:, axis] == local[side]
-    cf = f[on[f].sum(axis=1) >= 2] if len(f) else f
+        if band > 0:
+            near |= np.abs(v[:, axis] - local[side]) <= band
+    keep = (on[f].sum(axis=1) >= 2) | near[f].any(axis=1) if len(f) else np.zeros(0, dtype=bool)
+    cf = f[keep]
     ids = np.unique(cf)
     return CutPiece(ids, v[ids], np.searchsorted(ids, cf).reshape(-1, 3), len(v), len(f))
+
+
+def fill_holes(v: np.ndarray, f: np.ndarray, grid: TileGrid, fill: float, band: float, groups: list
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Faces closing the holes a join leaves at its cuts: every loop of boundary edges of ``f`` (the pieces' faces
+    and the strips, ids into ``v``, local frame) with a vertex on a cut, at most ``fill`` round, all its vertices
+    within ``band`` of that cut and farther than ``band`` from every other cut line (so that it is whole in any
+    two columns' pieces and lies away from the corners). Such a hole is one tile's trimmed gap that the other tile
+    covers up to the cut, a neck of crown the two tiles trim differently: a crack across the cut. Each is closed by a
+    fan of its own vertices (ears over the loop's best-fit plane, :func:`_ear_fan`), oriented with its neighbours.
+
+    Returns (faces (h, 3), their tiles (h,): below a y cut, left of an x cut, their zip groups (h,) among
+    ``groups``)."""
+    empty = (np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+    e = boundary_edges(f)[:, :2]
+    if len(e) < 3:
+        return empty
+    group_of = {(g.axis, g.column if g.axis == 1 else g.index, g.index): i for i, g in enumerate(groups)}
+    xs = [i * grid.size for i in range(1, grid.nx)]
+    ys = [j * grid.size for j in range(1, grid.ny)]
+    out, tiles, gids = [], [], []
+    for ids, closed in _chains(e):
+        if not closed or len(ids) < 3:
+            continue
+        p = v[ids]
+        if float(np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1).sum()) > fill:
+            continue
+        near = [(0, i + 1, c) for i, c in enumerate(xs) if (np.abs(p[:, 0] - c) <= band).all()]
+        near += [(1, j + 1, c) for j, c in enumerate(ys) if (np.abs(p[:, 1] - c) <= band).all()]
+        if len(near) != 1:
+            continue
+        axis, k, c = near[0]
+        others = [x for x in xs if x != c] if axis == 0 else xs
+        others_y = [y for y in ys if y != c] if axis == 1 else ys
+        if any((np.abs(p[:, 0] - x) <= band).any() for x in others) or \
+                any((np.abs(p[:, 1] - y) <= band).any() for y in others_y):
+            continue
+        if not (p[:, axis] == c).any():
+            continue
+        if axis == 0:
+            iy = int(np.clip(np.floor(p[:, 1].mean() / grid.size), 0, grid.ny - 1))
+            tile, key = iy * grid.nx + k - 1, (0, k, k)
+        else:
+            ix = int(np.clip(np.floor(p[:, 0].mean() / grid.size), 0, grid.nx - 1))
+            tile, key = (k - 1) * grid.nx + ix, (1, ix, k)
+        if key not in group_of:
+            continue
+        q = ids[::-1]  # the loop's edges used the other way
+        pq = v[q] - v[q].mean(axis=0)
+        _, _, vt = np.linalg.svd(pq, full_matrices=False)
+        tri = _ear_fan(q, pq @ vt[:2].T)
+        out += tri
+        tiles += [tile] * len(tri)
+        gids += [group_of[key]] * len(tri)
+    if not out:
+        return empty
+    return (np.asarray(out, dtype=np.int64).reshape(-1, 3), np.asarray(tiles, dtype=np.int64),
+            np.asarray(gids, dtype=np.int64))
 
 
 class JoinPlan(NamedTuple):
@@ -706,7 +771,8 @@ class ZipGroup(NamedTuple):
 
 
 def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
-              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0) -> JoinPlan:
+              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, fill: float = 0.0,
+              band: float = 0.0) -> JoinPlan:
     """Zipper the cuts of a block whose tiles' meshes are clipped to their cores: ``pieces[tile]`` is the tile's
     :class:`CutPiece`. The tiles' meshes are not needed: only their cut faces take part (module notes), so the
     plan of a block of any size fits in memory, and :class:`JoinedMesh` applies it tile by tile.
@@ -718,6 +784,9 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
         (:func:`cap_loops`); 0 caps none
     meet : the upper/right side's section vertices within this of the other's move onto it (:func:`zip_plane`);
         0 moves none
+    fill, band : holes the join leaves at a cut, up to ``fill`` round, lying within ``band`` of that cut and
+        farther from every other (the pieces must hold the faces within ``band`` of their cuts: :func:`cut_piece`),
+        are filled (:func:`fill_holes`); 0 fills none
     max_edge : strip faces with a longer edge are dropped (left open); default None keeps them all. On the 1M
         block (results/survey_scale.md) dropping those over 2 tol halved nothing that matters: the boundary left
         on the cuts went from 2.7% to 6.2% of the section while the doubled share along the cuts only went from
@@ -789,6 +858,9 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
     good = _not_degenerate(sf)
     sf, st, sg = sf[good], st[good], sg[good]
     cf = rep[np.vstack(list(cutf.values()))] if cutf else empty
+    if fill > 0 and band > 0 and len(cf):
+        ff, ft, fg = fill_holes(v, np.vstack([cf[_not_degenerate(cf)], sf]), grid, fill, band, groups)
+        sf, st, sg = np.vstack([sf, ff]), np.concatenate([st, ft]), np.concatenate([sg, fg])
     section = seam_section(v, cf, grid)
     _, open_ = seam_lengths(v, np.vstack([cf[_not_degenerate(cf)], sf]), grid)
     cut_line = grid.size * ((grid.nx - 1) * grid.ny + (grid.ny - 1) * grid.nx)
@@ -933,7 +1005,8 @@ class JoinedMesh:
 
 
 def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
-               max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0):
+               max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, fill: float = 0.0,
+               band: float = 0.0):
     """Join per-tile meshes clipped to their cores (:func:`clip_to_core`, local frame) in memory:
     ``meshes[tile] = (v, f)``; :func:`plan_join` and :class:`JoinedMesh` (which a block too large to hold uses
     tile by tile), with their ``tol``, ``snap`` and ``max_edge``.
@@ -941,8 +1014,8 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
     Returns (vertices, faces, tile_of_face, SeamFigures), vertices in the local frame; the zipper's faces have
     the tile below / left of their cut in ``tile_of_face``.
     """
-    pieces = {t: cut_piece(v, f, grid, t) for t, (v, f) in meshes.items()}
-    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge, cap=cap, meet=meet)
+    pieces = {t: cut_piece(v, f, grid, t, band=band) for t, (v, f) in meshes.items()}
+    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge, cap=cap, meet=meet, fill=fill, band=band)
     join = JoinedMesh(plan)
     for t in plan.tiles:
         join.count(t, meshes[t][1])

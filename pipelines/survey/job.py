@@ -138,7 +138,8 @@ def _join_and_write(client, results: dict, grid: TileGrid, cfg: TileConfig, spac
     for k in cut_tasks(grid):
         cols = task_columns(grid, k)
         mine = {t: r["result"] for t, r in done.items() if grid.ij(t)[0] in cols}
-        cut_futs[k] = client.submit(cut_task, mine, gd, k, tol, cfg.weld_cap * spacing, cfg.weld_meet * spacing, spacing, str(work / "cuts" / f"cut{k:05d}.npz"),
+        cut_futs[k] = client.submit(cut_task, mine, gd, k, tol, cfg.weld_cap * spacing, cfg.weld_meet * spacing,
+                                    cfg.weld_fill * spacing, spacing, str(work / "cuts" / f"cut{k:05d}.npz"),
                                     key=f"cut-{tmp.name}-{k}", pure=False)
     total_area = sum(r["area"] for r in done.values()) or 1.0
     voxel = float(np.sqrt(2.0 * total_area / PAGE_FACES) * 1.1)

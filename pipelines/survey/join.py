@@ -128,7 +128,7 @@ class CutFigures(NamedTuple):
 
 
 def join_cut(pieces: dict, grid: TileGrid, k: int, *, tol: float, spacing: float, snap: float | None = None,
-             cap: float = 0.0, meet: float = 0.0) -> tuple[dict, CutFigures]:
+             cap: float = 0.0, meet: float = 0.0, fill: float = 0.0) -> tuple[dict, CutFigures]:
     """Cut task ``k`` (module notes) from its columns' :class:`~adafit.geometry.weld.CutPiece` s ``pieces[tile]``
     (every tile of :func:`task_columns` that has faces). Returns (the arrays of its ``cut<k>.npz``, its figures).
 
@@ -142,7 +142,7 @@ def join_cut(pieces: dict, grid: TileGrid, k: int, *, tol: float, spacing: float
     cols = task_columns(grid, k)
     if any(grid.ij(t)[0] not in cols for t in pieces):
         raise ValueError(f"join_cut {k}: expected pieces of columns {cols} only, got tiles {sorted(pieces)}")
-    plan = plan_join(pieces, grid, tol=tol, snap=snap, cap=cap, meet=meet)
+    plan = plan_join(pieces, grid, tol=tol, snap=snap, cap=cap, meet=meet, fill=fill, band=0.5 * fill)
     tiles = np.asarray(plan.tiles, dtype=np.int64)
     tile_of = np.repeat(tiles, np.diff(plan.start)) if len(tiles) else np.zeros(0, dtype=np.int64)
     local = np.concatenate(plan.ids) if plan.ids else np.zeros(0, dtype=np.int64)
@@ -260,12 +260,13 @@ def final_tile_mesh(tile: int, v: np.ndarray, f: np.ndarray, cuts: dict) -> Tile
 PIECE_ARRAYS = ("cut_ids", "cut_v", "cut_f")
 
 
-def piece_arrays(v: np.ndarray, f: np.ndarray, grid: TileGrid, tile: int) -> dict:
+def piece_arrays(v: np.ndarray, f: np.ndarray, grid: TileGrid, tile: int, band: float) -> dict:
     """The arrays of a tile's stored result that the cut tasks read: its clipped mesh's
-    :class:`~adafit.geometry.weld.CutPiece` (``cut_ids``, ``cut_v``, ``cut_f``)."""
+    :class:`~adafit.geometry.weld.CutPiece` with the faces within ``band`` of its sides (``cut_ids``, ``cut_v``,
+    ``cut_f``)."""
     from adafit.geometry.weld import cut_piece
 
-    p = cut_piece(v, f, grid, tile)
+    p = cut_piece(v, f, grid, tile, band=band)
     return {"cut_ids": p.ids, "cut_v": p.vertices, "cut_f": p.faces}
 
 
@@ -280,11 +281,11 @@ def load_piece(path: str):
         return CutPiece(z["cut_ids"], z["cut_v"], z["cut_f"], int(meta["n_vertices"]), int(meta["n_faces"]))
 
 
-def cut_task(results: dict, grid_dict: dict, k: int, tol: float, cap: float, meet: float, spacing: float,
-             path: str) -> tuple[str, CutFigures]:
+def cut_task(results: dict, grid_dict: dict, k: int, tol: float, cap: float, meet: float, fill: float,
+             spacing: float, path: str) -> tuple[str, CutFigures]:
     """Cut task ``k`` on a worker: the pieces read from the tiles' stored results ``results[tile]`` (its columns'
-    tiles with faces), :func:`join_cut` (zipper ``tol``, caps up to ``cap`` across, sections meeting within ``meet``), its
-    arrays written to ``path``. Returns (path, figures); a failure is
+    tiles with faces), :func:`join_cut` (zipper ``tol``, caps up to ``cap`` across, sections meeting within ``meet``, holes
+    up to ``fill`` round filled), its arrays written to ``path``. Returns (path, figures); a failure is
     raised as ``RuntimeError`` naming the cut."""
     import time
 
@@ -292,7 +293,7 @@ def cut_task(results: dict, grid_dict: dict, k: int, tol: float, cap: float, mee
     grid = TileGrid.from_dict(grid_dict)
     try:
         pieces = {int(t): load_piece(p) for t, p in results.items()}
-        arrays, figures = join_cut(pieces, grid, k, tol=tol, spacing=spacing, cap=cap, meet=meet)
+        arrays, figures = join_cut(pieces, grid, k, tol=tol, spacing=spacing, cap=cap, meet=meet, fill=fill)
         save_cut(Path(path), arrays)
         return path, figures._replace(seconds=round(time.perf_counter() - t0, 3))
     except Exception as exc:  # noqa: BLE001  (named once, with the cut)

@@ -62,7 +62,7 @@ def process_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing
 
 
 #: Version of a tile's stored result (bump when the per-tile chain or the clipping changes).
-TILE_RESULT_VERSION = "tile-result-v4"
+TILE_RESULT_VERSION = "tile-result-v5"
 
 
 RESULT_ARRAYS = ("v", "f", "points", "normals", "rows", "cut_ids", "cut_v", "cut_f", "band_ids", "band_v", "band_f")
@@ -129,7 +129,7 @@ def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
     out = {"tile": tile, "held": len(pts), "core_rows_in": int(core_in.sum())}
     if core_in.sum() < MIN_TILE_POINTS:
         v0, f0 = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-        return {**out, "skipped": True, "v": v0, "f": f0, **piece_arrays(v0, f0, grid, tile),
+        return {**out, "skipped": True, "v": v0, "f": f0, **piece_arrays(v0, f0, grid, tile, 0.0),
                 **band_of(v0, f0, grid, spacing), "n_vertices": 0, "n_faces": 0,
                 "points": np.zeros((0, 3)), "normals": np.zeros((0, 3)), "rows": np.zeros(0, dtype=np.int64),
                 "area": 0.0, "invented_area": 0.0, "covered": 0, "core_kept": 0, "seconds": {}}
@@ -159,7 +159,7 @@ def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
     secs["doubled"] = round(time.perf_counter() - t1, 2)
     secs["tile_total"] = round(time.perf_counter() - t0, 2)
     return {**out, "skipped": False, "v": v, "f": f, "points": res.points[core], "normals": res.normals[core],
-            **piece_arrays(v, f, grid, tile), **band_of(v, f, grid, spacing),
+            **piece_arrays(v, f, grid, tile, 0.5 * cfg.weld_fill * spacing), **band_of(v, f, grid, spacing),
             "n_vertices": len(v), "n_faces": len(f),
             "rows": rows[res.index[core]], "area": area, "invented_area": invented, "covered": covered,
             "doubled_share": doubled,

@@ -173,6 +173,52 @@ def test_sections_within_meet_meet_and_the_strip_is_a_sliver():
     assert _edge_uses(f).max() == 2 and _consistently_oriented(f)
 
 
+def _with_hole(v, f, centre, radius):
+    """The mesh without its faces whose centroid lies within ``radius`` (xy) of ``centre``; the removed area."""
+    c = v[f].mean(axis=1)
+    out = np.hypot(c[:, 0] - centre[0], c[:, 1] - centre[1]) > radius
+    return f[out], _area(v, f[~out])
+
+
+def test_a_hole_one_tile_has_at_the_cut_is_filled_and_others_are_not():
+    """Tile 0 has a half-disc hole against the cut that tile 1 covers: joined, the hole and the unmatched part of
+    tile 1's section are one loop across the cut; filled, the cut is closed and the fill has the hole's area. A hole
+    larger than ``fill`` and one at a corner (near two cuts) stay open."""
+    flat = lambda x, y: 0 * x
+    grid = TileGrid((0.0, 0.0), 1.0, 0.2, 2, 1)
+    va, fa = _grid_mesh(41, 41, 0.0, 1.0, 0.0, 1.0, flat)
+    vb, fb = _grid_mesh(37, 37, 1.0, 2.0, 0.0, 1.0, flat)
+    fa, hole = _with_hole(va, fa, (1.0, 0.5), 0.15)
+    meshes = {0: (va, fa), 1: (vb, fb)}
+    v, f, _, seams = weld_tiles(meshes, grid, tol=0.05)
+    assert seams.open_length == pytest.approx(0.3, abs=0.05)  # tile 1's section across the hole
+    v, f, _, seams = weld_tiles(meshes, grid, tol=0.05, fill=2.0, band=0.4)
+    assert seams.open_length == pytest.approx(0.0, abs=1e-12) and _open_on_cuts(v, f, grid) == 0
+    b = boundary_edges(f)
+    assert np.linalg.norm(v[b[:, 1]] - v[b[:, 0]], axis=1).sum() == pytest.approx(6.0)  # the block's border only
+    assert _consistently_oriented(f) and _edge_uses(f).max() == 2
+    assert _area(v, f) == pytest.approx(2.0, rel=1e-9)  # the fill covers the hole exactly, once
+    assert hole == pytest.approx(np.pi * 0.15 ** 2 / 2, rel=0.1)
+    # larger than fill: left open
+    _, _, _, seams = weld_tiles(meshes, grid, tol=0.05, fill=0.5, band=0.4)
+    assert seams.open_length == pytest.approx(0.3, abs=0.05)
+    # at a corner of a 2 x 2 block (within band of both cuts): left open
+    grid = TileGrid((0.0, 0.0), 1.0, 0.2, 2, 2)
+    meshes = {}
+    for t in range(4):
+        ix, iy = grid.ij(t)
+        vt, ft = _grid_mesh(21 + 2 * t, 21 + t, ix, ix + 1.0, iy, iy + 1.0, flat)
+        if t == 0:
+            ft, _ = _with_hole(vt, ft, (1.0, 0.45), 0.1)  # on the x cut, away from the corner
+            ft, _ = _with_hole(vt, ft, (0.9, 0.9), 0.08)  # near the corner
+        meshes[t] = (vt, ft)
+    v, f, _, seams = weld_tiles(meshes, grid, tol=0.05, fill=2.0, band=0.2)
+    b = boundary_edges(f)
+    mid = 0.5 * (v[b[:, 0]] + v[b[:, 1]])
+    assert (np.hypot(mid[:, 0] - 1.0, mid[:, 1] - 0.45) < 0.12).sum() == 0  # filled
+    assert (np.hypot(mid[:, 0] - 0.9, mid[:, 1] - 0.9) < 0.1).sum() > 10  # left open
+
+
 # ---- real Poisson tiles ----------------------------------------------------------------------------------
 
 

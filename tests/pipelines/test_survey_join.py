@@ -25,13 +25,13 @@ def _canonical(v, f):
     return sorted(tuple(map(tuple, t.tolist())) for t in tri)
 
 
-def _joined_by_tasks(meshes, grid, tol, snap, spacing=1.0, cap=0.0, meet=0.0):
-    pieces = {t: cut_piece(v, f, grid, t) for t, (v, f) in meshes.items()}
+def _joined_by_tasks(meshes, grid, tol, snap, spacing=1.0, cap=0.0, meet=0.0, fill=0.0):
+    pieces = {t: cut_piece(v, f, grid, t, band=0.5 * fill) for t, (v, f) in meshes.items()}
     cuts, figs = {}, []
     for k in cut_tasks(grid):
         cols = task_columns(grid, k)
         cuts[k], fig = join_cut({t: p for t, p in pieces.items() if grid.ij(t)[0] in cols and p.n_faces}, grid, k,
-                                tol=tol, spacing=spacing, snap=snap, cap=cap, meet=meet)
+                                tol=tol, spacing=spacing, snap=snap, cap=cap, meet=meet, fill=fill)
         figs.append(fig)
     tiles = {}
     for t, (v, f) in meshes.items():
@@ -54,15 +54,27 @@ def _stitched(tiles):
     return allk, pos, np.vstack(faces)
 
 
-@pytest.mark.parametrize("shape,tol,snap,cap,meet", [((1, 3), 0.05, None, 0.0, 0.0), ((2, 2), 0.05, None, 0.5, 0.02),
-                                                     ((3, 2), 0.3, 0.3, 0.5, 0.02), ((4, 3), 0.05, None, 0.0, 0.0)])
-def test_tasks_give_the_whole_block_join(shape, tol, snap, cap, meet):
+@pytest.mark.parametrize("shape,tol,snap,cap,meet,fill", [((1, 3), 0.05, None, 0.0, 0.0, 0.0),
+                                                          ((2, 2), 0.05, None, 0.5, 0.02, 0.3),
+                                                          ((3, 2), 0.3, 0.3, 0.5, 0.02, 0.3),
+                                                          ((4, 3), 0.05, None, 0.0, 0.0, 0.0)])
+def test_tasks_give_the_whole_block_join(shape, tol, snap, cap, meet, fill):
     nx, ny = shape
     grid = TileGrid((0.0, 0.0), 1.0, 0.3, nx, ny)
     pts, nrm = _terrain_cloud(5000 * nx * ny, (-0.05, -0.05), (nx + 0.05, ny + 0.05), seed=nx * 7 + ny)
+    if fill:  # gaps in the data across the cuts, away from the corners: holes the fill closes
+        gaps = [(i + 0.01, j + 0.5) for i in range(1, nx) for j in range(ny)]
+        gaps += [(i + 0.5, j - 0.01) for i in range(nx) for j in range(1, ny)]
+        far = np.ones(len(pts), dtype=bool)
+        for g in gaps:
+            far &= np.hypot(pts[:, 0] - g[0], pts[:, 1] - g[1]) > 0.06
+        pts, nrm = pts[far], nrm[far]
     meshes = _poisson_tiles(pts, nrm, grid, depth=6)
-    v_ref, f_ref, _, fig_ref = weld_tiles(meshes, grid, tol=tol, snap=snap, cap=cap, meet=meet)
-    tiles, figs = _joined_by_tasks(meshes, grid, tol, snap, cap=cap, meet=meet)
+    if fill:
+        unfilled = weld_tiles(meshes, grid, tol=tol, snap=snap, cap=cap, meet=meet)[3]
+    v_ref, f_ref, _, fig_ref = weld_tiles(meshes, grid, tol=tol, snap=snap, cap=cap, meet=meet, fill=fill,
+                                          band=0.5 * fill)
+    tiles, figs = _joined_by_tasks(meshes, grid, tol, snap, cap=cap, meet=meet, fill=fill)
     allk, pos, faces = _stitched(tiles)
     # every foreign vertex a tile uses sits exactly where its own tile puts it
     for m in tiles.values():
@@ -86,6 +98,9 @@ def test_tasks_give_the_whole_block_join(shape, tol, snap, cap, meet):
         assert p99 == pytest.approx(fig_ref.rung_p99, rel=0.02)
     if snap:
         assert len(used) < sum(len(m[0]) for m in meshes.values())  # some cut vertices were merged
+    if fill:  # the gaps were filled, on the cuts too
+        assert fig_ref.strip_faces >= unfilled.strip_faces + len(gaps)
+        assert fig_ref.open_length < 0.5 * unfilled.open_length
 
 
 def test_a_tile_missing_from_its_column_is_refused():
