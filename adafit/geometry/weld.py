@@ -4,23 +4,32 @@ Each tile's mesh is clipped exactly along its interior core sides (:func:`clip_h
 a cut are split, the new vertices lie exactly on it), so two neighbour tiles' meshes never overlap. Along a cut
 the two tiles' open boundaries are then polylines in the same plane, the surface's section there as each tile
 reconstructed it (from the same points, so they differ by the two solves' discretisation: centimetres on open
-ground, up to a metre or so where a cut crosses a wall or a tree).
+ground, up to a metre or so where a cut crosses a wall or a tree, and in topology where one tile closes a crown
+into a bubble that the other joins to its trunk).
 
 :func:`plan_join` zippers them from each tile's cut faces alone (:class:`CutPiece`; :class:`JoinedMesh` then
 renumbers the tiles' meshes one at a time, and :func:`weld_tiles` does both in memory; Turk & Levoy's zippering,
-in the cut plane): each side's boundary edges on the
-cut are linked into ordered chains, every chain of one side is paired with the chain(s) of the other side it
-lies within ``tol`` of (nearest-segment projection both ways, same running direction), and the strip between
-two paired chains is triangulated by walking both (at each step the shorter of the two next diagonals: the
-classic contour-stitching rule). The strip's faces lie in the cut plane and use the two sides' own vertices,
-so nothing is moved and no area is doubled: where the sections agree the strip is a sliver, where they differ it
-is the vertical curtain closing the crack. Corners where four tiles meet: the cuts across y are zippered first,
-column by column; each column strip's end rung lies on the column's x side, so the x cuts then see one chain
-per column running through the corner, and zippering the columns closes the corner too.
+in the cut plane). In :func:`zip_plane` each side's boundary edges on the cut are linked into ordered chains
+(open, or loops); every vertex lands on the nearest segment of the other side within ``tol``, and a **run** is a
+stretch of one chain whose vertices land one after another, going forward, on one chain of the other side (a
+loop's landings taken round it). Each run of A, then each run of B over the edges A's runs left, is zippered to
+the stretch of the other chain between its first and last landing, extended by that chain's vertices that land
+at the run's ends: so a loop meets a loop all round, a loop on one side meets parts of several chains on the
+other, and two chains that end together meet at their ends. The strip between two stretches is triangulated by
+merging both along a common parameter (each vertex's place, or its landing on the other). Its faces lie in the
+cut plane and use the two sides' own vertices. With ``meet``, B's zippered vertices within that distance of A's
+section move onto it, so the strip is a sliver rather than a curtain (a second sheet along the cut). Corners where
+four tiles meet: the cuts across y are zippered first, column by column; each column strip's end rung lies on
+the column's x side, so the x cuts then see one chain per column running through the corner, and zippering the
+columns closes the corner too.
 
-What stays open (data on one side only, or two sections farther apart than ``tol``) is measured by
-:func:`seam_lengths` and reported in :class:`SeamFigures`; :func:`doubled_area` measures the share of a mesh that
-has another sheet within a given distance along its normal.
+What the zipper leaves open is closed where it is a hole the cut made: a loop of the cut plane (two sections of
+different topology, a bubble one tile has and the other not) by a flat cap in the plane (:func:`cap_loops`), and a
+small hole across the cut (one tile's trimmed gap that the other covers up to the cut) by a fan of its own
+vertices (:func:`fill_holes`, from the faces near the cuts that :func:`cut_piece` keeps). What stays open (data on
+one side only, two sections farther apart than ``tol``, a larger hole) is measured by :func:`seam_lengths` and
+reported in :class:`SeamFigures`; :func:`doubled_area` measures the share of a mesh that has another sheet within a
+given distance along its normal.
 """
 
 from __future__ import annotations
@@ -152,8 +161,9 @@ def boundary_edges(f: np.ndarray) -> np.ndarray:
     fid = np.tile(np.arange(len(f)), 3)
     if len(e) == 0:
         return np.zeros((0, 3), dtype=np.int64)
-    key = np.sort(e, axis=1)
-    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    n = int(f.max()) + 1
+    key = np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])  # one int64 per undirected edge
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
     one = cnt[inv.ravel()] == 1
     return np.column_stack([e[one], fid[one]])
 
@@ -216,6 +226,38 @@ def _chains(edges: np.ndarray) -> list[tuple[np.ndarray, bool]]:
             a, b = b, succ[b][0]
         out.append((np.asarray(path, dtype=np.int64), True))
     return out
+
+
+def _simple_loops(edges: np.ndarray) -> list[np.ndarray]:
+    """Directed edges (m, 2) decomposed into simple loops (no vertex twice): a walk along unused edges cuts out a
+    loop each time it comes back to a vertex already on it, so boundary loops that touch at a vertex (a bow-tie)
+    come out as two. Edges on no loop (open paths) are left out. Returns [vertex ids in order] (first not
+    repeated)."""
+    succ: dict[int, list[int]] = defaultdict(list)
+    for u, w in edges.tolist():
+        succ[u].append(w)
+    out = []
+    for start in list(succ):
+        while succ[start]:
+            path = [start]
+            at = {start: 0}
+            cur = start
+            while succ[cur]:
+                w = succ[cur].pop()
+                if w in at:
+                    k = at[w]
+                    out.append(np.asarray(path[k:], dtype=np.int64))
+                    for x in path[k + 1:]:
+                        del at[x]
+                    path = path[:k + 1]
+                    cur = w
+                    if len(path) == 1 and not succ[cur]:
+                        break
+                    continue
+                at[w] = len(path)
+                path.append(w)
+                cur = w
+    return [loop for loop in out if len(loop) >= 3]
 
 
 def _segments(chains, pos):
@@ -573,7 +615,7 @@ def cap_loops(v: np.ndarray, f: np.ndarray, axis: int, value: float, max_size: f
     if len(e) < 3:
         return empty
     dims = [d for d in range(3) if d != axis]
-    loops = [ids for ids, closed in _chains(e) if closed and len(ids) >= 3]
+    loops = _simple_loops(e)
     if not loops:
         return empty
     polys = [v[ids][:, dims] for ids in loops]
@@ -681,15 +723,19 @@ def fill_holes(v: np.ndarray, f: np.ndarray, grid: TileGrid, fill: float, band: 
     ``groups``)."""
     empty = (np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
     e = boundary_edges(f)[:, :2]
+    xs = [i * grid.size for i in range(1, grid.nx)]
+    ys = [j * grid.size for j in range(1, grid.ny)]
+    near = np.zeros(len(v), dtype=bool)  # a loop with a vertex farther than band from every cut is never filled
+    for c in xs:
+        near |= np.abs(v[:, 0] - c) <= band
+    for c in ys:
+        near |= np.abs(v[:, 1] - c) <= band
+    e = e[near[e].all(axis=1)]
     if len(e) < 3:
         return empty
     group_of = {(g.axis, g.column if g.axis == 1 else g.index, g.index): i for i, g in enumerate(groups)}
-    xs = [i * grid.size for i in range(1, grid.nx)]
-    ys = [j * grid.size for j in range(1, grid.ny)]
     out, tiles, gids = [], [], []
-    for ids, closed in _chains(e):
-        if not closed or len(ids) < 3:
-            continue
+    for ids in _simple_loops(e):
         p = v[ids]
         if float(np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1).sum()) > fill:
             continue
