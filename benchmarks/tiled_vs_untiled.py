@@ -47,6 +47,31 @@ def angle_deg(a, b):
     return np.degrees(np.arccos(c))
 
 
+#: Samples of the tiled mesh in its distance to the untiled one, and the band (spacings either side of a cut line)
+#: that distance is split by.
+AGREE_SAMPLES = 200_000
+AGREE_BAND_SPACINGS = 3.0
+
+
+def mesh_agreement(tiled_ply: Path, v_untiled: np.ndarray, f_untiled: np.ndarray, grid, spacing: float) -> dict:
+    """How far the tiled run's mesh (its ``mesh.ply``, area samples) lies from the untiled mesh, in spacings: p50,
+    p99 and max within ``AGREE_BAND_SPACINGS`` of a cut line and farther from every one."""
+    import trimesh
+
+    from adafit.geometry.surface_distance import point_to_mesh, sample_mesh
+    from pipelines.survey.output import near_cut
+
+    m = trimesh.load(tiled_ply, process=False)
+    s = sample_mesh(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces), AGREE_SAMPLES, 0)
+    d = point_to_mesh(s, np.asarray(v_untiled, dtype=np.float64), np.asarray(f_untiled)) / spacing
+    near = near_cut(s - [grid.origin[0], grid.origin[1], 0.0], grid, AGREE_BAND_SPACINGS * spacing)
+    out = {}
+    for name, m in (("near_cuts", near), ("away", ~near)):
+        out[name] = {"samples": int(m.sum()), "p50": float(np.quantile(d[m], 0.5)), "p99": float(np.quantile(d[m], 0.99)),
+                     "max": float(d[m].max())}
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--points", type=int, default=1_000_000)
@@ -126,6 +151,9 @@ def main(argv=None):
            "untiled": {"seconds": round(whole_s, 1), "truth": truth_figures(blk, whole.mesh.vertices, whole.mesh.faces),
                        "invented_area": whole.report.invented_area, "data_coverage": whole.report.data_coverage}}
     fig["rmse_ratio_tiled_over_untiled"] = fig["tiled"]["truth"]["rmse"] / fig["untiled"]["truth"]["rmse"]
+    fig["tiled"]["seams"] = r["seams"]
+    fig["mesh_tiled_to_untiled"] = mesh_agreement(out / "tiled" / "mesh.ply", whole.mesh.vertices, whole.mesh.faces,
+                                                  grid, float(r["spacing"]))
     (out / "figures.json").write_text(json.dumps(fig, indent=1))
     print(json.dumps(fig, indent=1))
     return 0
