@@ -76,14 +76,16 @@ def seam_band_doubled(tile: int, mesh: TileMesh, grid: TileGrid, spacing: float,
     others = cuts["sown"] != tile
     if others.any():
         tri.append(cuts["spos"][others])
-    pos_of = dict(zip(cuts["vkey"].tolist(), range(len(cuts["vkey"]))))
+    order = np.argsort(cuts["vkey"], kind="stable")
+    sorted_keys = cuts["vkey"][order]
     for t, (ids, bv, bf) in bands.items():
         if len(bf) == 0:
             continue
         bv = np.array(bv, dtype=np.float64)
-        k = ((np.int64(t) << KEY_SHIFT) | ids.astype(np.int64)).tolist()
-        at = np.asarray([pos_of.get(x, -1) for x in k], dtype=np.int64)
-        bv[at >= 0] = cuts["vpos"][at[at >= 0]]
+        k = (np.int64(t) << KEY_SHIFT) | ids.astype(np.int64)
+        i = np.minimum(np.searchsorted(sorted_keys, k), max(len(sorted_keys) - 1, 0))
+        hit = (sorted_keys[i] == k) if len(sorted_keys) else np.zeros(len(k), dtype=bool)
+        bv[hit] = cuts["vpos"][order[i[hit]]]
         tri.append(bv[bf])
     if not tri or own_n == 0:
         return 0.0, 0.0
