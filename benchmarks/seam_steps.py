@@ -9,6 +9,7 @@ memory (:func:`adafit.geometry.weld.weld_tiles`) with the run's settings, the jo
 another: the zipper alone, then the caps of the cut planes' loops (``weld_cap``), the sections meeting
 (``weld_meet``), the holes filled (``weld_fill``). Per step: the boundary left on the cut planes (of the section),
 the cracks near the cut lines (every boundary edge with both ends within half a spacing of one, of the cut length),
+(``--fill`` replaces the run's ``weld_fill``, in spacings)
 the doubled share of the band within one spacing of the cuts (100,000 samples), and the zipper's and fills' area.
 Prints a table and writes ``seam_steps.json`` in the run folder.
 """
@@ -33,6 +34,7 @@ def main(argv=None):
     ap.add_argument("results", type=Path)
     ap.add_argument("--tiles", default="")
     ap.add_argument("--subgrid", default="")
+    ap.add_argument("--fill", type=float, default=None, help="weld_fill in spacings (default: the run's)")
     args = ap.parse_args(argv)
     from adafit.geometry.support import _face_areas
     from adafit.geometry.tiling import TileGrid
@@ -53,6 +55,8 @@ def main(argv=None):
             if len(z["f"]):
                 meshes[k] = (z["v"], z["f"])
     sp = spacing
+    if args.fill is not None:
+        cfg = {**cfg, "weld_fill": float(args.fill)}
     steps = [("zipper", {}), ("+ caps", {"cap": cfg["weld_cap"] * sp}),
              ("+ meet", {"cap": cfg["weld_cap"] * sp, "meet": cfg["weld_meet"] * sp}),
              ("+ fill", {"cap": cfg["weld_cap"] * sp, "meet": cfg["weld_meet"] * sp, "fill": cfg["weld_fill"] * sp,

@@ -3,27 +3,13 @@
 ``python -m research.studies.seam_path [--file autzen_trim.laz] [--budget 27500]``
 
 Result (this 2-core machine, 2026-12-21, autzen_trim.laz in 27,500-point tiles, 3 x 1, the join of
-adafit/geometry/weld.py with caps): along the straight cuts the two tiles' meshes already agree (vertices farther
-than one spacing from the other tile's mesh: 0.4% and 0.9% of the band's cells), so the least-cost path stays
-straight for 98% of its length, and where it moves the cracks do not fall: boundary near the cut lines 94.3 ft
-straight, 100.9 ft along the paths (on the cut planes 53.3 against 60.6 ft). What stays open is where one tile has
-surface and the other a trimmed hole, not where the two surfaces differ; a path cannot go round that (both meshes
-are needed on both sides of it). Run the command for the figures.
-
-Two neighbour tiles mesh their cores plus a halo, so over a band either side of the cut between them both have a
-surface. Where the two solves agree (open ground, roofs) any cut gives the same section on both sides and the
-zipper (:mod:`adafit.geometry.weld`) closes it; where they differ (a crown one tile closes into a bubble, a neck
-of trunk one tile trims) a straight cut leaves a crack. :func:`seam_path` finds, for one cut segment, the path
-through the band that keeps to where the two meshes agree (the image-stitching seam: a least-cost path over a grid
-of cells, each cell's cost the two meshes' disagreement in its vertical column), straight where nothing is in the
-way, pinned to the straight cut near the segment's ends (the grid's corners).
-
-The path is used through a **warp** of the plane that maps it onto the straight cut: :func:`warp` moves points
-along the cut's normal axis within ``reach`` of the cut (a tent of width ``2 reach``: the identity at its edges,
-the path's offset at the cut), so clipping the warped mesh at the straight cut (:func:`adafit.geometry.weld.clip_to_core`)
-is clipping the real mesh along the path, and everything after (the zipper, its figures) works on straight cuts.
-:func:`unwarp` maps the joined mesh back. Paths of perpendicular cuts are pinned to zero within ``reach`` of the
-corners, so their warps act on disjoint regions and commute.
+adafit/geometry/weld.py at commit 80a005c: runs and caps, before the sections meeting and the hole fill): along the
+straight cuts the two tiles' meshes already agree (vertices farther than one spacing from the other tile's mesh:
+0.4% and 0.9% of the band's cells), so the least-cost path stays straight for 98% of its length, and where it moves
+the cracks do not fall: boundary near the cut lines 94.3 ft straight, 99.9 ft along the paths (on the cut planes
+53.3 against 60.6 ft). What stays open is where one tile has surface and the other a trimmed hole, or a loop meets
+a chain, not where the two surfaces lie apart; the join now closes those in place (meet, caps, hole fill). Run the
+command for the figures.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ import pytest
 
 from adafit.geometry.tiling import TileGrid
 from adafit.geometry.weld import boundary_edges, weld_tiles
+from tests.conftest import box_surface
 
 #: Points per unit area of every surface (about 0.01 apart; the tiles' Poisson cells are 1.6 / 128).
 DENSITY = 9000
@@ -39,22 +40,9 @@ def _cylinder(rng, c, r, z0, z1):
 
 def _box(rng, lo, hi, *, bottom=True):
     """Points on the faces of an axis-aligned box (the bottom face left out where it stands on the ground)."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    pts, nrm = [], []
-    for axis in range(3):
-        for side, val in ((-1, lo[axis]), (1, hi[axis])):
-            if axis == 2 and side == -1 and not bottom:
-                continue
-            dims = [d for d in range(3) if d != axis]
-            n = int(DENSITY * np.prod(hi[dims] - lo[dims]))
-            p = np.empty((n, 3))
-            p[:, dims] = rng.uniform(lo[dims], hi[dims], (n, 2))
-            p[:, axis] = val
-            q = np.zeros((n, 3))
-            q[:, axis] = side
-            pts.append(p)
-            nrm.append(q)
-    return np.vstack(pts), np.vstack(nrm)
+    p, n = box_surface(lo, hi, DENSITY, rng)
+    keep = bottom | (n[:, 2] > -0.5)
+    return p[keep], n[keep]
 
 
 def _scene(kind, seed=0):
