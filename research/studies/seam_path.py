@@ -4,8 +4,8 @@
 
 Result (this 2-core machine, 2026-12-21, autzen_trim.laz in 27,500-point tiles, 3 x 1, the join of
 adafit/geometry/weld.py at commit 80a005c: runs and caps, before the sections meeting and the hole fill): along the
-straight cuts the two tiles' meshes already agree (vertices farther than one spacing from the other tile's mesh:
-0.4% and 0.9% of the band's cells), so the least-cost path stays straight for 98% of its length, and where it moves
+straight cuts the two tiles' meshes already agree, so the least-cost path stays straight for 98% of its length (the
+printed "path off the straight cut": 1.8%), and where it moves
 the cracks do not fall: boundary near the cut lines 94.3 ft straight, 99.9 ft along the paths (on the cut planes
 53.3 against 60.6 ft). What stays open is where one tile has surface and the other a trimmed hole, or a loop meets
 a chain, not where the two surfaces lie apart; the join now closes those in place (meet, caps, hole fill). Run the
