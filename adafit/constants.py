@@ -64,3 +64,9 @@ SMOOTH_SIGMA = 1.2
 SMOOTH_NOISE_K = 256
 SMOOTH_NOISE_GATE = 0.22
 SMOOTH_MIN_FINE_FIGURE = 0.1
+
+#: The AdaFit models' gate (:mod:`adafit.gate`): a PCA neighbourhood thinner than this share of its radius keeps
+#: PCA's normal whatever the cloud's typical thickness (on a noise-free plane that is zero, and every point would
+#: be "thicker"); its normal is then within about half a degree of the neighbourhood's plane. Read off the train
+#: split with the gate's z (``research/reports/gate.md``).
+GATE_FLAT = 0.01

@@ -54,6 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--smooth", default=None,
                     help="filter the normals over 256 neighbours: auto (default; only on a cloud whose noise fills such "
                          "a neighbourhood), always or never")
+    ap.add_argument("--gate", default=None,
+                    help="AdaFit models: the network only where PCA's neighbourhood is thicker than the cloud's typical one by "
+                         "more than this many fluctuations (default: adafit.normals.DEFAULT_GATE), or never (everywhere)")
     ap.add_argument("--classes", default=None,
                     help="survey input: ASPRS classes to keep, 2,6 or ground,building (default: every class but the "
                          "noise classes 7 and 18)")
@@ -99,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     from adafit.normals import NormalsConfig, estimate_normals
     from adafit.settings import build
 
-    given = {"method": args.method, "k": args.k, "smooth": args.smooth}
+    given = {"method": args.method, "k": args.k, "smooth": args.smooth, "gate": args.gate}
     try:
         cfg = build(NormalsConfig, {n: v for n, v in given.items() if v is not None}, "normals")
     except ValueError as exc:
@@ -139,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"cleaning: {len(rows)} rows, removed {removed}; {len(points)} points kept", file=sys.stderr)
     colors = None if colors is None else colors[index]
     with tqdm(total=len(points), unit="pt", unit_scale=True, disable=args.quiet, desc=cfg.method, file=sys.stderr) as bar:
-        normals = estimate_normals(points, cfg.method, k=cfg.k, smooth=cfg.smooth, device=args.device,
+        normals = estimate_normals(points, cfg.method, k=cfg.k, smooth=cfg.smooth, gate=cfg.gate, device=args.device,
                                    batch_size=args.batch_size, progress=bar.update)
     if out_survey is not None:
         from adafit.data.survey import write_las

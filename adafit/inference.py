@@ -76,8 +76,7 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
     path = resolve_checkpoint(model)
     dev = resolve_device(device)
     net, cfg, _ = _cached_model(str(path), path.stat().st_mtime, str(dev))
-    if not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
-        raise ValueError(f"estimate_normals: expected a positive batch_size, got {batch_size!r}")
+    check_batch_size(batch_size)
     k = cfg.model.scales[0]
     pts = as_points(points, min_points=k)
     check_no_duplicates(pts)
@@ -139,12 +138,26 @@ def patch_sources(points: np.ndarray, patch: int, support: int | str | None, *,
     """The points AdaFit's patches of ``patch`` points draw from to span ``support`` of an (n, 3) cloud
     (:func:`estimate_normals_adafit`): ascending (m,) int indices, or None for all points. ``tree``: a KD-tree
     already built on ``points``."""
-    if isinstance(support, str) and support == "auto":
+    check_support(support, patch)
+    if isinstance(support, str):
         support = auto_k(points, "adafit", tree=tree)
     elif support is None:
         return None
-    elif not isinstance(support, (int, np.integer)) or isinstance(support, bool) or support < patch:
-        raise ValueError(f"support: expected None, 'auto' or an integer of at least the model's patch ({patch}), "
-                         f"got {support!r}")
     support = min(int(support), len(points))
     return None if support <= patch else random_sources(len(points), patch / support)
+
+
+def check_support(support, patch: int) -> None:
+    """``ValueError`` unless ``support`` is what :func:`estimate_normals_adafit` takes for a model of ``patch``
+    points: None, ``"auto"`` or an integer of at least ``patch``."""
+    if support is None or (isinstance(support, str) and support == "auto"):
+        return
+    if not isinstance(support, (int, np.integer)) or isinstance(support, bool) or support < patch:
+        raise ValueError(f"support: expected None, 'auto' or an integer of at least the model's patch ({patch}), "
+                         f"got {support!r}")
+
+
+def check_batch_size(batch_size) -> None:
+    """``ValueError`` unless ``batch_size`` (patches per forward pass) is a positive integer."""
+    if not isinstance(batch_size, (int, np.integer)) or isinstance(batch_size, bool) or batch_size < 1:
+        raise ValueError(f"estimate_normals: expected a positive batch_size, got {batch_size!r}")

@@ -35,6 +35,11 @@ SMOOTH_CHOICES = ("never", "auto", "always")
 
 CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
+#: ``gate`` of the AdaFit models when not given (:mod:`adafit.gate`): a point goes to the network where its PCA
+#: neighbourhood is thicker than the cloud's typical one by more than this many of a k-point thickness's
+#: fluctuations; elsewhere PCA's normal stands. Read off the train split (``research/reports/gate.md``).
+DEFAULT_GATE = 3.0
+
 
 
 def k_setting(method: str, k: int | str | None) -> str:
@@ -48,6 +53,18 @@ def k_setting(method: str, k: int | str | None) -> str:
     if k == "auto":
         return f"kauto-{hashlib.sha1(repr(AUTO_K_RULE[rule]).encode()).hexdigest()[:8]}"
     return f"k{k}"
+
+
+def gate_setting(method: str, gate: float | str | None) -> str:
+    """A name for the gate of ``method`` in :func:`estimate_normals` that changes when the normals it gives do: empty
+    for the classical methods, else the default resolved with :data:`adafit.constants.GATE_FLAT` (``gatez3-0.01``,
+    ``gatenever``)."""
+    from adafit.constants import GATE_FLAT
+
+    if method in CLASSICAL:
+        return ""
+    gate = DEFAULT_GATE if parse_gate(gate) is None else parse_gate(gate)
+    return "gatenever" if gate == "never" else f"gatez{gate:g}-{GATE_FLAT:g}"
 
 
 Progress = Callable[[int], None]
@@ -77,6 +94,20 @@ def parse_k(value) -> int | str | None:
     return int(k)
 
 
+def parse_gate(value) -> float | str | None:
+    """A gate as settings and flags give it: ``None`` (the method's default), ``"never"`` (the network at every
+    point) or a number ``z`` >= 0 (``"3"`` too; :func:`adafit.gate.gate_fires`); ``ValueError`` otherwise."""
+    if value is None or value == "never":
+        return value
+    try:
+        z = float(value) if isinstance(value, (str, int, float, np.floating)) and not isinstance(value, bool) else None
+    except ValueError:
+        z = None
+    if z is None or not z >= 0 or not np.isfinite(z):
+        raise ValueError(f"expected a number >= 0, 'never' or null (the model's default), got {value!r}")
+    return z
+
+
 def _check_k(value):
     try:
         return parse_k(value)
@@ -96,6 +127,10 @@ class NormalsConfig:
     or a count; for AdaFit the points its 512-point patch is drawn from (at least 512)."""
     smooth: str = setting(DEFAULT_SMOOTH, check=one_of(*SMOOTH_CHOICES))
     """``never``, ``auto`` (filter the normals over 256 neighbours on a cloud whose noise fills them) or ``always``."""
+    gate: float | str | None = setting(None, check=parse_gate)
+    """AdaFit models: where the network runs. ``None`` for the default (:data:`DEFAULT_GATE`), a number z (a point goes
+    to the network where its PCA neighbourhood is thicker than the cloud's typical one by more than z fluctuations,
+    PCA's normal elsewhere: :mod:`adafit.gate`), or ``never`` (the network at every point). Classical methods: ``None``."""
 
 
 def estimate_normals(
@@ -110,6 +145,7 @@ def estimate_normals(
     progress: Progress | None = None,
     refit: int = 0,
     smooth: str = DEFAULT_SMOOTH,
+    gate: float | str | None = None,
 ) -> np.ndarray:
     """Unoriented unit normals of a point cloud.
 
@@ -130,6 +166,9 @@ def estimate_normals(
     smooth : ``"never"`` (the estimator's own normals), ``"auto"`` (the default): on a noisy cloud
         (:func:`smoothing_applies`) each normal is re-estimated from the estimator's normals of its ``SMOOTH_K``
         nearest points (:func:`adafit.geometry.normal_filter.filter_normals`), or ``"always"``: so on every cloud
+    gate : AdaFit models: ``None`` (:data:`DEFAULT_GATE`), a number z: the network only where PCA's neighbourhood is
+        thicker than the cloud's typical one by more than z fluctuations (:mod:`adafit.gate`), PCA's elsewhere; or
+        ``"never"``: the network at every point. Classical methods take ``None`` only
 
     Returns
     -------
@@ -140,20 +179,27 @@ def estimate_normals(
     if smooth not in SMOOTH_CHOICES:
         raise ValueError(f"estimate_normals: expected smooth in {SMOOTH_CHOICES}, got {smooth!r}")
     k = parse_k(k)
+    gate = parse_gate(gate)
+    if gate is not None and method in CLASSICAL:
+        raise ValueError(f"estimate_normals: gate applies to AdaFit models, got gate={gate!r} with method {method!r}")
     if smooth != "never":
         pts = as_points(points, min_points=16)
         tree = cKDTree(pts)
         figures = smoothing_figures(pts, tree=tree) if len(pts) >= SMOOTH_NOISE_K else None
         if smooth == "always" or (figures is not None and smoothing_gate(*figures)):
             return _smoothed(pts, method, query=query, progress=progress, tree=tree,
-                             k=k, order=order, batch_size=batch_size, device=device, refit=refit)
+                             k=k, order=order, batch_size=batch_size, device=device, refit=refit, gate=gate)
     if not isinstance(refit, (int, np.integer)) or refit < 0:
         raise ValueError(f"estimate_normals: expected refit >= 0, got {refit!r}")
     if method not in CLASSICAL:
         from adafit.inference import ADAFIT_BATCH, estimate_normals_adafit
 
-        return estimate_normals_adafit(points, method, query=query, batch_size=batch_size or ADAFIT_BATCH, device=device,
-                                       progress=progress, refit=refit, support=DEFAULT_K["adafit"] if k is None else k)
+        network = {"batch_size": batch_size or ADAFIT_BATCH, "device": device, "refit": refit,
+                   "support": DEFAULT_K["adafit"] if k is None else k}
+        gate = DEFAULT_GATE if gate is None else gate
+        if gate == "never":
+            return estimate_normals_adafit(points, method, query=query, progress=progress, **network)
+        return _gated(points, method, gate, query=query, progress=progress, **network)
     if refit and method != "jet":
         raise ValueError(f"estimate_normals: refit applies to jet and AdaFit models, got method {method!r}")
     batch_size = batch_size or 2048
@@ -238,6 +284,31 @@ def _smoothed(pts: np.ndarray, method: str, *, query, progress, tree: cKDTree, *
         if progress is not None:
             progress(len(idx))
     _check_result(out, f"{method} (smoothed)")
+    return out
+
+
+def _gated(points, model: str, z: float, *, query, progress, **network) -> np.ndarray:
+    """The gated path of :func:`estimate_normals`: PCA's normals (``k="auto"``) where :func:`adafit.gate.gate_fires`
+    does not fire, the model's (with ``network``, the options of :func:`adafit.inference.estimate_normals_adafit`)
+    where it does."""
+    from adafit.gate import gate_figures, gate_fires
+    from adafit.inference import check_batch_size, check_support, estimate_normals_adafit, model_patch_size
+
+    patch = model_patch_size(model, network["device"])
+    check_support(network["support"], patch)  # before the gate: an error must not depend on where it fires
+    check_batch_size(network["batch_size"])
+    pts = as_points(points, min_points=patch)
+    check_no_duplicates(pts)
+    idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
+    figures = gate_figures(pts, idx)
+    hard = gate_fires(figures, z)
+    out = figures.normals
+    if progress is not None:
+        progress(int((~hard).sum()))
+    if hard.any():
+        out[hard] = estimate_normals_adafit(pts, model, query=idx[hard], progress=progress, **network)
+    log.debug("gate %.3g: %d of %d points to the network", z, int(hard.sum()), len(idx))
+    _check_result(out, f"{model} (gated)")
     return out
 
 

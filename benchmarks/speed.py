@@ -25,12 +25,13 @@ torch.set_num_threads(int(sys.argv[3]))
 from adafit.data.benchmark import Benchmark
 from adafit.normals import estimate_normals
 method, ckpt, nq, batch = sys.argv[1], sys.argv[2], int(sys.argv[5]), int(sys.argv[6])
+name, gate = (method[:-len("+ungated")], "never") if method.endswith("+ungated") else (method, None)
 pts = Benchmark().load("cow", "none").points
 query = None if nq <= 0 else np.linspace(0, len(pts) - 1, nq).astype(int)
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t = time.perf_counter()
-estimate_normals(pts, ckpt if ckpt != "-" else method, k=None if method.startswith("adafit") else int(sys.argv[4]), query=query,
-                 batch_size=batch or None)
+estimate_normals(pts, ckpt if ckpt != "-" else name, k=None if method.startswith("adafit") else int(sys.argv[4]), query=query,
+                 batch_size=batch or None, gate=gate)
 dt = time.perf_counter() - t
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 n = len(pts) if query is None else len(query)
@@ -38,7 +39,7 @@ print(json.dumps({"seconds": dt, "normals": n, "normals_per_s": n / dt, "peak_rs
 """
 
 
-#: Where adafit-lite's time goes, on spread queries of the same cloud: each part timed on its own.
+#: Where the network's time goes (adafit-lite at the points it runs on), on spread queries of the same cloud: each part timed on its own.
 BREAKDOWN = r"""
 import json, sys, time
 import numpy as np
@@ -118,7 +119,7 @@ def main() -> int:
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     rows = []
     # The shipped model and Open3D's PCA alternate, so that a drift of the machine's speed hits both alike.
-    plan = [(m, 0) for _ in range(args.repeats) for m in ("adafit-lite", "open3d")]
+    plan = [(m, 0) for _ in range(args.repeats) for m in ("adafit-lite", "adafit-lite+ungated", "open3d")]
     plan += [("pca", 0), ("jet", 0)]
     times: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -133,7 +134,9 @@ def main() -> int:
                 print(res.stderr, file=sys.stderr)
                 return 1
             r = json.loads(res.stdout.strip().splitlines()[-1])
-            r.update(method=method if method.startswith("adafit") else f"{method} (k={args.k})", note=note)
+            label = {"adafit-lite": "adafit-lite (gated, the default)",
+                     "adafit-lite+ungated": "adafit-lite, network everywhere (gate=\"never\")"}.get(method, method)
+            r.update(method=label if method.startswith("adafit") else f"{method} (k={args.k})", note=note)
             print(f"{r['method']}: {r['seconds']:.1f} s, {r['normals_per_s']:.0f} normals/s, peak {r['peak_rss_mb']:.0f} MB", flush=True)
             times.setdefault(r["method"], []).append(r["seconds"])
             if len(times[r["method"]]) == 1:
@@ -148,7 +151,9 @@ def main() -> int:
           f"Command: `python benchmarks/speed.py --threads {args.threads} --repeats {args.repeats}`  ", f"Machine: {machine_line()}, "
           f"{args.threads} threads", "",
           "Each method in a fresh process; the time includes the kNN search and input checks. The classical "
-          "methods and the shipped model estimate all 100,000 normals. Peak RSS is that of the first run.", "",
+          "methods and the shipped model estimate all 100,000 normals. Peak RSS is that of the first run. The gated "
+          "model (adafit.gate) measures PCA's neighbourhoods (k=\"auto\") at every point and runs the network only "
+          "where they are thicker than the cloud's typical one.", "",
           "| method | normals | seconds | normals / s | peak RSS (MB) | note |", "|---|---|---|---|---|---|"]
     md += [f"| {r['method']} | {r['normals']} | {r['seconds']:.1f} | {r['normals_per_s']:.0f} | {r['peak_rss_mb']:.0f} | {r['note']} |"
            for r in rows]
@@ -159,7 +164,7 @@ def main() -> int:
         return 1
     parts = json.loads(res.stdout.strip().splitlines()[-1])
     used = sum(v for k, v in parts.items() if k != "network (plain layers)")
-    md += ["", "## Where adafit-lite's time goes", "",
+    md += ["", "## Where the network's time goes", "",
            f"Each part timed on its own over {args.breakdown_queries:,} spread queries of the same cloud, scaled to 100,000 "
            f"normals, in one thread of work on torch's {args.threads} threads (the full run gives each thread its own "
            "chunks). "

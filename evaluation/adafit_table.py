@@ -25,7 +25,7 @@ from adafit.data.root import PROJECT_ROOT
 from adafit.model.checkpoint import read_checkpoint
 from adafit.model.config import AdaFitConfig
 from adafit.model.registry import resolve_checkpoint
-from evaluation.normals import evaluate, machine_line, method_label, split_smooth, worst_points_page
+from evaluation.normals import evaluate, machine_line, method_label, split_gate, split_smooth, worst_points_page
 from evaluation.report import command_line
 
 
@@ -53,6 +53,9 @@ def model_card(model: str) -> str:
     base, smooth = split_smooth(model)
     if smooth != "never":
         return f"`{model}`: `{base}` with its normals filtered on noisy clouds (`smooth=\"auto\"`, adafit.normals)"
+    name, gate = split_gate(base)
+    if gate is not None:
+        return f"`{model}`: `{name}` without its gate, the network at every point (`gate=\"never\"`, adafit.normals)"
     path = resolve_checkpoint(model)
     ck = read_checkpoint(path)
     m, t = ck["config"]["model"], ck["config"]["train"]

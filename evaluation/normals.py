@@ -39,10 +39,24 @@ def split_smooth(method: str) -> tuple[str, str]:
     return method, "never"
 
 
+#: An AdaFit model's name ending in this (before any :data:`SMOOTH_SUFFIX`) is the model without its gate, the
+#: network at every point: ``estimate_normals(..., gate="never")``.
+UNGATED_SUFFIX = "+ungated"
+
+
+def split_gate(method: str) -> tuple[str, str | None]:
+    """``"adafit-lite+ungated"`` -> ``("adafit-lite", "never")``; a name without :data:`UNGATED_SUFFIX` ->
+    ``(name, None)``, the method's default gate."""
+    if method.endswith(UNGATED_SUFFIX):
+        return method[: -len(UNGATED_SUFFIX)], "never"
+    return method, None
+
+
 def method_label(method: str, k: int | None) -> str:
     base, smooth = split_smooth(method)
-    label = base if k is None else f"{base} (k={k})"
-    return label + (", smoothed" if smooth != "never" else "")
+    name, gate = split_gate(base)
+    label = name if k is None else f"{name} (k={k})"
+    return label + (", network everywhere" if gate == "never" else "") + (", smoothed" if smooth != "never" else "")
 
 
 def _method_key(method: str, k: int | None) -> str:
@@ -53,15 +67,16 @@ def _method_key(method: str, k: int | None) -> str:
         # the settings are named: a changed constant must not reuse normals filtered with the old one
         return (f"{_method_key(base, k)}-smooth{SMOOTH_K}-{SMOOTH_SIGMA:g}-{SMOOTH_NOISE_K}-{SMOOTH_NOISE_GATE:g}"
                 f"-{SMOOTH_MIN_FINE_FIGURE:g}")
-    from adafit.normals import k_setting
+    from adafit.normals import gate_setting, k_setting
 
     # the default k is named (it has changed), and so is the rule "auto" resolves by, which may change too
-    setting = k_setting(method, k)
-    if method in CLASSICAL:
-        return f"{method}-{setting}"
+    name, gate = split_gate(base)
+    setting = k_setting(name, k)
+    if name in CLASSICAL:
+        return f"{name}-{setting}"
     from adafit.model.registry import checkpoint_digest, resolve_checkpoint
 
-    return "-".join([f"{resolve_checkpoint(method).stem}-{checkpoint_digest(method)[:10]}"] + ([setting] if setting else []))
+    return "-".join([f"{resolve_checkpoint(name).stem}-{checkpoint_digest(name)[:10]}", setting, gate_setting(name, gate)])
 
 
 def cached_normals(bench: Benchmark, s: Shape, method: str, k: int | None, *, progress=None,
@@ -74,7 +89,9 @@ def cached_normals(bench: Benchmark, s: Shape, method: str, k: int | None, *, pr
     if path.is_file():
         return np.load(path)
     base, smooth = split_smooth(method)
-    n = estimate_normals(s.points, base, k=k, query=None if everywhere else s.test_idx, progress=progress, smooth=smooth)
+    name, gate = split_gate(base)
+    n = estimate_normals(s.points, name, k=k, query=None if everywhere else s.test_idx, progress=progress, smooth=smooth,
+                         gate=gate)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.save(fh, n.astype(np.float32))
     return n

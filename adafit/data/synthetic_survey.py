@@ -99,12 +99,44 @@ class SurveyBlock:
 
     def height(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Top-surface height (local frame: x, y in [0, side]) and the ASPRS class of the surface there."""
+        z, cls, _ = self._top(x, y)
+        return z, cls
+
+    def normals(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(..., 3) upward unit normals of the top surface at local (x, y): of the terrain, a roof plane, a crown's
+        sphere or a car's top, whichever :meth:`height` takes there (exact, not differenced, so a point beside an
+        eave has the normal of its own side)."""
+        _, _, grad = self._top(x, y)
+        n = np.concatenate([-grad, np.ones(grad.shape[:-1] + (1,))], axis=-1)
+        return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+    def crease_distance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Horizontal distance (m) from local (x, y) to the nearest crease of the top surface: a building's
+        outline (its eaves) or a gable's ridge, or a car's outline."""
+        x = np.asarray(x, dtype=np.float64)
+        xy = np.column_stack([x.ravel(), np.asarray(y, dtype=np.float64).ravel()])
+        out = np.full(len(xy), np.inf)
+        boxes = [(cx, cy, length, width, ang, rise > 0) for cx, cy, length, width, ang, _, rise in self.buildings]
+        boxes += [(cx, cy, length, width, ang, False) for cx, cy, length, width, ang in self.cars]
+        for cx, cy, length, width, ang, ridge in boxes:
+            u, v = _frame(xy, cx, cy, ang)
+            du, dv = np.abs(u) - 0.5 * length, np.abs(v) - 0.5 * width
+            outline = np.where((du <= 0) & (dv <= 0), np.minimum(-du, -dv),
+                               np.hypot(np.maximum(du, 0.0), np.maximum(dv, 0.0)))
+            out = np.minimum(out, outline)
+            if ridge:
+                out = np.minimum(out, np.hypot(np.maximum(du, 0.0), v))
+        return out.reshape(x.shape)
+
+    def _top(self, x, y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(height, class, gradient (..., 2)) of the top surface at local (x, y): the highest of terrain and objects."""
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         z = self.terrain(x, y)
         cls = np.full(x.shape, 2, dtype=np.uint8)
         xy = np.column_stack([x.ravel(), y.ravel()])
         zf, cf = z.ravel(), cls.ravel()
+        gf = self._terrain_gradient(xy[:, 0], xy[:, 1])
         lo, hi = xy.min(0) if len(xy) else (0, 0), xy.max(0) if len(xy) else (0, 0)
         for cx, cy, length, width, ang, eave, rise in self.buildings:
             r = 0.5 * math.hypot(length, width)
@@ -116,8 +148,13 @@ class SurveyBlock:
                 continue
             base = float(self.terrain(np.array([cx]), np.array([cy]))[0])
             roof = base + eave + rise * (1.0 - np.abs(v[inside]) / (0.5 * width))
-            zf[inside] = np.maximum(zf[inside], roof)
-            cf[inside] = 6
+            on = roof >= zf[inside]
+            idx = np.flatnonzero(inside)[on]
+            zf[idx] = roof[on]
+            cf[idx] = 6
+            # d|v|/d(x, y) = sign(v) (-sin, cos): the roof falls away from the ridge
+            slope = -rise / (0.5 * width) * np.sign(v[idx])
+            gf[idx] = slope[:, None] * np.array([-math.sin(ang), math.cos(ang)])
         for cx, cy, trunk, rad in self.trees:
             if cx + rad < lo[0] or cx - rad > hi[0] or cy + rad < lo[1] or cy - rad > hi[1]:
                 continue
@@ -130,6 +167,8 @@ class SurveyBlock:
             hit = top > zf[inside]
             idx = np.flatnonzero(inside)[hit]
             zf[idx], cf[idx] = top[hit], 5
+            h = np.sqrt(rad * rad - d2[idx])[:, None]
+            gf[idx] = -(xy[idx] - [cx, cy]) / np.maximum(h, 1e-9)
         for cx, cy, length, width, ang in self.cars:
             if cx + 3 < lo[0] or cx - 3 > hi[0] or cy + 3 < lo[1] or cy - 3 > hi[1]:
                 continue
@@ -141,7 +180,16 @@ class SurveyBlock:
             hit = top > zf[inside]
             idx = np.flatnonzero(inside)[hit]
             zf[idx], cf[idx] = top[hit], 1
-        return zf.reshape(x.shape), cf.reshape(x.shape)
+            gf[idx] = self._terrain_gradient(xy[idx, 0], xy[idx, 1])
+        return zf.reshape(x.shape), cf.reshape(x.shape), gf.reshape(x.shape + (2,))
+
+    def _terrain_gradient(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(m, 2) d terrain / d(x, y) of :meth:`terrain`."""
+        k = 2 * math.pi / 400.0
+        ph = (self.seed % 7) * 0.7
+        gx = 0.01 + 2.0 * k * np.cos(k * x + ph) * np.cos(0.8 * k * y)
+        gy = 0.005 - 1.6 * k * np.sin(k * x + ph) * np.sin(0.8 * k * y) + 0.8 * 2.3 * k * np.cos(2.3 * k * y + ph)
+        return np.column_stack([gx, gy])
 
     def truth_points(self, n: int, seed: int = 1, margin: float = 0.0) -> np.ndarray:
         """(n, 3) random points of the top surface, world coordinates (``margin`` metres off the block's edges)."""
@@ -182,10 +230,12 @@ def side_for(n_points: int, density: float = DENSITY) -> float:
     return math.sqrt(n_points / density)
 
 
-def make_points(n_points: int, seed: int = 0, *, density: float = DENSITY, origin=ORIGIN) -> tuple[np.ndarray, SurveyBlock]:
-    """(points (n, 3) world, block) of a block of about ``n_points`` points, in memory (small blocks, tests)."""
+def make_points(n_points: int, seed: int = 0, *, density: float = DENSITY, origin=ORIGIN,
+                noise: float = RANGE_NOISE) -> tuple[np.ndarray, SurveyBlock]:
+    """(points (n, 3) world, block) of a block of about ``n_points`` points with ``noise`` metres of vertical range
+    noise, in memory (small blocks, tests, benchmarks)."""
     blk = SurveyBlock.make(side_for(n_points, density), seed, origin)
-    pts = np.concatenate([p for p, _ in blk.sample_strips(density=density)])
+    pts = np.concatenate([p for p, _ in blk.sample_strips(density=density, noise=noise)])
     return pts, blk
 
 

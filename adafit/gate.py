@@ -1,0 +1,70 @@
+"""Where PCA's normal can be trusted and the network is not needed: the gate of the AdaFit models.
+
+A point's PCA neighbourhood (``k="auto"``, the same as ``estimate_normals(points, "pca")``) has a relative
+thickness: the RMS distance of its points to their plane over the neighbourhood's radius. On a smooth surface that
+is the noise's (and the sampling's) share; where the neighbourhood straddles an edge, a corner or a step, or bends
+more than the rest of the cloud, it is thicker. A k-point thickness fluctuates by about 1/sqrt(k) of itself from
+point to point on the same surface, so a point goes to the network where its thickness exceeds the cloud's typical
+one (the median) by more than ``z`` such fluctuations, ``typical * (1 + z / sqrt(k))``, and exceeds
+:data:`adafit.constants.GATE_FLAT`; the others keep PCA's normal. How the rule and ``z`` were chosen, on the train
+split: ``research/reports/gate.md``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from adafit.auto_k import auto_k
+from adafit.constants import GATE_FLAT
+from adafit.geometry.frames import pca_frames
+from adafit.geometry.noise import estimate_noise
+from adafit.geometry.patches import extract_patches
+from adafit.geometry.validate import as_indices, as_points
+
+
+class GateFigures(NamedTuple):
+    """What :func:`gate_figures` measures at the query points.
+
+    normals : (m, 3) PCA unit normals (``k`` neighbours)
+    thickness : (m,) RMS distance of the neighbourhood to its plane over its radius
+    typical : the cloud's median of ``thickness`` (``estimate_noise(points, k=k).relative``)
+    k : the neighbourhood size (PCA's ``k="auto"``)
+    """
+
+    normals: np.ndarray
+    thickness: np.ndarray
+    typical: float
+    k: int
+
+
+def gate_figures(points, query=None, *, tree: cKDTree | None = None, batch_size: int = 2048,
+                 progress=None) -> GateFigures:
+    """PCA's normals and the gate's figures of an (n, 3) cloud at ``query`` ((m,) indices; all points if None).
+
+    ``tree``: a KD-tree already built on ``points``; ``progress``: called with the number of points measured since
+    the last call."""
+    pts = as_points(points, min_points=16)
+    idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
+    tree = cKDTree(pts) if tree is None else tree
+    k = auto_k(pts, "pca", tree=tree)
+    normals, thickness = np.empty((len(idx), 3)), np.empty(len(idx))
+    for start in range(0, len(idx), batch_size):
+        sl = slice(start, start + batch_size)
+        frame = pca_frames(extract_patches(pts, idx[sl], k, tree=tree).points)
+        normals[sl] = frame.axes[..., 0].numpy()
+        thickness[sl] = frame.eigenvalues[:, 0].clamp(min=0).sqrt().numpy()  # the patch has unit radius
+        if progress is not None:
+            progress(len(idx[sl]))
+    typical = estimate_noise(pts, k=k, tree=tree).relative
+    return GateFigures(normals, thickness, typical, k)
+
+
+def gate_fires(figures: GateFigures, z: float) -> np.ndarray:
+    """(m,) bool: the points :func:`gate_figures` measured that go to the network at ``z`` (>= 0): thicker than
+    ``typical * (1 + z / sqrt(k))`` and than :data:`adafit.constants.GATE_FLAT`."""
+    if isinstance(z, bool) or not isinstance(z, (int, float, np.floating)) or not z >= 0 or not np.isfinite(z):
+        raise ValueError(f"gate: expected a finite z >= 0, got {z!r}")
+    return figures.thickness > max(figures.typical * (1.0 + z / np.sqrt(figures.k)), GATE_FLAT)

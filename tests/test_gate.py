@@ -1,0 +1,62 @@
+"""The AdaFit models' gate: PCA where its neighbourhood is as thin as the cloud's typical one, the network elsewhere."""
+
+import numpy as np
+import pytest
+
+from adafit import estimate_normals
+from adafit.gate import gate_figures, gate_fires
+from adafit.normals import DEFAULT_GATE, NormalsConfig, gate_setting
+from adafit.settings import build
+
+
+def right_angle(n, rng, noise=0.01):
+    """(n, 3) points of a floor (z = 0, x < 0) meeting a wall (x = 0, z > 0) at a right angle along the y axis, and
+    each point's distance to that edge (before the noise)."""
+    u, w = rng.uniform(0, 50, n), rng.uniform(0, 100, n)
+    wall = rng.random(n) < 0.5
+    pts = np.where(wall[:, None], np.column_stack([np.zeros(n), w, u]), np.column_stack([-u, w, np.zeros(n)]))
+    return pts + rng.normal(0, noise, pts.shape), u
+
+
+def test_a_sharp_edge_goes_to_the_network_and_a_noisy_plane_stays_on_pca(rng):
+    pts, edge = right_angle(20_000, rng)  # spacing about 0.7
+    fires = gate_fires(gate_figures(pts), DEFAULT_GATE)
+    assert fires[edge < 0.3].mean() > 0.95
+    assert fires[edge > 3.0].mean() < 0.02
+    for sigma in (0.05, 0.2, 0.5):  # noise from a tenth of the spacing to most of it
+        plane = np.column_stack([rng.uniform(0, 100, (20_000, 2)), rng.normal(0, sigma, 20_000)])
+        assert gate_fires(gate_figures(plane), DEFAULT_GATE).mean() < 0.02, sigma
+    clean = np.column_stack([rng.uniform(0, 100, (5_000, 2)), np.zeros(5_000)])
+    assert not gate_fires(gate_figures(clean), DEFAULT_GATE).any()  # typical thickness 0: the flat floor holds
+
+
+def test_gated_normals_are_the_networks_where_the_gate_fires_and_pcas_elsewhere(rng):
+    pts, _ = right_angle(3_000, rng)
+    gated = estimate_normals(pts, "adafit-lite", smooth="never")
+    fires = gate_fires(gate_figures(pts), DEFAULT_GATE)
+    assert 0 < fires.sum() < len(pts)
+    net = estimate_normals(pts, "adafit-lite", smooth="never", gate="never", query=np.flatnonzero(fires))
+    pca = estimate_normals(pts, "pca", smooth="never")
+    np.testing.assert_allclose(gated[fires], net, atol=1e-9)
+    np.testing.assert_allclose(np.abs(np.sum(gated[~fires] * pca[~fires], axis=1)), 1.0, atol=1e-9)
+    query = rng.choice(len(pts), 200, replace=False)  # the gate reads the whole cloud, whatever is asked
+    np.testing.assert_allclose(estimate_normals(pts, "adafit-lite", smooth="never", query=query), gated[query],
+                               atol=1e-9)
+
+
+def test_bad_gates_raise(rng):
+    pts = rng.normal(size=(600, 3))
+    for bad in (-1, "sometimes", float("nan"), True):
+        with pytest.raises(ValueError, match="gate|expected a number"):
+            estimate_normals(pts, "adafit-lite", gate=bad)
+    with pytest.raises(ValueError, match="gate applies to AdaFit models"):
+        estimate_normals(pts, "pca", gate=3)
+    with pytest.raises(ValueError, match="normals.gate"):
+        build(NormalsConfig, {"gate": "maybe"}, "normals")
+    assert build(NormalsConfig, {"gate": "2.5"}, "normals").gate == 2.5
+
+
+def test_the_gates_name_changes_with_its_normals():
+    assert gate_setting("pca", None) == ""
+    assert gate_setting("adafit-lite", None) == gate_setting("adafit-lite", DEFAULT_GATE)
+    assert len({gate_setting("adafit-lite", g) for g in (None, "never", 1.0)}) == 3
