@@ -65,6 +65,11 @@ SMOOTH_NOISE_K = 256
 SMOOTH_NOISE_GATE = 0.22
 SMOOTH_MIN_FINE_FIGURE = 0.1
 
+#: The AdaFit models' gate (:mod:`adafit.gate`) where it is on (the survey tiles' default): a point goes to the
+#: network where its PCA neighbourhood is thicker than the cloud's typical one by more than GATE_Z of a k-point
+#: thickness's fluctuations. Read off the train split (``research/reports/gate.md``).
+GATE_Z = 3.0
+
 #: The AdaFit models' gate (:mod:`adafit.gate`): a PCA neighbourhood thinner than this share of its radius keeps
 #: PCA's normal whatever the cloud's typical thickness (on a noise-free plane that is zero, and every point would
 #: be "thicker"); its normal is then within about half a degree of the neighbourhood's plane. Read off the train

@@ -55,8 +55,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="filter the normals over 256 neighbours: auto (default; only on a cloud whose noise fills such "
                          "a neighbourhood), always or never")
     ap.add_argument("--gate", default=None,
-                    help="AdaFit models: the network only where PCA's neighbourhood is thicker than the cloud's typical one by "
-                         "more than this many fluctuations (default: adafit.normals.DEFAULT_GATE), or never (everywhere)")
+                    help="AdaFit models: never (default: the network at every point), or z: the network only where PCA's "
+                         "neighbourhood is thicker than the cloud's typical one by more than z fluctuations (3: as "
+                         "the survey tiles)")
     ap.add_argument("--classes", default=None,
                     help="survey input: ASPRS classes to keep, 2,6 or ground,building (default: every class but the "
                          "noise classes 7 and 18)")

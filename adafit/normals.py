@@ -35,10 +35,12 @@ SMOOTH_CHOICES = ("never", "auto", "always")
 
 CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
-#: ``gate`` of the AdaFit models when not given (:mod:`adafit.gate`): a point goes to the network where its PCA
-#: neighbourhood is thicker than the cloud's typical one by more than this many of a k-point thickness's
-#: fluctuations; elsewhere PCA's normal stands. Read off the train split (``research/reports/gate.md``).
-DEFAULT_GATE = 3.0
+#: ``gate`` of the AdaFit models when not given: ``never``, the network at every point. The gate
+#: (:data:`adafit.constants.GATE_Z`, :mod:`adafit.gate`) is as good at a fraction of the cost on the benchmark's test
+#: split (15.16 against 15.11, smoothed), but on val it loses the network's gain at low noise, spread over smooth
+#: parts (6.89 against 6.57, ``results/adafit_gate.md``); the survey tiles, where the gain is at creases, turn it on
+#: (``results/survey_creases.md``).
+DEFAULT_GATE = "never"
 
 
 
@@ -57,7 +59,7 @@ def k_setting(method: str, k: int | str | None) -> str:
 
 def gate_setting(method: str, gate: float | str | None) -> str:
     """A name for the gate of ``method`` in :func:`estimate_normals` that changes when the normals it gives do: empty
-    for the classical methods, else the default resolved with :data:`adafit.constants.GATE_FLAT` (``gatez3-0.01``,
+    for the classical methods, else the default resolved, with :data:`adafit.constants.GATE_FLAT` (``gatez3-0.01``,
     ``gatenever``)."""
     from adafit.constants import GATE_FLAT
 
@@ -128,9 +130,10 @@ class NormalsConfig:
     smooth: str = setting(DEFAULT_SMOOTH, check=one_of(*SMOOTH_CHOICES))
     """``never``, ``auto`` (filter the normals over 256 neighbours on a cloud whose noise fills them) or ``always``."""
     gate: float | str | None = setting(None, check=parse_gate)
-    """AdaFit models: where the network runs. ``None`` for the default (:data:`DEFAULT_GATE`), a number z (a point goes
-    to the network where its PCA neighbourhood is thicker than the cloud's typical one by more than z fluctuations,
-    PCA's normal elsewhere: :mod:`adafit.gate`), or ``never`` (the network at every point). Classical methods: ``None``."""
+    """AdaFit models: where the network runs. ``None`` for the default (:data:`DEFAULT_GATE`: ``never``, the network
+    at every point), or a number z (a point goes to the network where its PCA neighbourhood is thicker than the
+    cloud's typical one by more than z fluctuations, PCA's normal elsewhere: :mod:`adafit.gate`; chosen on train:
+    :data:`adafit.constants.GATE_Z`). Classical methods: ``None``."""
 
 
 def estimate_normals(
@@ -166,9 +169,10 @@ def estimate_normals(
     smooth : ``"never"`` (the estimator's own normals), ``"auto"`` (the default): on a noisy cloud
         (:func:`smoothing_applies`) each normal is re-estimated from the estimator's normals of its ``SMOOTH_K``
         nearest points (:func:`adafit.geometry.normal_filter.filter_normals`), or ``"always"``: so on every cloud
-    gate : AdaFit models: ``None`` (:data:`DEFAULT_GATE`), a number z: the network only where PCA's neighbourhood is
-        thicker than the cloud's typical one by more than z fluctuations (:mod:`adafit.gate`), PCA's elsewhere; or
-        ``"never"``: the network at every point. Classical methods take ``None`` only
+    gate : AdaFit models: ``None`` (:data:`DEFAULT_GATE`) or ``"never"``: the network at every point; a number z:
+        the network only where PCA's neighbourhood is thicker than the cloud's typical one by more than z
+        fluctuations (:mod:`adafit.gate`; :data:`adafit.constants.GATE_Z` as chosen on train), PCA's elsewhere.
+        Classical methods take ``None`` only
 
     Returns
     -------

@@ -24,13 +24,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from adafit.constants import GATE_Z
+
 #: Horizontal distance (m) to a crease within which a point counts as "at a crease".
 CREASE_BAND = 1.0
 
 #: (row label, method, estimate_normals keyword arguments).
 METHODS = (("PCA (k=auto)", "pca", {}),
-           ("adafit-lite, network everywhere", "adafit-lite", {"gate": "never"}),
-           ("adafit-lite, gated (the default)", "adafit-lite", {}))
+           ("adafit-lite, network everywhere (the default)", "adafit-lite", {}),
+           ("adafit-lite, gated (gate=3)", "adafit-lite", {"gate": GATE_Z}))
 
 
 def run(n_points: int, noise: float, seed: int, methods=METHODS) -> dict:
@@ -62,7 +64,31 @@ def run(n_points: int, noise: float, seed: int, methods=METHODS) -> dict:
     return out
 
 
-def report(runs: list[dict], command: str, machine: str) -> str:
+def tiled_rows(folders: list[Path]) -> list[str]:
+    """Markdown rows of the tiled runs of ``benchmarks/survey_scale.py`` in ``folders`` (each the ``--out`` of one
+    run; its ``<points>/figures.json``): the tile normals (the sum over tiles of the normals stage), every tile
+    stage, the wall time, and truth -> mesh RMSE over the top surface and within 1 m of creases."""
+    rows = ["| tile normals | normals stage, s (sum over tiles) | tile stages, s | wall, s | truth -> mesh RMSE, m | "
+            "within 1 m of creases, m |", "|---|---|---|---|---|---|"]
+    for folder in folders:
+        f = _tiled_figures(folder)
+        t, cfg = f["tiled"], f["tile_config"]
+        label = cfg["normals"] + (f" (gate={cfg['gate']})" if cfg["normals"] not in ("pca", "jet", "open3d") else "")
+        sums = t["tile_stage_seconds_sum"]
+        rows.append(f"| {label} | {sums['normals']:.1f} | {sums['tile_total']:.1f} | {t['wall_seconds']:.1f} | "
+                    f"{t['truth']['rmse']:.4f} | {t['truth']['creases_rmse']:.4f} |")
+    return rows
+
+
+def _tiled_figures(folder: Path) -> dict:
+    """The one ``<points>/figures.json`` of a ``benchmarks/survey_scale.py --out folder`` run."""
+    found = sorted(folder.glob("*/figures.json"))
+    if len(found) != 1:
+        raise ValueError(f"--tiled {folder}: expected one <points>/figures.json, found {len(found)}")
+    return json.loads(found[0].read_text())
+
+
+def report(runs: list[dict], command: str, machine: str, tiled: list[Path] = ()) -> str:
     lines = ["# Normals at the survey block's creases, against its exact normals", "",
              f"Command: `{command}`  ", f"Machine: {machine}", "",
              __doc__.split("\n\n", 2)[2].strip().replace("\n", " "), ""]
@@ -75,6 +101,12 @@ def report(runs: list[dict], command: str, machine: str) -> str:
             cells = [f"{row[k]['mean']:.2f} ({row[k]['rms']:.2f})" for k in ("creases", "crowns", "elsewhere")]
             lines.append(f"| {row['label']} | " + " | ".join(cells) + f" | {row['seconds']:.1f} |")
         lines.append("")
+    if tiled:
+        figs = [_tiled_figures(d) for d in tiled]
+        lines += [f"## In tiles: the mesh of a {figs[0]['points']:,}-point block", "",
+                  "Each row: `" + "`, `".join(f["command"] for f in figs) + "`, one after another on this machine "
+                  "(2 workers).", ""]
+        lines += tiled_rows(list(tiled)) + [""]
     return "\n".join(lines)
 
 
@@ -86,11 +118,13 @@ def main() -> int:
     ap.add_argument("--noise", type=float, nargs="+", default=[0.03, 0.10])
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--out", type=Path, default=None, help="a results file (Markdown; JSON beside it)")
+    ap.add_argument("--tiled", type=Path, nargs="*", default=[],
+                    help="--out folders of benchmarks/survey_scale.py runs to add to the report (their figures.json)")
     args = ap.parse_args()
     runs = [run(args.points, noise, args.seed) for noise in args.noise]
     if args.out is not None:
         cmd = "python benchmarks/survey_creases.py " + " ".join(sys.argv[1:])
-        args.out.write_text(report(runs, cmd.strip(), machine_line()) + "\n")
+        args.out.write_text(report(runs, cmd.strip(), machine_line(), args.tiled) + "\n")
         args.out.with_suffix(".json").write_text(json.dumps(runs, indent=1) + "\n")
     else:
         print(json.dumps(runs, indent=1))

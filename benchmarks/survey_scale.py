@@ -84,8 +84,22 @@ def truth_figures(blk, vertices, faces, n=200_000, margin=10.0):
     tp = blk.truth_points(n, seed=7, margin=margin)
     shift = np.asarray(blk.origin)
     d = point_to_mesh(tp - shift, vertices - shift, faces)
+    return _figures(blk, tp - shift, d)
+
+
+#: Horizontal distance (m) to a crease (a building's outline or ridge, a car's outline) within which a truth point
+#: counts toward the creases' figure.
+CREASE_BAND = 1.0
+
+
+def _figures(blk, local: np.ndarray, d: np.ndarray) -> dict:
+    """The truth -> mesh figures of distances ``d`` at truth points ``local`` (block frame): over the whole top
+    surface, and the RMSE of the points within ``CREASE_BAND`` of a crease."""
+    crease = blk.crease_distance(local[:, 0], local[:, 1]) <= CREASE_BAND
     return {"rmse": float(np.sqrt((d**2).mean())), "p90": float(np.quantile(d, 0.9)), "p99": float(np.quantile(d, 0.99)),
-            "within_0.1m": float((d <= 0.1).mean()), "samples": n}
+            "within_0.1m": float((d <= 0.1).mean()), "samples": len(d),
+            "creases_rmse": float(np.sqrt((d[crease] ** 2).mean())) if crease.any() else None,
+            "creases_samples": int(crease.sum())}
 
 
 def truth_figures_of_run(blk, folder: Path, n=200_000, margin=10.0):
@@ -116,8 +130,7 @@ def truth_figures_of_run(blk, folder: Path, n=200_000, margin=10.0):
             k += len(v)
         sel = owner == t
         d[sel] = point_to_mesh(tp[sel] - shift, np.vstack(vs), np.vstack(fs))
-    return {"rmse": float(np.sqrt((d**2).mean())), "p90": float(np.quantile(d, 0.9)), "p99": float(np.quantile(d, 0.99)),
-            "within_0.1m": float((d <= 0.1).mean()), "samples": n}
+    return _figures(blk, tp - shift, d)
 
 
 def stored_as(laz: Path, how: str, out: Path):

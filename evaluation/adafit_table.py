@@ -55,7 +55,8 @@ def model_card(model: str) -> str:
         return f"`{model}`: `{base}` with its normals filtered on noisy clouds (`smooth=\"auto\"`, adafit.normals)"
     name, gate = split_gate(base)
     if gate is not None:
-        return f"`{model}`: `{name}` without its gate, the network at every point (`gate=\"never\"`, adafit.normals)"
+        return (f"`{model}`: `{name}` with its gate on, the network only where PCA's neighbourhood is thick "
+                f"(`gate={gate:g}`, adafit.gate)")
     path = resolve_checkpoint(model)
     ck = read_checkpoint(path)
     m, t = ck["config"]["model"], ck["config"]["train"]
@@ -127,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m evaluation.adafit_table", description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+", default=["adafit-lite"], help="shipped model names or checkpoint paths")
     ap.add_argument("--splits", nargs="+", default=["test", "val"], choices=["test", "val"])
+    ap.add_argument("--classical", nargs="+", default=None,
+                    help="only these classical rows, by label (e.g. 'pca (k=auto)' 'pca (k=auto), smoothed'); default: all")
     ap.add_argument("--oracle-ks", nargs="+", type=int, default=[16, 32, 64, 128, 256, 512])
     ap.add_argument("--baselines", type=Path, default=PROJECT_ROOT / "results" / "baselines.json")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results")
@@ -152,6 +155,12 @@ def main(argv: list[str] | None = None) -> int:
                  ("jet+smooth", "auto")]
     if cgal_available():
         classical += [("cgal-jet", chosen["jet"])]
+    if args.classical is not None:
+        known = {method_label(m, k) for m, k in classical}
+        unknown = sorted(set(args.classical) - known)
+        if unknown:
+            raise ValueError(f"--classical: expected some of {sorted(known)}, got {unknown}")
+        classical = [(m, k) for m, k in classical if method_label(m, k) in args.classical]
     cards = [model_card(m) for m in args.models]
     bench = Benchmark()
     total = sum(len(bench.names(sp)) * 6 * (len(args.models) + len(classical) + len(args.oracle_ks)) for sp in args.splits)

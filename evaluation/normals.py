@@ -39,16 +39,18 @@ def split_smooth(method: str) -> tuple[str, str]:
     return method, "never"
 
 
-#: An AdaFit model's name ending in this (before any :data:`SMOOTH_SUFFIX`) is the model without its gate, the
-#: network at every point: ``estimate_normals(..., gate="never")``.
-UNGATED_SUFFIX = "+ungated"
+#: An AdaFit model's name ending in this (before any :data:`SMOOTH_SUFFIX`) is the model with its gate on, the
+#: network only where PCA's neighbourhood is thick: ``estimate_normals(..., gate=GATE_Z)``.
+GATED_SUFFIX = "+gated"
 
 
-def split_gate(method: str) -> tuple[str, str | None]:
-    """``"adafit-lite+ungated"`` -> ``("adafit-lite", "never")``; a name without :data:`UNGATED_SUFFIX` ->
+def split_gate(method: str) -> tuple[str, float | None]:
+    """``"adafit-lite+gated"`` -> ``("adafit-lite", GATE_Z)``; a name without :data:`GATED_SUFFIX` ->
     ``(name, None)``, the method's default gate."""
-    if method.endswith(UNGATED_SUFFIX):
-        return method[: -len(UNGATED_SUFFIX)], "never"
+    from adafit.constants import GATE_Z
+
+    if method.endswith(GATED_SUFFIX):
+        return method[: -len(GATED_SUFFIX)], GATE_Z
     return method, None
 
 
@@ -56,7 +58,7 @@ def method_label(method: str, k: int | None) -> str:
     base, smooth = split_smooth(method)
     name, gate = split_gate(base)
     label = name if k is None else f"{name} (k={k})"
-    return label + (", network everywhere" if gate == "never" else "") + (", smoothed" if smooth != "never" else "")
+    return label + (f", gated (z={gate:g})" if gate is not None else "") + (", smoothed" if smooth != "never" else "")
 
 
 def _method_key(method: str, k: int | None) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from adafit.constants import GATE_Z
 from adafit.geometry.cleaning import MAX_POINTS, MERGE_TOLERANCE, OUTLIER_GLOBAL_RATIO, OUTLIER_K, OUTLIER_RATIO
 from adafit.geometry.denoise import MAX_MOVE, MAX_NOISE_RATIO, NOISE_QUANTILE, RANGE_NORMAL_ANGLE, UPDATE_ITERATIONS, UPDATE_K
 from adafit.geometry.orientation import (
@@ -23,7 +24,7 @@ from adafit.geometry.orientation import (
 )
 from adafit.geometry.poisson import POISSON_DEPTH, POISSON_DEPTHS, POISSON_POINT_WEIGHT, POISSON_SCALE
 from adafit.geometry.support import SUPPORT_SAMPLES, SUPPORT_TRIM_SPACINGS
-from adafit.normals import NormalsConfig
+from adafit.normals import CLASSICAL, NormalsConfig, parse_gate
 from adafit.settings import (
     apply_assignments,
     boolean,
@@ -258,11 +259,14 @@ class TileConfig:
     """Data spacing (median 8th-neighbour distance); 0: measured inside small windows of the block (any order)."""
     normals: str = setting("pca", check=_text_or_empty)
     """normals.method of every tile (empty: the pipelines' default, the AdaFit model). Default ``pca`` (k auto):
-    on the 1M-point synthetic block (results/survey_scale.md) it meshes as well as AdaFit (truth -> mesh RMSE
-    0.0292 m against 0.0301 m, p90 0.0287 against 0.0290) at 1/130 of the normals' time (7.4 s against 984 s a
-    250,000-point tile on one shared thread), and only it keeps 50M points near the hour on 2 cores: AdaFit's
-    normals alone would take about 200 tiles x 984 s / 2 workers = 27 h. Airborne 2.5D surfaces at 4 pts/m^2 and
-    3 cm noise are where a plane fit is already right; AdaFit's gain is on edges and noise of object scans."""
+    on the 1M-point synthetic block it meshes as well as AdaFit at every point (truth -> mesh RMSE 0.0292 m against
+    0.0301 m; results/survey_scale.md) at 1/130 of the normals' time, and as well as the gated AdaFit
+    (``gate``: 0.0292 against 0.0301 m over the top surface, 0.0856 against 0.0874 m within 1 m of creases) at a
+    third of its normals' time (11.0 against 32.8 s; results/survey_creases.md), although the gated normals
+    themselves are 29% closer to the truth at creases: the mesh there is Poisson's, not the normals'."""
+    gate: float | str | None = setting(GATE_Z, check=parse_gate)
+    """normals.gate of every tile whose ``normals`` is an AdaFit model (:mod:`adafit.gate`): the network only where
+    PCA's neighbourhood is thick, PCA's normal elsewhere; ``never``: the network at every point."""
     denoise: str = setting("never", check=one_of("never", "always"))
     """Denoising of every tile (one decision for the block: the auto test is relative to a tile's diagonal)."""
     support_trim: float = setting(1.5, check=number_in(0.0))
@@ -313,3 +317,10 @@ class TileConfig:
 
     def updated(self, **values) -> TileConfig:
         return TileConfig.from_dict({**self.to_dict(), **values})
+
+
+def tile_normals(cfg: TileConfig) -> dict:
+    """The ``normals`` section override of every tile of ``cfg``: its method (none: the pipelines' default model)
+    and, for an AdaFit model, its gate."""
+    method = cfg.normals or NormalsConfig().method
+    return {"method": method} if method in CLASSICAL else {"method": method, "gate": cfg.gate}

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from adafit import estimate_normals
+from adafit.constants import GATE_Z
 from adafit.gate import gate_figures, gate_fires
 from adafit.normals import DEFAULT_GATE, NormalsConfig, gate_setting
 from adafit.settings import build
@@ -20,28 +21,28 @@ def right_angle(n, rng, noise=0.01):
 
 def test_a_sharp_edge_goes_to_the_network_and_a_noisy_plane_stays_on_pca(rng):
     pts, edge = right_angle(20_000, rng)  # spacing about 0.7
-    fires = gate_fires(gate_figures(pts), DEFAULT_GATE)
+    fires = gate_fires(gate_figures(pts), GATE_Z)
     assert fires[edge < 0.3].mean() > 0.95
     assert fires[edge > 3.0].mean() < 0.02
     for sigma in (0.05, 0.2, 0.5):  # noise from a tenth of the spacing to most of it
         plane = np.column_stack([rng.uniform(0, 100, (20_000, 2)), rng.normal(0, sigma, 20_000)])
-        assert gate_fires(gate_figures(plane), DEFAULT_GATE).mean() < 0.02, sigma
+        assert gate_fires(gate_figures(plane), GATE_Z).mean() < 0.02, sigma
     clean = np.column_stack([rng.uniform(0, 100, (5_000, 2)), np.zeros(5_000)])
-    assert not gate_fires(gate_figures(clean), DEFAULT_GATE).any()  # typical thickness 0: the flat floor holds
+    assert not gate_fires(gate_figures(clean), GATE_Z).any()  # typical thickness 0: the flat floor holds
 
 
 def test_gated_normals_are_the_networks_where_the_gate_fires_and_pcas_elsewhere(rng):
     pts, _ = right_angle(3_000, rng)
-    gated = estimate_normals(pts, "adafit-lite", smooth="never")
-    fires = gate_fires(gate_figures(pts), DEFAULT_GATE)
+    gated = estimate_normals(pts, "adafit-lite", smooth="never", gate=GATE_Z)
+    fires = gate_fires(gate_figures(pts), GATE_Z)
     assert 0 < fires.sum() < len(pts)
     net = estimate_normals(pts, "adafit-lite", smooth="never", gate="never", query=np.flatnonzero(fires))
     pca = estimate_normals(pts, "pca", smooth="never")
     np.testing.assert_allclose(gated[fires], net, atol=1e-9)
     np.testing.assert_allclose(np.abs(np.sum(gated[~fires] * pca[~fires], axis=1)), 1.0, atol=1e-9)
     query = rng.choice(len(pts), 200, replace=False)  # the gate reads the whole cloud, whatever is asked
-    np.testing.assert_allclose(estimate_normals(pts, "adafit-lite", smooth="never", query=query), gated[query],
-                               atol=1e-9)
+    np.testing.assert_allclose(estimate_normals(pts, "adafit-lite", smooth="never", gate=GATE_Z, query=query),
+                               gated[query], atol=1e-9)
 
 
 def test_bad_gates_raise(rng):
@@ -59,4 +60,4 @@ def test_bad_gates_raise(rng):
 def test_the_gates_name_changes_with_its_normals():
     assert gate_setting("pca", None) == ""
     assert gate_setting("adafit-lite", None) == gate_setting("adafit-lite", DEFAULT_GATE)
-    assert len({gate_setting("adafit-lite", g) for g in (None, "never", 1.0)}) == 3
+    assert len({gate_setting("adafit-lite", g) for g in ("never", GATE_Z, 1.0)}) == 3

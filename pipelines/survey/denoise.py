@@ -26,7 +26,7 @@ import numpy as np
 
 from adafit.geometry.tiling import TileGrid, denoise_halo_width, tile_label, tile_of
 from pipelines.cache import fingerprint
-from pipelines.config import TileConfig
+from pipelines.config import TileConfig, tile_normals
 from pipelines.survey.cluster import job_client, run_tile_tasks, serial_share
 from pipelines.survey.plan import MIN_TILE_POINTS
 from pipelines.survey.report import split_lines
@@ -45,8 +45,7 @@ def denoise_tile_settings(cfg: TileConfig) -> dict:
     """The section overrides of :func:`pipelines.denoise.run` for one tile: thinning off, normals ``cfg.normals``,
     orientation ``up`` (the survey's airborne default; one decision for the block)."""
     s = {"clean": {"max_points": 0}, "orient": {"method": "up"}}
-    if cfg.normals:
-        s["normals"] = {"method": cfg.normals}
+    s["normals"] = tile_normals(cfg)
     return s
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from adafit.geometry.tiling import TileGrid, poisson_depth, tile_label, tile_of
 from pipelines.cache import fingerprint
-from pipelines.config import TileConfig
+from pipelines.config import TileConfig, tile_normals
 from pipelines.survey.output import DOUBLED_SPACINGS
 from pipelines.survey.plan import MIN_TILE_POINTS
 from pipelines.survey.store import load_tile
@@ -27,8 +27,7 @@ def tile_settings(cfg: TileConfig, depth: int) -> dict:
          "poisson": {"depth": int(depth), "trim_quantile": 0.0, "noisy_trim_quantile": 0.0,
                      "threads": int(cfg.poisson_threads), "support_trim": float(cfg.support_trim)},
          "eval": {"samples": 1000}}
-    if cfg.normals:
-        s["normals"] = {"method": cfg.normals}
+    s["normals"] = tile_normals(cfg)
     return s
 
 

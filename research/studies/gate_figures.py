@@ -3,7 +3,7 @@
     python research/studies/gate_figures.py --split train      # writes outputs/gate/<split>.npz
 
 For every shape and column, at the benchmark's 5,000 test points: the unoriented angle errors of PCA
-(``k="auto"``) and of the shipped model at every point (``smooth="never", gate="never"``), and the candidate gate figures
+(``k="auto"``) and of the shipped model at every point (``smooth="never"``, its default ``gate="never"``), and the candidate gate figures
 - ``thickness``: the RMS distance of the point's PCA neighbourhood to its plane over the neighbourhood's radius,
 - ``typical``: the median of that figure over the cloud (``estimate_noise(...).relative`` at the same k),
 - ``two_scale``: the angle (degrees) between the PCA normals at k and at 4k.
@@ -45,7 +45,7 @@ def figures(points: np.ndarray, query: np.ndarray) -> dict:
 def main() -> int:
     from adafit.data.benchmark import Benchmark
     from evaluation.metrics import angle_errors
-    from evaluation.normals import TABLE_COLUMNS, UNGATED_SUFFIX, cached_normals
+    from evaluation.normals import TABLE_COLUMNS, cached_normals
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--split", default="train")
@@ -61,7 +61,7 @@ def main() -> int:
             f = figures(s.points, s.test_idx)
             rows.append({"shape": shape, "variant": v, **f,
                          "err_pca": angle_errors(cached_normals(bench, s, "pca", None), truth),
-                         "err_net": angle_errors(cached_normals(bench, s, args.model + UNGATED_SUFFIX, None), truth)})
+                         "err_net": angle_errors(cached_normals(bench, s, args.model, None), truth)})
             print(f"{shape:>16} {v:>8} k={f['k']:<5} {time.perf_counter() - t0:6.1f} s", flush=True)
     out = ROOT / "outputs" / "gate" / f"{args.split}.npz"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -228,6 +228,21 @@ def test_a_failing_tile_is_raised_once_naming_it(block, tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
+def test_tiles_with_an_adafit_model_take_its_gate_and_pca_takes_none():
+    from adafit.constants import GATE_Z
+    from adafit.model.registry import DEFAULT_MODEL
+    from pipelines.config import PipelineConfig
+    from pipelines.tiled import TileConfig, tile_settings
+
+    def normals(**tile):
+        return PipelineConfig().updated(**tile_settings(TileConfig(**tile), 9)).normals
+
+    assert (normals(normals="pca").method, normals(normals="pca").gate) == ("pca", None)
+    assert (normals(normals="").method, normals(normals="").gate) == (DEFAULT_MODEL, GATE_Z)
+    got = normals(normals="adafit-lite", gate="never")
+    assert (got.method, got.gate, got.smooth) == ("adafit-lite", "never", "never")
+
+
 def test_tile_settings_are_product_settings(monkeypatch):
     """A tile runs the product's own settings (orient.method up, poisson.threads 1), no patched defaults, and
     poisson.threads reaches the solver."""
