@@ -2,8 +2,9 @@
 
     python research/studies/gate_figures.py --split train      # writes outputs/gate/<split>.npz
 
-For every shape and column, at the benchmark's 5,000 test points: the unoriented angle errors of PCA
-(``k="auto"``) and of the shipped model at every point (``smooth="never"``, its default ``gate="never"``), and the candidate gate figures
+For every shape and column, at the benchmark's 5,000 test points: the unoriented angle errors of PCA and the jet
+(both ``k="auto"``) and of the shipped model at every point (``smooth="never"``, ``gate="never"``), and the
+candidate gate figures
 - ``thickness``: the RMS distance of the point's PCA neighbourhood to its plane over the neighbourhood's radius,
 - ``typical``: the median of that figure over the cloud (``estimate_noise(...).relative`` at the same k),
 - ``two_scale``: the angle (degrees) between the PCA normals at k and at 4k.
@@ -61,11 +62,12 @@ def main() -> int:
             f = figures(s.points, s.test_idx)
             rows.append({"shape": shape, "variant": v, **f,
                          "err_pca": angle_errors(cached_normals(bench, s, "pca", None), truth),
-                         "err_net": angle_errors(cached_normals(bench, s, args.model, None), truth)})
+                         "err_net": angle_errors(cached_normals(bench, s, args.model, None), truth),
+                         "err_jet": angle_errors(cached_normals(bench, s, "jet", None), truth)})
             print(f"{shape:>16} {v:>8} k={f['k']:<5} {time.perf_counter() - t0:6.1f} s", flush=True)
     out = ROOT / "outputs" / "gate" / f"{args.split}.npz"
     out.parent.mkdir(parents=True, exist_ok=True)
-    keys = ("thickness", "two_scale", "err_pca", "err_net")
+    keys = ("thickness", "two_scale", "err_pca", "err_net", "err_jet")
     np.savez(out, shape=[r["shape"] for r in rows], variant=[r["variant"] for r in rows],
              k=[r["k"] for r in rows], typical=[r["typical"] for r in rows],
              **{key: np.stack([r[key] for r in rows]) for key in keys})
