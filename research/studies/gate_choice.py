@@ -27,9 +27,10 @@ RULES = {
 }
 
 
-def score(d, mask) -> tuple[float, float, dict]:
-    """(share gated, mean over columns of the per-column mean RMS, per-column figures)."""
-    err = np.where(mask, d["err_net"], d["err_pca"])
+def score(d, mask, fallback: str = "err_pca") -> tuple[float, float, dict]:
+    """(share gated, mean over columns of the per-column mean RMS, per-column figures): the network where ``mask``,
+    the ``fallback`` method's errors elsewhere."""
+    err = np.where(mask, d["err_net"], d[fallback])
     per_cloud = np.sqrt((err ** 2).mean(axis=1))
     cols = {}
     for v in dict.fromkeys(d["variant"]):
@@ -64,9 +65,14 @@ def main() -> int:
         rows = [("PCA alone", "", np.zeros_like(d["err_pca"], bool)),
                 ("network alone", "", np.ones_like(d["err_pca"], bool)),
                 ("oracle", "", d["err_net"] < d["err_pca"])]
-        rows += [(name, f"{t:g}", fires(d, kind, t)) for name, (kind, ts) in RULES.items() for t in ts]
-        for name, t, mask in rows:
-            share, mean, per = score(d, mask)
+        rows = [(*r, "err_pca") for r in rows]
+        rows += [(name, f"{t:g}", fires(d, kind, t), "err_pca") for name, (kind, ts) in RULES.items() for t in ts]
+        if "err_jet" in d:  # the jet instead of PCA where the gate does not fire
+            kind, ts = RULES["thickness > typical (1 + z / sqrt(k)), the default's form"]
+            rows += [("jet alone", "", np.zeros_like(d["err_pca"], bool), "err_jet")]
+            rows += [("the default's form, the jet elsewhere", f"{t:g}", fires(d, kind, t), "err_jet") for t in ts]
+        for name, t, mask, fallback in rows:
+            share, mean, per = score(d, mask, fallback)
             print(f"| {name} | {t} | {share:.1%} | {mean:.2f} | " + " | ".join(f"{per[c]:.2f}" for c in cols) + " |")
     return 0
 

@@ -95,7 +95,10 @@ def test_cache_key_of_an_adafit_model_names_its_support_and_rule(monkeypatch):
 
     auto = _method_key("adafit-lite", None)
     assert auto == _method_key("adafit-lite", "auto") and "-kauto-" in auto
-    assert _method_key("adafit-lite", 512).endswith("-k512") and _method_key("adafit-lite", 512) != auto
+    assert "-k512-" in _method_key("adafit-lite", 512) and _method_key("adafit-lite", 512) != auto
+    # the gate is named too: gated normals never reuse the network's everywhere
+    assert _method_key("adafit-lite", None).endswith("-gatenever")
+    assert _method_key("adafit-lite+gated", None) != auto and "-gatez3-" in _method_key("adafit-lite+gated", None)
     monkeypatch.setitem(adafit.auto_k.AUTO_K_RULE, "adafit", ((16, float("inf"), 512),))
     assert _method_key("adafit-lite", None) != auto and _method_key("pca", "auto") == _method_key("pca", None)
     monkeypatch.setitem(adafit.normals.DEFAULT_K, "adafit", 512)
