@@ -28,7 +28,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
 def truth_normals(blk, p_local):
-    """(n, 3) truth normals of the height field at local points, and (n,) bool where that is well defined."""
+    """(n, 3) truth normals of the top surface at local points (:meth:`SurveyBlock.normals`), and (n,) bool where
+    the surface is smooth there: the point lies within 5 cm of it and its height field's central differences at
+    two step sizes agree (off creases and crowns' rims)."""
     x, y = p_local[:, 0], p_local[:, 1]
     z0, _ = blk.height(x, y)
     grads = []
@@ -38,8 +40,7 @@ def truth_normals(blk, p_local):
         grads.append((gx, gy))
     (gx, gy), (gx2, gy2) = grads
     ok = (np.abs(p_local[:, 2] - z0) < 0.05) & (np.abs(gx - gx2) < 1e-3) & (np.abs(gy - gy2) < 1e-3)
-    n = np.column_stack([-gx, -gy, np.ones_like(gx)])
-    return n / np.linalg.norm(n, axis=1, keepdims=True), ok
+    return blk.normals(x, y), ok
 
 
 def angle_deg(a, b):
