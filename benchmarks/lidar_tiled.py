@@ -81,9 +81,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "outputs" / "lidar_tiled")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--set", nargs="*", default=[], help="tile settings of every run, e.g. weld_meet=2")
     args = ap.parse_args(argv)
     from adafit.data.root import data_root
     from adafit.geometry.tiling import TileGrid
+    from adafit.settings import apply_assignments
     from pipelines.tiled import TileConfig, run_tiled
 
     rows = []
@@ -96,7 +98,7 @@ def main(argv=None):
             n = int(r.header.point_count)
         one_tile = None
         for budget in (TileConfig().budget, max(1000, n // 4)):
-            cfg = TileConfig(budget=budget)
+            cfg = TileConfig.from_dict(apply_assignments(TileConfig(budget=budget).to_dict(), args.set))
             t0 = time.perf_counter()
             res = run_tiled(path, args.out / path.stem / str(budget), config=cfg, workers=args.workers,
                             store_root=args.out / "store")
@@ -119,7 +121,7 @@ def main(argv=None):
                 rows[-1].update({"one_tile_crack_length": crack1, "one_tile_seam_doubled_share": doubled1,
                                  "to_one_tile_p99_near_cuts": near99, "to_one_tile_p99_away": away99})
             print(json.dumps(rows[-1]), flush=True)
-    fig = {"command": "python benchmarks/lidar_tiled.py", "machine": {"platform": platform.platform(),
+    fig = {"command": " ".join(["python", "benchmarks/lidar_tiled.py", *(argv or sys.argv[1:])]), "machine": {"platform": platform.platform(),
            "python": platform.python_version(), "cpus": __import__("os").cpu_count()}, "rows": rows}
     (args.out / "figures.json").write_text(json.dumps(fig, indent=1))
     print("| file | tile budget | grid | points reconstructed | invented area | data coverage | open on the cuts | "
