@@ -556,7 +556,7 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
                         if ra_[-1] == len(ca[ia][0]) - 1 and rb_[-1] == len(cb[ib][0]) - 1:
                             snaps.append((int(bb[-1]), int(aa[-1])))
     if meet > 0 and stretches:
-        _meet(v, stretches, dims, meet, keep, np.asarray(fb, dtype=np.int64).reshape(-1, 3))
+        _meet(v, stretches, dims, meet, keep)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(f) and max_edge is not None:
         # a strip face with an edge far longer than the gap the pairing allows bridges two parts of a section
@@ -634,12 +634,11 @@ def cap_loops(v: np.ndarray, f: np.ndarray, axis: int, value: float, max_size: f
     return np.asarray(out, dtype=np.int64).reshape(-1, 3) if out else empty
 
 
-def _meet(v: np.ndarray, stretches: list, dims: list, meet: float, keep: tuple, faces: np.ndarray) -> None:
+def _meet(v: np.ndarray, stretches: list, dims: list, meet: float, keep: tuple) -> None:
     """Move (in place) each zippered vertex of side B within ``meet`` of side A's stretch onto its nearest point
     there (in the plane's coordinates ``dims``). Only B's vertices move, as the end snaps do, so that a cut's moves
     stay with the tile right of (above) it (:mod:`pipelines.survey.join`). Vertices whose ``dims[0]`` coordinate is
-    one of ``keep`` (on a perpendicular cut) keep it. A move that would turn one of B's ``faces`` (k, 3) over or
-    flatten it is not made."""
+    one of ``keep`` (on a perpendicular cut) keep it."""
     move: dict[int, np.ndarray] = {}
     for aa, bb in stretches:
         q = v[bb][:, dims]
@@ -658,26 +657,7 @@ def _meet(v: np.ndarray, stretches: list, dims: list, meet: float, keep: tuple, 
     new = np.asarray(list(move.values()))
     fixed = np.isin(v[ids, dims[0]], np.asarray(keep, dtype=np.float64)) if len(keep) else np.zeros(len(ids), bool)
     new[fixed, 0] = v[ids[fixed], dims[0]]
-    inc = faces[np.isin(faces, ids).any(axis=1)]
-    before = _face_normals(v, inc)
-    old = v[ids].copy()
     v[ids[:, None], np.asarray(dims)[None, :]] = new
-    for _ in range(4):  # undo the moves that turn a face over; an undone move can turn its neighbours back
-        after = _face_normals(v, inc)
-        bad = (np.einsum("ij,ij->i", before, after) <= 0.0) & (np.abs(before).sum(axis=1) > 0)
-        if not bad.any():
-            return
-        back = np.isin(ids, inc[bad])
-        if not back.any():
-            return
-        v[ids[back]] = old[back]
-
-
-def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(k, 3) unit normals of faces ``f``; zero-area faces give zeros (a flattened face counts as turned over)."""
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
 
 def _snap(v: np.ndarray, snaps: list, limit: float) -> float:
