@@ -67,6 +67,11 @@ def main() -> int:
                 ("oracle", "", d["err_net"] < d["err_pca"])]
         rows = [(*r, "err_pca") for r in rows]
         rows += [(name, f"{t:g}", fires(d, kind, t), "err_pca") for name, (kind, ts) in RULES.items() for t in ts]
+        # the network at every point of a cloud whose noise fills PCA's fine neighbourhoods (its k="auto" above 16)
+        kind, ts = RULES["thickness > typical (1 + z / sqrt(k)), the default's form"]
+        noisy = d["k"].astype(float)[:, None] > 16
+        rows += [("the default's form; the network everywhere where k > 16", f"{t:g}", fires(d, kind, t) | noisy,
+                  "err_pca") for t in ts]
         if "err_jet" in d:  # the jet instead of PCA where the gate does not fire
             kind, ts = RULES["thickness > typical (1 + z / sqrt(k)), the default's form"]
             rows += [("jet alone", "", np.zeros_like(d["err_pca"], bool), "err_jet")]
