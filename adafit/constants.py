@@ -70,6 +70,11 @@ SMOOTH_MIN_FINE_FIGURE = 0.1
 #: thickness's fluctuations. Read off the train split (``research/reports/gate.md``).
 GATE_Z = 3.0
 
+#: The AdaFit models' gate (:mod:`adafit.gate`): on a cloud whose PCA ``k="auto"`` is above this (the first step of
+#: its rule: the noise fills 16-neighbourhoods) every point goes to the network. Read off the train split with GATE_Z
+#: (``research/reports/gate.md``; with smoothing, test and val: ``research/reports/gate_hybrid.md``).
+GATE_CLEAN_K = 16
+
 #: The AdaFit models' gate (:mod:`adafit.gate`): a PCA neighbourhood thinner than this share of its radius keeps
 #: PCA's normal whatever the cloud's typical thickness (on a noise-free plane that is zero, and every point would
 #: be "thicker"); its normal is then within about half a degree of the neighbourhood's plane. Read off the train

@@ -6,8 +6,10 @@ is the noise's (and the sampling's) share; where the neighbourhood straddles an 
 more than the rest of the cloud, it is thicker. A k-point thickness fluctuates by about 1/sqrt(k) of itself from
 point to point on the same surface, so a point goes to the network where its thickness exceeds the cloud's typical
 one (the median) by more than ``z`` such fluctuations, ``typical * (1 + z / sqrt(k))``, and exceeds
-:data:`adafit.constants.GATE_FLAT`; the others keep PCA's normal. How the rule and ``z`` were chosen, on the train
-split: ``research/reports/gate.md``.
+:data:`adafit.constants.GATE_FLAT`; the others keep PCA's normal. On a cloud whose noise fills PCA's fine
+neighbourhoods (its ``k="auto"`` above :data:`adafit.constants.GATE_CLEAN_K`) PCA is trusted nowhere: there the
+network's gain is spread over the smooth parts, and every point goes to it. How the rule and ``z`` were chosen, on the
+train split: ``research/reports/gate.md`` and ``research/reports/gate_hybrid.md``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from adafit.auto_k import auto_k
-from adafit.constants import GATE_FLAT
+from adafit.constants import GATE_CLEAN_K, GATE_FLAT
 from adafit.geometry.frames import pca_frames
 from adafit.geometry.noise import estimate_noise
 from adafit.geometry.patches import extract_patches
@@ -62,9 +64,18 @@ def gate_figures(points, query=None, *, tree: cKDTree | None = None, batch_size:
     return GateFigures(normals, thickness, typical, k)
 
 
+def network_everywhere(k: int) -> bool:
+    """Whether a cloud whose PCA ``k="auto"`` is ``k`` sends every point to the network (its noise fills PCA's fine
+    neighbourhoods: ``k`` above :data:`adafit.constants.GATE_CLEAN_K`)."""
+    return int(k) > GATE_CLEAN_K
+
+
 def gate_fires(figures: GateFigures, z: float) -> np.ndarray:
-    """(m,) bool: the points :func:`gate_figures` measured that go to the network at ``z`` (>= 0): thicker than
-    ``typical * (1 + z / sqrt(k))`` and than :data:`adafit.constants.GATE_FLAT`."""
+    """(m,) bool: the points :func:`gate_figures` measured that go to the network at ``z`` (>= 0): every point of a
+    cloud :func:`network_everywhere` names, else those thicker than ``typical * (1 + z / sqrt(k))`` and than
+    :data:`adafit.constants.GATE_FLAT`."""
     if isinstance(z, bool) or not isinstance(z, (int, float, np.floating)) or not z >= 0 or not np.isfinite(z):
         raise ValueError(f"gate: expected a finite z >= 0, got {z!r}")
+    if network_everywhere(figures.k):
+        return np.ones(len(figures.thickness), dtype=bool)
     return figures.thickness > max(figures.typical * (1.0 + z / np.sqrt(figures.k)), GATE_FLAT)

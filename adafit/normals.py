@@ -59,14 +59,14 @@ def k_setting(method: str, k: int | str | None) -> str:
 
 def gate_setting(method: str, gate: float | str | None) -> str:
     """A name for the gate of ``method`` in :func:`estimate_normals` that changes when the normals it gives do: empty
-    for the classical methods, else the default resolved, with :data:`adafit.constants.GATE_FLAT` (``gatez3-0.01``,
-    ``gatenever``)."""
-    from adafit.constants import GATE_FLAT
+    for the classical methods, else the default resolved, with :data:`adafit.constants.GATE_FLAT` and
+    :data:`adafit.constants.GATE_CLEAN_K` (``gatez3-0.01-k16``, ``gatenever``)."""
+    from adafit.constants import GATE_CLEAN_K, GATE_FLAT
 
     if method in CLASSICAL:
         return ""
     gate = DEFAULT_GATE if parse_gate(gate) is None else parse_gate(gate)
-    return "gatenever" if gate == "never" else f"gatez{gate:g}-{GATE_FLAT:g}"
+    return "gatenever" if gate == "never" else f"gatez{gate:g}-{GATE_FLAT:g}-k{GATE_CLEAN_K}"
 
 
 Progress = Callable[[int], None]
@@ -295,7 +295,7 @@ def _gated(points, model: str, z: float, *, query, progress, **network) -> np.nd
     """The gated path of :func:`estimate_normals`: PCA's normals (``k="auto"``) where :func:`adafit.gate.gate_fires`
     does not fire, the model's (with ``network``, the options of :func:`adafit.inference.estimate_normals_adafit`)
     where it does."""
-    from adafit.gate import gate_figures, gate_fires
+    from adafit.gate import gate_figures, gate_fires, network_everywhere
     from adafit.inference import check_batch_size, check_support, estimate_normals_adafit, model_patch_size
 
     patch = model_patch_size(model, network["device"])
@@ -304,7 +304,10 @@ def _gated(points, model: str, z: float, *, query, progress, **network) -> np.nd
     pts = as_points(points, min_points=patch)
     check_no_duplicates(pts)
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
-    figures = gate_figures(pts, idx)
+    tree = cKDTree(pts)
+    if network_everywhere(auto_k(pts, "pca", tree=tree)):  # the gate would send every point: no PCA pass
+        return estimate_normals_adafit(pts, model, query=idx, progress=progress, **network)
+    figures = gate_figures(pts, idx, tree=tree)
     hard = gate_fires(figures, z)
     out = figures.normals
     if progress is not None:

@@ -5,7 +5,7 @@ import pytest
 
 from adafit import estimate_normals
 from adafit.constants import GATE_Z
-from adafit.gate import gate_figures, gate_fires
+from adafit.gate import gate_figures, gate_fires, network_everywhere
 from adafit.normals import DEFAULT_GATE, NormalsConfig, gate_setting
 from adafit.settings import build
 
@@ -24,9 +24,14 @@ def test_a_sharp_edge_goes_to_the_network_and_a_noisy_plane_stays_on_pca(rng):
     fires = gate_fires(gate_figures(pts), GATE_Z)
     assert fires[edge < 0.3].mean() > 0.95
     assert fires[edge > 3.0].mean() < 0.02
-    for sigma in (0.05, 0.2, 0.5):  # noise from a tenth of the spacing to most of it
+    for sigma in (0.01, 0.05):  # noise up to a tenth of the spacing: PCA's 16 neighbours still hold the plane
         plane = np.column_stack([rng.uniform(0, 100, (20_000, 2)), rng.normal(0, sigma, 20_000)])
-        assert gate_fires(gate_figures(plane), GATE_Z).mean() < 0.02, sigma
+        figures = gate_figures(plane)
+        assert not network_everywhere(figures.k) and gate_fires(figures, GATE_Z).mean() < 0.02, sigma
+    for sigma in (0.2, 0.5):  # noise that fills them (k="auto" above 16): PCA is trusted nowhere
+        plane = np.column_stack([rng.uniform(0, 100, (20_000, 2)), rng.normal(0, sigma, 20_000)])
+        figures = gate_figures(plane)
+        assert network_everywhere(figures.k) and gate_fires(figures, GATE_Z).all(), sigma
     clean = np.column_stack([rng.uniform(0, 100, (5_000, 2)), np.zeros(5_000)])
     assert not gate_fires(gate_figures(clean), GATE_Z).any()  # typical thickness 0: the flat floor holds
 
@@ -43,6 +48,13 @@ def test_gated_normals_are_the_networks_where_the_gate_fires_and_pcas_elsewhere(
     query = rng.choice(len(pts), 200, replace=False)  # the gate reads the whole cloud, whatever is asked
     np.testing.assert_allclose(estimate_normals(pts, "adafit-lite", smooth="never", gate=GATE_Z, query=query),
                                gated[query], atol=1e-9)
+
+
+def test_on_a_cloud_whose_noise_fills_pcas_neighbourhoods_the_gate_is_the_network(rng):
+    pts, _ = right_angle(3_000, rng, noise=0.5)  # half the spacing
+    assert network_everywhere(gate_figures(pts).k)
+    np.testing.assert_allclose(estimate_normals(pts, "adafit-lite", smooth="never", gate=GATE_Z),
+                               estimate_normals(pts, "adafit-lite", smooth="never", gate="never"), atol=1e-12)
 
 
 def test_bad_gates_raise(rng):
