@@ -36,10 +36,10 @@ SMOOTH_CHOICES = ("never", "auto", "always")
 CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
 #: ``gate`` of the AdaFit models when not given: ``never``, the network at every point. The gate
-#: (:data:`adafit.constants.GATE_Z`, :mod:`adafit.gate`) is as good at a fraction of the cost on the benchmark's test
-#: split (15.16 against 15.11, smoothed), but on val it loses the network's gain at low noise, spread over smooth
-#: parts (6.89 against 6.57, ``results/adafit_gate.md``); the survey tiles, where the gain is at creases, turn it on
-#: (``results/survey_creases.md``).
+#: (:data:`adafit.constants.GATE_Z`, :mod:`adafit.gate`) is level with it on the benchmark (test 15.10 against
+#: 15.11, val 6.58 against 6.57, smoothed; ``results/adafit_gate.md``) at 2.7x the speed on a clean cloud, but the
+#: meshes of the jobs (``results/reconstruction_default.md``, ``results/real_scans.md``) are not yet measured with
+#: it; the survey tiles keep PCA (``results/survey_creases.md``).
 DEFAULT_GATE = "never"
 
 
