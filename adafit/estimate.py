@@ -56,8 +56,8 @@ def main(argv: list[str] | None = None) -> int:
                          "a neighbourhood), always or never")
     ap.add_argument("--gate", default=None,
                     help="AdaFit models: never (default: the network at every point), or z: the network only where PCA's "
-                         "neighbourhood is thicker than the cloud's typical one by more than z fluctuations (3: as "
-                         "the survey tiles)")
+                         "neighbourhood is thicker than the cloud's typical one by more than z fluctuations, and at every "
+                         "point of a noisy cloud (3: as chosen on train)")
     ap.add_argument("--classes", default=None,
                     help="survey input: ASPRS classes to keep, 2,6 or ground,building (default: every class but the "
                          "noise classes 7 and 18)")

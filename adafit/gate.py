@@ -42,24 +42,21 @@ class GateFigures(NamedTuple):
     k: int
 
 
-def gate_figures(points, query=None, *, tree: cKDTree | None = None, batch_size: int = 2048,
-                 progress=None) -> GateFigures:
+def gate_figures(points, query=None, *, tree: cKDTree | None = None, k: int | None = None,
+                 batch_size: int = 2048) -> GateFigures:
     """PCA's normals and the gate's figures of an (n, 3) cloud at ``query`` ((m,) indices; all points if None).
 
-    ``tree``: a KD-tree already built on ``points``; ``progress``: called with the number of points measured since
-    the last call."""
+    ``tree``: a KD-tree already built on ``points``; ``k``: PCA's ``k="auto"`` of the cloud where already known."""
     pts = as_points(points, min_points=16)
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
     tree = cKDTree(pts) if tree is None else tree
-    k = auto_k(pts, "pca", tree=tree)
+    k = auto_k(pts, "pca", tree=tree) if k is None else int(k)
     normals, thickness = np.empty((len(idx), 3)), np.empty(len(idx))
     for start in range(0, len(idx), batch_size):
         sl = slice(start, start + batch_size)
         frame = pca_frames(extract_patches(pts, idx[sl], k, tree=tree).points)
         normals[sl] = frame.axes[..., 0].numpy()
         thickness[sl] = frame.eigenvalues[:, 0].clamp(min=0).sqrt().numpy()  # the patch has unit radius
-        if progress is not None:
-            progress(len(idx[sl]))
     typical = estimate_noise(pts, k=k, tree=tree).relative
     return GateFigures(normals, thickness, typical, k)
 

@@ -131,9 +131,9 @@ class NormalsConfig:
     """``never``, ``auto`` (filter the normals over 256 neighbours on a cloud whose noise fills them) or ``always``."""
     gate: float | str | None = setting(None, check=parse_gate)
     """AdaFit models: where the network runs. ``None`` for the default (:data:`DEFAULT_GATE`: ``never``, the network
-    at every point), or a number z (a point goes to the network where its PCA neighbourhood is thicker than the
-    cloud's typical one by more than z fluctuations, PCA's normal elsewhere: :mod:`adafit.gate`; chosen on train:
-    :data:`adafit.constants.GATE_Z`). Classical methods: ``None``."""
+    at every point), or a number z (on a clean cloud a point goes to the network where its PCA neighbourhood is
+    thicker than the cloud's typical one by more than z fluctuations, PCA's normal elsewhere; on a noisy cloud every
+    point does: :mod:`adafit.gate`; chosen on train: :data:`adafit.constants.GATE_Z`). Classical methods: ``None``."""
 
 
 def estimate_normals(
@@ -170,8 +170,9 @@ def estimate_normals(
         (:func:`smoothing_applies`) each normal is re-estimated from the estimator's normals of its ``SMOOTH_K``
         nearest points (:func:`adafit.geometry.normal_filter.filter_normals`), or ``"always"``: so on every cloud
     gate : AdaFit models: ``None`` (:data:`DEFAULT_GATE`) or ``"never"``: the network at every point; a number z:
-        the network only where PCA's neighbourhood is thicker than the cloud's typical one by more than z
-        fluctuations (:mod:`adafit.gate`; :data:`adafit.constants.GATE_Z` as chosen on train), PCA's elsewhere.
+        on a clean cloud the network only where PCA's neighbourhood is thicker than the cloud's typical one by more
+        than z fluctuations, PCA's elsewhere; on a noisy cloud the network everywhere (:mod:`adafit.gate`;
+        :data:`adafit.constants.GATE_Z` as chosen on train).
         Classical methods take ``None`` only
 
     Returns
@@ -305,9 +306,10 @@ def _gated(points, model: str, z: float, *, query, progress, **network) -> np.nd
     check_no_duplicates(pts)
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
     tree = cKDTree(pts)
-    if network_everywhere(auto_k(pts, "pca", tree=tree)):  # the gate would send every point: no PCA pass
+    k = auto_k(pts, "pca", tree=tree)
+    if network_everywhere(k):  # the gate would send every point: no PCA pass
         return estimate_normals_adafit(pts, model, query=idx, progress=progress, **network)
-    figures = gate_figures(pts, idx, tree=tree)
+    figures = gate_figures(pts, idx, tree=tree, k=k)
     hard = gate_fires(figures, z)
     out = figures.normals
     if progress is not None:

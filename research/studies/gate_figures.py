@@ -25,22 +25,18 @@ sys.path.insert(0, str(ROOT))
 
 
 def figures(points: np.ndarray, query: np.ndarray) -> dict:
-    import torch
+    """The product's gate figures (:func:`adafit.gate.gate_figures`) and the two-scale angle at ``query``."""
     from scipy.spatial import cKDTree
 
-    from adafit.auto_k import auto_k
+    from adafit.gate import gate_figures
     from adafit.geometry.frames import pca_frames
-    from adafit.geometry.noise import estimate_noise
     from adafit.geometry.patches import extract_patches
 
     tree = cKDTree(points)
-    k = auto_k(points, "pca", tree=tree)
-    fine = pca_frames(extract_patches(points, query, k, tree=tree).points, check=False)
-    wide = pca_frames(extract_patches(points, query, min(4 * k, len(points)), tree=tree).points, check=False)
-    cos = torch.abs((fine.axes[..., 0] * wide.axes[..., 0]).sum(-1)).clamp(max=1.0)
-    return {"k": k, "thickness": fine.eigenvalues[:, 0].clamp(min=0).sqrt().numpy(),
-            "typical": estimate_noise(points, k=k, tree=tree).relative,
-            "two_scale": np.degrees(np.arccos(cos.numpy()))}
+    fine = gate_figures(points, query, tree=tree)
+    wide = pca_frames(extract_patches(points, query, min(4 * fine.k, len(points)), tree=tree).points, check=False)
+    cos = np.clip(np.abs((fine.normals * wide.axes[..., 0].numpy()).sum(-1)), 0.0, 1.0)
+    return {"k": fine.k, "thickness": fine.thickness, "typical": fine.typical, "two_scale": np.degrees(np.arccos(cos))}
 
 
 def main() -> int:
