@@ -44,12 +44,12 @@ def _interrupted() -> None:
     print("interrupted", file=sys.stderr)
 
 
-def _end_interrupted(main: Callable, status: int) -> int:
-    """Say ``interrupted`` and give ``status``. A command run as the program (``python -m ...``) then ends at once:
-    its clean-up has run, and finalising the interpreter while native thread pools (OpenMP, Open3D) are still
-    unwinding from the interrupt can crash it (seen as SIGSEGV after SIGTERM in about one run in twenty)."""
+def _end_interrupted(status: int, *, as_program: bool) -> int:
+    """Say ``interrupted`` and give ``status``. A command run as the program (its caller is ``__main__``: ``python -m
+    ...``, a package's ``__main__.py``, a console script) then ends at once: its clean-up has run, and finalising the
+    interpreter while native code is still unwinding from the interrupt can crash it."""
     _interrupted()
-    if getattr(main, "__module__", None) == "__main__":
+    if as_program:
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(status)
@@ -64,6 +64,7 @@ def cli_main(main: Callable[[list[str] | None], int]) -> Callable[[list[str] | N
     @functools.wraps(main)
     def wrapper(argv: list[str] | None = None) -> int:
         main_thread = threading.current_thread() is threading.main_thread()
+        as_program = sys._getframe(1).f_globals.get("__name__") == "__main__"
         previous = signal.signal(signal.SIGTERM, _raise_terminated) if main_thread else None
         try:
             return main(argv)
@@ -74,9 +75,9 @@ def cli_main(main: Callable[[list[str] | None], int]) -> Callable[[list[str] | N
             print(f"failed: {type(exc).__name__}: {exc}", file=sys.stderr)
             return FAILURE
         except KeyboardInterrupt:
-            return _end_interrupted(main, INTERRUPTED)
+            return _end_interrupted(INTERRUPTED, as_program=as_program)
         except Terminated:
-            return _end_interrupted(main, TERMINATED)
+            return _end_interrupted(TERMINATED, as_program=as_program)
         finally:
             if main_thread:
                 signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)

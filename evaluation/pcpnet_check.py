@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 from adafit.data.benchmark import uniform_noise
 from adafit.data.io import read_xyz
 from adafit.data.pcpnet import load_pcpnet, pcpnet_dir
-from adafit.geometry.knn import query_threads
+from adafit.geometry.knn import query_tree
 from adafit.normals import estimate_normals
 from evaluation.metrics import angle_errors, rms
 
@@ -23,7 +23,7 @@ from evaluation.metrics import angle_errors, rms
 def plane_distance_stats(clean: np.ndarray, normals: np.ndarray, noisy: np.ndarray) -> dict:
     """Median, 90th and 99th percentile of |<noisy - nearest clean, its normal>| / diagonal."""
     diag = float(np.linalg.norm(clean.max(0) - clean.min(0)))
-    _, nn = cKDTree(clean).query(noisy, workers=query_threads())
+    _, nn = query_tree(cKDTree(clean), noisy)
     d = np.abs(((noisy - clean[nn]) * normals[nn]).sum(1)) / diag
     return {"median": float(np.median(d)), "p90": float(np.quantile(d, 0.9)), "p99": float(np.quantile(d, 0.99))}
 

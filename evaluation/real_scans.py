@@ -54,11 +54,12 @@ def open3d_recipe(points: np.ndarray, viewpoint: np.ndarray | None, *, k: int = 
     return n, poisson_reconstruct(points, n, depth=depth, trim_quantile=trim)
 
 
-def evaluate_scan(path: Path, out_dir: Path, *, quiet: bool = True) -> dict:
-    """The default chain (:func:`pipelines.reconstruct.run`, its run folder written) and the Open3D recipe on one scan."""
+def evaluate_scan(path: Path, out_dir: Path, *, config: PipelineConfig | None = None, quiet: bool = True) -> dict:
+    """The chain of ``config`` (default: the defaults; :func:`pipelines.reconstruct.run`, its run folder written) and
+    the Open3D recipe on one scan."""
     t0 = time.perf_counter()
     try:
-        result = reconstruct.run(path)
+        result = reconstruct.run(path, config=config)
     except ValueError as exc:
         return {"scan": path.name, "exit_status": 2, "error": str(exc), "seconds": round(time.perf_counter() - t0, 1)}
     reconstruct.write_outputs(result, out_dir / path.stem, inputs=(path,))
@@ -127,7 +128,8 @@ def plot_scan_and_mesh(scan: Path, run: Path, path: Path) -> None:
     save_figure(fig, path)
 
 
-def write_report(rows: list[dict], path: Path, seconds: float) -> None:
+def write_report(rows: list[dict], path: Path, seconds: float, *, settings: list[str] = ()) -> None:
+    """``path`` (.md) and its .json from :func:`evaluate_scan`'s rows; ``settings``: the ``--set`` overrides used."""
     ok = [r for r in rows if r["exit_status"] == 0]
     table = []
     for r in rows:
@@ -142,8 +144,9 @@ def write_report(rows: list[dict], path: Path, seconds: float) -> None:
                       f"{100 * r['support']['invented_area']:.2f}%", f"{100 * r['support']['data_coverage']:.2f}%",
                       f"{100 * r['open3d']['invented_area']:.2f}% / {100 * r['open3d']['data_coverage']:.2f}%",
                       f"{r['seconds']:.0f}"])
-    md = ["# Real scans, as they are, with default settings", "",
-          f"Command: `python -m evaluation.real_scans` ({seconds / 60:.1f} min). Machine: {machine_line()}.", "",
+    md = [f"# Real scans, as they are, with {'the settings ' + ' '.join(settings) if settings else 'default settings'}", "",
+          f"Command: `python -m evaluation.real_scans{''.join(' --set ' + s for s in settings[:1])}"
+          f"{''.join(' ' + s for s in settings[1:])}` ({seconds / 60:.1f} min). Machine: {machine_line()}.", "",
           "Each scan of `<data root>/real` through `pipelines.reconstruct.run` with default settings (mesh "
           "and report in `outputs/real_scans/<scan>/`, in the scan's coordinates), then Open3D's usual recipe on the same "
           "cleaned cloud (PCA k = 30, toward the sensor where known, else tangent-plane propagation; Poisson depth 9; "
@@ -174,7 +177,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scans", nargs="+", type=Path, default=None, help="default: every scan under <data root>/real")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT / "results" / "real_scans.md")
     ap.add_argument("--meshes", type=Path, default=PROJECT_ROOT / "outputs" / "real_scans", help="where the runs go")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="overrides of the default settings, e.g. normals.gate=3")
     args = ap.parse_args(argv)
+    config = PipelineConfig().override(args.set)
     scans = args.scans or sorted(p for p in (data_root() / "real").iterdir() if p.suffix.lower() in SCAN_SUFFIXES)
     if not scans:
         raise ValueError(f"--scans: expected scan files, found none under {data_root() / 'real'}")
@@ -182,12 +188,12 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for p in scans:
         print(f"{p.name} ...", file=sys.stderr, flush=True)
-        rows.append(evaluate_scan(p, args.meshes))
+        rows.append(evaluate_scan(p, args.meshes, config=config))
         r = rows[-1]
         print(f"  exit {r['exit_status']}" + ("" if r["exit_status"] else
               f", invented {100 * r['support']['invented_area']:.2f}%, coverage {100 * r['support']['data_coverage']:.2f}%, "
               f"{r['seconds']:.0f} s"), file=sys.stderr, flush=True)
-    write_report(rows, args.out, time.perf_counter() - t0)
+    write_report(rows, args.out, time.perf_counter() - t0, settings=args.set)
     from evaluation.index_page import real_scans_index
 
     real_scans_index(rows, args.out.with_suffix(".html"), args.meshes, source=args.out.with_suffix(".md"))

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from adafit.data.io import save_figure
-from adafit.geometry.knn import query_threads
+from adafit.geometry.knn import query_tree
 
 
 def render_mesh(vertices: np.ndarray, faces: np.ndarray, values: np.ndarray, path: Path, *, title: str = "",
@@ -65,4 +65,4 @@ def _decimate(v: np.ndarray, f: np.ndarray, values: np.ndarray, max_faces: int):
             break
         voxel *= np.sqrt(len(d.triangles) / max_faces)
     dv = np.asarray(d.vertices)
-    return dv, np.asarray(d.triangles), values[cKDTree(v).query(dv, workers=query_threads())[1]]
+    return dv, np.asarray(d.triangles), values[query_tree(cKDTree(v), dv)[1]]

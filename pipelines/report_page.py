@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from adafit.geometry.knn import query_threads
+from adafit.geometry.knn import query_tree
 
 ASSETS = Path(__file__).with_name("report_assets")
 THREE_VERSION = "0.170.0"
@@ -620,7 +620,7 @@ def _flipped(result) -> np.ndarray | None:
     tv, tf = np.asarray(mesh[0], dtype=np.float64), np.asarray(mesh[1], dtype=np.int64)
     tri = tv[tf]
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    near = cKDTree(tri.mean(1)).query(np.asarray(result.points, dtype=np.float64), workers=query_threads())[1]
+    near = query_tree(cKDTree(tri.mean(1)), np.asarray(result.points, dtype=np.float64))[1]
     return (nrm * fn[near]).sum(1) < 0
 
 
@@ -798,7 +798,7 @@ def page_from_run_folder(folder: Path, *, max_faces: int = 500_000) -> Path | No
     cloud = read_ply_vertices(folder / "points_with_normals.ply")
     r = _report_ns(report)
     spacing = float(r.spacing or (r.cleaning or {}).get("spacing") or 1.0)
-    to_data = cKDTree(cloud.points).query(v, workers=query_threads())[0] / spacing if len(v) else np.zeros(0)
+    to_data = query_tree(cKDTree(cloud.points), v)[0] / spacing if len(v) else np.zeros(0)
     notes = [REGENERATED_NOTE + ": the mesh's distance to the data is measured to the saved cloud"
              + (" (denoised)" if r.denoised else "") + "."]
     if r.distance is not None:

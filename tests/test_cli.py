@@ -133,6 +133,34 @@ def test_staging_cleaned_when_interrupted(tmp_path, sig):
     assert list(work.iterdir()) == []
 
 
+def test_a_package_run_as_the_program_ends_at_once(tmp_path):
+    """``python -m pkg`` whose ``__main__.py`` calls a ``main`` defined in ``pkg.cli`` (as ``pipelines.reconstruct``):
+    after SIGTERM the process ends without finalising the interpreter (no atexit handler runs)."""
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "cli.py").write_text(textwrap.dedent("""
+        import atexit, sys, time
+        from adafit.cli import cli_main
+
+        atexit.register(lambda: print("finalised", file=sys.stderr, flush=True))
+
+        @cli_main
+        def main(argv=None):
+            print("running", flush=True)
+            time.sleep(60)
+            return 0
+    """))
+    (pkg / "__main__.py").write_text("import sys\nfrom pkg.cli import main\nsys.exit(main())\n")
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{tmp_path}"}
+    p = subprocess.Popen([sys.executable, "-m", "pkg"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "running"
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(timeout=30) == TERMINATED
+    assert p.stderr.read() == "interrupted\n"
+
+
 def test_exit_statuses_and_handler_restored():
     before = signal.getsignal(signal.SIGTERM)
 

@@ -26,7 +26,7 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from adafit.geometry.knn import query_threads
+from adafit.geometry.knn import query_tree
 from adafit.geometry.support import point_spacing
 from adafit.geometry.validate import as_points
 
@@ -155,7 +155,7 @@ def outlier_mask(points: np.ndarray, *, k: int = OUTLIER_K, ratio: float = OUTLI
     over the whole cloud (a scatter of outliers that are each other's neighbours; 0 turns this off).
     points : (n, 3), n > k."""
     tree = cKDTree(points) if tree is None else tree
-    d, idx = tree.query(points, k=k + 1, workers=query_threads())
+    d, idx = query_tree(tree, points, k=k + 1)
     mean = d[:, 1:].mean(axis=1)
     ref = np.median(mean[idx[:, 1:]], axis=1)
     out = mean > ratio * np.maximum(ref, 1e-300)

@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from adafit.geometry.knn import query_threads
+from adafit.geometry.knn import query_tree
 
 #: Neighbours of the update, the point itself included (Lu et al. use 15; 20 was better with AdaFit normals on the
 #: train meshes at medium noise, ``research/reports/pipeline_tuning_rounds_adafit.md``).
@@ -48,7 +48,7 @@ def normal_guided_update(points: np.ndarray, normals: np.ndarray, *, k: int = UP
         raise ValueError(f"normal_guided_update: expected points and normals of equal shape (N, 3), got {p.shape} and {n.shape}")
     if not 1 <= k <= len(p):
         raise ValueError(f"normal_guided_update: expected 1 <= k <= {len(p)}, got {k}")
-    idx = cKDTree(p).query(p, k=k, workers=query_threads())[1] if neighbours is None else neighbours
+    idx = query_tree(cKDTree(p), p, k=k)[1] if neighbours is None else neighbours
     if idx.ndim == 1:
         idx = idx[:, None]
     nj = n[idx]  # (n, k, 3)
@@ -101,7 +101,7 @@ def group_neighbours(points: np.ndarray, groups: np.ndarray, k: int) -> np.ndarr
     for label in np.unique(g[g >= 0]):
         rows = np.flatnonzero(g == label)
         kk = min(k, len(rows))
-        idx = cKDTree(p[rows]).query(p[rows], k=kk, workers=query_threads())[1]
+        idx = query_tree(cKDTree(p[rows]), p[rows], k=kk)[1]
         out[rows, :kk] = rows[np.asarray(idx).reshape(len(rows), kk)]
     return out
 

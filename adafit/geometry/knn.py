@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
+import threading
 from typing import NamedTuple
 
 import numpy as np
@@ -33,6 +36,42 @@ def query_threads() -> int:
     return n if n >= 1 else -1
 
 
+@contextlib.contextmanager
+def _interrupts_held():
+    """Hold SIGINT and SIGTERM back until the block ends, then deliver them to their handlers. scipy runs a
+    threaded query in threads of its own and waits for them in Python: an interrupt raised in that wait would
+    unwind and free the result arrays while those threads still write into them (seen as SIGSEGV after SIGTERM).
+    Only the main thread takes Python's signals, so elsewhere this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(sig)
+        if handler is not None:  # None: a handler set outside Python, left as it is
+            previous[sig] = signal.signal(sig, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(caught):
+            signal.raise_signal(sig)
+
+
+def query_tree(tree: cKDTree, queries: np.ndarray, k: int = 1, *, workers: int | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """``tree.query(queries, k)`` over ``workers`` threads (None: :func:`query_threads`), safe to interrupt: a
+    SIGINT or SIGTERM during a threaded query takes effect once its threads are done. Returns scipy's
+    ``(dists, idx)``: (m,) for k=1, else (m, k)."""
+    workers = query_threads() if workers is None else workers
+    if workers == 1:
+        return tree.query(queries, k=k)
+    with _interrupts_held():
+        return tree.query(queries, k=k, workers=workers)
+
+
 def knn_points(points: np.ndarray, queries: np.ndarray, k: int, *, tree: cKDTree | None = None,
                workers: int | None = None) -> KNN:
     """The ``k`` nearest cloud points of each query, nearest first (a query in the cloud finds itself).
@@ -49,7 +88,7 @@ def knn_points(points: np.ndarray, queries: np.ndarray, k: int, *, tree: cKDTree
     if not 1 <= k <= n:
         raise ValueError(f"knn_points: expected 1 <= k <= number of points ({n}), got k={k}")
     tree = cKDTree(points) if tree is None else tree
-    dists, idx = tree.query(queries, k=k, workers=query_threads() if workers is None else workers)
+    dists, idx = query_tree(tree, queries, k, workers=workers)
     if k == 1:
         dists, idx = dists[:, None], idx[:, None]
     return KNN(np.asarray(dists, dtype=np.float64), np.asarray(idx, dtype=np.int64))

@@ -7,7 +7,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from adafit.geometry.knn import query_threads
+from adafit.geometry.knn import query_tree
 from adafit.geometry.validate import as_points
 
 
@@ -44,7 +44,7 @@ def estimate_noise(points: np.ndarray, *, k: int = 16, samples: int = 5000, seed
     pts = as_points(points, name="estimate_noise: points", min_points=k)
     rng = np.random.default_rng(seed)
     sel = rng.choice(len(pts), min(samples, len(pts)), replace=False)
-    dists, idx = (cKDTree(pts) if tree is None else tree).query(pts[sel], k=k, workers=query_threads())
+    dists, idx = query_tree(cKDTree(pts) if tree is None else tree, pts[sel], k=k)
     nb = pts[idx]  # (m, k, 3)
     nb = nb - nb.mean(axis=1, keepdims=True)
     cov = np.einsum("mki,mkj->mij", nb, nb) / k

@@ -21,7 +21,7 @@ from scipy import ndimage, sparse
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
-from adafit.geometry.knn import query_threads
+from adafit.geometry.knn import query_tree
 
 
 class Orientation(NamedTuple):
@@ -61,7 +61,7 @@ ORIENT_K = 10
 
 def knn_graph(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Symmetric kNN edges (i, j), i < j, of an (n, 3) cloud: two (e,) int arrays."""
-    _, idx = cKDTree(points).query(points, k=k + 1, workers=query_threads())
+    _, idx = query_tree(cKDTree(points), points, k=k + 1)
     i = np.repeat(np.arange(len(points)), k)
     j = idx[:, 1:].ravel()
     a, b = np.minimum(i, j), np.maximum(i, j)

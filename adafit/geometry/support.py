@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from adafit.geometry.knn import query_threads
+from adafit.geometry.knn import query_tree
 from adafit.geometry.surface_distance import point_to_mesh, sample_mesh
 
 #: Neighbour whose distance defines the spacing (the 8th, not counting the point itself).
@@ -37,7 +37,7 @@ def neighbour_distances(points: np.ndarray, *, tree: cKDTree | None = None, k: i
         raise ValueError(f"spacing: expected more than {k} points, got {len(pts)}")
     tree = cKDTree(pts) if tree is None else tree
     q = pts if query is None else pts[query]
-    d, _ = tree.query(q, k=k + 1, workers=query_threads())
+    d, _ = query_tree(tree, q, k=k + 1)
     return d[:, -1]
 
 
@@ -87,7 +87,7 @@ def trim_unsupported(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray
     pts = np.asarray(points, dtype=np.float64)
     tree = cKDTree(pts) if tree is None else tree
     spacing = point_spacing(pts, tree=tree) if spacing is None else spacing
-    d, nearest = tree.query(v, k=1, workers=query_threads())
+    d, nearest = query_tree(tree, v, k=1)
     used_pts = np.unique(nearest)
     local_of = np.zeros(len(pts))
     local_of[used_pts] = neighbour_distances(pts, tree=tree, query=used_pts)
@@ -139,7 +139,7 @@ def mesh_support(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, *,
     if len(faces) == 0:
         return Support(0.0, 0.0, spacing, np.zeros(len(vertices)))
     s = sample_mesh(vertices, faces, samples, seed)
-    far = tree.query(s, k=1, workers=query_threads())[0] > INVENTED_SPACINGS * spacing
+    far = query_tree(tree, s, k=1)[0] > INVENTED_SPACINGS * spacing
     covered = point_to_mesh(pts, vertices, faces) <= COVERAGE_SPACINGS * spacing
-    per_vertex = tree.query(np.asarray(vertices, dtype=np.float64), k=1, workers=query_threads())[0] / spacing
+    per_vertex = query_tree(tree, np.asarray(vertices, dtype=np.float64), k=1)[0] / spacing
     return Support(float(far.mean()), float(covered.mean()), spacing, per_vertex)

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from adafit.geometry.knn import query_threads
+from adafit.geometry.knn import query_tree
 
 
 class DistanceStats(NamedTuple):
@@ -115,14 +115,14 @@ def reference_surface_distance(queries: np.ndarray, reference: np.ndarray, *, no
 
     ref = np.asarray(reference, dtype=np.float64)
     tree = cKDTree(ref)
-    d8 = tree.query(ref, k=9, workers=query_threads())[0][:, -1]
+    d8 = query_tree(tree, ref, k=9)[0][:, -1]
     if normals is None:
         normals = np.empty_like(ref)
         for s in range(0, len(ref), 20000):
             idx = np.arange(s, min(s + 20000, len(ref)))
             normals[idx] = pca_frames(extract_patches(ref, idx, k, tree=tree).points, check=False).axes[..., 0].numpy()
     q = np.asarray(queries, dtype=np.float64)
-    _, nearest = tree.query(q, workers=query_threads())
+    _, nearest = query_tree(tree, q)
     rel = q - ref[nearest]
     n = np.asarray(normals, dtype=np.float64)[nearest]
     along = np.abs((rel * n).sum(1))

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from adafit.geometry.knn import query_threads
+from adafit.geometry.knn import query_tree
 from pipelines.reconstruct import survey_markdown, survey_summary
 from pipelines.source import Source
 
@@ -51,14 +51,14 @@ def surface_distance(points: np.ndarray, src: Source) -> np.ndarray:
     if src.mesh is not None:
         v, f = src.mesh
         return point_to_mesh(points, v, f) / float(np.linalg.norm(v.max(0) - v.min(0)))
-    return cKDTree(src.reference).query(points, workers=query_threads())[0] / src.diagonal
+    return query_tree(cKDTree(src.reference), points)[0] / src.diagonal
 
 
 def chamfer(a: np.ndarray, b: np.ndarray, diag: float) -> float:
     """Mean nearest-neighbour distance a->b plus b->a, halved, / diagonal."""
     from scipy.spatial import cKDTree
 
-    return float((cKDTree(b).query(a, workers=query_threads())[0].mean() + cKDTree(a).query(b, workers=query_threads())[0].mean()) / 2 / diag)
+    return float((query_tree(cKDTree(b), a)[0].mean() + query_tree(cKDTree(a), b)[0].mean()) / 2 / diag)
 
 
 def no_truth_figures(before: np.ndarray, after: np.ndarray, spacing: float) -> dict:

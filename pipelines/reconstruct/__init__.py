@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from adafit.geometry.knn import query_threads
+from adafit.geometry.knn import query_tree
 from pipelines.source import Source
 
 if TYPE_CHECKING:  # the heavy modules (scipy, Open3D, torch) are imported when a job runs
@@ -219,7 +219,7 @@ def _reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: St
     if colors is not None:
         from scipy.spatial import cKDTree
 
-        mesh_colors = colors[cKDTree(data).query(mesh.vertices, workers=query_threads())[1]]
+        mesh_colors = colors[query_tree(cKDTree(data), mesh.vertices)[1]]
     world = PoissonMesh(mesh.vertices + origin, mesh.faces, mesh.densities)
     agreement = orientation_agreement(oriented, ref_normals)
     vp = None if src.viewpoint is None else ("per point" if src.viewpoint.ndim == 2 else [float(v) for v in src.viewpoint])
