@@ -35,6 +35,9 @@ def main(argv=None):
     ap.add_argument("--tiles", default="")
     ap.add_argument("--subgrid", default="")
     ap.add_argument("--fill", type=float, default=None, help="weld_fill in spacings (default: the run's)")
+    ap.add_argument("--step", action="append", default=[], metavar="NAME:KEY=SPACINGS,...",
+                    help="one more step after the last: its settings (cap, meet, feather, fill) in spacings, "
+                         "the others as in the last step, e.g. 'meet 3:meet=3,feather=6'")
     args = ap.parse_args(argv)
     from adafit.geometry.support import _face_areas
     from adafit.geometry.tiling import TileGrid
@@ -61,6 +64,14 @@ def main(argv=None):
              ("+ meet", {"cap": cfg["weld_cap"] * sp, "meet": cfg["weld_meet"] * sp}),
              ("+ fill", {"cap": cfg["weld_cap"] * sp, "meet": cfg["weld_meet"] * sp, "fill": cfg["weld_fill"] * sp,
                          "band": 0.5 * cfg["weld_fill"] * sp})]
+    for spec in args.step:
+        name, _, kv = spec.partition(":")
+        kw = dict(steps[-1][1])
+        for item in filter(None, kv.split(",")):
+            key, _, val = item.partition("=")
+            kw[key.strip()] = float(val) * sp
+        kw["band"] = 0.5 * kw.get("fill", 0.0)
+        steps.append((name, kw))
     line = grid.size * ((grid.nx - 1) * grid.ny + (grid.ny - 1) * grid.nx)
     rows = []
     for name, kw in steps:

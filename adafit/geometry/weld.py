@@ -43,6 +43,10 @@ from scipy.spatial import cKDTree
 from adafit.geometry.support import submesh
 from adafit.geometry.tiling import TileGrid
 
+#: A zipper run breaks where two consecutive vertices land on the other chain farther apart along it than this
+#: times the straight distance between their landings, plus the zipper's ``tol`` (:func:`_jumps`).
+JUMP_RATIO = 3.0
+
 
 def clip_halfplane(vertices: np.ndarray, faces: np.ndarray, axis: int, value: float, *, keep_below: bool,
                    eps: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -325,10 +329,12 @@ def _zipper(a: np.ndarray, b: np.ndarray, pa: np.ndarray, pb: np.ndarray, order_
     return faces, rungs
 
 
-def _runs(n: int, closed: bool, ok: np.ndarray, tc: np.ndarray, tp: np.ndarray, o_len: list, o_closed: list):
+def _runs(n: int, closed: bool, ok: np.ndarray, tc: np.ndarray, tp: np.ndarray, o_len: list, o_closed: list,
+          jumps: np.ndarray | None = None):
     """The runs of one chain (``n`` vertices, a loop where ``closed``) onto the other side's chains: each vertex
     ``k`` lands (``ok[k]``) on chain ``tc[k]`` at place ``tp[k]`` (segment index plus fraction). Consecutive
-    vertices belong to one run while they land on one chain going forward (a loop's landings taken round it).
+    vertices belong to one run while they land on one chain going forward (a loop's landings taken round it) and
+    ``jumps[k]`` (the link from vertex k to the next, :func:`_jumps`) is False.
     Returns [(own indices (r,) in order (a loop's may wrap, and end where they began when the whole loop is one
     run), landings (r,) unwrapped along the target, target chain)] for runs of two or more vertices."""
     if n < 2:
@@ -340,6 +346,8 @@ def _runs(n: int, closed: bool, ok: np.ndarray, tc: np.ndarray, tp: np.ndarray, 
     loop = np.asarray(o_closed, dtype=bool)[tc[cur]]
     d = np.where(loop, np.mod(d + 0.5 * L, L) - 0.5 * L, d)
     link = ok[cur] & ok[nxt] & (tc[cur] == tc[nxt]) & (d >= -0.5)
+    if jumps is not None:
+        link &= ~jumps[cur]
     out = []
     if closed and link.all():
         idx = np.r_[np.arange(n), 0]
@@ -364,6 +372,43 @@ def _runs(n: int, closed: bool, ok: np.ndarray, tc: np.ndarray, tp: np.ndarray, 
             out.append((idx, par, int(tc[idx[0]])))
         k = e + 1
     return out
+
+
+def _jumps(chains, sa: np.ndarray, sb: np.ndarray, sc: np.ndarray, row: np.ndarray, t: np.ndarray,
+           o_chains, slack: float) -> np.ndarray:
+    """Per vertex of ``chains`` (concatenated in order): whether its landing and the next vertex's (``row``, ``t``
+    on the other side's segments ``sa`` -> ``sb`` of chains ``sc``, :func:`_segments` of ``o_chains``) lie farther
+    apart along that chain than ``JUMP_RATIO`` times the straight distance between them plus ``slack``. Such a link
+    skips a stretch of the other chain (the two legs of a crown that one tile joins to the ground, landed on by a
+    ground chain of the other tile passing under the crown), which must not be zippered to it."""
+    seg = np.linalg.norm(sb - sa, axis=1)
+    start = np.cumsum(seg) - seg  # each segment's start along all chains, then made per chain
+    first = np.r_[0, np.flatnonzero(np.diff(sc)) + 1] if len(sc) else np.zeros(0, dtype=np.int64)
+    chain_start = np.zeros(len(o_chains))
+    chain_total = np.zeros(len(o_chains))
+    if len(sc):
+        chain_start[sc[first]] = start[first]
+        np.add.at(chain_total, sc, seg)
+    arc = start[row] - chain_start[sc[row]] + t * seg[row] if len(row) else np.zeros(0)
+    land = sa[row] + t[:, None] * (sb[row] - sa[row]) if len(row) else np.zeros((0, 2))
+    out = []
+    off = 0
+    for ids, closed in chains:
+        n = len(ids)
+        cur = np.arange(n) + off
+        nxt = (np.arange(1, n + 1) % n if closed else np.minimum(np.arange(1, n + 1), n - 1)) + off
+        off += n
+        if n == 0 or len(row) == 0:
+            out.append(np.zeros(n, dtype=bool))
+            continue
+        c = sc[row[cur]]
+        along = np.abs(arc[nxt] - arc[cur])
+        loop = np.asarray([o_chains[i][1] for i in c], dtype=bool)
+        total = chain_total[c]
+        along = np.where(loop, np.minimum(along, total - along), along)
+        chord = np.linalg.norm(land[nxt] - land[cur], axis=1)
+        out.append((sc[row[nxt]] == c) & (along > JUMP_RATIO * chord + slack))
+    return np.concatenate(out) if out else np.zeros(0, dtype=bool)
 
 
 def _edges_of(idx: np.ndarray) -> np.ndarray:
@@ -462,7 +507,8 @@ def _local(land: np.ndarray, run: np.ndarray, n: int, closed: bool) -> np.ndarra
 
 
 def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: float, tol: float, *,
-              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, keep: tuple = ()):
+              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, feather: float = 0.0,
+              keep: tuple = ()):
     """Zipper faces (k, 3) closing the cut plane ``v[axis] == value`` between side A (faces ``fa``, global ids
     into ``v``, the side below the plane) and side B (``fb``, above); returns (faces, rung lengths, joined
     vertex count, snaps); strip faces with an edge longer than ``max_edge`` are left out. ``snaps`` lists (B vertex, A vertex) pairs at the ends of two chains that end together,
@@ -470,7 +516,9 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
 
     ``meet``: B's zippered vertices within this of A's section move (in ``v``, in the plane) onto it, so that the
     two sections meet and the strip between them is a sliver rather than a curtain (a vertex on a perpendicular
-    cut, at one of the values ``keep`` of the plane's other horizontal axis, keeps that coordinate). ``cap``: loops of the plane left open up to this across are capped (:func:`cap_loops`).
+    cut, at one of the values ``keep`` of the plane's other horizontal axis, keeps that coordinate). ``feather``: B's
+    vertices within this of the plane follow their section's moves, fading to none at that distance (:func:`_meet`),
+    so that the faces beside a moved section are sheared, not folded. ``cap``: loops of the plane left open up to this across are capped (:func:`cap_loops`).
     """
     empty = (np.zeros((0, 3), dtype=np.int64), [], 0, [])
     ea = _plane_boundary(v, fa, axis, value)
@@ -493,6 +541,7 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
     da, rowa, ta = _nearest_segment(pos(a_ids), sb_a, sb_b)
     db, rowb, tb = _nearest_segment(pos(b_ids), sa_a, sa_b)
     ok = (da <= tol, db <= tol)
+    jumps = (_jumps(ca, sb_a, sb_b, sb_c, rowa, ta, cb, tol), _jumps(cb, sa_a, sa_b, sa_c, rowb, tb, ca, tol))
     tc = (sb_c[rowa] if len(rowa) else rowa, sa_c[rowb] if len(rowb) else rowb)
     tp = (sb_k[rowa] + ta if len(rowa) else ta, sa_k[rowb] + tb if len(rowb) else tb)
     chains = (ca, cb)
@@ -511,7 +560,8 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
         o_closed = [closed for _, closed in chains[other]]
         for cx, (xids, xclosed) in enumerate(chains[side]):
             sl = slice(offs[side][cx], offs[side][cx + 1])
-            for run, par, cy in _runs(len(xids), xclosed, ok[side][sl], tc[side][sl], tp[side][sl], o_len, o_closed):
+            for run, par, cy in _runs(len(xids), xclosed, ok[side][sl], tc[side][sl], tp[side][sl], o_len, o_closed,
+                                      jumps[side][sl]):
                 for run_x in _unused_parts(run, used[side][cx]):
                     k0 = _place(run, run_x[0])
                     px = par[k0:k0 + len(run_x)]
@@ -556,7 +606,7 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
                         if ra_[-1] == len(ca[ia][0]) - 1 and rb_[-1] == len(cb[ib][0]) - 1:
                             snaps.append((int(bb[-1]), int(aa[-1])))
     if meet > 0 and stretches:
-        _meet(v, stretches, dims, meet, keep)
+        _meet(v, stretches, dims, meet, keep, fb=fb, axis=axis, value=value, feather=feather)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(f) and max_edge is not None:
         # a strip face with an edge far longer than the gap the pairing allows bridges two parts of a section
@@ -634,11 +684,18 @@ def cap_loops(v: np.ndarray, f: np.ndarray, axis: int, value: float, max_size: f
     return np.asarray(out, dtype=np.int64).reshape(-1, 3) if out else empty
 
 
-def _meet(v: np.ndarray, stretches: list, dims: list, meet: float, keep: tuple) -> None:
+def _meet(v: np.ndarray, stretches: list, dims: list, meet: float, keep: tuple, *, fb: np.ndarray | None = None,
+          axis: int = 0, value: float = 0.0, feather: float = 0.0) -> None:
     """Move (in place) each zippered vertex of side B within ``meet`` of side A's stretch onto its nearest point
     there (in the plane's coordinates ``dims``). Only B's vertices move, as the end snaps do, so that a cut's moves
     stay with the tile right of (above) it (:mod:`pipelines.survey.join`). Vertices whose ``dims[0]`` coordinate is
-    one of ``keep`` (on a perpendicular cut) keep it."""
+    one of ``keep`` (on a perpendicular cut) keep it.
+
+    With ``feather`` > 0, B's other vertices (of faces ``fb``) within ``feather`` of the plane ``v[axis] == value``
+    move too, in the plane's coordinates only: by the moves of B's section vertices within ``feather`` of them (every
+    section vertex, those that stay put with no move), weighted by ``(1 - d / feather)**2``, times ``1 - h /
+    feather`` at distance ``h`` from the plane; along ``dims[0]``, times ``min(1, e / feather)`` at distance ``e``
+    from the nearest of ``keep``, so that no vertex crosses a perpendicular cut."""
     move: dict[int, np.ndarray] = {}
     for aa, bb in stretches:
         q = v[bb][:, dims]
@@ -657,6 +714,30 @@ def _meet(v: np.ndarray, stretches: list, dims: list, meet: float, keep: tuple) 
     new = np.asarray(list(move.values()))
     fixed = np.isin(v[ids, dims[0]], np.asarray(keep, dtype=np.float64)) if len(keep) else np.zeros(len(ids), bool)
     new[fixed, 0] = v[ids[fixed], dims[0]]
+    shift = new - v[ids][:, dims]
+    if feather > 0 and fb is not None and len(fb):
+        bv = np.unique(fb)
+        h = np.abs(v[bv, axis] - value)
+        section = bv[h == 0]
+        off = bv[(h > 0) & (h < feather)]
+        if len(off) and len(section):
+            sec_shift = np.zeros((len(section), 2))
+            sec_shift[np.searchsorted(section, ids[np.isin(ids, section)])] = shift[np.isin(ids, section)]
+            tree = cKDTree(v[section])
+            kk = min(16, len(section))
+            d, j = tree.query(v[off], k=kk, distance_upper_bound=feather)
+            d, j = d.reshape(len(off), kk), j.reshape(len(off), kk)
+            w = np.where(np.isfinite(d), (1.0 - np.minimum(d, feather) / feather) ** 2, 0.0)
+            jj = np.minimum(j, len(section) - 1)
+            total = w.sum(axis=1)
+            some = total > 0
+            fs = np.zeros((len(off), 2))
+            fs[some] = (w[some, :, None] * sec_shift[jj[some]]).sum(axis=1) / total[some, None]
+            fs *= (1.0 - np.abs(v[off, axis] - value) / feather)[:, None]
+            if len(keep):
+                e = np.abs(v[off, dims[0]][:, None] - np.asarray(keep, dtype=np.float64)[None, :]).min(axis=1)
+                fs[:, 0] *= np.minimum(1.0, e / feather)
+            v[off[:, None], np.asarray(dims)[None, :]] += fs
     v[ids[:, None], np.asarray(dims)[None, :]] = new
 
 
@@ -817,8 +898,8 @@ class ZipGroup(NamedTuple):
 
 
 def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
-              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, fill: float = 0.0,
-              band: float = 0.0) -> JoinPlan:
+              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, feather: float = 0.0,
+              fill: float = 0.0, band: float = 0.0) -> JoinPlan:
     """Zipper the cuts of a block whose tiles' meshes are clipped to their cores: ``pieces[tile]`` is the tile's
     :class:`CutPiece`. The tiles' meshes are not needed: only their cut faces take part (module notes), so the
     plan of a block of any size fits in memory, and :class:`JoinedMesh` applies it tile by tile.
@@ -830,6 +911,8 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
         (:func:`cap_loops`); 0 caps none
     meet : the upper/right side's section vertices within this of the other's move onto it (:func:`zip_plane`);
         0 moves none
+    feather : that side's vertices within this of the cut follow the moves, fading out (:func:`zip_plane`; the
+        pieces must hold the faces that far from their cuts); 0: only the section moves
     fill, band : holes the join leaves at a cut, up to ``fill`` round, lying within ``band`` of that cut and
         farther from every other (the pieces must hold the faces within ``band`` of their cuts: :func:`cut_piece`),
         are filled (:func:`fill_holes`); 0 fills none
@@ -860,7 +943,7 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
             if ta not in cutf or tb not in cutf:
                 continue
             f, r, j, sn = zip_plane(v, cutf[ta], cutf[tb], 1, iy * grid.size, tol, max_edge=max_edge, cap=cap,
-                                    meet=meet, keep=x_cuts)
+                                    meet=meet, feather=feather, keep=x_cuts)
             moved = _snap(v, sn, snap)
             moved_max = max(moved_max, moved)
             strip_group.append(np.full(len(f), len(groups), dtype=np.int64))
@@ -879,7 +962,7 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
         if len(fa) == 0 or len(fb) == 0:
             continue
         f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol, max_edge=max_edge, cap=cap, meet=meet,
-                                keep=y_cuts)
+                                feather=feather, keep=y_cuts)
         moved = _snap(v, sn, snap)
         moved_max = max(moved_max, moved)
         strip_group.append(np.full(len(f), len(groups), dtype=np.int64))
@@ -1051,8 +1134,8 @@ class JoinedMesh:
 
 
 def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
-               max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, fill: float = 0.0,
-               band: float = 0.0):
+               max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, feather: float = 0.0,
+               fill: float = 0.0, band: float = 0.0):
     """Join per-tile meshes clipped to their cores (:func:`clip_to_core`, local frame) in memory:
     ``meshes[tile] = (v, f)``; :func:`plan_join` and :class:`JoinedMesh` (which a block too large to hold uses
     tile by tile), with their ``tol``, ``snap`` and ``max_edge``.
@@ -1061,7 +1144,8 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
     the tile below / left of their cut in ``tile_of_face``.
     """
     pieces = {t: cut_piece(v, f, grid, t, band=band) for t, (v, f) in meshes.items()}
-    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge, cap=cap, meet=meet, fill=fill, band=band)
+    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge, cap=cap, meet=meet, feather=feather,
+                     fill=fill, band=band)
     join = JoinedMesh(plan)
     for t in plan.tiles:
         join.count(t, meshes[t][1])

@@ -485,3 +485,49 @@ def test_doubled_area_equals_its_definition_on_crossing_sheets():
         got, n = doubled_area(v, f, distance, samples=1500, seed=3)
         assert n == 1500 and 0.02 < got < 0.98  # a real test: some rays hit another sheet and some do not
         assert got == pytest.approx(_doubled_by_brute_force(v, f, distance, 1500, seed=3), abs=1.5 / 1500)
+
+
+
+
+def _revolved(profile, centre, sections=96):
+    """The surface of revolution of an (r, z) ``profile`` about the vertical line through ``centre`` (x, y), faces
+    turned to face away from the axis."""
+    import trimesh
+
+    m = trimesh.creation.revolve(np.asarray(profile, dtype=np.float64), sections=sections)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    t = v[f]
+    outward = np.einsum("ij,ij->i", np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), t.mean(axis=1) * [1, 1, 0])
+    return v + [centre[0], centre[1], 0.0], (f if outward.sum() > 0 else f[:, ::-1])
+
+
+def test_a_ground_chain_under_a_crown_is_not_zippered_round_it(monkeypatch):
+    """Tile A closes a crown into a bubble above its ground; tile B joins the same crown to the ground by a trunk
+    (the two solves differing in topology, as at autzen's trees). A's ground passes under the crown within ``tol``
+    of B's trunk on both sides: its run must not jump from one side of the trunk to the other and take B's whole
+    crown outline with it (a curtain over the crown's section, A's crown loop then capped over it: a second sheet).
+    The crown's outlines meet, and the join's faces cover no more than the gap under the crown."""
+    import trimesh
+
+    from adafit.geometry import weld
+
+    grid = TileGrid((0.0, 0.0), 1.0, 0.2, 2, 1)
+    c = np.array([1.0, 0.5])
+    gv, gf = _grid_mesh(101, 51, 0.0, 2.0, 0.0, 1.0, lambda x, y: 0 * x)
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=0.2)
+    va = np.vstack([gv, np.asarray(ball.vertices) + [c[0], c[1], 0.4]])
+    fa = np.vstack([gf, np.asarray(ball.faces) + len(gv)])
+    a = np.linspace(-0.5 * np.pi + 0.6, 0.5 * np.pi, 40)
+    crown = np.column_stack([0.2 * np.cos(a), 0.4 + 0.2 * np.sin(a)])
+    crown[-1, 0] = 0.0
+    tv, tf = _revolved(np.vstack([[[0.06, 0.0], [0.05, 0.1], [0.04, 0.2]], crown]), c)
+    away = np.linalg.norm(gv[gf].mean(axis=1)[:, :2] - c, axis=1) > 0.07  # B's ground: a hole round the trunk
+    vb, fb = np.vstack([gv, tv]), np.vstack([gf[away], tf + len(gv)])
+    meshes = {0: clip_to_core(va, fa, grid, 0), 1: clip_to_core(vb, fb, grid, 1)}
+    section = math.pi * 0.2 ** 2
+    _, f, _, seams = weld_tiles(meshes, grid, tol=0.1, cap=1.0)
+    assert seams.strip_area < 0.25 * section
+    assert _edge_uses(f).max() == 2
+    monkeypatch.setattr(weld, "JUMP_RATIO", 1e9)  # runs that may jump: the curtain and the cap come back
+    _, _, _, jumped = weld_tiles(meshes, grid, tol=0.1, cap=1.0)
+    assert jumped.strip_area > section
