@@ -36,8 +36,8 @@ def main(argv=None):
     ap.add_argument("--subgrid", default="")
     ap.add_argument("--fill", type=float, default=None, help="weld_fill in spacings (default: the run's)")
     ap.add_argument("--step", action="append", default=[], metavar="NAME:KEY=SPACINGS,...",
-                    help="one more step after the last: its settings (cap, meet, feather, fill) in spacings, "
-                         "the others as in the last step, e.g. 'meet 3:meet=3,feather=6'")
+                    help="one more step after the last: its settings (cap, meet, fill) in spacings, "
+                         "the others as in the last step, e.g. 'meet 2:meet=2'")
     args = ap.parse_args(argv)
     from adafit.geometry.support import _face_areas
     from adafit.geometry.tiling import TileGrid

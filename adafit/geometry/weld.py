@@ -507,8 +507,7 @@ def _local(land: np.ndarray, run: np.ndarray, n: int, closed: bool) -> np.ndarra
 
 
 def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: float, tol: float, *,
-              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, feather: float = 0.0,
-              keep: tuple = ()):
+              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, keep: tuple = ()):
     """Zipper faces (k, 3) closing the cut plane ``v[axis] == value`` between side A (faces ``fa``, global ids
     into ``v``, the side below the plane) and side B (``fb``, above); returns (faces, rung lengths, joined
     vertex count, snaps); strip faces with an edge longer than ``max_edge`` are left out. ``snaps`` lists (B vertex, A vertex) pairs at the ends of two chains that end together,
@@ -516,9 +515,7 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
 
     ``meet``: B's zippered vertices within this of A's section move (in ``v``, in the plane) onto it, so that the
     two sections meet and the strip between them is a sliver rather than a curtain (a vertex on a perpendicular
-    cut, at one of the values ``keep`` of the plane's other horizontal axis, keeps that coordinate). ``feather``: B's
-    vertices within this of the plane follow their section's moves, fading to none at that distance (:func:`_meet`),
-    so that the faces beside a moved section are sheared, not folded. ``cap``: loops of the plane left open up to this across are capped (:func:`cap_loops`).
+    cut, at one of the values ``keep`` of the plane's other horizontal axis, keeps that coordinate). ``cap``: loops of the plane left open up to this across are capped (:func:`cap_loops`).
     """
     empty = (np.zeros((0, 3), dtype=np.int64), [], 0, [])
     ea = _plane_boundary(v, fa, axis, value)
@@ -606,7 +603,7 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
                         if ra_[-1] == len(ca[ia][0]) - 1 and rb_[-1] == len(cb[ib][0]) - 1:
                             snaps.append((int(bb[-1]), int(aa[-1])))
     if meet > 0 and stretches:
-        _meet(v, stretches, dims, meet, keep, fb=fb, axis=axis, value=value, feather=feather)
+        _meet(v, stretches, dims, meet, keep)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(f) and max_edge is not None:
         # a strip face with an edge far longer than the gap the pairing allows bridges two parts of a section
@@ -684,18 +681,11 @@ def cap_loops(v: np.ndarray, f: np.ndarray, axis: int, value: float, max_size: f
     return np.asarray(out, dtype=np.int64).reshape(-1, 3) if out else empty
 
 
-def _meet(v: np.ndarray, stretches: list, dims: list, meet: float, keep: tuple, *, fb: np.ndarray | None = None,
-          axis: int = 0, value: float = 0.0, feather: float = 0.0) -> None:
+def _meet(v: np.ndarray, stretches: list, dims: list, meet: float, keep: tuple) -> None:
     """Move (in place) each zippered vertex of side B within ``meet`` of side A's stretch onto its nearest point
     there (in the plane's coordinates ``dims``). Only B's vertices move, as the end snaps do, so that a cut's moves
     stay with the tile right of (above) it (:mod:`pipelines.survey.join`). Vertices whose ``dims[0]`` coordinate is
-    one of ``keep`` (on a perpendicular cut) keep it.
-
-    With ``feather`` > 0, B's other vertices (of faces ``fb``) within ``feather`` of the plane ``v[axis] == value``
-    move too, in the plane's coordinates only: by the moves of B's section vertices within ``feather`` of them (every
-    section vertex, those that stay put with no move), weighted by ``(1 - d / feather)**2``, times ``1 - h /
-    feather`` at distance ``h`` from the plane; along ``dims[0]``, times ``min(1, e / feather)`` at distance ``e``
-    from the nearest of ``keep``, so that no vertex crosses a perpendicular cut."""
+    one of ``keep`` (on a perpendicular cut) keep it."""
     move: dict[int, np.ndarray] = {}
     for aa, bb in stretches:
         q = v[bb][:, dims]
@@ -714,30 +704,6 @@ def _meet(v: np.ndarray, stretches: list, dims: list, meet: float, keep: tuple, 
     new = np.asarray(list(move.values()))
     fixed = np.isin(v[ids, dims[0]], np.asarray(keep, dtype=np.float64)) if len(keep) else np.zeros(len(ids), bool)
     new[fixed, 0] = v[ids[fixed], dims[0]]
-    shift = new - v[ids][:, dims]
-    if feather > 0 and fb is not None and len(fb):
-        bv = np.unique(fb)
-        h = np.abs(v[bv, axis] - value)
-        section = bv[h == 0]
-        off = bv[(h > 0) & (h < feather)]
-        if len(off) and len(section):
-            sec_shift = np.zeros((len(section), 2))
-            sec_shift[np.searchsorted(section, ids[np.isin(ids, section)])] = shift[np.isin(ids, section)]
-            tree = cKDTree(v[section])
-            kk = min(16, len(section))
-            d, j = tree.query(v[off], k=kk, distance_upper_bound=feather)
-            d, j = d.reshape(len(off), kk), j.reshape(len(off), kk)
-            w = np.where(np.isfinite(d), (1.0 - np.minimum(d, feather) / feather) ** 2, 0.0)
-            jj = np.minimum(j, len(section) - 1)
-            total = w.sum(axis=1)
-            some = total > 0
-            fs = np.zeros((len(off), 2))
-            fs[some] = (w[some, :, None] * sec_shift[jj[some]]).sum(axis=1) / total[some, None]
-            fs *= (1.0 - np.abs(v[off, axis] - value) / feather)[:, None]
-            if len(keep):
-                e = np.abs(v[off, dims[0]][:, None] - np.asarray(keep, dtype=np.float64)[None, :]).min(axis=1)
-                fs[:, 0] *= np.minimum(1.0, e / feather)
-            v[off[:, None], np.asarray(dims)[None, :]] += fs
     v[ids[:, None], np.asarray(dims)[None, :]] = new
 
 
@@ -898,8 +864,8 @@ class ZipGroup(NamedTuple):
 
 
 def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
-              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, feather: float = 0.0,
-              fill: float = 0.0, band: float = 0.0) -> JoinPlan:
+              max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, fill: float = 0.0,
+              band: float = 0.0) -> JoinPlan:
     """Zipper the cuts of a block whose tiles' meshes are clipped to their cores: ``pieces[tile]`` is the tile's
     :class:`CutPiece`. The tiles' meshes are not needed: only their cut faces take part (module notes), so the
     plan of a block of any size fits in memory, and :class:`JoinedMesh` applies it tile by tile.
@@ -911,8 +877,6 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
         (:func:`cap_loops`); 0 caps none
     meet : the upper/right side's section vertices within this of the other's move onto it (:func:`zip_plane`);
         0 moves none
-    feather : that side's vertices within this of the cut follow the moves, fading out (:func:`zip_plane`; the
-        pieces must hold the faces that far from their cuts); 0: only the section moves
     fill, band : holes the join leaves at a cut, up to ``fill`` round, lying within ``band`` of that cut and
         farther from every other (the pieces must hold the faces within ``band`` of their cuts: :func:`cut_piece`),
         are filled (:func:`fill_holes`); 0 fills none
@@ -943,7 +907,7 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
             if ta not in cutf or tb not in cutf:
                 continue
             f, r, j, sn = zip_plane(v, cutf[ta], cutf[tb], 1, iy * grid.size, tol, max_edge=max_edge, cap=cap,
-                                    meet=meet, feather=feather, keep=x_cuts)
+                                    meet=meet, keep=x_cuts)
             moved = _snap(v, sn, snap)
             moved_max = max(moved_max, moved)
             strip_group.append(np.full(len(f), len(groups), dtype=np.int64))
@@ -962,7 +926,7 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
         if len(fa) == 0 or len(fb) == 0:
             continue
         f, r, j, sn = zip_plane(v, fa, fb, 0, ix * grid.size, tol, max_edge=max_edge, cap=cap, meet=meet,
-                                feather=feather, keep=y_cuts)
+                                keep=y_cuts)
         moved = _snap(v, sn, snap)
         moved_max = max(moved_max, moved)
         strip_group.append(np.full(len(f), len(groups), dtype=np.int64))
@@ -1134,8 +1098,8 @@ class JoinedMesh:
 
 
 def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
-               max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, feather: float = 0.0,
-               fill: float = 0.0, band: float = 0.0):
+               max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, fill: float = 0.0,
+               band: float = 0.0):
     """Join per-tile meshes clipped to their cores (:func:`clip_to_core`, local frame) in memory:
     ``meshes[tile] = (v, f)``; :func:`plan_join` and :class:`JoinedMesh` (which a block too large to hold uses
     tile by tile), with their ``tol``, ``snap`` and ``max_edge``.
@@ -1144,8 +1108,7 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
     the tile below / left of their cut in ``tile_of_face``.
     """
     pieces = {t: cut_piece(v, f, grid, t, band=band) for t, (v, f) in meshes.items()}
-    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge, cap=cap, meet=meet, feather=feather,
-                     fill=fill, band=band)
+    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge, cap=cap, meet=meet, fill=fill, band=band)
     join = JoinedMesh(plan)
     for t in plan.tiles:
         join.count(t, meshes[t][1])
