@@ -63,14 +63,14 @@ def main(argv=None):
     steps = [("zipper", {}), ("+ caps", {"cap": cfg["weld_cap"] * sp}),
              ("+ meet", {"cap": cfg["weld_cap"] * sp, "meet": cfg["weld_meet"] * sp}),
              ("+ fill", {"cap": cfg["weld_cap"] * sp, "meet": cfg["weld_meet"] * sp, "fill": cfg["weld_fill"] * sp,
-                         "band": 0.5 * cfg["weld_fill"] * sp})]
+                         "band": 0.5 * cfg["weld_fill"] * sp, "edge": sp})]
     for spec in args.step:
         name, _, kv = spec.partition(":")
         kw = dict(steps[-1][1])
         for item in filter(None, kv.split(",")):
             key, _, val = item.partition("=")
             kw[key.strip()] = float(val) * sp
-        kw["band"] = 0.5 * kw.get("fill", 0.0)
+        kw["band"], kw["edge"] = 0.5 * kw.get("fill", 0.0), sp
         steps.append((name, kw))
     line = grid.size * ((grid.nx - 1) * grid.ny + (grid.ny - 1) * grid.nx)
     rows = []

@@ -521,7 +521,7 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
     ea = _plane_boundary(v, fa, axis, value)
     eb = _plane_boundary(v, fb, axis, value)
     if len(ea) == 0 or len(eb) == 0:
-        caps = cap_loops(v, np.vstack([fa, fb]), axis, value, cap) if cap > 0 else empty[0]
+        caps = cap_loops(v, np.vstack([fa, fb]), axis, value, cap, ends_within=tol) if cap > 0 else empty[0]
         return caps, [], 0, []
     dims = [d for d in range(3) if d != axis]
     ca = _chains(ea)
@@ -613,7 +613,7 @@ def zip_plane(v: np.ndarray, fa: np.ndarray, fb: np.ndarray, axis: int, value: f
         long_ = np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2).max(axis=1) > max_edge
         f = f[~long_]
     if cap > 0:
-        caps = cap_loops(v, np.vstack([fa, fb, f]), axis, value, cap)
+        caps = cap_loops(v, np.vstack([fa, fb, f]), axis, value, cap, ends_within=tol)
         f = np.vstack([f, caps])
     return f, rungs, joined, snaps
 
@@ -650,19 +650,33 @@ def _ear_fan(q: np.ndarray, p2: np.ndarray) -> list:
     return out
 
 
-def cap_loops(v: np.ndarray, f: np.ndarray, axis: int, value: float, max_size: float) -> np.ndarray:
+def cap_loops(v: np.ndarray, f: np.ndarray, axis: int, value: float, max_size: float, *,
+              ends_within: float = 0.0) -> np.ndarray:
     """Faces (c, 3) closing the holes a join leaves in the cut plane ``v[axis] == value``: every loop of boundary
     edges of ``f`` (global ids into ``v``) lying wholly in the plane, at most ``max_size`` across and holding no
     other such loop (nor held by one), is closed by a flat cap of its own vertices, in the plane, oriented with
     its neighbours (each of its edges used the other way). Such a loop is a crack where the two sides' sections
     differ, or a section one side has and the other not (a bubble on one side only): closed, the join is a
-    manifold across the cut there."""
+    manifold across the cut there. With ``ends_within`` > 0 an open chain of such edges that curls back (longer than
+    twice the distance between its ends) to within that of its start is capped the same way, as if closed by the
+    segment between its ends (left open): the section of a part one side has and the other not that reaches the
+    data's edge (a crown at the border)."""
     empty = np.zeros((0, 3), dtype=np.int64)
     e = _plane_boundary(v, np.asarray(f, dtype=np.int64).reshape(-1, 3), axis, value)
-    if len(e) < 3:
+    if len(e) < 2:
         return empty
     dims = [d for d in range(3) if d != axis]
     loops = _simple_loops(e)
+    if ends_within > 0:
+        on_loop = {(int(a), int(b)) for lp in loops for a, b in zip(lp, np.roll(lp, -1))}
+        rest = np.asarray([ab for ab in e.tolist() if tuple(ab) not in on_loop], dtype=np.int64).reshape(-1, 2)
+        for ids, closed in (_chains(rest) if len(rest) else []):
+            if closed or len(ids) < 3 or len(set(ids.tolist())) < len(ids):
+                continue
+            q = v[ids][:, dims]
+            gap = float(np.linalg.norm(q[0] - q[-1]))
+            if gap <= ends_within and float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum()) > 2 * gap:
+                loops.append(ids)
     if not loops:
         return empty
     polys = [v[ids][:, dims] for ids in loops]
@@ -757,14 +771,16 @@ def cut_piece(vertices: np.ndarray, faces: np.ndarray, grid: TileGrid, tile: int
     return CutPiece(ids, v[ids], np.searchsorted(ids, cf).reshape(-1, 3), len(v), len(f))
 
 
-def fill_holes(v: np.ndarray, f: np.ndarray, grid: TileGrid, fill: float, band: float, groups: list
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fill_holes(v: np.ndarray, f: np.ndarray, grid: TileGrid, fill: float, band: float, groups: list, *,
+               edge: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Faces closing the holes a join leaves at its cuts: every loop of boundary edges of ``f`` (the pieces' faces
     and the strips, ids into ``v``, local frame) with a vertex on a cut, at most ``fill`` round, all its vertices
     within ``band`` of that cut and farther than ``band`` from every other cut line (so that it is whole in any
     two columns' pieces and lies away from the corners). Such a hole is one tile's trimmed gap that the other tile
     covers up to the cut, a neck of crown the two tiles trim differently: a crack across the cut. Each is closed by a
     fan of its own vertices (ears over the loop's best-fit plane, :func:`_ear_fan`), oriented with its neighbours.
+    A loop with a vertex within ``edge`` of the ends of the data along its cut (the extent of the vertices of ``f``
+    within ``band`` of it) is the data's edge, not a crack, and is left open.
 
     Returns (faces (h, 3), their tiles (h,): below a y cut, left of an x cut, their zip groups (h,) among
     ``groups``)."""
@@ -781,6 +797,7 @@ def fill_holes(v: np.ndarray, f: np.ndarray, grid: TileGrid, fill: float, band: 
     if len(e) < 3:
         return empty
     group_of = {(g.axis, g.column if g.axis == 1 else g.index, g.index): i for i, g in enumerate(groups)}
+    held = v[np.unique(f)]
     out, tiles, gids = [], [], []
     for ids in _simple_loops(e):
         p = v[ids]
@@ -791,6 +808,10 @@ def fill_holes(v: np.ndarray, f: np.ndarray, grid: TileGrid, fill: float, band: 
         if len(near) != 1:
             continue
         axis, k, c = near[0]
+        if edge > 0:  # the data's ends along this cut: of the vertices held within band of it (the same in a cut task)
+            ends = held[np.abs(held[:, axis] - c) <= band, 1 - axis]
+            if p[:, 1 - axis].min() - ends.min() <= edge or ends.max() - p[:, 1 - axis].max() <= edge:
+                continue
         others = [x for x in xs if x != c] if axis == 0 else xs
         others_y = [y for y in ys if y != c] if axis == 1 else ys
         if any((np.abs(p[:, 0] - x) <= band).any() for x in others) or \
@@ -865,7 +886,7 @@ class ZipGroup(NamedTuple):
 
 def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
               max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, fill: float = 0.0,
-              band: float = 0.0) -> JoinPlan:
+              band: float = 0.0, edge: float = 0.0) -> JoinPlan:
     """Zipper the cuts of a block whose tiles' meshes are clipped to their cores: ``pieces[tile]`` is the tile's
     :class:`CutPiece`. The tiles' meshes are not needed: only their cut faces take part (module notes), so the
     plan of a block of any size fits in memory, and :class:`JoinedMesh` applies it tile by tile.
@@ -880,6 +901,7 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
     fill, band : holes the join leaves at a cut, up to ``fill`` round, lying within ``band`` of that cut and
         farther from every other (the pieces must hold the faces within ``band`` of their cuts: :func:`cut_piece`),
         are filled (:func:`fill_holes`); 0 fills none
+    edge : a hole with a vertex within this of the data's ends along its cut is the data's edge, not filled
     max_edge : strip faces with a longer edge are dropped (left open); default None keeps them all. On the 1M
         block (results/survey_scale.md) dropping those over 2 tol halved nothing that matters: the boundary left
         on the cuts went from 2.7% to 6.2% of the section while the doubled share along the cuts only went from
@@ -952,7 +974,7 @@ def plan_join(pieces: dict, grid: TileGrid, *, tol: float, snap: float | None = 
     sf, st, sg = sf[good], st[good], sg[good]
     cf = rep[np.vstack(list(cutf.values()))] if cutf else empty
     if fill > 0 and band > 0 and len(cf):
-        ff, ft, fg = fill_holes(v, np.vstack([cf[_not_degenerate(cf)], sf]), grid, fill, band, groups)
+        ff, ft, fg = fill_holes(v, np.vstack([cf[_not_degenerate(cf)], sf]), grid, fill, band, groups, edge=edge)
         sf, st, sg = np.vstack([sf, ff]), np.concatenate([st, ft]), np.concatenate([sg, fg])
     section = seam_section(v, cf, grid)
     _, open_ = seam_lengths(v, np.vstack([cf[_not_degenerate(cf)], sf]), grid)
@@ -1099,7 +1121,7 @@ class JoinedMesh:
 
 def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None = None,
                max_edge: float | None = None, cap: float = 0.0, meet: float = 0.0, fill: float = 0.0,
-               band: float = 0.0):
+               band: float = 0.0, edge: float = 0.0):
     """Join per-tile meshes clipped to their cores (:func:`clip_to_core`, local frame) in memory:
     ``meshes[tile] = (v, f)``; :func:`plan_join` and :class:`JoinedMesh` (which a block too large to hold uses
     tile by tile), with their ``tol``, ``snap`` and ``max_edge``.
@@ -1108,7 +1130,8 @@ def weld_tiles(meshes: dict, grid: TileGrid, *, tol: float, snap: float | None =
     the tile below / left of their cut in ``tile_of_face``.
     """
     pieces = {t: cut_piece(v, f, grid, t, band=band) for t, (v, f) in meshes.items()}
-    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge, cap=cap, meet=meet, fill=fill, band=band)
+    plan = plan_join(pieces, grid, tol=tol, snap=snap, max_edge=max_edge, cap=cap, meet=meet, fill=fill, band=band,
+                     edge=edge)
     join = JoinedMesh(plan)
     for t in plan.tiles:
         join.count(t, meshes[t][1])

@@ -142,7 +142,7 @@ def join_cut(pieces: dict, grid: TileGrid, k: int, *, tol: float, spacing: float
     cols = task_columns(grid, k)
     if any(grid.ij(t)[0] not in cols for t in pieces):
         raise ValueError(f"join_cut {k}: expected pieces of columns {cols} only, got tiles {sorted(pieces)}")
-    plan = plan_join(pieces, grid, tol=tol, snap=snap, cap=cap, meet=meet, fill=fill, band=0.5 * fill)
+    plan = plan_join(pieces, grid, tol=tol, snap=snap, cap=cap, meet=meet, fill=fill, band=0.5 * fill, edge=spacing)
     tiles = np.asarray(plan.tiles, dtype=np.int64)
     tile_of = np.repeat(tiles, np.diff(plan.start)) if len(tiles) else np.zeros(0, dtype=np.int64)
     local = np.concatenate(plan.ids) if plan.ids else np.zeros(0, dtype=np.int64)

@@ -531,3 +531,35 @@ def test_a_ground_chain_under_a_crown_is_not_zippered_round_it(monkeypatch):
     monkeypatch.setattr(weld, "JUMP_RATIO", 1e9)  # runs that may jump: the curtain and the cap come back
     _, _, _, jumped = weld_tiles(meshes, grid, tol=0.1, cap=1.0)
     assert jumped.strip_area > section
+
+
+def test_a_part_only_one_tile_has_at_the_data_edge_is_capped_in_the_plane_and_not_filled_along_the_edge():
+    """Tile B has a ball cut open by the data's edge (y = 0) where the cut (x = 1) crosses it; tile A has only the
+    ground. B's section of the ball is an open arc whose ends lie at the edge 0.12 apart: capped as if closed by
+    the segment between them (left open), not left as an open arc; the ball's opening along the data's edge is not
+    a crack the cut made, and the fill leaves it open."""
+    import trimesh
+
+    grid = TileGrid((0.0, 0.0), 1.0, 0.2, 2, 1)
+    gv, gf = _grid_mesh(41, 21, 0.0, 2.0, 0.0, 1.0, lambda x, y: 0 * x)
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
+    bv, bf = clip_halfplane(np.asarray(ball.vertices) + [1.0, 0.08, 0.5], np.asarray(ball.faces), 1, 0.0,
+                            keep_below=False)
+    meshes = {0: clip_to_core(gv, gf, grid, 0), 1: clip_to_core(*_join(gv, gf, bv, bf), grid, 1)}
+
+    def open_on_cut(v, f):
+        e = boundary_edges(f)[:, :2]
+        on = (v[e[:, 0], 0] == 1.0) & (v[e[:, 1], 0] == 1.0)
+        return float(np.linalg.norm(v[e[on, 1]] - v[e[on, 0]], axis=1).sum())
+
+    v, f, _, uncapped = weld_tiles(meshes, grid, tol=0.15, cap=0.0)
+    arc = open_on_cut(v, f)
+    assert arc > 0.3  # the ball's section, minus its part beyond the edge
+    v, f, _, capped = weld_tiles(meshes, grid, tol=0.15, cap=1.0)
+    ends = 2 * math.sqrt(0.1 ** 2 - 0.08 ** 2)
+    assert open_on_cut(v, f) == pytest.approx(ends, rel=0.05)  # only the closing segment
+    assert _edge_uses(f).max() == 2 and _consistently_oriented(f)
+    segment = 0.1 ** 2 * math.acos(-0.08 / 0.1) + 0.08 * math.sqrt(0.1 ** 2 - 0.08 ** 2)  # the section's area
+    assert capped.strip_area - uncapped.strip_area == pytest.approx(segment, rel=0.05)
+    _, _, _, filled = weld_tiles(meshes, grid, tol=0.15, cap=1.0, fill=1.0, band=0.5, edge=0.05)
+    assert filled.strip_area == pytest.approx(capped.strip_area, rel=1e-9)  # the opening along the edge stays open

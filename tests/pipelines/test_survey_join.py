@@ -72,9 +72,10 @@ def test_tasks_give_the_whole_block_join(shape, tol, snap, cap, meet, fill):
     meshes = _poisson_tiles(pts, nrm, grid, depth=6)
     if fill:
         unfilled = weld_tiles(meshes, grid, tol=tol, snap=snap, cap=cap, meet=meet)[3]
+    spacing = 0.014  # of the clouds above: the data's edge for the fill
     v_ref, f_ref, _, fig_ref = weld_tiles(meshes, grid, tol=tol, snap=snap, cap=cap, meet=meet, fill=fill,
-                                          band=0.5 * fill)
-    tiles, figs = _joined_by_tasks(meshes, grid, tol, snap, cap=cap, meet=meet, fill=fill)
+                                          band=0.5 * fill, edge=spacing)
+    tiles, figs = _joined_by_tasks(meshes, grid, tol, snap, spacing=spacing, cap=cap, meet=meet, fill=fill)
     allk, pos, faces = _stitched(tiles)
     # every foreign vertex a tile uses sits exactly where its own tile puts it
     for m in tiles.values():
@@ -93,7 +94,7 @@ def test_tasks_give_the_whole_block_join(shape, tol, snap, cap, meet, fill):
     assert max(fg.moved_max for fg in figs) == pytest.approx(fig_ref.moved_max)
     if fig_ref.strip_faces:
         assert max(fg.rung_max for fg in figs) == pytest.approx(fig_ref.rung_max)
-        p99 = rung_p99([fg.rung_hist for fg in figs], 1.0)
+        p99 = rung_p99([fg.rung_hist for fg in figs], spacing)
         # binned (0.5% bins, the rank's order statistic) against np.quantile's interpolation between two of them
         assert p99 == pytest.approx(fig_ref.rung_p99, rel=0.02)
     if snap:
