@@ -55,9 +55,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="filter the normals over 256 neighbours: auto (default; only on a cloud whose noise fills such "
                          "a neighbourhood), always or never")
     ap.add_argument("--gate", default=None,
-                    help="AdaFit models: never (default: the network at every point), or z: the network only where PCA's "
-                         "neighbourhood is thicker than the cloud's typical one by more than z fluctuations, and at every "
-                         "point of a noisy cloud (3: as chosen on train)")
+                    help="AdaFit models: z (default 3, as chosen on train): the network only where PCA's neighbourhood "
+                         "is thicker than the cloud's typical one by more than z fluctuations, and at every point of a "
+                         "noisy cloud; or never: the network at every point")
     ap.add_argument("--classes", default=None,
                     help="survey input: ASPRS classes to keep, 2,6 or ground,building (default: every class but the "
                          "noise classes 7 and 18)")

@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from adafit.auto_k import AUTO_K_RULE, AUTO_RULE_OF, auto_k
 from adafit.baselines import cgal_available, cgal_normals, jet_patch_normals, open3d_normals, pca_patch_normals
-from adafit.constants import SMOOTH_K, SMOOTH_MIN_FINE_FIGURE, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
+from adafit.constants import GATE_Z, SMOOTH_K, SMOOTH_MIN_FINE_FIGURE, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
 from adafit.geometry.patches import extract_patches
 from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
 from adafit.model.registry import DEFAULT_MODEL
@@ -35,12 +35,13 @@ SMOOTH_CHOICES = ("never", "auto", "always")
 
 CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
-#: ``gate`` of the AdaFit models when not given: ``never``, the network at every point. The gate
-#: (:data:`adafit.constants.GATE_Z`, :mod:`adafit.gate`) is level with it on the benchmark (test 15.10 against
-#: 15.11, val 6.58 against 6.57, smoothed; ``results/adafit_gate.md``) at 2.7x the speed on a clean cloud, but the
-#: meshes of the jobs (``results/reconstruction_default.md``, ``results/real_scans.md``) are not yet measured with
-#: it; the survey tiles keep PCA (``results/survey_creases.md``).
-DEFAULT_GATE = "never"
+#: ``gate`` of the AdaFit models when not given: :data:`adafit.constants.GATE_Z` (:mod:`adafit.gate`). Against the
+#: network at every point (``"never"``) it is level on the benchmark (test 15.10 against 15.11, val 6.58 against 6.57,
+#: smoothed; ``results/adafit_gate.md``) and in the jobs' meshes (``results/reconstruction_default.md``, within 1%;
+#: ``results/real_scans.md``), at 2.5x the speed on a clean cloud (``results/speed.md``: 7.1 against 17.7 s per 100,000
+#: normals) and the same on a noisy one. The survey tiles keep PCA (``pipelines.config.TileConfig.normals``;
+#: ``results/survey_creases.md``).
+DEFAULT_GATE: float | str = GATE_Z
 
 
 
@@ -130,7 +131,7 @@ class NormalsConfig:
     smooth: str = setting(DEFAULT_SMOOTH, check=one_of(*SMOOTH_CHOICES))
     """``never``, ``auto`` (filter the normals over 256 neighbours on a cloud whose noise fills them) or ``always``."""
     gate: float | str | None = setting(None, check=parse_gate)
-    """AdaFit models: where the network runs. ``None`` for the default (:data:`DEFAULT_GATE`: ``never``, the network
+    """AdaFit models: where the network runs. ``None`` for the default (:data:`DEFAULT_GATE`), ``never`` (the network
     at every point), or a number z (on a clean cloud a point goes to the network where its PCA neighbourhood is
     thicker than the cloud's typical one by more than z fluctuations, PCA's normal elsewhere; on a noisy cloud every
     point does: :mod:`adafit.gate`; chosen on train: :data:`adafit.constants.GATE_Z`). Classical methods: ``None``."""
@@ -169,7 +170,7 @@ def estimate_normals(
     smooth : ``"never"`` (the estimator's own normals), ``"auto"`` (the default): on a noisy cloud
         (:func:`smoothing_applies`) each normal is re-estimated from the estimator's normals of its ``SMOOTH_K``
         nearest points (:func:`adafit.geometry.normal_filter.filter_normals`), or ``"always"``: so on every cloud
-    gate : AdaFit models: ``None`` (:data:`DEFAULT_GATE`) or ``"never"``: the network at every point; a number z:
+    gate : AdaFit models: ``None`` (:data:`DEFAULT_GATE`, z = 3), ``"never"``: the network at every point; a number z:
         on a clean cloud the network only where PCA's neighbourhood is thicker than the cloud's typical one by more
         than z fluctuations, PCA's elsewhere; on a noisy cloud the network everywhere (:mod:`adafit.gate`;
         :data:`adafit.constants.GATE_Z` as chosen on train).

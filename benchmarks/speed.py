@@ -25,8 +25,7 @@ torch.set_num_threads(int(sys.argv[3]))
 from adafit.data.benchmark import Benchmark
 from adafit.normals import estimate_normals
 method, ckpt, nq, batch = sys.argv[1], sys.argv[2], int(sys.argv[5]), int(sys.argv[6])
-from adafit.constants import GATE_Z
-name, gate = (method[:-len("+gated")], GATE_Z) if method.endswith("+gated") else (method, None)
+name, gate = (method[:-len("+everywhere")], "never") if method.endswith("+everywhere") else (method, None)
 pts = Benchmark().load("cow", "none").points
 query = None if nq <= 0 else np.linspace(0, len(pts) - 1, nq).astype(int)
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -120,13 +119,13 @@ def main() -> int:
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     rows = []
     # The shipped model and Open3D's PCA alternate, so that a drift of the machine's speed hits both alike.
-    plan = [(m, 0) for _ in range(args.repeats) for m in ("adafit-lite", "adafit-lite+gated", "open3d")]
+    plan = [(m, 0) for _ in range(args.repeats) for m in ("adafit-lite", "adafit-lite+everywhere", "open3d")]
     plan += [("pca", 0), ("jet", 0)]
     times: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for method, batch in plan:
             ckpt, note = "-", ""
-            if method.startswith("adafit") and method.removesuffix("+gated") not in available_models():
+            if method.startswith("adafit") and method.removesuffix("+everywhere") not in available_models():
                 ckpt, note = str(untrained_checkpoint(method, Path(tmp) / f"{method}.pt")), "untrained weights"
             nq = args.adafit_queries if method == "adafit" else 0
             res = subprocess.run([sys.executable, "-c", CHILD, method, ckpt, str(args.threads), str(args.k), str(nq), str(batch)],
@@ -135,8 +134,8 @@ def main() -> int:
                 print(res.stderr, file=sys.stderr)
                 return 1
             r = json.loads(res.stdout.strip().splitlines()[-1])
-            label = {"adafit-lite": "adafit-lite (the default: the network at every point)",
-                     "adafit-lite+gated": "adafit-lite, gated (gate=3, the survey tiles')"}.get(method, method)
+            label = {"adafit-lite": "adafit-lite (the default: gate=3)",
+                     "adafit-lite+everywhere": "adafit-lite, the network at every point (gate=never)"}.get(method, method)
             r.update(method=label if method.startswith("adafit") else f"{method} (k={args.k})", note=note)
             print(f"{r['method']}: {r['seconds']:.1f} s, {r['normals_per_s']:.0f} normals/s, peak {r['peak_rss_mb']:.0f} MB", flush=True)
             times.setdefault(r["method"], []).append(r["seconds"])
@@ -152,8 +151,8 @@ def main() -> int:
           f"Command: `python benchmarks/speed.py --threads {args.threads} --repeats {args.repeats}`  ", f"Machine: {machine_line()}, "
           f"{args.threads} threads", "",
           "Each method in a fresh process; the time includes the kNN search and input checks. The classical "
-          "methods and the shipped model estimate all 100,000 normals. Peak RSS is that of the first run. The gated "
-          "model (adafit.gate) measures PCA's neighbourhoods (k=\"auto\") at every point and runs the network only "
+          "methods and the shipped model estimate all 100,000 normals. Peak RSS is that of the first run. The "
+          "default (adafit.gate) measures PCA's neighbourhoods (k=\"auto\") at every point and runs the network only "
           "where they are thicker than the cloud's typical one.", "",
           "| method | normals | seconds | normals / s | peak RSS (MB) | note |", "|---|---|---|---|---|---|"]
     md += [f"| {r['method']} | {r['normals']} | {r['seconds']:.1f} | {r['normals_per_s']:.0f} | {r['peak_rss_mb']:.0f} | {r['note']} |"

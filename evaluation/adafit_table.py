@@ -54,7 +54,7 @@ def model_card(model: str) -> str:
     if smooth != "never":
         return f"`{model}`: `{base}` with its normals filtered on noisy clouds (`smooth=\"auto\"`, adafit.normals)"
     name, gate = split_gate(base)
-    if gate is not None:
+    if isinstance(gate, float):
         return (f"`{model}`: `{name}` with its gate on, the network only where PCA's neighbourhood is thick "
                 f"(`gate={gate:g}`, adafit.gate)")
     path = resolve_checkpoint(model)

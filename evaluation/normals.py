@@ -44,21 +44,22 @@ def split_smooth(method: str) -> tuple[str, str]:
 GATED_SUFFIX = "+gated"
 
 
-def split_gate(method: str) -> tuple[str, float | None]:
-    """``"adafit-lite+gated"`` -> ``("adafit-lite", GATE_Z)``; a name without :data:`GATED_SUFFIX` ->
-    ``(name, None)``, the method's default gate."""
+def split_gate(method: str) -> tuple[str, float | str | None]:
+    """``"adafit-lite+gated"`` -> ``("adafit-lite", GATE_Z)`` (the estimator's default); an AdaFit model without
+    :data:`GATED_SUFFIX` -> ``(name, "never")``: the tables score the network at every point unless told; a
+    classical method -> ``(name, None)``."""
     from adafit.constants import GATE_Z
 
     if method.endswith(GATED_SUFFIX):
         return method[: -len(GATED_SUFFIX)], GATE_Z
-    return method, None
+    return method, (None if method in CLASSICAL else "never")
 
 
 def method_label(method: str, k: int | None) -> str:
     base, smooth = split_smooth(method)
     name, gate = split_gate(base)
     label = name if k is None else f"{name} (k={k})"
-    return label + (f", gated (z={gate:g})" if gate is not None else "") + (", smoothed" if smooth != "never" else "")
+    return label + (f", gated (z={gate:g})" if isinstance(gate, float) else "") + (", smoothed" if smooth != "never" else "")
 
 
 def _method_key(method: str, k: int | None) -> str:

@@ -51,10 +51,11 @@ def test_normals_stage_passes_the_adafit_support_and_keys_it(tmp_path):
 
     pts, _ = fibonacci_sphere(3000, rng=np.random.default_rng(0))
     cache = StageCache(root=tmp_path)
-    wide = stage_normals(cache, pts, PipelineConfig().override(["normals.k=1024"]).normals)
-    np.testing.assert_array_equal(wide, estimate_normals(pts, "adafit-lite", k=1024, smooth="never"))
-    plain = stage_normals(cache, pts, PipelineConfig().override(["normals.k=512"]).normals)
-    np.testing.assert_array_equal(plain, estimate_normals(pts, "adafit-lite", k=512, smooth="never"))
+    # the network at every point: on this clean sphere the default gate leaves every normal to PCA
+    wide = stage_normals(cache, pts, PipelineConfig().override(["normals.k=1024", "normals.gate=never"]).normals)
+    np.testing.assert_array_equal(wide, estimate_normals(pts, "adafit-lite", k=1024, smooth="never", gate="never"))
+    plain = stage_normals(cache, pts, PipelineConfig().override(["normals.k=512", "normals.gate=never"]).normals)
+    np.testing.assert_array_equal(plain, estimate_normals(pts, "adafit-lite", k=512, smooth="never", gate="never"))
     assert not np.array_equal(plain, wide)  # a different key, not the cached wide normals
     with pytest.raises(ValueError, match="setting normals.k: expected an integer >= 3, auto"):
         PipelineConfig().override(["normals.k=wide"])
