@@ -44,6 +44,24 @@ def _interrupted() -> None:
     print("interrupted", file=sys.stderr)
 
 
+def _interrupt_behind(exc: BaseException) -> int | None:
+    """The exit status of a SIGINT or SIGTERM that ``exc`` was raised from or while handling (its ``__cause__`` and
+    ``__context__``, as when an interrupt lands in an extension module's import), or None."""
+    seen: set[int] = set()
+    todo = [exc.__cause__, exc.__context__]
+    while todo:
+        e = todo.pop()
+        if e is None or id(e) in seen:
+            continue
+        seen.add(id(e))
+        if isinstance(e, KeyboardInterrupt):
+            return INTERRUPTED
+        if isinstance(e, Terminated):
+            return TERMINATED
+        todo += [e.__cause__, e.__context__]
+    return None
+
+
 def _end_interrupted(status: int, *, as_program: bool) -> int:
     """Say ``interrupted`` and give ``status``. A command run as the program (its caller is ``__main__``: ``python -m
     ...``, a package's ``__main__.py``, a console script) then ends at once: its clean-up has run, and finalising the
@@ -68,16 +86,21 @@ def cli_main(main: Callable[[list[str] | None], int]) -> Callable[[list[str] | N
         previous = signal.signal(signal.SIGTERM, _raise_terminated) if main_thread else None
         try:
             return main(argv)
-        except ValueError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return USAGE_ERROR
-        except (RuntimeError, OSError) as exc:
-            print(f"failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-            return FAILURE
         except KeyboardInterrupt:
             return _end_interrupted(INTERRUPTED, as_program=as_program)
         except Terminated:
             return _end_interrupted(TERMINATED, as_program=as_program)
+        except Exception as exc:
+            status = _interrupt_behind(exc)
+            if status is not None:  # an interrupt that native code turned into another error (a module's init)
+                return _end_interrupted(status, as_program=as_program)
+            if isinstance(exc, ValueError):
+                print(f"error: {exc}", file=sys.stderr)
+                return USAGE_ERROR
+            if isinstance(exc, (RuntimeError, OSError)):
+                print(f"failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+                return FAILURE
+            raise
         finally:
             if main_thread:
                 signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)

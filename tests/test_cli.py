@@ -183,3 +183,33 @@ def test_exit_statuses_and_handler_restored():
     assert intr([]) == INTERRUPTED == 130
     assert bad([]) == 2
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_an_interrupt_turned_into_another_error_is_still_an_interrupt():
+    """SIGTERM during an extension module's import comes out as ``ImportError: initialization failed`` raised from
+    the interrupt (seen with Open3D's): still ``interrupted`` and 143, not a traceback; an error that no interrupt
+    caused keeps its own handling."""
+    from adafit.cli import Terminated
+
+    @cli_main
+    def imported(argv=None):
+        try:
+            raise Terminated(signal.SIGTERM)
+        except Terminated as exc:
+            raise ImportError("initialization failed") from exc
+
+    @cli_main
+    def while_interrupted(argv=None):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise ValueError("x") from None  # the context stays: raised while handling the interrupt
+
+    @cli_main
+    def plain(argv=None):
+        raise ImportError("no module named nothing")
+
+    assert imported([]) == TERMINATED
+    assert while_interrupted([]) == INTERRUPTED
+    with pytest.raises(ImportError):
+        plain([])
