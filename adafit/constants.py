@@ -65,9 +65,9 @@ SMOOTH_NOISE_K = 256
 SMOOTH_NOISE_GATE = 0.22
 SMOOTH_MIN_FINE_FIGURE = 0.1
 
-#: The AdaFit models' gate (:mod:`adafit.gate`) where it is on (``gate=GATE_Z``; ``tile.gate`` of tiles whose normals
-#: are an AdaFit model): on a clean cloud a point goes to the network where its PCA neighbourhood is thicker than the cloud's typical one by more than GATE_Z of a k-point
-#: thickness's fluctuations. Read off the train split (``research/reports/gate.md``).
+#: The AdaFit models' gate (:mod:`adafit.gate`; their default, ``adafit.normals.DEFAULT_GATE``, and ``tile.gate``):
+#: on a clean cloud a point goes to the network where its PCA neighbourhood is thicker than the cloud's typical one
+#: by more than GATE_Z of a k-point thickness's fluctuations. Read off the train split (``research/reports/gate.md``).
 GATE_Z = 3.0
 
 #: The AdaFit models' gate (:mod:`adafit.gate`): on a cloud whose PCA ``k="auto"`` is above this (the first step of

@@ -37,9 +37,10 @@ CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
 #: ``gate`` of the AdaFit models when not given: :data:`adafit.constants.GATE_Z` (:mod:`adafit.gate`). Against the
 #: network at every point (``"never"``) it is level on the benchmark (test 15.10 against 15.11, val 6.58 against 6.57,
-#: smoothed; ``results/adafit_gate.md``) and in the jobs' meshes (``results/reconstruction_default.md``, within 1%;
-#: ``results/real_scans.md``), at 2.5x the speed on a clean cloud (``results/speed.md``: 7.1 against 17.7 s per 100,000
-#: normals) and the same on a noisy one. The survey tiles keep PCA (``pipelines.config.TileConfig.normals``;
+#: smoothed; ``results/adafit_gate.md``) and in the jobs' mesh RMSE (``results/reconstruction_default.md``, within
+#: 1%); on the real scans coverage is within 0.04 pp and room_scan2's invented area 0.12% -> 0.14%
+#: (``results/real_scans.md``). It runs at 2.5x the speed on a clean cloud (``results/speed.md``: 7.1 against 17.7 s
+#: per 100,000 normals) and the same on a noisy one. The survey tiles keep PCA (``pipelines.config.TileConfig.normals``;
 #: ``results/survey_creases.md``).
 DEFAULT_GATE: float | str = GATE_Z
 

@@ -24,15 +24,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from adafit.constants import GATE_Z
+from adafit.normals import CLASSICAL
 
 #: Horizontal distance (m) to a crease within which a point counts as "at a crease".
 CREASE_BAND = 1.0
 
 #: (row label, method, estimate_normals keyword arguments).
 METHODS = (("PCA (k=auto)", "pca", {}),
-           ("adafit-lite, network everywhere (the default)", "adafit-lite", {}),
-           ("adafit-lite, gated (gate=3)", "adafit-lite", {"gate": GATE_Z}))
+           ("adafit-lite, network everywhere (gate=never)", "adafit-lite", {"gate": "never"}),
+           ("adafit-lite, gated (the default, gate=3)", "adafit-lite", {}))
 
 
 def run(n_points: int, noise: float, seed: int, methods=METHODS) -> dict:
@@ -73,7 +73,7 @@ def tiled_rows(folders: list[Path]) -> list[str]:
     for folder in folders:
         f = _tiled_figures(folder)
         t, cfg = f["tiled"], f["tile_config"]
-        label = cfg["normals"] + (f" (gate={cfg['gate']})" if cfg["normals"] not in ("pca", "jet", "open3d") else "")
+        label = cfg["normals"] + (f" (gate={cfg['gate']})" if cfg["normals"] not in CLASSICAL else "")
         sums = t["tile_stage_seconds_sum"]
         rows.append(f"| {label} | {sums['normals']:.1f} | {sums['tile_total']:.1f} | {t['wall_seconds']:.1f} | "
                     f"{t['truth']['rmse']:.4f} | {t['truth']['creases_rmse']:.4f} |")

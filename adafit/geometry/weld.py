@@ -15,7 +15,10 @@ stretch of one chain whose vertices land one after another, going forward, on on
 loop's landings taken round it). Each run of A, then each run of B over the edges A's runs left, is zippered to
 the stretch of the other chain between its first and last landing, extended by that chain's vertices that land
 at the run's ends: so a loop meets a loop all round, a loop on one side meets parts of several chains on the
-other, and two chains that end together meet at their ends. The strip between two stretches is triangulated by
+other, and two chains that end together meet at their ends. A run breaks where two consecutive vertices land
+farther apart along the other chain than :data:`JUMP_RATIO` times the straight distance between the landings plus
+``tol`` (:func:`_jumps`): a ground section passing under a crown that the other tile joins to the ground lands on
+both legs of its trunk, and must not take the crown's outline between them. The strip between two stretches is triangulated by
 merging both along a common parameter (each vertex's place, or its landing on the other). Its faces lie in the
 cut plane and use the two sides' own vertices. With ``meet``, B's zippered vertices within that distance of A's
 section move onto it, so the strip is a sliver rather than a curtain (a second sheet along the cut). Corners where
@@ -24,9 +27,10 @@ the column's x side, so the x cuts then see one chain per column running through
 columns closes the corner too.
 
 What the zipper leaves open is closed where it is a hole the cut made: a loop of the cut plane (two sections of
-different topology, a bubble one tile has and the other not) by a flat cap in the plane (:func:`cap_loops`), and a
-small hole across the cut (one tile's trimmed gap that the other covers up to the cut) by a fan of its own
-vertices (:func:`fill_holes`, from the faces near the cuts that :func:`cut_piece` keeps). What stays open (data on
+different topology, a bubble one tile has and the other not), or a section that curls back to the data's edge, by
+a flat cap in the plane (:func:`cap_loops`), and a small hole across the cut (one tile's trimmed gap that the other
+covers up to the cut) by a fan of its own vertices (:func:`fill_holes`, from the faces near the cuts that
+:func:`cut_piece` keeps; not at the data's ends along the cut, where a hole is the data's edge). What stays open (data on
 one side only, two sections farther apart than ``tol``, a larger hole) is measured by :func:`seam_lengths` and
 reported in :class:`SeamFigures`; :func:`doubled_area` measures the share of a mesh that has another sheet within a
 given distance along its normal.
@@ -391,6 +395,7 @@ def _jumps(chains, sa: np.ndarray, sb: np.ndarray, sc: np.ndarray, row: np.ndarr
         np.add.at(chain_total, sc, seg)
     arc = start[row] - chain_start[sc[row]] + t * seg[row] if len(row) else np.zeros(0)
     land = sa[row] + t[:, None] * (sb[row] - sa[row]) if len(row) else np.zeros((0, 2))
+    o_closed = np.asarray([closed for _, closed in o_chains], dtype=bool)
     out = []
     off = 0
     for ids, closed in chains:
@@ -403,9 +408,7 @@ def _jumps(chains, sa: np.ndarray, sb: np.ndarray, sc: np.ndarray, row: np.ndarr
             continue
         c = sc[row[cur]]
         along = np.abs(arc[nxt] - arc[cur])
-        loop = np.asarray([o_chains[i][1] for i in c], dtype=bool)
-        total = chain_total[c]
-        along = np.where(loop, np.minimum(along, total - along), along)
+        along = np.where(o_closed[c], np.minimum(along, chain_total[c] - along), along)
         chord = np.linalg.norm(land[nxt] - land[cur], axis=1)
         out.append((sc[row[nxt]] == c) & (along > JUMP_RATIO * chord + slack))
     return np.concatenate(out) if out else np.zeros(0, dtype=bool)

@@ -487,8 +487,6 @@ def test_doubled_area_equals_its_definition_on_crossing_sheets():
         assert got == pytest.approx(_doubled_by_brute_force(v, f, distance, 1500, seed=3), abs=1.5 / 1500)
 
 
-
-
 def _revolved(profile, centre, sections=96):
     """The surface of revolution of an (r, z) ``profile`` about the vertical line through ``centre`` (x, y), faces
     turned to face away from the axis."""
