@@ -28,6 +28,28 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
+def stored_tiles(run: Path, results: Path, tiles: str = "", subgrid: str = ""):
+    """A tiled run's grid, spacing and settings (its ``report.json``) and its stored tiles' clipped meshes
+    ``{k: (v, f)}``: all tiles, or ``tiles`` ("0,1,2,...") forming a ``subgrid`` ("3x3") block from the grid's
+    first corner (then numbered 0.. in that block). Returns (grid, spacing, settings, tile ids, meshes)."""
+    from adafit.geometry.tiling import TileGrid
+
+    report = json.loads((run / "report.json").read_text())
+    grid, spacing, cfg = TileGrid.from_dict(report["grid"]), float(report["spacing"]), report["config"]
+    ids = [int(t) for t in tiles.split(",")] if tiles else list(range(grid.n_tiles))
+    if subgrid:
+        nx, ny = (int(x) for x in subgrid.split("x"))
+        if len(ids) != nx * ny:
+            raise SystemExit(f"error: expected {nx * ny} tiles for a {subgrid} block, got {len(ids)}")
+        grid = TileGrid(tuple(grid.origin), grid.size, grid.halo, nx, ny)
+    meshes = {}
+    for k, t in enumerate(ids):
+        with np.load(results / f"t{t:05d}.npz") as z:
+            if len(z["f"]):
+                meshes[k] = (z["v"], z["f"])
+    return grid, spacing, cfg, ids, meshes
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", type=Path)
@@ -40,23 +62,10 @@ def main(argv=None):
                          "the others as in the last step, e.g. 'meet 2:meet=2'")
     args = ap.parse_args(argv)
     from adafit.geometry.support import _face_areas
-    from adafit.geometry.tiling import TileGrid
     from adafit.geometry.weld import boundary_edges, doubled_area, weld_tiles
     from pipelines.survey.output import CRACK_SPACINGS, DOUBLED_SPACINGS, SEAM_BAND_SPACINGS, near_cut
 
-    report = json.loads((args.run / "report.json").read_text())
-    grid, spacing, cfg = TileGrid.from_dict(report["grid"]), float(report["spacing"]), report["config"]
-    tiles = [int(t) for t in args.tiles.split(",")] if args.tiles else list(range(grid.n_tiles))
-    if args.subgrid:
-        nx, ny = (int(x) for x in args.subgrid.split("x"))
-        if len(tiles) != nx * ny:
-            raise SystemExit(f"error: expected {nx * ny} tiles for a {args.subgrid} block, got {len(tiles)}")
-        grid = TileGrid(tuple(grid.origin), grid.size, grid.halo, nx, ny)
-    meshes = {}
-    for k, t in enumerate(tiles):
-        with np.load(args.results / f"t{t:05d}.npz") as z:
-            if len(z["f"]):
-                meshes[k] = (z["v"], z["f"])
+    grid, spacing, cfg, tiles, meshes = stored_tiles(args.run, args.results, args.tiles, args.subgrid)
     sp = spacing
     if args.fill is not None:
         cfg = {**cfg, "weld_fill": float(args.fill)}

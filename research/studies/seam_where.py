@@ -17,7 +17,6 @@ face. ``--region``: the doubled share of the faces within the box (z above Z0) i
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -42,22 +41,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from adafit.geometry import weld
     from adafit.geometry.support import _face_areas
-    from adafit.geometry.tiling import TileGrid
+    from benchmarks.seam_steps import stored_tiles
     from pipelines.survey.output import CRACK_SPACINGS, DOUBLED_SPACINGS, SEAM_BAND_SPACINGS, near_cut
 
     if args.no_jump_guard:
         weld.JUMP_RATIO = 1e9
-    report = json.loads((args.run / "report.json").read_text())
-    grid, sp, cfg = TileGrid.from_dict(report["grid"]), float(report["spacing"]), report["config"]
-    tiles = [int(t) for t in args.tiles.split(",")] if args.tiles else list(range(grid.n_tiles))
-    if args.subgrid:
-        nx, ny = (int(x) for x in args.subgrid.split("x"))
-        grid = TileGrid(tuple(grid.origin), grid.size, grid.halo, nx, ny)
-    meshes = {}
-    for k, t in enumerate(tiles):
-        with np.load(args.results / f"t{t:05d}.npz") as z:
-            if len(z["f"]):
-                meshes[k] = (z["v"], z["f"])
+    grid, sp, cfg, _, meshes = stored_tiles(args.run, args.results, args.tiles, args.subgrid)
     v, f, _, seams = weld.weld_tiles(meshes, grid, tol=cfg["weld_tol"] * sp, cap=cfg["weld_cap"] * sp,
                                      meet=cfg["weld_meet"] * sp, fill=cfg["weld_fill"] * sp,
                                      band=0.5 * cfg["weld_fill"] * sp, edge=sp)
