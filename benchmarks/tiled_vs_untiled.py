@@ -86,7 +86,7 @@ def main(argv=None):
     from adafit.data.io import read_cloud
     from adafit.data.survey import read_las
     from adafit.data.synthetic_survey import write_block
-    from adafit.geometry.tiling import poisson_depth
+    from adafit.geometry.poisson import lattice_cube
     from pipelines.reconstruct import run
     from pipelines.tiled import TileConfig, run_tiled, tile_settings
 
@@ -103,10 +103,8 @@ def main(argv=None):
     grid = tiled.grid
     cloud = read_las(laz)
     pts = cloud.points
-    ext = pts.max(0) - pts.min(0)
-    depth = poisson_depth(float(ext.max()) * 1.1, r["spacing"], lo=cfg.depth_min, hi=cfg.depth_max)
     t0 = time.perf_counter()
-    whole = run(pts, cache=False, **tile_settings(cfg, depth))
+    whole = run(pts, cache=False, **tile_settings(cfg, r["spacing"]))  # the tiles' lattice of Poisson cells
     whole_s = time.perf_counter() - t0
     # match every tiled core point to the untiled point with the same coordinates
     tp, tn = [], []
@@ -143,7 +141,8 @@ def main(argv=None):
     fig = {"command": " ".join(["python", "benchmarks/tiled_vs_untiled.py", *(argv or sys.argv[1:])]),
            "machine": {"platform": platform.platform(), "python": platform.python_version(),
                        "cpus": __import__("os").cpu_count()},
-           "points": args.points, "grid": r["grid"], "spacing": r["spacing"], "untiled_depth": depth,
+           "points": args.points, "grid": r["grid"], "spacing": r["spacing"], "untiled_depth": lattice_cube(whole.points.min(0), whole.points.max(0),
+                                                                             cfg.poisson_cell * r["spacing"]).depth,
            "tile_depths": r["depths"], "tiled_core_points": len(both), "matched": int(both.sum()),
            "untiled_points": len(up), "away_m": args.away,
            "normals_away_from_cuts": group(away), "normals_near_cuts": group(~away),

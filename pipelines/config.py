@@ -24,6 +24,7 @@ from adafit.geometry.orientation import (
 )
 from adafit.geometry.poisson import POISSON_DEPTH, POISSON_DEPTHS, POISSON_POINT_WEIGHT, POISSON_SCALE
 from adafit.geometry.support import SUPPORT_SAMPLES, SUPPORT_TRIM_SPACINGS
+from adafit.geometry.tiling import POISSON_CELL_SPACINGS
 from adafit.normals import CLASSICAL, NormalsConfig, parse_gate
 from adafit.settings import (
     apply_assignments,
@@ -164,6 +165,10 @@ class PoissonConfig:
     """Octree depth: up to 2**depth cells along the longest side."""
     scale: float = setting(POISSON_SCALE, check=number_in(1.0))
     """Ratio of the reconstruction cube to the samples' bounding cube."""
+    lattice: float = setting(0.0, check=NON_NEGATIVE)
+    """Finest cell of a reconstruction cube on a lattice anchored at the coordinates' origin
+    (:func:`adafit.geometry.poisson.lattice_cube`; its depth replaces ``depth``, ``scale`` is unused), so that two
+    solves of overlapping clouds share their octree's cells; 0: the samples' bounding cube times ``scale``."""
     point_weight: float = setting(POISSON_POINT_WEIGHT, check=NON_NEGATIVE)
     """Weight of the screening term."""
     trim_quantile: float = setting(0.0, check=FRACTION)
@@ -275,10 +280,12 @@ class TileConfig:
     undersides Poisson closes beneath crowns) is where two tiles' solves disagree in topology and a cut cannot be
     closed; trimmed at 1.5 spacings the 1M block's open seam fell from 2.65% to 0.35% of the section and the zipper's
     strips from 98 to 25 m^2, with the same truth RMSE and 100% coverage (results/survey_scale.md)."""
-    depth: int = setting(0, check=int_in(0, 12))
-    """Poisson depth; 0: ``ceil(log2(tile extent with halo / spacing))`` clamped to [depth_min, depth_max]."""
-    depth_min: int = setting(6, check=int_in(1, 12))
-    depth_max: int = setting(12, check=int_in(1, 12))
+    depth: int = setting(0, check=int_in(0, POISSON_DEPTHS[1]))
+    """Poisson depth of every tile's own cube (its points' bounding cube); 0: every tile's cube on one lattice of
+    ``poisson_cell`` spacings (``poisson.lattice``), so that neighbours' octrees share their cells over the overlap
+    and the two solves agree there."""
+    poisson_cell: float = setting(POISSON_CELL_SPACINGS, check=POSITIVE)
+    """The finest Poisson cell of every tile, in spacings (where ``depth`` is 0)."""
     weld_tol: float = setting(3.0, check=number_in(0.0))
     """Sections of two tiles within this many spacings of each other along a cut are zippered (the strip between
     them triangulated, :mod:`adafit.geometry.weld`); farther apart they stay open and are counted."""

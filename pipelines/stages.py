@@ -13,7 +13,7 @@ from adafit.geometry.cleaning import CleanedCloud, clean_cloud
 from adafit.geometry.denoise import SurfaceTest, group_neighbours, guarded_update, neighbourhood_shape, surface_test
 from adafit.geometry.noise import NoiseEstimate, estimate_noise
 from adafit.geometry.orientation import ORIENTATION_VERSION, orient_normals
-from adafit.geometry.poisson import PoissonMesh, poisson_reconstruct
+from adafit.geometry.poisson import PoissonMesh, lattice_cube, poisson_reconstruct
 from adafit.geometry.support import Support, mesh_support, trim_unsupported
 from adafit.geometry.surface_distance import (
     SurfaceDistance,
@@ -395,11 +395,13 @@ def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cf
     data = points if data is None else data
     # the thread count is in the key only when set: a threaded solve's mesh may differ from a one-thread one's
     threads = () if cfg.threads == 0 else (("threads", cfg.threads),)
-    key = fingerprint(points, normals, "poisson-v2", cfg.depth, cfg.scale, cfg.point_weight, trim, *threads)
+    lattice = () if cfg.lattice == 0 else (("lattice", cfg.lattice),)
+    key = fingerprint(points, normals, "poisson-v2", cfg.depth, cfg.scale, cfg.point_weight, trim, *threads, *lattice)
 
     def run():
+        cube = lattice_cube(points.min(0), points.max(0), cfg.lattice) if cfg.lattice > 0 and len(points) else None
         m = poisson_reconstruct(points, normals, depth=cfg.depth, scale=cfg.scale, point_weight=cfg.point_weight,
-                                trim_quantile=trim, threads=cfg.threads or -1)
+                                trim_quantile=trim, threads=cfg.threads or -1, cube=cube)
         return {"v": m.vertices, "f": m.faces, "d": m.densities}
 
     out = cache.get("poisson", key, run)

@@ -15,7 +15,7 @@ in a disc of radius ``s``, i.e. a density of ``8 / (pi s^2)``. The ``k`` nearest
 ``r_k = s * sqrt(k / 8)``: for the normals' 512-point patch ``r_512 = 8 s``; the denoise update (k = 20, 1.6 s),
 the orientation graph (k = 10, 1.1 s) and the support trim (3 s) reach far less. A core point's normal needs
 its patch complete (``r_512``), and the Poisson surface at the core's edge is set by the samples within a few
-octree cells of it (cells are about one spacing at the depth the tiled job picks): ``poisson_cells = 4``.
+octree cells of it (cells of ``POISSON_CELL_SPACINGS`` = 0.75 spacing in the tiled job): ``poisson_cells = 4``.
 The halo is ``margin * (r_k + poisson_cells * s)``, by default ``1.5 * (8 + 4) s = 18 s``. The margin covers
 walls and edges, where the 512 nearest points stretch farther than on open ground (a wall seen from above
 has its points piled in xy, which shrinks the disc; a roof edge or a hole halves it, which widens the disc by
@@ -35,6 +35,11 @@ HALO_K = 512
 HALO_POISSON_CELLS = 4.0
 #: Safety factor on the halo (edges and holes widen a k-neighbourhood by up to sqrt(2)).
 HALO_MARGIN = 1.5
+#: The finest Poisson cell of every tile, in spacings, on one lattice for the whole block
+#: (:func:`adafit.geometry.poisson.lattice_cube`). The cells a tile's own cube had at the depth that made them no
+#: larger than the spacing: 0.76 on the 10M synthetic block's tiles, 0.69-0.72 on the 1M block's, 0.86 on
+#: autzen_trim.laz's 27,500-point tiles; chosen on the synthetic block to keep its cost and accuracy.
+POISSON_CELL_SPACINGS = 0.75
 #: Points a tile's core should hold (halo copies come on top).
 TILE_BUDGET = 250_000
 
@@ -234,14 +239,6 @@ def tiles_holding(points_xy: np.ndarray, grid: TileGrid) -> tuple[np.ndarray, np
     tiles = np.concatenate(tiles_out)
     order = np.lexsort((tiles, rows))
     return rows[order], tiles[order]
-
-
-def poisson_depth(extent: float, spacing: float, *, lo: int = 6, hi: int = 12) -> int:
-    """Poisson octree depth for a tile of ``extent`` (its longest side, halo included) and data ``spacing``:
-    ``ceil(log2(extent / spacing))`` (cells no larger than the spacing), clamped to [lo, hi]."""
-    if not (extent > 0 and spacing > 0):
-        raise ValueError(f"poisson_depth: expected a positive extent and spacing, got {extent}, {spacing}")
-    return int(min(hi, max(lo, math.ceil(math.log2(extent / spacing)))))
 
 
 def tile_label(grid: TileGrid, tile: int) -> str:

@@ -62,7 +62,7 @@ def block_report(block, grid, cfg, spacing, manifest, results, joined: Joined, t
         "grid": grid.to_dict(), "tiles": len(results), "tiles_skipped": sum(r["skipped"] for r in results.values()),
         "tiles_cached": sum(bool(r.get("cached")) for r in results.values()),
         "halo_copies": int(sum(manifest["held"]) - sum(manifest["core"])),
-        "config": cfg.to_dict(), "pipeline_settings": tile_settings(cfg, 0),
+        "config": cfg.to_dict(), "pipeline_settings": tile_settings(cfg, spacing),
         "invented_area": (sum(r["invented_area"] * r["area"] for r in done) / tot_area) if tot_area else 0.0,
         "data_coverage": (sum(r["covered"] for r in done) / kept) if kept else 0.0,
         "seams": {**seams._asdict(), "open_share_of_cut_line": seams.open_length / seams.cut_line_length

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from adafit.geometry.tiling import TileGrid, poisson_depth, tile_label, tile_of
+from adafit.geometry.poisson import lattice_cube
+from adafit.geometry.tiling import TileGrid, tile_label, tile_of
 from pipelines.cache import fingerprint
 from pipelines.config import TileConfig, tile_normals
 from pipelines.survey.output import DOUBLED_SPACINGS
@@ -19,12 +20,14 @@ from pipelines.survey.plan import MIN_TILE_POINTS
 from pipelines.survey.store import load_tile
 
 
-def tile_settings(cfg: TileConfig, depth: int) -> dict:
+def tile_settings(cfg: TileConfig, spacing: float) -> dict:
     """The section overrides of :func:`pipelines.reconstruct.run` for one tile: thinning off, normals up
     (``orient.method: up``, walls from their neighbours), no density trims (per-tile quantiles would differ
-    between neighbours), Poisson depth from the tile and ``cfg.poisson_threads`` threads."""
+    between neighbours), the Poisson cube on the block's lattice of ``cfg.poisson_cell * spacing`` cells (or the
+    tile's own cube at ``cfg.depth``) and ``cfg.poisson_threads`` threads."""
+    own = {"depth": int(cfg.depth), "lattice": 0.0} if cfg.depth else {"lattice": float(cfg.poisson_cell * spacing)}
     s = {"clean": {"max_points": 0}, "orient": {"method": "up"}, "denoise": {"mode": cfg.denoise},
-         "poisson": {"depth": int(depth), "trim_quantile": 0.0, "noisy_trim_quantile": 0.0,
+         "poisson": {**own, "trim_quantile": 0.0, "noisy_trim_quantile": 0.0,
                      "threads": int(cfg.poisson_threads), "support_trim": float(cfg.support_trim)},
          "eval": {"samples": 1000}}
     s["normals"] = tile_normals(cfg)
@@ -132,9 +135,10 @@ def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
                 **band_of(v0, f0, grid, spacing), "n_vertices": 0, "n_faces": 0,
                 "points": np.zeros((0, 3)), "normals": np.zeros((0, 3)), "rows": np.zeros(0, dtype=np.int64),
                 "area": 0.0, "invented_area": 0.0, "covered": 0, "core_kept": 0, "seconds": {}}
-    ext = pts.max(0) - pts.min(0)
-    depth = cfg.depth or poisson_depth(float(ext.max()) * 1.1, spacing, lo=cfg.depth_min, hi=cfg.depth_max)
-    res = run(pts, cache=False, **tile_settings(cfg, depth))
+    settings = tile_settings(cfg, spacing)
+    res = run(pts, cache=False, **settings)
+    lattice = settings["poisson"]["lattice"]
+    depth = lattice_cube(res.points.min(0), res.points.max(0), lattice).depth if lattice else cfg.depth
     x0, y0 = grid.origin
     shift = np.array([x0, y0, 0.0])
     v_local = res.mesh.vertices - shift

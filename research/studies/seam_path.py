@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     from adafit.data.root import data_root
     from adafit.geometry.support import submesh
     from adafit.geometry.surface_distance import point_to_mesh
-    from adafit.geometry.tiling import TileGrid, poisson_depth
+    from adafit.geometry.tiling import TileGrid
     from adafit.geometry.weld import boundary_edges, clip_to_core, weld_tiles
     from pipelines.config import TileConfig
     from pipelines.reconstruct import run
@@ -206,8 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         hi = np.array([ix + 1, iy + 1]) * grid.size + grid.halo + grid.origin
         p = pts[((pts[:, :2] >= lo) & (pts[:, :2] < hi)).all(axis=1)]
         p = p[np.lexsort((p[:, 2], p[:, 1], p[:, 0]))]
-        depth = poisson_depth(float(np.ptp(p, axis=0).max()) * 1.1, spacing, lo=cfg.depth_min, hi=cfg.depth_max)
-        res = run(p, cache=False, **tile_settings(cfg, depth))
+        res = run(p, cache=False, **tile_settings(cfg, spacing))
         full[t] = (res.mesh.vertices - shift, res.mesh.faces)
     reach = 0.9 * grid.halo
     for use_path in (False, True):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from adafit.geometry.tiling import TileGrid, halo_members, halo_width, plan_grid, poisson_depth, tile_of, tiles_holding
+from adafit.geometry.tiling import TileGrid, halo_members, halo_width, plan_grid, tile_of, tiles_holding
 
 
 def _cloud(n=3000, seed=0, side=100.0):
@@ -99,11 +99,9 @@ def test_halo_holds_every_core_points_512_neighbourhood():
     assert not held[nn, core[:, None]].all()
 
 
-def test_halo_width_and_depth():
+def test_halo_width():
     assert halo_width(1.0) == pytest.approx(1.5 * (math.sqrt(64) + 4))
     assert halo_width(2.0, k=8, poisson_cells=0, margin=1) == pytest.approx(2.0)
-    assert poisson_depth(280.0, 0.8) == 9  # 350 spacings -> 512 cells
-    assert poisson_depth(10.0, 1.0) == 6 and poisson_depth(1e6, 1.0) == 12
     with pytest.raises(ValueError, match="spacing"):
         halo_width(0.0)
 

@@ -235,7 +235,7 @@ def test_tiles_with_an_adafit_model_take_its_gate_and_pca_takes_none():
     from pipelines.tiled import TileConfig, tile_settings
 
     def normals(**tile):
-        return PipelineConfig().updated(**tile_settings(TileConfig(**tile), 9)).normals
+        return PipelineConfig().updated(**tile_settings(TileConfig(**tile), 1.0)).normals
 
     assert (normals(normals="pca").method, normals(normals="pca").gate) == ("pca", None)
     assert (normals(normals="").method, normals(normals="").gate) == (DEFAULT_MODEL, GATE_Z)
@@ -246,14 +246,17 @@ def test_tiles_with_an_adafit_model_take_its_gate_and_pca_takes_none():
 def test_tile_settings_are_product_settings(monkeypatch):
     """A tile runs the product's own settings (orient.method up, poisson.threads 1), no patched defaults, and
     poisson.threads reaches the solver."""
+    from adafit.geometry.tiling import POISSON_CELL_SPACINGS
     from pipelines import stages
     from pipelines.cache import StageCache
     from pipelines.config import PipelineConfig
     from pipelines.tiled import TileConfig, tile_settings
 
-    s = tile_settings(TileConfig(), 9)
+    s = tile_settings(TileConfig(), 2.0)
     cfg = PipelineConfig().updated(**s)
-    assert cfg.orient.method == "up" and cfg.poisson.threads == 1 and cfg.poisson.depth == 9
+    assert cfg.orient.method == "up" and cfg.poisson.threads == 1 and cfg.poisson.lattice == POISSON_CELL_SPACINGS * 2.0
+    own = PipelineConfig().updated(**tile_settings(TileConfig(depth=9), 2.0)).poisson
+    assert (own.depth, own.lattice) == (9, 0.0)
     assert cfg.poisson.support_trim == 1.5 and cfg.normals.method == "pca" and cfg.clean.max_points == 0
     seen = {}
     real = stages.poisson_reconstruct
@@ -364,7 +367,7 @@ def test_tile_normals_are_the_untiled_normals(block, local_one):
     from pipelines.tiled import tile_settings
 
     cfg = _cfg()
-    whole = run(read_las(block).points, cache=False, **tile_settings(cfg, 7))
+    whole = run(read_las(block).points, cache=False, **tile_settings(cfg, local_one.report["spacing"]))
     where = {tuple(p): i for i, p in enumerate(whole.points.tolist())}
     pts, nrm = zip(*(read_cloud(f) for f in sorted((local_one.out / "tiles").glob("*_points.ply"))))
     pts, nrm = np.vstack(pts), np.vstack(nrm)
