@@ -388,18 +388,25 @@ class TrimmedMesh(NamedTuple):
 
 
 def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg: PoissonConfig, *,
-                  noisy: bool = False, data: np.ndarray | None = None, spacing: float | None = None) -> TrimmedMesh:
+                  noisy: bool = False, data: np.ndarray | None = None, spacing: float | None = None,
+                  frame_origin: np.ndarray | None = None) -> TrimmedMesh:
     """Screened Poisson, trimmed by ``cfg.noisy_trim_quantile`` on noisy clouds, else by ``cfg.trim_quantile``,
-    then by support: vertices farther than ``cfg.support_trim`` spacings from ``data`` (default ``points``)."""
+    then by support: vertices farther than ``cfg.support_trim`` spacings from ``data`` (default ``points``).
+    ``frame_origin`` (3,): where the points' frame lies in the input's coordinates (the lattice of
+    ``cfg.lattice`` is anchored there, at the input's origin, so that every cloud of a survey shares it)."""
     trim = cfg.noisy_trim_quantile if noisy else cfg.trim_quantile
     data = points if data is None else data
     # the thread count is in the key only when set: a threaded solve's mesh may differ from a one-thread one's
     threads = () if cfg.threads == 0 else (("threads", cfg.threads),)
-    lattice = () if cfg.lattice == 0 else (("lattice", cfg.lattice),)
+    shift = np.zeros(3) if frame_origin is None else np.asarray(frame_origin, dtype=np.float64).reshape(3)
+    lattice = () if cfg.lattice == 0 else (("lattice", cfg.lattice, *shift.tolist()),)
     key = fingerprint(points, normals, "poisson-v2", cfg.depth, cfg.scale, cfg.point_weight, trim, *threads, *lattice)
 
     def run():
-        cube = lattice_cube(points.min(0), points.max(0), cfg.lattice) if cfg.lattice > 0 and len(points) else None
+        cube = None
+        if cfg.lattice > 0 and len(points):
+            c = lattice_cube(points.min(0) + shift, points.max(0) + shift, cfg.lattice)
+            cube = c._replace(origin=c.origin - shift)
         m = poisson_reconstruct(points, normals, depth=cfg.depth, scale=cfg.scale, point_weight=cfg.point_weight,
                                 trim_quantile=trim, threads=cfg.threads or -1, cube=cube)
         return {"v": m.vertices, "f": m.faces, "d": m.densities}

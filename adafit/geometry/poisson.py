@@ -103,7 +103,9 @@ def poisson_reconstruct(points: np.ndarray, normals: np.ndarray, *, depth: int =
             raise ValueError(f"poisson cube: expected every point inside {o.tolist()} + {cube.side}, got points "
                              f"{points.min(0).tolist()}..{points.max(0).tolist()}")
         depth, scale = int(cube.depth), 1.0
-        points = np.vstack([points, o, o + cube.side])
+        # solved in the cube's own frame: Open3D's solver places its cube in single precision, which at survey
+        # coordinates (a UTM northing of 5.4e6 m) is off the lattice by up to a quarter of a metre
+        points = np.vstack([points - o, np.zeros(3), np.full(3, cube.side)])
         normals = np.vstack([normals, np.zeros((2, 3))])
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pcd.normals = o3d.utility.Vector3dVector(normals)
@@ -114,6 +116,8 @@ def poisson_reconstruct(points: np.ndarray, normals: np.ndarray, *, depth: int =
     if len(dens) == 0 or len(mesh.triangles) == 0:
         raise ValueError("poisson reconstruction: Open3D returned an empty mesh (too few or inconsistent normals?)")
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.triangles, dtype=np.int64)
+    if cube is not None:
+        v = v + o
     keep = dens >= np.quantile(dens, trim_quantile) if trim_quantile > 0 else np.ones(len(v), dtype=bool)
     v, f, used = submesh(v, f, keep[f].all(axis=1))
     return PoissonMesh(v, f, dens[used])

@@ -209,7 +209,8 @@ def _reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: St
         oriented = stage_orient(cache, pts, normals, cfg.orient, reference=ref_normals, viewpoint=viewpoint,
                                 airborne=airborne)
     with timer.stage("poisson"):
-        trimmed = stage_poisson(cache, pts, oriented, cfg.poisson, noisy=decision.noisy, data=data, spacing=clean.spacing)
+        trimmed = stage_poisson(cache, pts, oriented, cfg.poisson, noisy=decision.noisy, data=data, spacing=clean.spacing,
+                                frame_origin=origin)
     mesh = trimmed.mesh
     with timer.stage("support"):
         support = stage_support(mesh, data, clean.spacing, cfg.eval.samples)

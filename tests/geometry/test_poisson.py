@@ -55,7 +55,9 @@ def test_lattice_cube_holds_the_box_on_the_lattice(rng):
 
 def test_poisson_cube_anchors_change_nothing_but_the_cube(rng):
     """The zero-normal corner samples only set the cube: a cube equal to the one Open3D would pick from the points
-    (their bounding cube times the scale) gives the very same mesh."""
+    (their bounding cube times the scale) gives the same mesh: the same vertices to the solver's single precision
+    (the cube's solve runs in the cube's own frame), the same area and topology (a cell's polygon may be split into
+    triangles along the other diagonal)."""
     from adafit.geometry.poisson import Cube
 
     pts, nrm = fibonacci_sphere(5000, radius=1.0, rng=rng)
@@ -64,43 +66,55 @@ def test_poisson_cube_anchors_change_nothing_but_the_cube(rng):
     side = 1.1 * float((hi - lo).max())
     cube = Cube((lo + hi) / 2 - side / 2, side, 6)
     anchored = poisson_reconstruct(pts, nrm, depth=6, trim_quantile=0.0, cube=cube)
-    assert plain.vertices.shape == anchored.vertices.shape
-    np.testing.assert_allclose(anchored.vertices, plain.vertices, atol=1e-6 * side)
-    np.testing.assert_array_equal(anchored.faces, plain.faces)
+    from scipy.spatial import cKDTree
+
+    assert plain.vertices.shape == anchored.vertices.shape and plain.faces.shape == anchored.faces.shape
+    d, same = cKDTree(plain.vertices).query(anchored.vertices)
+    assert d.max() < 0.01 * side / 2**6 and len(np.unique(same)) == len(same)
+    from adafit.geometry.support import _face_areas
+
+    a0, a1 = _face_areas(plain.vertices, plain.faces).sum(), _face_areas(anchored.vertices, anchored.faces).sum()
+    assert abs(a1 - a0) < 1e-3 * a0
+
+    def euler(f):
+        e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+        return len(np.unique(f)) - len(e) + len(f)
+
+    assert euler(anchored.faces) == euler(plain.faces) == 2  # one closed sphere both ways
     with pytest.raises(ValueError, match="inside"):
         poisson_reconstruct(pts, nrm, cube=Cube(np.zeros(3), 1.0, 6))
 
 
 def test_overlapping_solves_agree_on_one_lattice(rng):
-    """Two overlapping windows of one wavy surface, solved apart: on one lattice of cells their meshes agree over
-    the overlap more closely than with each window's own cube (which puts the cells elsewhere)."""
+    """Two overlapping windows of one wavy surface (30 x 10 m at survey coordinates: a UTM northing), solved apart:
+    on one lattice of cells their meshes put their vertices at the same places over the overlap (to the solver's
+    single precision); each window's own cube puts its cells elsewhere. Fails too if the cube's solve is not run in
+    its own frame (Open3D then places the cube in single precision, a fifth of a cell off here)."""
     from scipy.spatial import cKDTree
 
     from adafit.geometry.poisson import lattice_cube
 
-    n = 40000
+    n, size, cell = 40000, 10.0, 10.0 / 64
     xy = rng.random((n, 2)) * [3.0, 1.0]
-    def height(x, y):
-        return 0.15 * np.sin(7 * x) * np.cos(6 * y)
-    z = height(xy[:, 0], xy[:, 1])
+    z = 0.15 * np.sin(7 * xy[:, 0]) * np.cos(6 * xy[:, 1])
     gx = 1.05 * np.cos(7 * xy[:, 0]) * np.cos(6 * xy[:, 1])
     gy = -0.9 * np.sin(7 * xy[:, 0]) * np.sin(6 * xy[:, 1])
-    p = np.c_[xy, z]
+    p = np.c_[xy, z] * size
     nr = np.c_[-gx, -gy, np.ones(n)]
     nr /= np.linalg.norm(nr, axis=1, keepdims=True)
-    windows = [(p[:, 0] < 1.8), (p[:, 0] > 1.2)]  # overlap 1.2 .. 1.8
+    windows = [(p[:, 0] < 18.0), (p[:, 0] > 12.0)]  # overlap 12 .. 18
+    offset = np.array([500_000.3, 5_400_000.7, 200.0])
     gaps = {}
     for way in ("own", "lattice"):
-        meshes = []
-        for w in windows:
-            q, m = p[w], nr[w]
-            cube = lattice_cube(q.min(0), q.max(0), 1.0 / 64) if way == "lattice" else None
-            meshes.append(poisson_reconstruct(q, m, depth=7, trim_quantile=0.0, cube=cube))
-        (va, _), (vb, _) = [(mm.vertices, mm.faces) for mm in meshes]
-        mid = (va[:, 0] > 1.4) & (va[:, 0] < 1.6) & (va[:, 1] > 0.1) & (va[:, 1] < 0.9)
-        gaps[way] = float(np.quantile(cKDTree(vb).query(va[mid])[0], 0.9))
-    # on one lattice the two solves put their vertices at (nearly) the same places; apart they sit up to a cell off
-    assert gaps["lattice"] < 0.25 * gaps["own"], gaps
+        va, vb = [], []
+        for w, out in zip(windows, (va, vb)):
+            q = p[w] + offset
+            cube = lattice_cube(q.min(0), q.max(0), cell) if way == "lattice" else None
+            out.append(poisson_reconstruct(q, nr[w], depth=7, trim_quantile=0.0, cube=cube).vertices - offset)
+        va, vb = va[0], vb[0]
+        mid = (va[:, 0] > 14.0) & (va[:, 0] < 16.0) & (va[:, 1] > 1.0) & (va[:, 1] < 9.0)
+        gaps[way] = float(np.quantile(cKDTree(vb).query(va[mid])[0], 0.9)) / cell
+    assert gaps["lattice"] < 0.02 and gaps["own"] > 0.1, gaps
 
 
 def test_poisson_cube_anchors_leave_no_warning(capfd):

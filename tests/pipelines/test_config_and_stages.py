@@ -117,3 +117,22 @@ def test_denoise_plan_groups_classes_and_aims_moves_along_the_range():
     assert range_directions(pts, d) is None
     free = PipelineConfig().override(["denoise.direction=free"]).denoise
     assert range_directions(pts, free, viewpoint=np.zeros(3)) is None
+
+
+def test_poisson_lattice_is_the_inputs_whatever_frame_a_run_computes_in():
+    """``poisson.lattice``: the mesh's vertices lie on the edges of one lattice anchored at the input's origin (two
+    of their coordinates on its planes), for two clouds whose bounding boxes, and so whose computing frames
+    (``local_origin``), differ: the tiles of a survey share the lattice at survey coordinates."""
+    from pipelines.reconstruct import run
+
+    rng = np.random.default_rng(3)
+    cell = 0.25
+    for x0 in (0.0, 3.7):
+        xy = rng.random((6000, 2)) * [12.0, 8.0] + [500_000.0 + x0, 5_400_000.0]
+        z = 200.0 + 0.8 * np.sin(0.5 * xy[:, 0]) * np.cos(0.4 * xy[:, 1])
+        res = run(np.c_[xy, z], cache=False, clean={"max_points": 0}, orient={"method": "up"},
+                  poisson={"lattice": cell, "trim_quantile": 0.0, "noisy_trim_quantile": 0.0, "support_trim": 0.0},
+                  normals={"method": "pca"})
+        g = res.mesh.vertices / cell
+        on_planes = (np.abs(g - np.rint(g)) < 1e-3).sum(axis=1)
+        assert (on_planes >= 2).mean() > 0.99, (x0, np.bincount(on_planes, minlength=4))
