@@ -166,9 +166,10 @@ class PoissonConfig:
     scale: float = setting(POISSON_SCALE, check=number_in(1.0))
     """Ratio of the reconstruction cube to the samples' bounding cube."""
     lattice: float = setting(0.0, check=NON_NEGATIVE)
-    """Finest cell of a reconstruction cube on a lattice anchored at the coordinates' origin
-    (:func:`adafit.geometry.poisson.lattice_cube`; its depth replaces ``depth``, ``scale`` is unused), so that two
-    solves of overlapping clouds share their octree's cells; 0: the samples' bounding cube times ``scale``."""
+    """Finest cell of a reconstruction cube on a lattice anchored at the input's origin, whatever frame the chain
+    computes in (:func:`adafit.geometry.poisson.lattice_cube`; its depth replaces ``depth``, ``scale`` is unused),
+    so that the solves of overlapping clouds (a survey's tiles) share their octree's cells; 0: the samples' bounding
+    cube times ``scale``."""
     point_weight: float = setting(POISSON_POINT_WEIGHT, check=NON_NEGATIVE)
     """Weight of the screening term."""
     trim_quantile: float = setting(0.0, check=FRACTION)

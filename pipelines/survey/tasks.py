@@ -64,7 +64,7 @@ def process_tile(store: str, tile: int, grid_dict: dict, cfg_dict: dict, spacing
 
 
 #: Version of a tile's stored result (bump when the per-tile chain or the clipping changes).
-TILE_RESULT_VERSION = "tile-result-v5"
+TILE_RESULT_VERSION = "tile-result-v6"
 
 
 RESULT_ARRAYS = ("v", "f", "points", "normals", "rows", "cut_ids", "cut_v", "cut_f", "band_ids", "band_v", "band_f")

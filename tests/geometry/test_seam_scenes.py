@@ -14,6 +14,7 @@ from tests.conftest import box_surface
 
 #: Points per unit area of every surface (about 0.01 apart; the tiles' Poisson cells are 1.6 / 128).
 DENSITY = 9000
+CELL = 1.6 / 128
 GRID = TileGrid((0.0, 0.0), 1.0, 0.3, 2, 1)  # the cut is x = 1
 
 
@@ -61,10 +62,10 @@ def _scene(kind, seed=0):
     return p, n
 
 
-def _tiles(pts, nrm, extra_a=None):
-    """Each tile: Poisson of its core + halo points (tile 0 also gets ``extra_a``), trimmed to the data and clipped
-    to its core, as the survey tiles are."""
-    from adafit.geometry.poisson import poisson_reconstruct
+def _tiles(pts, nrm, extra_a=None, lattice=True):
+    """Each tile: Poisson of its core + halo points (tile 0 also gets ``extra_a``) on one lattice of cells (or, not
+    ``lattice``, in its own cube), trimmed to the data and clipped to its core, as the survey tiles are."""
+    from adafit.geometry.poisson import lattice_cube, poisson_reconstruct
     from adafit.geometry.support import trim_unsupported
     from adafit.geometry.tiling import tiles_holding
     from adafit.geometry.weld import clip_to_core
@@ -76,7 +77,8 @@ def _tiles(pts, nrm, extra_a=None):
         p, n = pts[sel], nrm[sel]
         if t == 0 and extra_a is not None:
             p, n = np.vstack([p, extra_a[0]]), np.vstack([n, extra_a[1]])
-        m = poisson_reconstruct(p, n, depth=7, trim_quantile=0.0, threads=1)
+        cube = lattice_cube(p.min(0), p.max(0), CELL) if lattice else None
+        m = poisson_reconstruct(p, n, depth=7, trim_quantile=0.0, threads=1, cube=cube)
         tr = trim_unsupported(m.vertices, m.faces, p, factor=2.0)
         meshes[t] = clip_to_core(tr.vertices, tr.faces, GRID, t)
     return meshes
@@ -123,9 +125,10 @@ def _sections_differ(meshes):
     return counts[0] != counts[1]
 
 
+@pytest.mark.parametrize("lattice", [True, False], ids=["one lattice", "own cubes"])
 @pytest.mark.parametrize("kind", ["tree", "wall", "overhang"])
-def test_a_cut_across_a_tree_a_wall_and_an_overhang_is_closed(kind):
-    meshes = _tiles(*_scene(kind))
+def test_a_cut_across_a_tree_a_wall_and_an_overhang_is_closed(kind, lattice):
+    meshes = _tiles(*_scene(kind), lattice=lattice)
     for v, f in meshes.values():  # each side open on the cut before the join, the object's section included
         b = boundary_edges(f)
         on = _on_cut(v, b)
@@ -162,3 +165,14 @@ def test_a_bubble_one_tile_has_and_the_other_not_is_capped():
     area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum()
     r = np.sqrt(0.08 ** 2 - 0.02 ** 2)  # the section of the ball at x = 1
     assert area == pytest.approx(np.pi * r * r, rel=0.1)
+
+
+def test_on_one_lattice_the_two_sections_nearly_coincide():
+    """On one lattice of cells the two tiles' solves agree at the cut: the strips the zipper lays between their
+    sections cover under half the area they cover when each tile solves in its own cube (about a quarter here)."""
+    pts, nrm = _scene("tree")
+    area = {}
+    for lattice in (True, False):
+        _, _, _, seams = weld_tiles(_tiles(pts, nrm, lattice=lattice), GRID, tol=0.03, cap=0.3)
+        area[lattice] = seams.strip_area
+    assert area[True] < 0.5 * area[False], area
