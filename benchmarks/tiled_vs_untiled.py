@@ -86,7 +86,6 @@ def main(argv=None):
     from adafit.data.io import read_cloud
     from adafit.data.survey import read_las
     from adafit.data.synthetic_survey import write_block
-    from adafit.geometry.poisson import lattice_cube
     from pipelines.reconstruct import run
     from pipelines.tiled import TileConfig, run_tiled, tile_settings
 
@@ -141,8 +140,7 @@ def main(argv=None):
     fig = {"command": " ".join(["python", "benchmarks/tiled_vs_untiled.py", *(argv or sys.argv[1:])]),
            "machine": {"platform": platform.platform(), "python": platform.python_version(),
                        "cpus": __import__("os").cpu_count()},
-           "points": args.points, "grid": r["grid"], "spacing": r["spacing"], "untiled_depth": lattice_cube(whole.points.min(0), whole.points.max(0),
-                                                                             cfg.poisson_cell * r["spacing"]).depth,
+           "points": args.points, "grid": r["grid"], "spacing": r["spacing"], "untiled_depth": whole.report.mesh["poisson_depth"],
            "tile_depths": r["depths"], "tiled_core_points": len(both), "matched": int(both.sum()),
            "untiled_points": len(up), "away_m": args.away,
            "normals_away_from_cuts": group(away), "normals_near_cuts": group(~away),

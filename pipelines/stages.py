@@ -380,11 +380,12 @@ def stage_orient(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg
 
 
 class TrimmedMesh(NamedTuple):
-    """The Poisson stage's result: ``mesh`` after both trims, and the share of the density-trimmed
-    mesh's area the support trim removed."""
+    """The Poisson stage's result: ``mesh`` after both trims, the share of the density-trimmed mesh's area the
+    support trim removed, and the octree depth the solve ran at (a lattice cube's own, else ``cfg.depth``)."""
 
     mesh: PoissonMesh
     support_trimmed_area: float
+    depth: int
 
 
 def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cfg: PoissonConfig, *,
@@ -402,23 +403,25 @@ def stage_poisson(cache: StageCache, points: np.ndarray, normals: np.ndarray, cf
     lattice = () if cfg.lattice == 0 else (("lattice", cfg.lattice, *shift.tolist()),)
     key = fingerprint(points, normals, "poisson-v2", cfg.depth, cfg.scale, cfg.point_weight, trim, *threads, *lattice)
 
+    cube = None
+    if cfg.lattice > 0 and len(points):
+        c = lattice_cube(points.min(0) + shift, points.max(0) + shift, cfg.lattice)
+        cube = c._replace(origin=c.origin - shift)
+    depth = cube.depth if cube is not None else cfg.depth
+
     def run():
-        cube = None
-        if cfg.lattice > 0 and len(points):
-            c = lattice_cube(points.min(0) + shift, points.max(0) + shift, cfg.lattice)
-            cube = c._replace(origin=c.origin - shift)
         m = poisson_reconstruct(points, normals, depth=cfg.depth, scale=cfg.scale, point_weight=cfg.point_weight,
                                 trim_quantile=trim, threads=cfg.threads or -1, cube=cube)
         return {"v": m.vertices, "f": m.faces, "d": m.densities}
 
     out = cache.get("poisson", key, run)
     if cfg.support_trim <= 0:
-        return TrimmedMesh(PoissonMesh(out["v"], out["f"], out["d"]), 0.0)
+        return TrimmedMesh(PoissonMesh(out["v"], out["f"], out["d"]), 0.0, depth)
     t = trim_unsupported(out["v"], out["f"], data, factor=cfg.support_trim, spacing=spacing)
     if len(t.faces) == 0:
         raise ValueError("poisson reconstruction: no face of the mesh lies within "
                          f"{cfg.support_trim} spacings of the data (poisson.support_trim); inconsistent normals?")
-    return TrimmedMesh(PoissonMesh(t.vertices, t.faces, out["d"][t.kept_vertices]), t.removed_area_share)
+    return TrimmedMesh(PoissonMesh(t.vertices, t.faces, out["d"][t.kept_vertices]), t.removed_area_share, depth)
 
 
 def stage_support(mesh: PoissonMesh, data: np.ndarray, spacing: float, samples: int) -> Support:

@@ -240,7 +240,8 @@ def _reconstruct(src: Source, points: np.ndarray, cfg: PipelineConfig, cache: St
         distance=None if dist is None else {
             "mode": dist.mode, "rmse": dist.rmse, "hausdorff": dist.hausdorff, "coverage": dist.coverage,
             "gt_to_rec": dist.gt_to_rec._asdict(), "rec_to_gt": dist.rec_to_gt._asdict()},
-        mesh={"vertices": len(mesh.vertices), "faces": len(mesh.faces), "colored": mesh_colors is not None},
+        mesh={"vertices": len(mesh.vertices), "faces": len(mesh.faces), "colored": mesh_colors is not None,
+              "poisson_depth": trimmed.depth},
         classes=classes, survey=survey_summary(src), notes=[*src.notes, *thinning_note(clean)],
         stage_seconds=dict(timer.times), cached_stages=sorted(set(cache.hits)),
         wall_seconds=round(time.perf_counter() - t_start, 2))
@@ -286,7 +287,7 @@ def report_markdown(report: dict) -> list[str]:
           f"(spacing {c['spacing']:.4g}). Noise width {report['noise_width']} of the longest side (seed {report['seed']}); "
           f"normals {report['config']['normals']['method']}; denoise {'on' if report['denoised'] else 'off'} "
           f"({report['config']['denoise']['mode']}; thickness {report['noise']['thickness_per_diagonal']:.5f} of the "
-          f"diagonal); orientation {o['method']}{vp}; Poisson depth {report['config']['poisson']['depth']}.", "",
+          f"diagonal); orientation {o['method']}{vp}; Poisson depth {report['mesh']['poisson_depth']}.", "",
           *survey_markdown(report),
           f"Support (no ground truth needed): invented area **{100 * report['invented_area']:.2f}%** of the mesh (farther "
           f"than 5 spacings from every point), data coverage **{100 * report['data_coverage']:.2f}%** of the points (within "

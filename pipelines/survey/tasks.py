@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 
-from adafit.geometry.poisson import lattice_cube
 from adafit.geometry.tiling import TileGrid, tile_label, tile_of
 from pipelines.cache import fingerprint
 from pipelines.config import TileConfig, tile_normals
@@ -135,10 +134,7 @@ def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
                 **band_of(v0, f0, grid, spacing), "n_vertices": 0, "n_faces": 0,
                 "points": np.zeros((0, 3)), "normals": np.zeros((0, 3)), "rows": np.zeros(0, dtype=np.int64),
                 "area": 0.0, "invented_area": 0.0, "covered": 0, "core_kept": 0, "seconds": {}}
-    settings = tile_settings(cfg, spacing)
-    res = run(pts, cache=False, **settings)
-    lattice = settings["poisson"]["lattice"]
-    depth = lattice_cube(res.points.min(0), res.points.max(0), lattice).depth if lattice else cfg.depth
+    res = run(pts, cache=False, **tile_settings(cfg, spacing))
     x0, y0 = grid.origin
     shift = np.array([x0, y0, 0.0])
     v_local = res.mesh.vertices - shift
@@ -166,6 +162,6 @@ def _process_tile(store: Path, tile: int, grid: TileGrid, cfg: TileConfig, spaci
             "n_vertices": len(v), "n_faces": len(f),
             "rows": rows[res.index[core]], "area": area, "invented_area": invented, "covered": covered,
             "doubled_share": doubled,
-            "core_kept": int(core.sum()), "spacing": tile_spacing, "depth": int(depth), "seconds": secs,
+            "core_kept": int(core.sum()), "spacing": tile_spacing, "depth": int(res.report.mesh["poisson_depth"]), "seconds": secs,
             "bounds_held": [pts.min(0).tolist(), pts.max(0).tolist()], "denoised": bool(res.report.denoised),
             "orientation": res.report.orientation["method"]}

@@ -136,3 +136,6 @@ def test_poisson_lattice_is_the_inputs_whatever_frame_a_run_computes_in():
         g = res.mesh.vertices / cell
         on_planes = (np.abs(g - np.rint(g)) < 1e-3).sum(axis=1)
         assert (on_planes >= 2).mean() > 0.99, (x0, np.bincount(on_planes, minlength=4))
+        # the report gives the depth the solve ran at: the lattice cube's, not poisson.depth's
+        side = cell * 2 ** res.report.mesh["poisson_depth"]
+        assert side >= 1.1 * 12.0 and side / 2 < (1 + 2 * 0.05) * 12.0 * 4 / 3
