@@ -58,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="AdaFit models: z (default 3, as chosen on train): the network only where PCA's neighbourhood "
                          "is thicker than the cloud's typical one by more than z fluctuations, and at every point of a "
                          "noisy cloud; or never: the network at every point")
+    ap.add_argument("--precision", default=None,
+                    help="AdaFit models: the network's layers in float32, bfloat16 (CPU) or auto (default: bfloat16 "
+                         "where the CPU has bfloat16 dot products)")
     ap.add_argument("--classes", default=None,
                     help="survey input: ASPRS classes to keep, 2,6 or ground,building (default: every class but the "
                          "noise classes 7 and 18)")
@@ -103,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     from adafit.normals import NormalsConfig, estimate_normals
     from adafit.settings import build
 
-    given = {"method": args.method, "k": args.k, "smooth": args.smooth, "gate": args.gate}
+    given = {"method": args.method, "k": args.k, "smooth": args.smooth, "gate": args.gate, "precision": args.precision}
     try:
         cfg = build(NormalsConfig, {n: v for n, v in given.items() if v is not None}, "normals")
     except ValueError as exc:
@@ -144,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     colors = None if colors is None else colors[index]
     with tqdm(total=len(points), unit="pt", unit_scale=True, disable=args.quiet, desc=cfg.method, file=sys.stderr) as bar:
         normals = estimate_normals(points, cfg.method, k=cfg.k, smooth=cfg.smooth, gate=cfg.gate, device=args.device,
+                                   precision=cfg.precision,
                                    batch_size=args.batch_size, progress=bar.update)
     if out_survey is not None:
         from adafit.data.survey import write_las

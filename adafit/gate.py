@@ -42,8 +42,12 @@ class GateFigures(NamedTuple):
     k: int
 
 
-def gate_figures(points, query=None, *, tree: cKDTree | None = None, k: int | None = None,
-                 batch_size: int = 2048) -> GateFigures:
+#: Neighbours gathered per batch of :func:`gate_figures` (16,384 queries at k = 16: 6 MB of float64 patches). Few
+#: large searches: each threaded search starts its threads anew.
+GATE_BATCH_NEIGHBOURS = 1 << 18
+
+
+def gate_figures(points, query=None, *, tree: cKDTree | None = None, k: int | None = None) -> GateFigures:
     """PCA's normals and the gate's figures of an (n, 3) cloud at ``query`` ((m,) indices; all points if None).
 
     ``tree``: a KD-tree already built on ``points``; ``k``: PCA's ``k="auto"`` of the cloud where already known."""
@@ -51,6 +55,7 @@ def gate_figures(points, query=None, *, tree: cKDTree | None = None, k: int | No
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
     tree = cKDTree(pts) if tree is None else tree
     k = auto_k(pts, "pca", tree=tree) if k is None else int(k)
+    batch_size = max(1, GATE_BATCH_NEIGHBOURS // k)
     normals, thickness = np.empty((len(idx), 3)), np.empty(len(idx))
     for start in range(0, len(idx), batch_size):
         sl = slice(start, start + batch_size)

@@ -12,6 +12,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from adafit.auto_k import auto_k
+from adafit.constants import PRECISIONS
 from adafit.geometry.knn import random_sources
 from adafit.geometry.ordering import spatial_order
 from adafit.geometry.patches import extract_patches
@@ -35,19 +36,49 @@ def resolve_device(device: str) -> torch.device:
         raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda[:n]', got {device!r}") from None
 
 
+
+
+@lru_cache(maxsize=1)
+def native_bfloat16() -> bool:
+    """Whether this CPU has bfloat16 dot-product instructions (x86 ``avx512_bf16`` or ``amx_bf16``, as Linux
+    reports them in ``/proc/cpuinfo``); False where that cannot be read."""
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
+            flags = next((line.split(":", 1)[1].split() for line in fh if line.startswith("flags")), [])
+    except OSError:
+        return False
+    return bool({"avx512_bf16", "amx_bf16"} & set(flags)) and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """``precision`` (:data:`adafit.constants.PRECISIONS`) as the network runs it on ``device``: ``float32`` or ``bfloat16``."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision: expected one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "bfloat16" and device.type != "cpu":
+        raise ValueError(f"precision: bfloat16 runs on a CPU, got device {device}")
+    if precision == "auto":
+        return "bfloat16" if device.type == "cpu" and native_bfloat16() else "float32"
+    return precision
+
+
 @lru_cache(maxsize=4)
-def _cached_model(path: str, mtime: float, device: str):
+def _cached_model(path: str, mtime: float, device: str, precision: str = "float32"):
     net, cfg, extra = load_model(path, device=device)
     net.fuse_batchnorm_()
     if not net.use_fused_kernels_():
         log.info("%s: oneDNN fused kernels unavailable or not equal here; plain layers", path)
+    if precision == "bfloat16":
+        net.use_bfloat16_()
     return net, cfg, extra
 
 
-def model_patch_size(model: str = "adafit-lite", device: str = "auto") -> int:
-    """The fewest points a cloud needs for ``model``'s normals: its input patch (``scales[0]``)."""
+def model_patch_size(model: str = "adafit-lite", device: str = "auto", precision: str = "auto") -> int:
+    """The fewest points a cloud needs for ``model``'s normals: its input patch (``scales[0]``). ``precision``: the
+    one the normals will be computed in (the model is loaded once for both)."""
     path = resolve_checkpoint(model)
-    return int(_cached_model(str(path), path.stat().st_mtime, str(resolve_device(device)))[1].model.scales[0])
+    dev = resolve_device(device)
+    return int(_cached_model(str(path), path.stat().st_mtime, str(dev), resolve_precision(precision, dev))[1]
+               .model.scales[0])
 
 
 #: Patches per forward pass. Small batches keep the per-point features in the CPU's caches (20,000 normals,
@@ -61,7 +92,7 @@ KNN_CHUNK = 4096
 
 def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, batch_size: int = ADAFIT_BATCH,
                             device: str = "auto", progress=None, refit: int = 0,
-                            support: int | str | None = None) -> np.ndarray:
+                            support: int | str | None = None, precision: str = "auto") -> np.ndarray:
     """AdaFit normals: (n, 3) points -> (m, 3) unit normals at ``query`` (all points if None).
 
     The cloud needs at least as many points as the model's input patch (``scales[0]``). On a CPU the
@@ -73,15 +104,24 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
     (:func:`adafit.geometry.knn.random_sources`, the same for every call on the cloud), a wider patch
     with the same number of points. ``"auto"``: from the cloud's measured noise (:func:`adafit.auto_k.auto_k`).
     """
-    path = resolve_checkpoint(model)
-    dev = resolve_device(device)
-    net, cfg, _ = _cached_model(str(path), path.stat().st_mtime, str(dev))
-    check_batch_size(batch_size)
-    k = cfg.model.scales[0]
-    pts = as_points(points, min_points=k)
+    pts = as_points(points, min_points=model_patch_size(model, device, precision))
     check_no_duplicates(pts)
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
-    tree = cKDTree(pts)
+    return network_normals(pts, idx, model, tree=cKDTree(pts), batch_size=batch_size, device=device,
+                           progress=progress, refit=refit, support=support, precision=precision)
+
+
+def network_normals(pts: np.ndarray, idx: np.ndarray, model: str, *, tree: cKDTree, batch_size: int = ADAFIT_BATCH,
+                    device: str = "auto", progress=None, refit: int = 0,
+                    support: int | str | None = None, precision: str = "auto") -> np.ndarray:
+    """:func:`estimate_normals_adafit` on a cloud already checked: ``pts`` (n, 3) float64 without duplicates and of
+    at least the model's patch, ``idx`` (m,) valid indices, ``tree`` a KD-tree built on ``pts`` (shared with the
+    caller's own searches)."""
+    path = resolve_checkpoint(model)
+    dev = resolve_device(device)
+    net, cfg, _ = _cached_model(str(path), path.stat().st_mtime, str(dev), resolve_precision(precision, dev))
+    check_batch_size(batch_size)
+    k = cfg.model.scales[0]
     sources = patch_sources(pts, k, support, tree=tree)
     if sources is not None:
         tree = cKDTree(pts[sources])

@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from adafit.auto_k import AUTO_K_RULE, AUTO_RULE_OF, auto_k
 from adafit.baselines import cgal_available, cgal_normals, jet_patch_normals, open3d_normals, pca_patch_normals
-from adafit.constants import GATE_Z, SMOOTH_K, SMOOTH_MIN_FINE_FIGURE, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
+from adafit.constants import GATE_Z, PRECISIONS, SMOOTH_K, SMOOTH_MIN_FINE_FIGURE, SMOOTH_NOISE_GATE, SMOOTH_NOISE_K, SMOOTH_SIGMA
 from adafit.geometry.patches import extract_patches
 from adafit.geometry.validate import as_indices, as_points, check_no_duplicates
 from adafit.model.registry import DEFAULT_MODEL
@@ -69,6 +69,17 @@ def gate_setting(method: str, gate: float | str | None) -> str:
         return ""
     gate = DEFAULT_GATE if parse_gate(gate) is None else parse_gate(gate)
     return "gatenever" if gate == "never" else f"gatez{gate:g}-{GATE_FLAT:g}-k{GATE_CLEAN_K}"
+
+
+def precision_setting(method: str, precision: str = "auto", device: str = "auto") -> str:
+    """A name for the network's precision of ``method`` in :func:`estimate_normals` on this machine: empty for the
+    classical methods, else ``precision`` resolved (``float32``, ``bfloat16``), so that normals computed in one are
+    not taken for the other's."""
+    if method in CLASSICAL:
+        return ""
+    from adafit.inference import resolve_device, resolve_precision
+
+    return resolve_precision(precision, resolve_device(device))
 
 
 Progress = Callable[[int], None]
@@ -136,6 +147,9 @@ class NormalsConfig:
     at every point), or a number z (on a clean cloud a point goes to the network where its PCA neighbourhood is
     thicker than the cloud's typical one by more than z fluctuations, PCA's normal elsewhere; on a noisy cloud every
     point does: :mod:`adafit.gate`; chosen on train: :data:`adafit.constants.GATE_Z`). Classical methods: ``None``."""
+    precision: str = setting("auto", check=one_of(*PRECISIONS))
+    """AdaFit models: the network's layers in ``float32``, ``bfloat16`` (CPU) or ``auto``: bfloat16 where the CPU
+    has bfloat16 dot products, else float32 (:data:`adafit.constants.PRECISIONS`)."""
 
 
 def estimate_normals(
@@ -151,6 +165,7 @@ def estimate_normals(
     refit: int = 0,
     smooth: str = DEFAULT_SMOOTH,
     gate: float | str | None = None,
+    precision: str = "auto",
 ) -> np.ndarray:
     """Unoriented unit normals of a point cloud.
 
@@ -176,6 +191,8 @@ def estimate_normals(
         than z fluctuations, PCA's elsewhere; on a noisy cloud the network everywhere (:mod:`adafit.gate`;
         :data:`adafit.constants.GATE_Z` as chosen on train).
         Classical methods take ``None`` only
+    precision : AdaFit models: the network's layers in ``"float32"``, ``"bfloat16"`` (CPU), or ``"auto"``: bfloat16
+        where the CPU has bfloat16 dot products (:data:`adafit.constants.PRECISIONS`)
 
     Returns
     -------
@@ -189,24 +206,27 @@ def estimate_normals(
     gate = parse_gate(gate)
     if gate is not None and method in CLASSICAL:
         raise ValueError(f"estimate_normals: gate applies to AdaFit models, got gate={gate!r} with method {method!r}")
+    if precision not in PRECISIONS:
+        raise ValueError(f"estimate_normals: expected precision in {PRECISIONS}, got {precision!r}")
+    tree = None
     if smooth != "never":
         pts = as_points(points, min_points=16)
-        tree = cKDTree(pts)
+        tree = cKDTree(pts)  # the gated path's patches are searched in it too
         figures = smoothing_figures(pts, tree=tree) if len(pts) >= SMOOTH_NOISE_K else None
         if smooth == "always" or (figures is not None and smoothing_gate(*figures)):
-            return _smoothed(pts, method, query=query, progress=progress, tree=tree,
-                             k=k, order=order, batch_size=batch_size, device=device, refit=refit, gate=gate)
+            return _smoothed(pts, method, query=query, progress=progress, tree=tree, k=k, order=order,
+                             batch_size=batch_size, device=device, refit=refit, gate=gate, precision=precision)
     if not isinstance(refit, (int, np.integer)) or refit < 0:
         raise ValueError(f"estimate_normals: expected refit >= 0, got {refit!r}")
     if method not in CLASSICAL:
         from adafit.inference import ADAFIT_BATCH, estimate_normals_adafit
 
-        network = {"batch_size": batch_size or ADAFIT_BATCH, "device": device, "refit": refit,
+        network = {"batch_size": batch_size or ADAFIT_BATCH, "device": device, "refit": refit, "precision": precision,
                    "support": DEFAULT_K["adafit"] if k is None else k}
         gate = DEFAULT_GATE if gate is None else gate
         if gate == "never":
             return estimate_normals_adafit(points, method, query=query, progress=progress, **network)
-        return _gated(points, method, gate, query=query, progress=progress, **network)
+        return _gated(points, method, gate, query=query, progress=progress, tree=tree, **network)
     if refit and method != "jet":
         raise ValueError(f"estimate_normals: refit applies to jet and AdaFit models, got method {method!r}")
     batch_size = batch_size or 2048
@@ -294,30 +314,30 @@ def _smoothed(pts: np.ndarray, method: str, *, query, progress, tree: cKDTree, *
     return out
 
 
-def _gated(points, model: str, z: float, *, query, progress, **network) -> np.ndarray:
+def _gated(points, model: str, z: float, *, query, progress, tree: cKDTree | None = None, **network) -> np.ndarray:
     """The gated path of :func:`estimate_normals`: PCA's normals (``k="auto"``) where :func:`adafit.gate.gate_fires`
     does not fire, the model's (with ``network``, the options of :func:`adafit.inference.estimate_normals_adafit`)
-    where it does."""
+    where it does. ``tree``: a KD-tree already built on ``points``."""
     from adafit.gate import gate_figures, gate_fires, network_everywhere
-    from adafit.inference import check_batch_size, check_support, estimate_normals_adafit, model_patch_size
+    from adafit.inference import check_batch_size, check_support, model_patch_size, network_normals
 
-    patch = model_patch_size(model, network["device"])
+    patch = model_patch_size(model, network["device"], network["precision"])
     check_support(network["support"], patch)  # before the gate: an error must not depend on where it fires
     check_batch_size(network["batch_size"])
     pts = as_points(points, min_points=patch)
     check_no_duplicates(pts)
     idx = np.arange(len(pts)) if query is None else as_indices(query, len(pts))
-    tree = cKDTree(pts)
+    tree = cKDTree(pts) if tree is None else tree  # one tree for the gate and the network's patches
     k = auto_k(pts, "pca", tree=tree)
     if network_everywhere(k):  # the gate would send every point: no PCA pass
-        return estimate_normals_adafit(pts, model, query=idx, progress=progress, **network)
+        return network_normals(pts, idx, model, tree=tree, progress=progress, **network)
     figures = gate_figures(pts, idx, tree=tree, k=k)
     hard = gate_fires(figures, z)
     out = figures.normals
     if progress is not None:
         progress(int((~hard).sum()))
     if hard.any():
-        out[hard] = estimate_normals_adafit(pts, model, query=idx[hard], progress=progress, **network)
+        out[hard] = network_normals(pts, idx[hard], model, tree=tree, progress=progress, **network)
     log.debug("gate %.3g: %d of %d points to the network", z, int(hard.sum()), len(idx))
     _check_result(out, f"{model} (gated)")
     return out

@@ -25,13 +25,14 @@ torch.set_num_threads(int(sys.argv[3]))
 from adafit.data.benchmark import Benchmark
 from adafit.normals import estimate_normals
 method, ckpt, nq, batch = sys.argv[1], sys.argv[2], int(sys.argv[5]), int(sys.argv[6])
-name, gate = (method[:-len("+everywhere")], "never") if method.endswith("+everywhere") else (method, None)
+name, precision = (method[:-len("+float32")], "float32") if method.endswith("+float32") else (method, "auto")
+name, gate = (name[:-len("+everywhere")], "never") if name.endswith("+everywhere") else (name, None)
 pts = Benchmark().load("cow", "none").points
 query = None if nq <= 0 else np.linspace(0, len(pts) - 1, nq).astype(int)
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t = time.perf_counter()
 estimate_normals(pts, ckpt if ckpt != "-" else name, k=None if method.startswith("adafit") else int(sys.argv[4]), query=query,
-                 batch_size=batch or None, gate=gate)
+                 batch_size=batch or None, gate=gate, **({"precision": precision} if name.startswith("adafit") else {}))
 dt = time.perf_counter() - t
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 n = len(pts) if query is None else len(query)
@@ -62,7 +63,10 @@ idx = idx[spatial_order(pts[idx])]  # the order inference searches them in
 net, cfg, _ = load_model(resolve_checkpoint("adafit-lite"))
 net.fuse_batchnorm_().use_fused_kernels_()
 fused = {m: m._fused for m in net.modules() if isinstance(m, SharedMLP)}
-t = {"kNN search and patches": 0.0, "PCA frames": 0.0, "network (fused kernels)": 0.0, "network (plain layers)": 0.0, "jet fit": 0.0}
+import copy
+half = copy.deepcopy(net).use_bfloat16_()
+t = {"kNN search and patches": 0.0, "PCA frames": 0.0, "network, float32 (fused kernels)": 0.0,
+     "network, bfloat16 (fused kernels)": 0.0, "network, float32 (plain layers)": 0.0, "jet fit": 0.0}
 tree = cKDTree(pts)
 with torch.inference_mode():
     for c in range(0, n, KNN_CHUNK):
@@ -82,13 +86,16 @@ with torch.inference_mode():
             for m, f in fused.items():
                 m._fused = f
             t3 = time.perf_counter()
+            half(local)
+            t3b = time.perf_counter()
             fit_jet(local[:, :pred.weights.shape[1]] @ pred.rotation + pred.offsets, pred.weights, order=net.cfg.jet_order,
                     ridge=pred.ridge)
             t4 = time.perf_counter()
             t["PCA frames"] += t1 - t0
-            t["network (fused kernels)"] += t2 - t1
-            t["network (plain layers)"] += t3 - t2
-            t["jet fit"] += t4 - t3
+            t["network, float32 (fused kernels)"] += t2 - t1
+            t["network, float32 (plain layers)"] += t3 - t2
+            t["network, bfloat16 (fused kernels)"] += t3b - t3
+            t["jet fit"] += t4 - t3b
 print(json.dumps({k: v * 100000 / n for k, v in t.items()}))
 """
 
@@ -104,6 +111,8 @@ def untrained_checkpoint(preset: str, path: Path) -> Path:
 
 
 def main() -> int:
+    import torch
+
     from adafit.model.registry import available_models
     from evaluation.normals import machine_line
 
@@ -117,15 +126,18 @@ def main() -> int:
     ap.add_argument("--breakdown-queries", type=int, default=20000, help="queries of the time breakdown")
     args = ap.parse_args()
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
+    from adafit.inference import resolve_precision
+
+    auto = resolve_precision("auto", torch.device("cpu"))
     rows = []
     # The shipped model and Open3D's PCA alternate, so that a drift of the machine's speed hits both alike.
-    plan = [(m, 0) for _ in range(args.repeats) for m in ("adafit-lite", "adafit-lite+everywhere", "open3d")]
+    plan = [(m, 0) for _ in range(args.repeats) for m in ("adafit-lite", "adafit-lite+float32", "adafit-lite+everywhere", "open3d")]
     plan += [("pca", 0), ("jet", 0)]
     times: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for method, batch in plan:
             ckpt, note = "-", ""
-            if method.startswith("adafit") and method.removesuffix("+everywhere") not in available_models():
+            if method.startswith("adafit") and method.removesuffix("+float32").removesuffix("+everywhere") not in available_models():
                 ckpt, note = str(untrained_checkpoint(method, Path(tmp) / f"{method}.pt")), "untrained weights"
             nq = args.adafit_queries if method == "adafit" else 0
             res = subprocess.run([sys.executable, "-c", CHILD, method, ckpt, str(args.threads), str(args.k), str(nq), str(batch)],
@@ -134,8 +146,9 @@ def main() -> int:
                 print(res.stderr, file=sys.stderr)
                 return 1
             r = json.loads(res.stdout.strip().splitlines()[-1])
-            label = {"adafit-lite": "adafit-lite (the default: gate=3)",
-                     "adafit-lite+everywhere": "adafit-lite, the network at every point (gate=never)"}.get(method, method)
+            label = {"adafit-lite": f"adafit-lite (the default: gate=3, precision=auto: {auto})",
+                     "adafit-lite+float32": "adafit-lite, gate=3, precision=float32 (the default before)",
+                     "adafit-lite+everywhere": f"adafit-lite, the network at every point (gate=never, {auto})"}.get(method, method)
             r.update(method=label if method.startswith("adafit") else f"{method} (k={args.k})", note=note)
             print(f"{r['method']}: {r['seconds']:.1f} s, {r['normals_per_s']:.0f} normals/s, peak {r['peak_rss_mb']:.0f} MB", flush=True)
             times.setdefault(r["method"], []).append(r["seconds"])
@@ -163,16 +176,19 @@ def main() -> int:
         print(res.stderr, file=sys.stderr)
         return 1
     parts = json.loads(res.stdout.strip().splitlines()[-1])
-    used = sum(v for k, v in parts.items() if k != "network (plain layers)")
+    # the total counts the network as the default runs it here
+    aside = {"network, float32 (plain layers)", f"network, {'float32' if auto == 'bfloat16' else 'bfloat16'} (fused kernels)"}
+    used = sum(v for k, v in parts.items() if k not in aside)
     md += ["", "## Where the network's time goes", "",
            f"Each part timed on its own over {args.breakdown_queries:,} spread queries of the same cloud, scaled to 100,000 "
            f"normals, in one thread of work on torch's {args.threads} threads (the full run gives each thread its own "
            "chunks). "
            "The plain-layer network is the same model without the oneDNN fused linear + ReLU kernels "
-           "(same outputs), timed for comparison and not counted in the total.", "",
+           f"(same outputs); it and the network in the precision the default does not run here ({auto} does) are "
+           "timed for comparison and not counted in the total.", "",
            "| part | seconds per 100,000 normals | share |", "|---|---|---|"]
-    md += [f"| {k} | {v:.1f} | {'' if k == 'network (plain layers)' else f'{100 * v / used:.0f}%'} |" for k, v in parts.items()]
-    ranked = sorted((k for k in parts if k != "network (plain layers)"), key=parts.get, reverse=True)
+    md += [f"| {k} | {v:.1f} | {'' if k in aside else f'{100 * v / used:.0f}%'} |" for k, v in parts.items()]
+    ranked = sorted((k for k in parts if k not in aside), key=parts.get, reverse=True)
     md += ["", f"What limits it, largest first: {', '.join(f'{k} ({100 * parts[k] / used:.0f}%)' for k in ranked)}. "
            "The network's cost is its per-point layers, most over the 512-point input patch; the kNN search is "
            "exact, over 512 neighbours."]

@@ -25,7 +25,7 @@ from adafit.data.root import PROJECT_ROOT
 from adafit.model.checkpoint import read_checkpoint
 from adafit.model.config import AdaFitConfig
 from adafit.model.registry import resolve_checkpoint
-from evaluation.normals import evaluate, machine_line, method_label, split_gate, split_smooth, worst_points_page
+from evaluation.normals import evaluate, machine_line, method_label, split_gate, split_precision, split_smooth, worst_points_page
 from evaluation.report import command_line
 
 
@@ -57,6 +57,9 @@ def model_card(model: str) -> str:
     if isinstance(gate, float):
         return (f"`{model}`: `{name}` with its gate on, the network only where PCA's neighbourhood is thick "
                 f"(`gate={gate:g}`, adafit.gate)")
+    name, precision = split_precision(base)
+    if precision != "auto":
+        return f"`{model}`: `{name}` with its network's layers in {precision} (`precision=\"{precision}\"`)"
     path = resolve_checkpoint(model)
     ck = read_checkpoint(path)
     m, t = ck["config"]["model"], ck["config"]["train"]

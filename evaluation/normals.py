@@ -55,11 +55,33 @@ def split_gate(method: str) -> tuple[str, float | str | None]:
     return method, (None if method in CLASSICAL else "never")
 
 
-def method_label(method: str, k: int | None) -> str:
+#: An AdaFit model's name ending in one of these (before any :data:`GATED_SUFFIX`) runs its network in that
+#: precision (``estimate_normals(..., precision=...)``); without one, ``auto``.
+PRECISION_SUFFIXES = {"+float32": "float32", "+bfloat16": "bfloat16"}
+
+
+def split_precision(method: str) -> tuple[str, str]:
+    """``"adafit-lite+float32"`` -> ``("adafit-lite", "float32")``; a name without a :data:`PRECISION_SUFFIXES` one
+    -> ``(name, "auto")``."""
+    for suffix, precision in PRECISION_SUFFIXES.items():
+        if method.endswith(suffix):
+            return method[: -len(suffix)], precision
+    return method, "auto"
+
+
+def split_method(method: str) -> tuple[str, str, float | str | None, str]:
+    """A table's method name -> (estimator name, smooth, gate, precision): ``NAME[+float32|+bfloat16][+gated][+smooth]``."""
     base, smooth = split_smooth(method)
-    name, gate = split_gate(base)
+    base, gate = split_gate(base)
+    name, precision = split_precision(base)
+    return name, smooth, (None if name in CLASSICAL else gate), precision
+
+
+def method_label(method: str, k: int | None) -> str:
+    name, smooth, gate, precision = split_method(method)
     label = name if k is None else f"{name} (k={k})"
-    return label + (f", gated (z={gate:g})" if isinstance(gate, float) else "") + (", smoothed" if smooth != "never" else "")
+    return (label + (f", {precision}" if precision != "auto" else "") + (f", gated (z={gate:g})" if isinstance(gate, float) else "")
+            + (", smoothed" if smooth != "never" else ""))
 
 
 def _method_key(method: str, k: int | None) -> str:
@@ -70,16 +92,19 @@ def _method_key(method: str, k: int | None) -> str:
         # the settings are named: a changed constant must not reuse normals filtered with the old one
         return (f"{_method_key(base, k)}-smooth{SMOOTH_K}-{SMOOTH_SIGMA:g}-{SMOOTH_NOISE_K}-{SMOOTH_NOISE_GATE:g}"
                 f"-{SMOOTH_MIN_FINE_FIGURE:g}")
-    from adafit.normals import gate_setting, k_setting
+    from adafit.normals import gate_setting, k_setting, precision_setting
 
     # the default k is named (it has changed), and so is the rule "auto" resolves by, which may change too
-    name, gate = split_gate(base)
+    name, _, gate, precision = split_method(base)
     setting = k_setting(name, k)
     if name in CLASSICAL:
         return f"{name}-{setting}"
     from adafit.model.registry import checkpoint_digest, resolve_checkpoint
 
-    return "-".join([f"{resolve_checkpoint(name).stem}-{checkpoint_digest(name)[:10]}", setting, gate_setting(name, gate)])
+    parts = [f"{resolve_checkpoint(name).stem}-{checkpoint_digest(name)[:10]}", setting, gate_setting(name, gate)]
+    if precision_setting(name, precision) != "float32":  # float32 keeps the names of the normals cached before
+        parts.append(precision_setting(name, precision))
+    return "-".join(parts)
 
 
 def cached_normals(bench: Benchmark, s: Shape, method: str, k: int | None, *, progress=None,
@@ -91,10 +116,9 @@ def cached_normals(bench: Benchmark, s: Shape, method: str, k: int | None, *, pr
     path = cache_root() / kind / bench.config.digest() / _method_key(method, k) / shape / f"{variant}.npy"
     if path.is_file():
         return np.load(path)
-    base, smooth = split_smooth(method)
-    name, gate = split_gate(base)
+    name, smooth, gate, precision = split_method(method)
     n = estimate_normals(s.points, name, k=k, query=None if everywhere else s.test_idx, progress=progress, smooth=smooth,
-                         gate=gate)
+                         gate=gate, precision=precision)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.save(fh, n.astype(np.float32))
     return n
@@ -194,9 +218,12 @@ def machine_line() -> str:
 
     import torch
 
+    from adafit.inference import native_bfloat16
+
     n = torch.get_num_threads()
     return (f"{platform.node() or 'machine'}: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-            f"Python {platform.python_version()}, torch {torch.__version__} ({n} thread{'' if n == 1 else 's'})")
+            f"Python {platform.python_version()}, torch {torch.__version__} ({n} thread{'' if n == 1 else 's'}), "
+            f"bfloat16 dot products: {'yes' if native_bfloat16() else 'no'}")
 
 
 def parse_methods(methods: list[str], ks: list[int] | None) -> list[tuple[str, int | None]]:

@@ -264,12 +264,11 @@ class TileConfig:
     spacing: float = setting(0.0, check=number_in(0.0))
     """Data spacing (median 8th-neighbour distance); 0: measured inside small windows of the block (any order)."""
     normals: str = setting("pca", check=_text_or_empty)
-    """normals.method of every tile (empty: the pipelines' default, the AdaFit model). Default ``pca`` (k auto):
-    on the 1M-point synthetic block it meshes as well as AdaFit at every point (truth -> mesh RMSE 0.0292 m against
-    0.0301 m; results/survey_scale.md) at 1/130 of the normals' time, and as well as the gated AdaFit
-    (``gate``: 0.0292 against 0.0301 m over the top surface, 0.0856 against 0.0874 m within 1 m of creases) at a
-    third of its normals' time (11.0 against 32.8 s; results/survey_creases.md), although the gated normals
-    themselves are 29% closer to the truth at creases: the mesh there is Poisson's, not the normals'."""
+    """normals.method of every tile (empty: the pipelines' default, the AdaFit model). Default ``pca`` (k auto): on
+    the 1M-point synthetic block it meshes as well as AdaFit at every point and as well as the gated AdaFit, over the
+    top surface and within 1 m of creases, at a fraction of their normals' time (results/survey_scale.md,
+    results/survey_creases.md), although the gated normals themselves are closer to the truth at creases: the mesh
+    there is Poisson's, not the normals'."""
     gate: float | str | None = setting(GATE_Z, check=parse_gate)
     """normals.gate of every tile whose ``normals`` is an AdaFit model (:mod:`adafit.gate`): the network only where
     PCA's neighbourhood is thick, PCA's normal elsewhere; ``never``: the network at every point."""

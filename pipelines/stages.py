@@ -23,7 +23,7 @@ from adafit.geometry.surface_distance import (
     reference_surface_distance,
 )
 from adafit.geometry.validate import as_normals, as_points
-from adafit.normals import CLASSICAL, NormalsConfig, estimate_normals, gate_setting, k_setting
+from adafit.normals import CLASSICAL, NormalsConfig, estimate_normals, gate_setting, k_setting, precision_setting
 from adafit.normals import min_points as normals_min_points
 from pipelines.cache import StageCache, fingerprint
 from pipelines.config import CleanConfig, DenoiseConfig, EvalConfig, InputConfig, OrientConfig, PipelineConfig, PoissonConfig
@@ -187,9 +187,10 @@ def stage_normals(cache: StageCache, points: np.ndarray, cfg: NormalsConfig, *, 
             raise ValueError("setting normals.method: 'reference' needs a shape with true normals, this one has none")
         return as_normals(reference, len(points), name="reference normals")
     key = fingerprint(points, cfg.method, _model_id(cfg.method), k_setting(cfg.method, cfg.k), cfg.smooth,
-                      gate_setting(cfg.method, cfg.gate))
+                      gate_setting(cfg.method, cfg.gate), precision_setting(cfg.method, cfg.precision))
     return cache.get("normals", key, lambda: {"n": estimate_normals(points, cfg.method, k=cfg.k, progress=progress,
-                                                                   smooth=cfg.smooth, gate=cfg.gate)})["n"]
+                                                                   smooth=cfg.smooth, gate=cfg.gate,
+                                                                   precision=cfg.precision)})["n"]
 
 
 class NoiseDecision(NamedTuple):

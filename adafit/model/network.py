@@ -232,8 +232,26 @@ class AdaFitNet(nn.Module):
                 m._fused = None
         return same
 
+    @torch.no_grad()
+    def use_bfloat16_(self) -> AdaFitNet:
+        """Run the layers in bfloat16 for inference (eval mode, CPU), in place: the input patches are rounded to
+        bfloat16 on entry and the predictions come back in the input's dtype, the weights' sigmoid taken in it.
+        Faster where the CPU has bfloat16 dot products; the normals move by hundredths of a degree
+        (``adafit.constants.PRECISIONS``)."""
+        if self.training:
+            raise ValueError("use_bfloat16_: expected a model in eval mode, got training mode")
+        self.to(torch.bfloat16)
+        self._compute_dtype = torch.bfloat16
+        return self
+
+    #: the dtype the layers run in, set by :meth:`use_bfloat16_`; None: the input's
+    _compute_dtype: torch.dtype | None = None
+
     def forward(self, x: torch.Tensor) -> Prediction:
         """x : (B, K, 3) patches in their PCA frame, nearest first, K = ``scales[0]``."""
+        if self._compute_dtype is not None and x.dtype != self._compute_dtype:
+            pred = self.forward(x.to(self._compute_dtype))
+            return Prediction(*(None if t is None else t.to(x.dtype) for t in pred))
         cfg = self.cfg
         b, k, _ = x.shape
         if k != cfg.scales[0]:
@@ -266,7 +284,8 @@ class AdaFitNet(nn.Module):
         g = self.global_mlp(f.amax(dim=0))
         context = torch.cat([g] + pooled, dim=-1)
         out = self.head(f, context).transpose(0, 1)  # (B, S, 4 or 1)
-        weights = torch.sigmoid(out[..., 0]) + cfg.weight_eps
+        # in at least single precision: bfloat16 would round the weights' floor away
+        weights = torch.sigmoid(out[..., 0].to(torch.promote_types(out.dtype, torch.float32))) + cfg.weight_eps
         if cfg.use_offsets:
             offsets = out[..., 1:4].clone(memory_format=torch.contiguous_format)
             offsets[:, 0] = 0.0
