@@ -82,7 +82,7 @@ GATE_CLEAN_K = 16
 GATE_FLAT = 0.01
 
 #: What the AdaFit models' ``precision`` takes (``adafit.normals.estimate_normals``, ``normals.precision``): the
-#: network's layers in ``float32``, in ``bfloat16`` (CPU only; the patches, the jet fit and the normals stay in
-#: float32), or ``auto``: bfloat16 where the CPU has bfloat16 dot products (``adafit.inference.native_bfloat16``),
-#: else float32. Measured: ``research/reports/bfloat16.md``.
+#: network's layers in ``float32`` (the default), in ``bfloat16`` (CPU only; the patches, the jet fit and the
+#: normals stay in float32), or ``auto``: bfloat16 where the CPU has bfloat16 dot products
+#: (``adafit.inference.native_bfloat16``), else float32. Why float32 stays the default: ``research/reports/bfloat16.md``.
 PRECISIONS = ("auto", "float32", "bfloat16")

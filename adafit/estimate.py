@@ -59,8 +59,8 @@ def main(argv: list[str] | None = None) -> int:
                          "is thicker than the cloud's typical one by more than z fluctuations, and at every point of a "
                          "noisy cloud; or never: the network at every point")
     ap.add_argument("--precision", default=None,
-                    help="AdaFit models: the network's layers in float32, bfloat16 (CPU) or auto (default: bfloat16 "
-                         "where the CPU has bfloat16 dot products)")
+                    help="AdaFit models: the network's layers in float32 (default), bfloat16 (CPU; faster where the "
+                         "CPU has bfloat16 dot products) or auto (bfloat16 where it has them)")
     ap.add_argument("--classes", default=None,
                     help="survey input: ASPRS classes to keep, 2,6 or ground,building (default: every class but the "
                          "noise classes 7 and 18)")

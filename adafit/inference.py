@@ -72,7 +72,7 @@ def _cached_model(path: str, mtime: float, device: str, precision: str = "float3
     return net, cfg, extra
 
 
-def model_patch_size(model: str = "adafit-lite", device: str = "auto", precision: str = "auto") -> int:
+def model_patch_size(model: str = "adafit-lite", device: str = "auto", precision: str = "float32") -> int:
     """The fewest points a cloud needs for ``model``'s normals: its input patch (``scales[0]``). ``precision``: the
     one the normals will be computed in (the model is loaded once for both)."""
     path = resolve_checkpoint(model)
@@ -92,7 +92,7 @@ KNN_CHUNK = 4096
 
 def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, batch_size: int = ADAFIT_BATCH,
                             device: str = "auto", progress=None, refit: int = 0,
-                            support: int | str | None = None, precision: str = "auto") -> np.ndarray:
+                            support: int | str | None = None, precision: str = "float32") -> np.ndarray:
     """AdaFit normals: (n, 3) points -> (m, 3) unit normals at ``query`` (all points if None).
 
     The cloud needs at least as many points as the model's input patch (``scales[0]``). On a CPU the
@@ -113,7 +113,7 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
 
 def network_normals(pts: np.ndarray, idx: np.ndarray, model: str, *, tree: cKDTree, batch_size: int = ADAFIT_BATCH,
                     device: str = "auto", progress=None, refit: int = 0,
-                    support: int | str | None = None, precision: str = "auto") -> np.ndarray:
+                    support: int | str | None = None, precision: str = "float32") -> np.ndarray:
     """:func:`estimate_normals_adafit` on a cloud already checked: ``pts`` (n, 3) float64 without duplicates and of
     at least the model's patch, ``idx`` (m,) valid indices, ``tree`` a KD-tree built on ``pts`` (shared with the
     caller's own searches)."""

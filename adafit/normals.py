@@ -39,8 +39,8 @@ CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 #: network at every point (``"never"``) it is level on the benchmark (test 15.10 against 15.11, val 6.58 against 6.57,
 #: smoothed; ``results/adafit_gate.md``) and in the jobs' mesh RMSE (``results/reconstruction_default.md``, within
 #: 1%); on the real scans coverage is within 0.04 pp and room_scan2's invented area 0.12% -> 0.14%
-#: (``results/real_scans.md``). It runs at 2.5x the speed on a clean cloud (``results/speed.md``: 7.1 against 17.7 s
-#: per 100,000 normals) and the same on a noisy one. The survey tiles keep PCA (``pipelines.config.TileConfig.normals``;
+#: (``results/real_scans.md``). On a clean cloud it takes under half the network everywhere's time
+#: (``results/speed.md``), on a noisy one the same. The survey tiles keep PCA (``pipelines.config.TileConfig.normals``;
 #: ``results/survey_creases.md``).
 DEFAULT_GATE: float | str = GATE_Z
 
@@ -71,7 +71,7 @@ def gate_setting(method: str, gate: float | str | None) -> str:
     return "gatenever" if gate == "never" else f"gatez{gate:g}-{GATE_FLAT:g}-k{GATE_CLEAN_K}"
 
 
-def precision_setting(method: str, precision: str = "auto", device: str = "auto") -> str:
+def precision_setting(method: str, precision: str = "float32", device: str = "auto") -> str:
     """A name for the network's precision of ``method`` in :func:`estimate_normals` on this machine: empty for the
     classical methods, else ``precision`` resolved (``float32``, ``bfloat16``), so that normals computed in one are
     not taken for the other's."""
@@ -147,9 +147,9 @@ class NormalsConfig:
     at every point), or a number z (on a clean cloud a point goes to the network where its PCA neighbourhood is
     thicker than the cloud's typical one by more than z fluctuations, PCA's normal elsewhere; on a noisy cloud every
     point does: :mod:`adafit.gate`; chosen on train: :data:`adafit.constants.GATE_Z`). Classical methods: ``None``."""
-    precision: str = setting("auto", check=one_of(*PRECISIONS))
-    """AdaFit models: the network's layers in ``float32``, ``bfloat16`` (CPU) or ``auto``: bfloat16 where the CPU
-    has bfloat16 dot products, else float32 (:data:`adafit.constants.PRECISIONS`)."""
+    precision: str = setting("float32", check=one_of(*PRECISIONS))
+    """AdaFit models: the network's layers in ``float32`` (the default), ``bfloat16`` (CPU; faster where the CPU has
+    bfloat16 dot products) or ``auto``: bfloat16 where it has them, else float32 (:data:`adafit.constants.PRECISIONS`)."""
 
 
 def estimate_normals(
@@ -165,7 +165,7 @@ def estimate_normals(
     refit: int = 0,
     smooth: str = DEFAULT_SMOOTH,
     gate: float | str | None = None,
-    precision: str = "auto",
+    precision: str = "float32",
 ) -> np.ndarray:
     """Unoriented unit normals of a point cloud.
 
@@ -191,8 +191,8 @@ def estimate_normals(
         than z fluctuations, PCA's elsewhere; on a noisy cloud the network everywhere (:mod:`adafit.gate`;
         :data:`adafit.constants.GATE_Z` as chosen on train).
         Classical methods take ``None`` only
-    precision : AdaFit models: the network's layers in ``"float32"``, ``"bfloat16"`` (CPU), or ``"auto"``: bfloat16
-        where the CPU has bfloat16 dot products (:data:`adafit.constants.PRECISIONS`)
+    precision : AdaFit models: the network's layers in ``"float32"`` (the default), ``"bfloat16"`` (CPU), or
+        ``"auto"``: bfloat16 where the CPU has bfloat16 dot products (:data:`adafit.constants.PRECISIONS`)
 
     Returns
     -------

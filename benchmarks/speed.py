@@ -25,7 +25,7 @@ torch.set_num_threads(int(sys.argv[3]))
 from adafit.data.benchmark import Benchmark
 from adafit.normals import estimate_normals
 method, ckpt, nq, batch = sys.argv[1], sys.argv[2], int(sys.argv[5]), int(sys.argv[6])
-name, precision = (method[:-len("+float32")], "float32") if method.endswith("+float32") else (method, "auto")
+name, precision = (method[:-len("+bfloat16")], "bfloat16") if method.endswith("+bfloat16") else (method, "float32")
 name, gate = (name[:-len("+everywhere")], "never") if name.endswith("+everywhere") else (name, None)
 pts = Benchmark().load("cow", "none").points
 query = None if nq <= 0 else np.linspace(0, len(pts) - 1, nq).astype(int)
@@ -111,7 +111,6 @@ def untrained_checkpoint(preset: str, path: Path) -> Path:
 
 
 def main() -> int:
-    import torch
 
     from adafit.model.registry import available_models
     from evaluation.normals import machine_line
@@ -126,18 +125,18 @@ def main() -> int:
     ap.add_argument("--breakdown-queries", type=int, default=20000, help="queries of the time breakdown")
     args = ap.parse_args()
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
-    from adafit.inference import resolve_precision
+    from adafit.inference import native_bfloat16
 
-    auto = resolve_precision("auto", torch.device("cpu"))
+    bf16 = "this CPU's bfloat16 dot products" if native_bfloat16() else "emulated: this CPU has no bfloat16 dot products"
     rows = []
     # The shipped model and Open3D's PCA alternate, so that a drift of the machine's speed hits both alike.
-    plan = [(m, 0) for _ in range(args.repeats) for m in ("adafit-lite", "adafit-lite+float32", "adafit-lite+everywhere", "open3d")]
+    plan = [(m, 0) for _ in range(args.repeats) for m in ("adafit-lite", "adafit-lite+bfloat16", "adafit-lite+everywhere", "open3d")]
     plan += [("pca", 0), ("jet", 0)]
     times: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for method, batch in plan:
             ckpt, note = "-", ""
-            if method.startswith("adafit") and method.removesuffix("+float32").removesuffix("+everywhere") not in available_models():
+            if method.startswith("adafit") and method.removesuffix("+bfloat16").removesuffix("+everywhere") not in available_models():
                 ckpt, note = str(untrained_checkpoint(method, Path(tmp) / f"{method}.pt")), "untrained weights"
             nq = args.adafit_queries if method == "adafit" else 0
             res = subprocess.run([sys.executable, "-c", CHILD, method, ckpt, str(args.threads), str(args.k), str(nq), str(batch)],
@@ -146,9 +145,9 @@ def main() -> int:
                 print(res.stderr, file=sys.stderr)
                 return 1
             r = json.loads(res.stdout.strip().splitlines()[-1])
-            label = {"adafit-lite": f"adafit-lite (the default: gate=3, precision=auto: {auto})",
-                     "adafit-lite+float32": "adafit-lite, gate=3, precision=float32 (the default before)",
-                     "adafit-lite+everywhere": f"adafit-lite, the network at every point (gate=never, {auto})"}.get(method, method)
+            label = {"adafit-lite": "adafit-lite (the default: gate=3, float32)",
+                     "adafit-lite+bfloat16": f"adafit-lite, gate=3, precision=bfloat16 ({bf16})",
+                     "adafit-lite+everywhere": "adafit-lite, the network at every point (gate=never)"}.get(method, method)
             r.update(method=label if method.startswith("adafit") else f"{method} (k={args.k})", note=note)
             print(f"{r['method']}: {r['seconds']:.1f} s, {r['normals_per_s']:.0f} normals/s, peak {r['peak_rss_mb']:.0f} MB", flush=True)
             times.setdefault(r["method"], []).append(r["seconds"])
@@ -177,15 +176,15 @@ def main() -> int:
         return 1
     parts = json.loads(res.stdout.strip().splitlines()[-1])
     # the total counts the network as the default runs it here
-    aside = {"network, float32 (plain layers)", f"network, {'float32' if auto == 'bfloat16' else 'bfloat16'} (fused kernels)"}
+    aside = {"network, float32 (plain layers)", "network, bfloat16 (fused kernels)"}
     used = sum(v for k, v in parts.items() if k not in aside)
     md += ["", "## Where the network's time goes", "",
            f"Each part timed on its own over {args.breakdown_queries:,} spread queries of the same cloud, scaled to 100,000 "
            f"normals, in one thread of work on torch's {args.threads} threads (the full run gives each thread its own "
            "chunks). "
            "The plain-layer network is the same model without the oneDNN fused linear + ReLU kernels "
-           f"(same outputs); it and the network in the precision the default does not run here ({auto} does) are "
-           "timed for comparison and not counted in the total.", "",
+           "(same outputs); it and the network in bfloat16 (``precision=\"bfloat16\"``) are timed for comparison "
+           "and not counted in the total.", "",
            "| part | seconds per 100,000 normals | share |", "|---|---|---|"]
     md += [f"| {k} | {v:.1f} | {'' if k in aside else f'{100 * v / used:.0f}%'} |" for k, v in parts.items()]
     ranked = sorted((k for k in parts if k not in aside), key=parts.get, reverse=True)

@@ -32,7 +32,8 @@ CREASE_BAND = 1.0
 #: (row label, method, estimate_normals keyword arguments).
 METHODS = (("PCA (k=auto)", "pca", {}),
            ("adafit-lite, network everywhere (gate=never)", "adafit-lite", {"gate": "never"}),
-           ("adafit-lite, gated (the default, gate=3)", "adafit-lite", {}))
+           ("adafit-lite, gated (the default, gate=3)", "adafit-lite", {}),
+           ("adafit-lite, gated, bfloat16 layers", "adafit-lite", {"precision": "bfloat16"}))
 
 
 def run(n_points: int, noise: float, seed: int, methods=METHODS) -> dict:
@@ -73,7 +74,8 @@ def tiled_rows(folders: list[Path]) -> list[str]:
     for folder in folders:
         f = _tiled_figures(folder)
         t, cfg = f["tiled"], f["tile_config"]
-        label = cfg["normals"] + (f" (gate={cfg['gate']})" if cfg["normals"] not in CLASSICAL else "")
+        label = cfg["normals"] + (f" (gate={cfg['gate']}, {cfg.get('precision', 'float32')})"
+                                  if cfg["normals"] not in CLASSICAL else "")
         sums = t["tile_stage_seconds_sum"]
         rows.append(f"| {label} | {sums['normals']:.1f} | {sums['tile_total']:.1f} | {t['wall_seconds']:.1f} | "
                     f"{t['truth']['rmse']:.4f} | {t['truth']['creases_rmse']:.4f} |")

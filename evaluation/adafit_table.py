@@ -58,7 +58,7 @@ def model_card(model: str) -> str:
         return (f"`{model}`: `{name}` with its gate on, the network only where PCA's neighbourhood is thick "
                 f"(`gate={gate:g}`, adafit.gate)")
     name, precision = split_precision(base)
-    if precision != "auto":
+    if precision != "float32":
         return f"`{model}`: `{name}` with its network's layers in {precision} (`precision=\"{precision}\"`)"
     path = resolve_checkpoint(model)
     ck = read_checkpoint(path)

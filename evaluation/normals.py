@@ -56,21 +56,21 @@ def split_gate(method: str) -> tuple[str, float | str | None]:
 
 
 #: An AdaFit model's name ending in one of these (before any :data:`GATED_SUFFIX`) runs its network in that
-#: precision (``estimate_normals(..., precision=...)``); without one, ``auto``.
-PRECISION_SUFFIXES = {"+float32": "float32", "+bfloat16": "bfloat16"}
+#: precision (``estimate_normals(..., precision=...)``); without one, float32 (the default).
+PRECISION_SUFFIXES = {"+bfloat16": "bfloat16", "+auto": "auto"}
 
 
 def split_precision(method: str) -> tuple[str, str]:
-    """``"adafit-lite+float32"`` -> ``("adafit-lite", "float32")``; a name without a :data:`PRECISION_SUFFIXES` one
-    -> ``(name, "auto")``."""
+    """``"adafit-lite+bfloat16"`` -> ``("adafit-lite", "bfloat16")``; a name without a :data:`PRECISION_SUFFIXES` one
+    -> ``(name, "float32")``."""
     for suffix, precision in PRECISION_SUFFIXES.items():
         if method.endswith(suffix):
             return method[: -len(suffix)], precision
-    return method, "auto"
+    return method, "float32"
 
 
 def split_method(method: str) -> tuple[str, str, float | str | None, str]:
-    """A table's method name -> (estimator name, smooth, gate, precision): ``NAME[+float32|+bfloat16][+gated][+smooth]``."""
+    """A table's method name -> (estimator name, smooth, gate, precision): ``NAME[+bfloat16|+auto][+gated][+smooth]``."""
     base, smooth = split_smooth(method)
     base, gate = split_gate(base)
     name, precision = split_precision(base)
@@ -80,7 +80,7 @@ def split_method(method: str) -> tuple[str, str, float | str | None, str]:
 def method_label(method: str, k: int | None) -> str:
     name, smooth, gate, precision = split_method(method)
     label = name if k is None else f"{name} (k={k})"
-    return (label + (f", {precision}" if precision != "auto" else "") + (f", gated (z={gate:g})" if isinstance(gate, float) else "")
+    return (label + (f", {precision}" if precision != "float32" else "") + (f", gated (z={gate:g})" if isinstance(gate, float) else "")
             + (", smoothed" if smooth != "never" else ""))
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from adafit.constants import GATE_Z
+from adafit.constants import GATE_Z, PRECISIONS
 from adafit.geometry.cleaning import MAX_POINTS, MERGE_TOLERANCE, OUTLIER_GLOBAL_RATIO, OUTLIER_K, OUTLIER_RATIO
 from adafit.geometry.denoise import MAX_MOVE, MAX_NOISE_RATIO, NOISE_QUANTILE, RANGE_NORMAL_ANGLE, UPDATE_ITERATIONS, UPDATE_K
 from adafit.geometry.orientation import (
@@ -272,6 +272,11 @@ class TileConfig:
     gate: float | str | None = setting(GATE_Z, check=parse_gate)
     """normals.gate of every tile whose ``normals`` is an AdaFit model (:mod:`adafit.gate`): the network only where
     PCA's neighbourhood is thick, PCA's normal elsewhere; ``never``: the network at every point."""
+    precision: str = setting("float32", check=one_of(*PRECISIONS))
+    """normals.precision of every tile whose ``normals`` is an AdaFit model. ``float32`` (the default): every worker
+    of a cluster computes the same normals whatever its CPU, and a stored tile's result is the same whichever worker
+    made it; ``bfloat16`` is faster on workers with bfloat16 dot products (results/survey_creases.md); ``auto``
+    lets each worker choose for itself."""
     denoise: str = setting("never", check=one_of("never", "always"))
     """Denoising of every tile (one decision for the block: the auto test is relative to a tile's diagonal)."""
     support_trim: float = setting(1.5, check=number_in(0.0))
@@ -328,6 +333,6 @@ class TileConfig:
 
 def tile_normals(cfg: TileConfig) -> dict:
     """The ``normals`` section override of every tile of ``cfg``: its method (none: the pipelines' default model)
-    and, for an AdaFit model, its gate."""
+    and, for an AdaFit model, its gate and precision."""
     method = cfg.normals or NormalsConfig().method
-    return {"method": method} if method in CLASSICAL else {"method": method, "gate": cfg.gate}
+    return {"method": method} if method in CLASSICAL else {"method": method, "gate": cfg.gate, "precision": cfg.precision}

@@ -236,7 +236,7 @@ class AdaFitNet(nn.Module):
     def use_bfloat16_(self) -> AdaFitNet:
         """Run the layers in bfloat16 for inference (eval mode, CPU), in place: the input patches are rounded to
         bfloat16 on entry and the predictions come back in the input's dtype, the weights' sigmoid taken in it.
-        Faster where the CPU has bfloat16 dot products; the normals move by hundredths of a degree
+        Faster where the CPU has bfloat16 dot products; the normals move by hundredths of a degree at the median, a tenth on a noisy cloud
         (``adafit.constants.PRECISIONS``)."""
         if self.training:
             raise ValueError("use_bfloat16_: expected a model in eval mode, got training mode")

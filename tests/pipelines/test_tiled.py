@@ -241,6 +241,10 @@ def test_tiles_with_an_adafit_model_take_its_gate_and_pca_takes_none():
     assert (normals(normals="").method, normals(normals="").gate) == (DEFAULT_MODEL, GATE_Z)
     got = normals(normals="adafit-lite", gate="never")
     assert (got.method, got.gate, got.smooth) == ("adafit-lite", "never", "never")
+    # every worker in float32 unless told: a tile's normals must not depend on which worker's CPU made them
+    assert normals(normals="adafit-lite").precision == "float32"
+    assert normals(normals="adafit-lite", precision="bfloat16").precision == "bfloat16"
+    assert PipelineConfig().normals.precision == "float32"
 
 
 def test_tile_settings_are_product_settings(monkeypatch):
