@@ -242,6 +242,13 @@ class AdaFitNet(nn.Module):
             raise ValueError("use_bfloat16_: expected a model in eval mode, got training mode")
         self.to(torch.bfloat16)
         self._compute_dtype = torch.bfloat16
+        mlps = [m for m in self.modules() if isinstance(m, SharedMLP) and m._fused is not None]
+        if mlps:
+            try:  # oneDNN's bfloat16 kernels need AVX-512 or newer; elsewhere the plain layers run in bfloat16
+                self(torch.zeros(1, self.cfg.scales[0], 3, dtype=torch.bfloat16))
+            except RuntimeError:
+                for m in mlps:
+                    m._fused = None
         return self
 
     #: the dtype the layers run in, set by :meth:`use_bfloat16_`; None: the input's
