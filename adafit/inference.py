@@ -36,8 +36,6 @@ def resolve_device(device: str) -> torch.device:
         raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda[:n]', got {device!r}") from None
 
 
-
-
 @lru_cache(maxsize=1)
 def native_bfloat16() -> bool:
     """Whether this CPU has bfloat16 dot-product instructions (x86 ``avx512_bf16`` or ``amx_bf16``, as Linux

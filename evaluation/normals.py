@@ -57,7 +57,7 @@ def split_gate(method: str) -> tuple[str, float | str | None]:
 
 #: An AdaFit model's name ending in one of these (before any :data:`GATED_SUFFIX`) runs its network in that
 #: precision (``estimate_normals(..., precision=...)``); without one, float32 (the default).
-PRECISION_SUFFIXES = {"+bfloat16": "bfloat16", "+auto": "auto"}
+PRECISION_SUFFIXES = {"+bfloat16": "bfloat16"}
 
 
 def split_precision(method: str) -> tuple[str, str]:
@@ -70,7 +70,7 @@ def split_precision(method: str) -> tuple[str, str]:
 
 
 def split_method(method: str) -> tuple[str, str, float | str | None, str]:
-    """A table's method name -> (estimator name, smooth, gate, precision): ``NAME[+bfloat16|+auto][+gated][+smooth]``."""
+    """A table's method name -> (estimator name, smooth, gate, precision): ``NAME[+bfloat16][+gated][+smooth]``."""
     base, smooth = split_smooth(method)
     base, gate = split_gate(base)
     name, precision = split_precision(base)

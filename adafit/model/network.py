@@ -232,12 +232,15 @@ class AdaFitNet(nn.Module):
                 m._fused = None
         return same
 
+    #: the dtype the layers run in, set by :meth:`use_bfloat16_`; None: the input's
+    _compute_dtype: torch.dtype | None = None
+
     @torch.no_grad()
     def use_bfloat16_(self) -> AdaFitNet:
         """Run the layers in bfloat16 for inference (eval mode, CPU), in place: the input patches are rounded to
         bfloat16 on entry and the predictions come back in the input's dtype, the weights' sigmoid taken in it.
-        Faster where the CPU has bfloat16 dot products; the normals move by hundredths of a degree at the median, a tenth on a noisy cloud
-        (``adafit.constants.PRECISIONS``)."""
+        Faster where the CPU has bfloat16 dot products; the normals move by hundredths of a degree at the median, a
+        tenth on a noisy cloud (``adafit.constants.PRECISIONS``)."""
         if self.training:
             raise ValueError("use_bfloat16_: expected a model in eval mode, got training mode")
         self.to(torch.bfloat16)
@@ -250,9 +253,6 @@ class AdaFitNet(nn.Module):
                 for m in mlps:
                     m._fused = None
         return self
-
-    #: the dtype the layers run in, set by :meth:`use_bfloat16_`; None: the input's
-    _compute_dtype: torch.dtype | None = None
 
     def forward(self, x: torch.Tensor) -> Prediction:
         """x : (B, K, 3) patches in their PCA frame, nearest first, K = ``scales[0]``."""

@@ -46,7 +46,8 @@ def test_float32_is_the_checkpoints_own_network():
     with torch.inference_mode():
         want = adafit_forward(net, patches, neighbour_normals=False).normals.double().numpy()
     got = estimate_normals_adafit(pts, query=query, precision="float32")
-    np.testing.assert_allclose(np.abs((got * want).sum(1)), 1.0, atol=1e-5)
+    got *= np.sign((got * want).sum(1))[:, None]  # unoriented
+    np.testing.assert_allclose(got, want, atol=1e-5)  # bfloat16 moves them by about 3e-4 (0.015 degrees)
 
 
 def test_precision_settings_and_errors():
