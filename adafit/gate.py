@@ -8,8 +8,10 @@ point to point on the same surface, so a point goes to the network where its thi
 one (the median) by more than ``z`` such fluctuations, ``typical * (1 + z / sqrt(k))``, and exceeds
 :data:`adafit.constants.GATE_FLAT`; the others keep PCA's normal. On a cloud whose noise fills PCA's fine
 neighbourhoods (its ``k="auto"`` above :data:`adafit.constants.GATE_CLEAN_K`) PCA is trusted nowhere: there the
-network's gain is spread over the smooth parts, and every point goes to it. How the rule and ``z`` were chosen, on the
-train split: ``research/reports/gate.md`` and ``research/reports/gate_hybrid.md``.
+network's gain is spread over the smooth parts, and every point goes to it. On a cloud with no noise to speak of the
+network's patches are smaller than the model's (:func:`gate_patch`): a thick neighbourhood there is a crease or a bend,
+which a wide patch reaches across, and no noise that a wide one would average. How the rule, ``z`` and the patch were chosen, on the train split: ``research/reports/gate.md``,
+``research/reports/gate_hybrid.md`` and ``research/reports/gate_patch.md``.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from adafit.auto_k import auto_k
-from adafit.constants import GATE_CLEAN_K, GATE_FLAT
+from adafit.constants import GATE_CLEAN_K, GATE_FLAT, GATE_PATCH_SHARE, GATE_PATCH_TYPICAL
 from adafit.geometry.frames import pca_frames
 from adafit.geometry.noise import estimate_noise
 from adafit.geometry.patches import extract_patches
@@ -70,6 +72,18 @@ def network_everywhere(k: int) -> bool:
     """Whether a cloud whose PCA ``k="auto"`` is ``k`` sends every point to the network (its noise fills PCA's fine
     neighbourhoods: ``k`` above :data:`adafit.constants.GATE_CLEAN_K`)."""
     return int(k) > GATE_CLEAN_K
+
+
+def gate_patch(model_patch: int, typical: float, support: int | None = None) -> tuple[int, int | None]:
+    """The network's patches at the points the gate sends it on a clean cloud whose typical thickness is ``typical``
+    (:attr:`GateFigures.typical`), for a model whose input patch is ``model_patch`` points drawn from the ``support``
+    nearest (None: the patch's own): ``(points, support)``. Where ``typical`` is at most
+    :data:`adafit.constants.GATE_PATCH_TYPICAL` (no noise to speak of) both are :data:`adafit.constants.GATE_PATCH_SHARE`
+    of the model's (``adafit-lite``: 256 of 512, from the nearest 256); elsewhere the model's own."""
+    if not typical <= GATE_PATCH_TYPICAL:
+        return int(model_patch), support
+    points = int(model_patch * GATE_PATCH_SHARE)
+    return points, None if support is None else max(points, int(support * GATE_PATCH_SHARE))
 
 
 def gate_fires(figures: GateFigures, z: float) -> np.ndarray:

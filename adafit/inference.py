@@ -111,15 +111,17 @@ def estimate_normals_adafit(points, model: str = "adafit-lite", *, query=None, b
 
 def network_normals(pts: np.ndarray, idx: np.ndarray, model: str, *, tree: cKDTree, batch_size: int = ADAFIT_BATCH,
                     device: str = "auto", progress=None, refit: int = 0,
-                    support: int | str | None = None, precision: str = "float32") -> np.ndarray:
+                    support: int | str | None = None, precision: str = "float32",
+                    patch: int | None = None) -> np.ndarray:
     """:func:`estimate_normals_adafit` on a cloud already checked: ``pts`` (n, 3) float64 without duplicates and of
     at least the model's patch, ``idx`` (m,) valid indices, ``tree`` a KD-tree built on ``pts`` (shared with the
-    caller's own searches)."""
+    caller's own searches). ``patch``: the points of each input patch, at most the model's (None: the model's;
+    fewer: the same layers over a proportionally smaller cascade, ``ModelConfig.cascade``)."""
     path = resolve_checkpoint(model)
     dev = resolve_device(device)
     net, cfg, _ = _cached_model(str(path), path.stat().st_mtime, str(dev), resolve_precision(precision, dev))
     check_batch_size(batch_size)
-    k = cfg.model.scales[0]
+    k = cfg.model.cascade(patch)[0]
     sources = patch_sources(pts, k, support, tree=tree)
     if sources is not None:
         tree = cKDTree(pts[sources])
@@ -145,7 +147,7 @@ def network_normals(pts: np.ndarray, idx: np.ndarray, model: str, *, tree: cKDTr
                     if stop.is_set():
                         return
                     p = patches[s:s + batch_size].to(dev)
-                    res = adafit_forward(net, p, check=True, neighbour_normals=False, refit=refit)
+                    res = adafit_forward(net, p, check=True, neighbour_normals=False, refit=refit, patch=k)
                     out[rows[s:s + len(p)]] = res.normals.double().cpu().numpy()
                     if progress is not None:
                         progress(len(p))

@@ -62,13 +62,15 @@ def k_setting(method: str, k: int | str | None) -> str:
 def gate_setting(method: str, gate: float | str | None) -> str:
     """A name for the gate of ``method`` in :func:`estimate_normals` that changes when the normals it gives do: empty
     for the classical methods, else the default resolved, with :data:`adafit.constants.GATE_FLAT` and
-    :data:`adafit.constants.GATE_CLEAN_K` (``gatez3-0.01-k16``, ``gatenever``)."""
-    from adafit.constants import GATE_CLEAN_K, GATE_FLAT
+    :data:`adafit.constants.GATE_CLEAN_K`, :data:`adafit.constants.GATE_PATCH_SHARE` and
+    :data:`adafit.constants.GATE_PATCH_TYPICAL` (``gatez3-0.01-k16-p0.5-0.05``, ``gatenever``)."""
+    from adafit.constants import GATE_CLEAN_K, GATE_FLAT, GATE_PATCH_SHARE, GATE_PATCH_TYPICAL
 
     if method in CLASSICAL:
         return ""
     gate = DEFAULT_GATE if parse_gate(gate) is None else parse_gate(gate)
-    return "gatenever" if gate == "never" else f"gatez{gate:g}-{GATE_FLAT:g}-k{GATE_CLEAN_K}"
+    return ("gatenever" if gate == "never"
+            else f"gatez{gate:g}-{GATE_FLAT:g}-k{GATE_CLEAN_K}-p{GATE_PATCH_SHARE:g}-{GATE_PATCH_TYPICAL:g}")
 
 
 def precision_setting(method: str, precision: str = "float32", device: str = "auto") -> str:
@@ -188,7 +190,8 @@ def estimate_normals(
         nearest points (:func:`adafit.geometry.normal_filter.filter_normals`), or ``"always"``: so on every cloud
     gate : AdaFit models: ``None`` (:data:`DEFAULT_GATE`, z = 3), ``"never"``: the network at every point; a number z:
         on a clean cloud the network only where PCA's neighbourhood is thicker than the cloud's typical one by more
-        than z fluctuations, PCA's elsewhere; on a noisy cloud the network everywhere (:mod:`adafit.gate`;
+        than z fluctuations (on half its patch where the cloud has no noise to speak of, :func:`adafit.gate.gate_patch`),
+        PCA's elsewhere; on a noisy cloud the network everywhere (:mod:`adafit.gate`;
         :data:`adafit.constants.GATE_Z` as chosen on train).
         Classical methods take ``None`` only
     precision : AdaFit models: the network's layers in ``"float32"`` (the default), ``"bfloat16"`` (CPU), or
@@ -317,8 +320,8 @@ def _smoothed(pts: np.ndarray, method: str, *, query, progress, tree: cKDTree, *
 def _gated(points, model: str, z: float, *, query, progress, tree: cKDTree | None = None, **network) -> np.ndarray:
     """The gated path of :func:`estimate_normals`: PCA's normals (``k="auto"``) where :func:`adafit.gate.gate_fires`
     does not fire, the model's (with ``network``, the options of :func:`adafit.inference.estimate_normals_adafit`)
-    where it does. ``tree``: a KD-tree already built on ``points``."""
-    from adafit.gate import gate_figures, gate_fires, network_everywhere
+    where it does, on :func:`adafit.gate.gate_patch` points. ``tree``: a KD-tree already built on ``points``."""
+    from adafit.gate import gate_figures, gate_fires, gate_patch, network_everywhere
     from adafit.inference import check_batch_size, check_support, model_patch_size, network_normals
 
     patch = model_patch_size(model, network["device"], network["precision"])
@@ -337,7 +340,11 @@ def _gated(points, model: str, z: float, *, query, progress, tree: cKDTree | Non
     if progress is not None:
         progress(int((~hard).sum()))
     if hard.any():
-        out[hard] = network_normals(pts, idx[hard], model, tree=tree, progress=progress, **network)
+        support = network["support"]
+        support = auto_k(pts, "adafit", tree=tree) if isinstance(support, str) else support
+        small, support = gate_patch(patch, figures.typical, support)
+        out[hard] = network_normals(pts, idx[hard], model, tree=tree, progress=progress,
+                                    **{**network, "support": support, "patch": small})
     log.debug("gate %.3g: %d of %d points to the network", z, int(hard.sum()), len(idx))
     _check_result(out, f"{model} (gated)")
     return out

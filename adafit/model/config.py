@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from adafit.constants import LABELS, TRAIN_SUPPORTS
@@ -47,6 +48,25 @@ class ModelConfig:
     """Feature transformer after the first per-point layers."""
     weight_eps: float = 1e-3
     """Added to the sigmoid weights so that no weight is exactly zero."""
+
+    def cascade(self, patch: int | None = None) -> tuple[int, ...]:
+        """The cascade's neighbourhood sizes for input patches of ``patch`` points: ``scales`` for None or
+        ``scales[0]``, else each scale times ``patch / scales[0]`` (rounded down), so that the same layers run on a
+        smaller patch. ``ValueError`` unless ``patch`` is an integer of at most ``scales[0]`` whose last scale
+        still holds the jet's coefficients."""
+        from adafit.geometry.jet import n_coefficients
+
+        full = tuple(int(s) for s in self.scales)
+        if patch is None:
+            return full
+        if isinstance(patch, bool) or not isinstance(patch, (int, np.integer)) or not 0 < patch <= full[0]:
+            raise ValueError(f"patch: expected an integer of at most the model's patch ({full[0]}), got {patch!r}")
+        out = tuple(s * int(patch) // full[0] for s in full)
+        if out[-1] < n_coefficients(self.jet_order):
+            raise ValueError(f"patch: expected at least {-(-n_coefficients(self.jet_order) * full[0] // full[-1])} "
+                             f"points (the jet's {n_coefficients(self.jet_order)} coefficients at the last scale), "
+                             f"got {patch}")
+        return out
 
 
 NORMAL_LOSSES = ("sine", "sine_squared", "variant_rms")

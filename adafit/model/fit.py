@@ -52,7 +52,7 @@ def height_field_patches(patches: torch.Tensor, *, check: bool = False) -> tuple
 
 
 def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True,
-                   neighbour_normals: bool = True, refit: int = 0) -> AdaFitOutput:
+                   neighbour_normals: bool = True, refit: int = 0, patch: int | None = None) -> AdaFitOutput:
     """Normals of (B, K, 3) patches (centred on the query, unit radius, nearest first).
 
     The patch is rotated into its PCA frame with z the PCA normal; the network predicts weights
@@ -61,9 +61,10 @@ def adafit_forward(net: AdaFitNet, patches: torch.Tensor, *, check: bool = True,
     origin rotated back. With ``check`` an ill-conditioned solve raises ``ValueError``. Without
     ``neighbour_normals`` (inference) that output is None.
     ``refit`` > 0: that many robust re-fits on top of the predicted weights (:func:`fit_jet_robust`).
+    ``patch``: K when the patches are smaller than the model's (``AdaFitNet.forward``'s ``patch``).
     """
     local, hf = height_field_patches(patches, check=check)
-    pred = net(local)
+    pred = net(local, patch=patch)
     s = pred.weights.shape[1]
     rot = pred.rotation
     # points seen by the head live in the transformer's frame: the jet is fitted there

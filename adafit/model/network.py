@@ -254,17 +254,19 @@ class AdaFitNet(nn.Module):
                     m._fused = None
         return self
 
-    def forward(self, x: torch.Tensor) -> Prediction:
-        """x : (B, K, 3) patches in their PCA frame, nearest first, K = ``scales[0]``."""
+    def forward(self, x: torch.Tensor, *, patch: int | None = None) -> Prediction:
+        """x : (B, K, 3) patches in their PCA frame, nearest first, K = ``scales[0]``, or K = ``patch`` points: the
+        same layers over the smaller cascade :meth:`ModelConfig.cascade` gives."""
         if self._compute_dtype is not None and x.dtype != self._compute_dtype:
-            pred = self.forward(x.to(self._compute_dtype))
+            pred = self.forward(x.to(self._compute_dtype), patch=patch)
             return Prediction(*(None if t is None else t.to(x.dtype) for t in pred))
         cfg = self.cfg
+        scales = cfg.cascade(patch)
         b, k, _ = x.shape
-        if k != cfg.scales[0]:
-            raise ValueError(f"AdaFitNet: expected patches of {cfg.scales[0]} points, got {k}")
+        if k != scales[0]:
+            raise ValueError(f"AdaFitNet: expected patches of {scales[0]} points, got {k}")
         if not cfg.use_csa:
-            x = x[:, : cfg.scales[-1]]
+            x = x[:, : scales[-1]]
         rot = torch.eye(3, dtype=x.dtype, device=x.device).expand(b, 3, 3)
         if self.point_stn is not None:
             rot = self.point_stn(x)
@@ -282,7 +284,7 @@ class AdaFitNet(nn.Module):
         for i, (pool, point) in enumerate(zip(self.csa_pool, self.csa_point)):
             g = pool(f.amax(dim=0))  # (B, d): the current scale, pooled
             pooled.append(g)
-            f = point(f[: cfg.scales[i + 1]], torch.cat(pooled, dim=-1))
+            f = point(f[: scales[i + 1]], torch.cat(pooled, dim=-1))
         s = f.shape[0]
         if self.fine_mlp is not None:
             fine = xp[:s]

@@ -330,14 +330,17 @@ def _naive_mlp(mlp, x, context=None):
     return y
 
 
-def _naive_forward(net, x):
-    """AdaFitNet's forward written out plainly over (B, N, C) features, as the paper describes it."""
+def _naive_forward(net, x, scales=None):
+    """AdaFitNet's forward written out plainly over (B, N, C) features, as the paper describes it, over the cascade
+    ``scales`` (the model's when None)."""
     cfg = net.cfg
+    scales = cfg.scales if scales is None else scales
+    assert x.shape[1] == scales[0]
     f = _naive_mlp(net.mlp2, _naive_mlp(net.mlp1, x))
     pooled = []
     for i, (pool, point) in enumerate(zip(net.csa_pool, net.csa_point)):
         pooled.append(_naive_mlp(pool, f.max(dim=1).values))
-        f = _naive_mlp(point, f[:, : cfg.scales[i + 1]], torch.cat(pooled, dim=-1))
+        f = _naive_mlp(point, f[:, : scales[i + 1]], torch.cat(pooled, dim=-1))
     s = f.shape[1]
     fine = x[:, :s] / x[:, s - 1].norm(dim=-1)[:, None, None]
     f = torch.cat([f, _naive_mlp(net.fine_mlp, fine)], dim=-1)
@@ -368,6 +371,27 @@ def test_network_equals_a_naive_batch_major_forward(fold):
     assert torch.allclose(got.weights, want_w, atol=1e-5, rtol=0)
     assert torch.allclose(got.offsets, want_o, atol=1e-5, rtol=0)
     assert got.offsets.is_contiguous()
+
+
+def test_a_smaller_patch_runs_the_same_layers_over_a_proportional_cascade():
+    """``patch=K``: the model's layers over K points, each scale shrunk by K / scales[0] (naive reference)."""
+    torch.manual_seed(0)
+    net = randomise_head(AdaFitNet(ModelConfig(**{**TINY.__dict__, "use_fine_branch": True}))).eval()
+    assert TINY.cascade(None) == TINY.cascade(48) == (48, 32, 16) and TINY.cascade(30) == (30, 20, 10)
+    p = paraboloid_patches(5, 30, 0.05, seed=4)
+    with torch.no_grad():
+        want_w, want_o = _naive_forward(net, p, scales=(30, 20, 10))
+        got = net(p, patch=30)
+        assert got.weights.shape == (5, 10)
+        assert torch.allclose(got.weights, want_w, atol=1e-5, rtol=0)
+        assert torch.allclose(got.offsets, want_o, atol=1e-5, rtol=0)
+        with pytest.raises(ValueError, match="expected patches of 30 points, got 48"):
+            net(paraboloid_patches(5, 48, 0.05, seed=4), patch=30)
+    for bad in (49, 0, 12.0, True):  # more than the model's, none, not an integer
+        with pytest.raises(ValueError, match="patch: expected an integer of at most the model's patch"):
+            TINY.cascade(bad)
+    with pytest.raises(ValueError, match=r"patch: expected at least 30 points \(the jet's 10 coefficients"):
+        TINY.cascade(29)  # its last scale, 9 points, cannot hold a 3-jet
 
 
 def test_normals_land_on_their_own_rows(rng):
