@@ -85,10 +85,11 @@ GATE_FLAT = 0.01
 #: GATE_PATCH_TYPICAL) the network's patches at the points the gate sends it hold GATE_PATCH_SHARE of the model's input
 #: patch, nearest first, the cascade scaled with it (``ModelConfig.cascade``; ``adafit-lite``: 256, 128 and 64 points
 #: of 512, 256 and 128). There a thick neighbourhood is a crease or a bend, which the wide patch reaches across; with
-#: noise the wide patch's averaging wins. Read off the train split, its clean clouds and the same with mild noise
+#: noise the wide patch's averaging wins. Read off the train split, its clean clouds and the same with mild noise: the
+#: half patch is better on all 12 of its gated clouds up to 0.02, on 7 of the 23 between 0.02 and 0.06
 #: (``research/reports/gate_patch.md``).
 GATE_PATCH_SHARE = 0.5
-GATE_PATCH_TYPICAL = 0.05
+GATE_PATCH_TYPICAL = 0.02
 
 #: What the AdaFit models' ``precision`` takes (``adafit.normals.estimate_normals``, ``normals.precision``): the
 #: network's layers in ``float32`` (the default), in ``bfloat16`` (CPU only; the patches, the jet fit and the

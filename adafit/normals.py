@@ -63,7 +63,7 @@ def gate_setting(method: str, gate: float | str | None) -> str:
     """A name for the gate of ``method`` in :func:`estimate_normals` that changes when the normals it gives do: empty
     for the classical methods, else the default resolved, with :data:`adafit.constants.GATE_FLAT` and
     :data:`adafit.constants.GATE_CLEAN_K`, :data:`adafit.constants.GATE_PATCH_SHARE` and
-    :data:`adafit.constants.GATE_PATCH_TYPICAL` (``gatez3-0.01-k16-p0.5-0.05``, ``gatenever``)."""
+    :data:`adafit.constants.GATE_PATCH_TYPICAL` (``gatez3-0.01-k16-p0.5-0.02``, ``gatenever``)."""
     from adafit.constants import GATE_CLEAN_K, GATE_FLAT, GATE_PATCH_SHARE, GATE_PATCH_TYPICAL
 
     if method in CLASSICAL:

@@ -30,7 +30,8 @@ THRESHOLDS = (0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.07, float("inf"))
 
 
 def gated_rms(points, test_idx, truth, patches) -> tuple[dict, float, bool]:
-    """({K: RMS error of the gated normals with the network on K-point patches}, typical, noisy)."""
+    """({K: RMS error of the gated normals with the network on K-point patches}, typical, noisy). On a cloud the gate
+    sends whole to the network (noisy) every point is on K-point patches."""
     from scipy.spatial import cKDTree
 
     from adafit.constants import GATE_Z
@@ -40,16 +41,14 @@ def gated_rms(points, test_idx, truth, patches) -> tuple[dict, float, bool]:
 
     tree = cKDTree(points)
     fig = gate_figures(points, test_idx, tree=tree)
-    if network_everywhere(fig.k):
-        return {}, fig.typical, True
-    hard = gate_fires(fig, GATE_Z)
+    hard = gate_fires(fig, GATE_Z)  # every point of a noisy cloud
     out = {"pca": float(np.sqrt((angle_errors(fig.normals, truth) ** 2).mean()))}
     for k in patches:
         nrm = fig.normals.copy()
         if hard.any():
             nrm[hard] = network_normals(points, test_idx[hard], "adafit-lite", tree=tree, patch=k)
         out[k] = float(np.sqrt((angle_errors(nrm, truth) ** 2).mean()))
-    return out, fig.typical, False
+    return out, fig.typical, network_everywhere(fig.k)
 
 
 def collect(split: str) -> dict:
@@ -67,7 +66,7 @@ def collect(split: str) -> dict:
         diag = float(np.linalg.norm(s.points.max(0) - s.points.min(0)))
         for level in LEVELS:
             pts = s.points + np.random.default_rng(0).normal(0, level * diag, s.points.shape)
-            rms, typical, noisy = gated_rms(pts, s.test_idx, s.normals[s.test_idx], (512, 256))
+            rms, typical, noisy = gated_rms(pts, s.test_idx, s.normals[s.test_idx], (512, 256))  # noisy: not kept
             if not noisy:
                 mild.append((shape, level, typical, rms["pca"], rms[512], rms[256]))
             print(split, shape, level, typical, rms, file=sys.stderr, flush=True)
