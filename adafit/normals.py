@@ -36,11 +36,11 @@ SMOOTH_CHOICES = ("never", "auto", "always")
 CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 
 #: ``gate`` of the AdaFit models when not given: :data:`adafit.constants.GATE_Z` (:mod:`adafit.gate`). Against the
-#: network at every point (``"never"``) it is level on the benchmark (test 15.10 against 15.11, val 6.58 against 6.57,
-#: smoothed; ``results/adafit_gate.md``) and in the jobs' mesh RMSE (``results/reconstruction_default.md``, within
-#: 1%); on the real scans coverage is within 0.04 pp and room_scan2's invented area 0.12% -> 0.14%
-#: (``results/real_scans.md``). On a clean cloud it takes under half the network everywhere's time
-#: (``results/speed.md``), on a noisy one the same. The survey tiles keep PCA (``pipelines.config.TileConfig.normals``;
+#: network at every point (``"never"``) it is better on the benchmark's clean columns and level on its noisy ones (test
+#: 14.68 against 15.11, val 6.40 against 6.57, smoothed; ``results/adafit_gate.md``) and in the jobs' mesh RMSE
+#: (``results/reconstruction_default.md``, within 1%); on the real scans coverage is within 0.04 pp and room_scan2's
+#: invented area 0.12% -> 0.14% (``results/real_scans.md``). On a clean cloud it takes about a quarter of the network
+#: everywhere's time (``results/speed.md``), on a noisy one the same. The survey tiles keep PCA (``pipelines.config.TileConfig.normals``;
 #: ``results/survey_creases.md``).
 DEFAULT_GATE: float | str = GATE_Z
 

@@ -165,7 +165,8 @@ def main() -> int:
           "Each method in a fresh process; the time includes the kNN search and input checks. The classical "
           "methods and the shipped model estimate all 100,000 normals. Peak RSS is that of the first run. The "
           "default (adafit.gate) measures PCA's neighbourhoods (k=\"auto\") at every point and runs the network only "
-          "where they are thicker than the cloud's typical one.", "",
+          "where they are thicker than the cloud's typical one, on half its patch where the cloud has no noise to "
+          "speak of (clean cow has none: adafit.gate.gate_patch). The breakdown below is of the whole patch.", "",
           "| method | normals | seconds | normals / s | peak RSS (MB) | note |", "|---|---|---|---|---|---|"]
     md += [f"| {r['method']} | {r['normals']} | {r['seconds']:.1f} | {r['normals_per_s']:.0f} | {r['peak_rss_mb']:.0f} | {r['note']} |"
            for r in rows]
