@@ -25,7 +25,7 @@ from adafit.geometry.orientation import (
 from adafit.geometry.poisson import POISSON_DEPTH, POISSON_DEPTHS, POISSON_POINT_WEIGHT, POISSON_SCALE
 from adafit.geometry.support import SUPPORT_SAMPLES, SUPPORT_TRIM_SPACINGS
 from adafit.geometry.tiling import POISSON_CELL_SPACINGS
-from adafit.normals import CLASSICAL, NormalsConfig, parse_gate
+from adafit.normals import CLASSICAL, NormalsConfig, gate_setting, parse_gate
 from adafit.settings import (
     apply_assignments,
     boolean,
@@ -336,3 +336,13 @@ def tile_normals(cfg: TileConfig) -> dict:
     and, for an AdaFit model, its gate and precision."""
     method = cfg.normals or NormalsConfig().method
     return {"method": method} if method in CLASSICAL else {"method": method, "gate": cfg.gate, "precision": cfg.precision}
+
+
+def tile_cache_settings(cfg_dict: dict) -> dict:
+    """What a stored tile result of ``cfg_dict`` (``TileConfig.to_dict()``) is keyed by: its settings, and where its
+    normals are an AdaFit model the gate's own rule (:func:`adafit.normals.gate_setting`, ``gate_rule``: its constants
+    change the normals); a tile of classical normals is keyed by its settings alone."""
+    cfg = TileConfig.from_dict(cfg_dict)
+    normals = tile_normals(cfg)
+    rule = gate_setting(normals["method"], normals.get("gate"))
+    return {**cfg_dict, "gate_rule": rule} if rule else dict(cfg_dict)

@@ -26,7 +26,7 @@ import numpy as np
 
 from adafit.geometry.tiling import TileGrid, denoise_halo_width, tile_label, tile_of
 from pipelines.cache import fingerprint
-from pipelines.config import TileConfig, tile_normals
+from pipelines.config import TileConfig, tile_cache_settings, tile_normals
 from pipelines.survey.cluster import job_client, run_tile_tasks, serial_share
 from pipelines.survey.plan import MIN_TILE_POINTS
 from pipelines.survey.report import split_lines
@@ -59,7 +59,8 @@ def denoise_halo(cfg: TileConfig) -> Callable[[float], float]:
 
 
 def _result_path(store: Path, tile: int, cfg_dict: dict, spacing: float, levels: dict, airborne: bool) -> Path:
-    key = fingerprint(DENOISE_RESULT_VERSION, cfg_dict, float(spacing), {str(g): v for g, v in levels.items()}, airborne)
+    key = fingerprint(DENOISE_RESULT_VERSION, tile_cache_settings(cfg_dict), float(spacing),
+                      {str(g): v for g, v in levels.items()}, airborne)
     return Path(store) / "denoised" / key / f"t{tile:05d}.npz"
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from adafit.geometry.tiling import TileGrid, tile_label, tile_of
 from pipelines.cache import fingerprint
-from pipelines.config import TileConfig, tile_normals
+from pipelines.config import TileConfig, tile_cache_settings, tile_normals
 from pipelines.survey.output import DOUBLED_SPACINGS
 from pipelines.survey.plan import MIN_TILE_POINTS
 from pipelines.survey.store import load_tile
@@ -75,9 +75,10 @@ JOIN_SETTINGS = ("weld_tol", "weld_meet", "weld_cap", "single_mesh")
 
 def tile_result_path(store: Path, tile: int, cfg_dict: dict, spacing: float) -> Path:
     """Where a tile's result is kept: ``<store>/results/<settings digest>/t<tile>.npz``, keyed by the tile
-    settings (all but :data:`JOIN_SETTINGS`), the spacing and :data:`TILE_RESULT_VERSION` (the store itself is
-    keyed by input and grid)."""
-    tile_keys = {k: v for k, v in cfg_dict.items() if k not in JOIN_SETTINGS}
+    settings (all but :data:`JOIN_SETTINGS`; :func:`pipelines.config.tile_cache_settings`, with the gate's own rule
+    where the normals are an AdaFit model), the spacing and
+    :data:`TILE_RESULT_VERSION` (the store itself is keyed by input and grid)."""
+    tile_keys = {k: v for k, v in tile_cache_settings(cfg_dict).items() if k not in JOIN_SETTINGS}
     return Path(store) / "results" / fingerprint(TILE_RESULT_VERSION, tile_keys, float(spacing)) / f"t{tile:05d}.npz"
 
 

@@ -785,3 +785,26 @@ def test_the_block_in_another_point_order_gives_the_same_mesh(block, local_one, 
                     store_root=tmp_path / "store")
     assert res.report["spacing"] == local_one.report["spacing"] and res.report["grid"] == local_one.report["grid"]
     _same_mesh(_read_mesh(res.out / "mesh.ply"), _read_mesh(local_one.out / "mesh.ply"))
+
+
+def test_a_stored_tile_is_keyed_by_the_gates_own_rule_where_its_normals_are_the_network(monkeypatch, tmp_path):
+    """A stored tile (meshed or denoised) of gated AdaFit normals is not reused once the gate's constants change what it
+    gives (the half patch's bound here); a tile of PCA normals keeps its key."""
+    import adafit.constants
+    from pipelines.survey.denoise import _result_path
+    from pipelines.survey.tasks import tile_result_path
+
+    def paths():
+        out = {}
+        for n in ("pca", "adafit-lite", ""):
+            cfg = _cfg().updated(normals=n).to_dict()
+            out[n] = tile_result_path(tmp_path, 3, cfg, 0.5)
+            out["denoised " + n] = _result_path(tmp_path, 3, cfg, 0.5, {2: 0.1}, True)
+        return out
+
+    before = paths()
+    assert len(set(before.values())) == 6
+    monkeypatch.setattr(adafit.constants, "GATE_PATCH_TYPICAL", 0.03)
+    after = paths()
+    for name in before:
+        assert (after[name] == before[name]) == name.endswith("pca"), name
