@@ -211,6 +211,11 @@ def estimate_normals(
         raise ValueError(f"estimate_normals: gate applies to AdaFit models, got gate={gate!r} with method {method!r}")
     if precision not in PRECISIONS:
         raise ValueError(f"estimate_normals: expected precision in {PRECISIONS}, got {precision!r}")
+    if query is not None and np.asarray(query).size == 0:  # nothing asked: the cloud is still checked
+        pts = as_points(points, min_points=min_points(method, k))
+        check_no_duplicates(pts)
+        as_indices(query, len(pts))
+        return np.empty((0, 3))
     tree = None
     if smooth != "never":
         pts = as_points(points, min_points=16)

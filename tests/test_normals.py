@@ -132,6 +132,20 @@ def test_query_subset_equals_full_result(rng):
         np.testing.assert_allclose(sub, full[q], atol=1e-10)
 
 
+def test_an_empty_query_gives_no_normals_but_the_cloud_is_still_checked(rng):
+    pts, _ = fibonacci_sphere(2000, rng=rng)
+    for method in ("pca", "adafit-lite"):
+        for smooth in ("auto", "always"):
+            out = estimate_normals(pts, method, query=np.array([], dtype=int), smooth=smooth)
+            assert out.shape == (0, 3) and out.dtype == np.float64
+        with pytest.raises(ValueError, match="duplicate|coincide"):
+            estimate_normals(np.vstack([pts, pts[:1]]), method, query=[])
+    with pytest.raises(ValueError, match="at least 512"):
+        estimate_normals(pts[:100], "adafit-lite", query=[])  # fewer points than the model's patch
+    with pytest.raises(ValueError, match="query: expected a 1-D array"):
+        estimate_normals(pts, "pca", query=np.zeros((0, 2), dtype=int))
+
+
 def test_progress_counts_every_point(rng):
     pts, _ = fibonacci_sphere(1000, rng=rng)
     seen = []
