@@ -10,8 +10,9 @@ one (the median) by more than ``z`` such fluctuations, ``typical * (1 + z / sqrt
 neighbourhoods (its ``k="auto"`` above :data:`adafit.constants.GATE_CLEAN_K`) PCA is trusted nowhere: there the
 network's gain is spread over the smooth parts, and every point goes to it. On a cloud with no noise to speak of the
 network's patches are smaller than the model's (:func:`gate_patch`): a thick neighbourhood there is a crease or a bend,
-which a wide patch reaches across, and no noise that a wide one would average. How the rule, ``z`` and the patch were chosen, on the train split: ``research/reports/gate.md``,
-``research/reports/gate_hybrid.md`` and ``research/reports/gate_patch.md``.
+which a wide patch reaches across, and there is no noise for a wide one to average. How the rule, ``z`` and the patch
+were chosen, on the train split: ``research/reports/gate.md``, ``research/reports/gate_hybrid.md`` and
+``research/reports/gate_patch.md``.
 """
 
 from __future__ import annotations

@@ -40,8 +40,8 @@ CLASSICAL = ("pca", "jet", "open3d", "cgal-jet", "cgal-pca", "cgal-vcm")
 #: 14.68 against 15.11, val 6.40 against 6.57, smoothed; ``results/adafit_gate.md``) and in the jobs' mesh RMSE
 #: (``results/reconstruction_default.md``, within 1%); on the real scans coverage is within 0.04 pp and room_scan2's
 #: invented area 0.12% -> 0.14% (``results/real_scans.md``). On a clean cloud it takes about a quarter of the network
-#: everywhere's time (``results/speed.md``), on a noisy one the same. The survey tiles keep PCA (``pipelines.config.TileConfig.normals``;
-#: ``results/survey_creases.md``).
+#: everywhere's time (``results/speed.md``), on a noisy one the same. The survey tiles keep PCA
+#: (``pipelines.config.TileConfig.normals``; ``results/survey_creases.md``).
 DEFAULT_GATE: float | str = GATE_Z
 
 

@@ -54,11 +54,11 @@ class ModelConfig:
         ``scales[0]``, else each scale times ``patch / scales[0]`` (rounded down), so that the same layers run on a
         smaller patch. ``ValueError`` unless ``patch`` is an integer of at most ``scales[0]`` whose last scale
         still holds the jet's coefficients."""
-        from adafit.geometry.jet import n_coefficients
-
         full = tuple(int(s) for s in self.scales)
         if patch is None:
             return full
+        from adafit.geometry.jet import n_coefficients
+
         if isinstance(patch, bool) or not isinstance(patch, (int, np.integer)) or not 0 < patch <= full[0]:
             raise ValueError(f"patch: expected an integer of at most the model's patch ({full[0]}), got {patch!r}")
         out = tuple(s * int(patch) // full[0] for s in full)
