@@ -328,7 +328,7 @@ def test_the_join_in_tasks_measures_what_the_whole_mesh_gives(block, local_one):
     assert sum(len(x) for x in tri) == len(f)
 
 
-def test_reconstruct_hands_a_large_survey_file_to_the_tiled_job(block, tmp_path):
+def test_reconstruct_hands_a_large_survey_file_to_the_tiled_job(block, tmp_path, capsys):
     """``python -m pipelines.reconstruct`` on a LAZ above clean.max_points reconstructs every point in tiles (not a
     thinned grid), with tile settings from --set tile.*; --tile never keeps the one grid; ``pipelines.denoise``
     denoises every point in tiles; a one-grid flag or a bad --tile value is one error line, exit 2, nothing
@@ -356,9 +356,11 @@ def test_reconstruct_hands_a_large_survey_file_to_the_tiled_job(block, tmp_path)
                         (["--tile", "100", "--set", "poisson.depth=9"], "--set poisson.depth=9: a tiled run takes"),
                         (["--tile", "100", "--worker-memory", "lots"],
                          "--worker-memory: expected auto or a size such as 4GB, got 'lots'")):
-        p = subprocess.run([*base, "--out", str(tmp_path / "bad"), *extra], cwd=ROOT, capture_output=True, text=True,
-                           timeout=120, check=False)
-        assert p.returncode == 2 and says in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+        from pipelines.reconstruct.cli import main as reconstruct_main
+
+        code = reconstruct_main([*base[3:], "--out", str(tmp_path / "bad"), *extra])  # in this process: no start-up
+        err = capsys.readouterr().err
+        assert code == 2 and says in err and len(err.strip().splitlines()) == 1, err
         assert not (tmp_path / "bad").exists()
 
 
