@@ -75,19 +75,24 @@ def _columns(names: list[str], total: int) -> str:
     return f"{len(names)} of {total} columns" + (f" ({', '.join(names)})" if names else "")
 
 
-def update_cards(models: list[str], tables: dict, source: str) -> None:
+def update_cards(models: list[str], tables: dict, source: str, card_dir: Path | None = None) -> None:
     """Write each shipped model's figures (per split: RMS angle error per column and their mean) into its card
-    ``adafit/checkpoints/<name>.json``; checkpoints given by path have no card and are left alone."""
+    ``<card_dir>/<name>.json`` (default: the shipped checkpoints' folder); checkpoints given by path have no card
+    and are left alone. A split this run did not score keeps the card's figures, and a card whose figures this run
+    leaves as they were is not rewritten (its ``source`` keeps naming the table that made them)."""
     from adafit.model.registry import CHECKPOINT_DIR
 
     for model in models:
-        card_path = CHECKPOINT_DIR / f"{model}.json"
+        card_path = Path(card_dir or CHECKPOINT_DIR) / f"{model}.json"
         if not card_path.is_file():
             continue
         card = json.loads(card_path.read_text())
-        card["benchmark"] = {"source": source, **{
-            sp: {**{c: round(t.value(model, c), 2) for c in t.columns}, "mean": round(t.average(model), 2)}
-            for sp, t in tables.items()}}
+        old = {k: v for k, v in card.get("benchmark", {}).items() if k != "source"}
+        new = {**old, **{sp: {**{c: round(t.value(model, c), 2) for c in t.columns}, "mean": round(t.average(model), 2)}
+                         for sp, t in tables.items()}}
+        if new == old:
+            continue
+        card["benchmark"] = {"source": source, **new}
         with atomic_path(card_path) as tmp:
             tmp.write_text(json.dumps(card, indent=1))
 
