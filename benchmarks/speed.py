@@ -111,7 +111,6 @@ def untrained_checkpoint(preset: str, path: Path) -> Path:
 
 
 def main() -> int:
-
     from adafit.model.registry import available_models
     from evaluation.normals import machine_line
 

@@ -3,7 +3,8 @@
     python research/studies/gate_patch_survey.py
 
 ``benchmarks/survey_creases.py``'s block and groups (250,000 points, seed 7, shuffled), the gated default with
-``adafit.constants.GATE_PATCH_TYPICAL`` lifted so that every share applies, PCA beside it. Mean (RMS) angle error.
+``adafit.constants.GATE_PATCH_TYPICAL`` lifted so that every share applies, PCA beside it. Mean (RMS) angle error;
+first, the block's typical thickness, which decides whether the product applies the smaller patch at all.
 """
 
 from __future__ import annotations
@@ -19,11 +20,18 @@ SHARES = (1.0, 0.5, 0.375, 0.25)
 
 
 def main() -> int:
+    import numpy as np
     import survey_creases
 
     from adafit import gate
+    from adafit.data.synthetic_survey import make_points
 
-    print("| share | noise | creases | crowns | elsewhere |\n|---|---|---|---|---|")
+    print("| noise | PCA's k | typical thickness (the gate's) |\n|---|---|---|")
+    for noise in (0.03, 0.10):
+        pts, _ = make_points(250_000, seed=7, noise=noise)  # the benchmark's block; order and offset do not matter
+        fig = gate.gate_figures(pts - pts.mean(0), np.arange(0, len(pts), 100))
+        print(f"| {noise:g} | {fig.k} | {fig.typical:.3f} |", flush=True)
+    print("\n| share | noise | creases | crowns | elsewhere |\n|---|---|---|---|---|")
     gate.GATE_PATCH_TYPICAL = float("inf")
     for share in SHARES:
         gate.GATE_PATCH_SHARE = share
